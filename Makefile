@@ -1,0 +1,34 @@
+# The study's commands. Each target does its own set-up (scripts/setup.sh, idempotent).
+#   make figures   regenerate every figure and table (all notebooks, full mode) -> figures/
+#   make test      unit tests + every notebook in quick mode -> build/executed, build/figures
+#   make quick     every notebook in quick mode, for a fast look -> build/figures
+SHELL := /bin/bash
+PY := .venv/bin/python
+
+# A local mirror of the real data files (used before any download); ../shared/data/real here.
+export STUDYUTILS_DATA_MIRROR ?= $(abspath $(wildcard ../shared/data/real))
+export PYVISTA_OFF_SCREEN := true
+export VTK_DEFAULT_OPENGL_WINDOW := vtkEGLRenderWindow
+export MPLBACKEND ?= Agg
+export OMP_NUM_THREADS ?= 1
+
+.PHONY: setup test figures quick lock clean
+setup:
+	@scripts/setup.sh
+
+test: setup
+	@echo "make test: unit tests and every notebook in quick mode (executed notebooks in build/executed)"
+	$(PY) -m pytest tests -v --durations=15
+
+figures: setup
+	@echo "make figures: every notebook in full mode, figures and numbers to figures/"
+	$(PY) -m studyutils notebooks
+
+quick: setup
+	$(PY) -m studyutils notebooks --quick
+
+lock: setup
+	$(PY) -m pip freeze --exclude-editable | sed 's/^torch==.*/torch==2.13.0/' > requirements.lock
+
+clean:
+	rm -rf build

@@ -1,0 +1,5 @@
+import sys
+
+from studyutils.cli import main
+
+sys.exit(main())

@@ -1,0 +1,1 @@
+"""External data: the registry of real files, seabed grid loaders, sonar file readers."""

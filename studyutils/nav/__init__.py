@@ -1,0 +1,1 @@
+"""Navigation: probabilistic terrain map, MPPI planner, path metrics (paper Sec. V, VI)."""

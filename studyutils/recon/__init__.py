@@ -1,0 +1,1 @@
+"""Reconstruction: diffusion model, baselines and metrics (paper Sec. IV, VII-B)."""

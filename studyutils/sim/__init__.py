@@ -1,0 +1,1 @@
+"""Simulation of the study data: terrain, AUV dynamics, MBES sonar, datasets (paper Sec. VII-A)."""

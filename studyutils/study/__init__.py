@@ -1,0 +1,1 @@
+"""Paths, presets, seeding, figure helpers and off-screen rendering (serves every part)."""

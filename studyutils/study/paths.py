@@ -1,0 +1,55 @@
+"""Where things live: the repository, data, caches, figures and build outputs.
+
+Every path the package reads or writes comes from here, so that one environment variable moves
+it. The variables (all optional):
+
+``STUDYUTILS_DATA_MIRROR``
+    A local folder holding copies of the real data files (the layout of the registry, e.g.
+    ``../shared/data/real``). Used before any download.
+``STUDYUTILS_CACHE_DIR``
+    Where downloads and dataset caches go (default ``data/cache`` in the repository).
+``STUDYUTILS_FIGURES_DIR``
+    Where figures and their JSON numbers go (default ``figures/``). The test and quick runs set
+    it to ``build/figures`` so that they never overwrite the committed full-mode figures.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+"""The repository root (the folder holding ``pyproject.toml``)."""
+
+NOTEBOOKS_DIR = ROOT / "notebooks"
+DATA_DIR = ROOT / "data"
+CHECKPOINTS_DIR = DATA_DIR / "checkpoints"
+BUILD_DIR = ROOT / "build"
+
+ENV_DATA_MIRROR = "STUDYUTILS_DATA_MIRROR"
+ENV_CACHE_DIR = "STUDYUTILS_CACHE_DIR"
+ENV_FIGURES_DIR = "STUDYUTILS_FIGURES_DIR"
+
+
+def _env_path(name: str) -> Path | None:
+    value = os.environ.get(name, "").strip()
+    return Path(value).expanduser().resolve() if value else None
+
+
+def data_mirror() -> Path | None:
+    """The local data mirror named by ``STUDYUTILS_DATA_MIRROR``, or None when unset."""
+    return _env_path(ENV_DATA_MIRROR)
+
+
+def cache_dir() -> Path:
+    """Folder for downloads and dataset caches (created on demand)."""
+    path = _env_path(ENV_CACHE_DIR) or DATA_DIR / "cache"
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def figures_dir() -> Path:
+    """Folder for figures and their JSON numbers (created on demand)."""
+    path = _env_path(ENV_FIGURES_DIR) or ROOT / "figures"
+    path.mkdir(parents=True, exist_ok=True)
+    return path

@@ -1,0 +1,155 @@
+"""Off-screen 3-D rendering with pyvista: fixed camera, size, colour map and theme.
+
+Renders go to an image array (``(H, W, 3)`` uint8) that :func:`studyutils.study.figures.save_image`
+writes with its numbers. No window is ever opened: ``PYVISTA_OFF_SCREEN=true`` and
+``VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow`` are set (if unset) before VTK loads, which
+renders through EGL with Mesa's llvmpipe on a machine without a display (environment.md).
+
+Coordinates: the package works in NED (x north, y east, z down). Renders want z up, so the
+functions here take NED points and show them in ENU (x east, y north, z up) via :func:`ned_to_enu`.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+os.environ.setdefault("PYVISTA_OFF_SCREEN", "true")
+os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+
+WINDOW_SIZE = (900, 600)
+CMAP = "viridis"
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A camera fixed relative to the scene's bounds: same numbers, same view, every run."""
+
+    azimuth_deg: float = -55.0
+    """Rotation about the vertical axis, from looking north."""
+    elevation_deg: float = 35.0
+    """Angle above the horizontal."""
+    zoom: float = 1.0
+    z_exaggeration: float = 1.0
+    """Vertical exaggeration of the scene (1 = true slopes)."""
+
+
+TOP_DOWN = Camera(azimuth_deg=0.0, elevation_deg=90.0)
+
+
+def ned_to_enu(points: np.ndarray) -> np.ndarray:
+    """(N, 3) NED (north, east, down) -> (N, 3) ENU (east, north, up)."""
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"points must be (N, 3), got {p.shape}")
+    return np.column_stack([p[:, 1], p[:, 0], -p[:, 2]])
+
+
+def _check_points(points: np.ndarray) -> np.ndarray:
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"points must be (N, 3), got {p.shape}")
+    if len(p) == 0:
+        raise ValueError("cannot render an empty point cloud")
+    if not np.isfinite(p).all():
+        raise ValueError(f"point cloud holds {int((~np.isfinite(p)).any(axis=1).sum())} non-finite points")
+    return p
+
+
+def _plotter(window_size):
+    import pyvista as pv
+
+    pl = pv.Plotter(off_screen=True, window_size=list(window_size))
+    pl.set_background("white")
+    return pl
+
+
+def _place_camera(pl, bounds, camera: Camera):
+    xmin, xmax, ymin, ymax, zmin, zmax = bounds
+    centre = np.array([(xmin + xmax) / 2, (ymin + ymax) / 2, (zmin + zmax) / 2])
+    radius = 0.5 * float(np.linalg.norm([xmax - xmin, ymax - ymin, zmax - zmin])) or 1.0
+    az, el = np.deg2rad(camera.azimuth_deg), np.deg2rad(camera.elevation_deg)
+    direction = np.array([np.sin(az) * np.cos(el), -np.cos(az) * np.cos(el), np.sin(el)])
+    distance = 3.3 * radius / camera.zoom
+    up = (0.0, 1.0, 0.0) if camera.elevation_deg >= 89.9 else (0.0, 0.0, 1.0)
+    pl.camera_position = [tuple(centre + distance * direction), tuple(centre), up]
+
+
+def render_layers(layers, camera: Camera = Camera(), window_size=WINDOW_SIZE, title: str | None = None,
+                  scalar_bar: str | None = "height (m)", clim=None, cmap: str = CMAP) -> np.ndarray:
+    """Render several layers into one image.
+
+    Parameters
+    ----------
+    layers : list of dict
+        Each ``{"points": (N, 3) NED}`` (a cloud, optional ``"scalars"`` (N,), ``"point_size"``,
+        ``"color"``) or ``{"surface": (x (nx,), y (ny,), depth (ny, nx))}`` (a height-field in NED,
+        NaN cells hidden), optional ``"opacity"``.
+    camera, window_size, title, scalar_bar, clim, cmap
+        Fixed view and style. ``clim`` defaults to the range of all scalars.
+
+    Returns
+    -------
+    (H, W, 3) uint8 image.
+    """
+    import pyvista as pv
+
+    if not layers:
+        raise ValueError("nothing to render: no layers")
+    pl = _plotter(window_size)
+    actors = []
+    for layer in layers:
+        if "points" in layer:
+            enu = ned_to_enu(_check_points(layer["points"]))
+            mesh = pv.PolyData(enu)
+            scalars = layer.get("scalars", enu[:, 2])
+        elif "surface" in layer:
+            x, y, depth = layer["surface"]
+            gx, gy = np.meshgrid(np.asarray(x, float), np.asarray(y, float))
+            height = -np.asarray(depth, float)
+            grid = pv.StructuredGrid(gy, gx, np.nan_to_num(height, nan=np.nanmin(height)))
+            grid["valid"] = np.isfinite(height).ravel(order="F").astype(np.uint8)
+            grid["height"] = np.nan_to_num(height, nan=np.nanmin(height)).ravel(order="F")
+            mesh = grid.threshold(0.5, scalars="valid", all_scalars=True) if not np.isfinite(height).all() else grid
+            scalars = mesh["height"]
+        else:
+            raise ValueError(f"a layer needs 'points' or 'surface', got keys {sorted(layer)}")
+        actors.append((mesh, layer, np.asarray(scalars, float)))
+    all_s = np.concatenate([s for _, _, s in actors])
+    clim = clim or (float(np.nanmin(all_s)), float(np.nanmax(all_s)))
+    for i, (mesh, layer, scalars) in enumerate(actors):
+        mesh.scale([1.0, 1.0, camera.z_exaggeration], inplace=True)
+        style = dict(opacity=layer.get("opacity", 1.0), show_scalar_bar=False)
+        if "color" in layer:
+            style["color"] = layer["color"]
+        else:
+            style.update(scalars=scalars, cmap=cmap, clim=clim)
+        if "points" in layer:
+            style.update(render_points_as_spheres=False, point_size=layer.get("point_size", 3.0), style="points")
+        pl.add_mesh(mesh, **style)
+    if scalar_bar:
+        pl.add_scalar_bar(scalar_bar, color="black", vertical=True, position_x=0.86, position_y=0.15,
+                        height=0.7, width=0.06, title_font_size=14, label_font_size=12)
+        pl.update_scalar_bar_range(clim)
+    if title:
+        pl.add_text(title, font_size=11, color="black")
+    bounds = pl.bounds
+    _place_camera(pl, bounds, camera)
+    image = pl.screenshot(return_img=True)
+    pl.close()
+    return np.asarray(image)
+
+
+def render_points(points: np.ndarray, scalars: np.ndarray | None = None, **kwargs) -> np.ndarray:
+    """Render one NED point cloud, coloured by height (or ``scalars``). See :func:`render_layers`."""
+    layer = {"points": points}
+    if scalars is not None:
+        layer["scalars"] = scalars
+    return render_layers([layer], **kwargs)
+
+
+def render_surface(x: np.ndarray, y: np.ndarray, depth: np.ndarray, **kwargs) -> np.ndarray:
+    """Render a height-field given as NED depth on a grid (x north (nx,), y east (ny,))."""
+    return render_layers([{"surface": (x, y, depth)}], **kwargs)

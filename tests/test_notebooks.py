@@ -1,0 +1,55 @@
+"""Notebook contract (without running) and one papermill quick run per notebook."""
+
+import json
+import re
+
+import jupytext
+import pytest
+
+from studyutils.study import notebooks, paths
+
+NOTEBOOKS = notebooks.notebook_paths()
+IDS = [p.stem for p in NOTEBOOKS]
+HEADER_FIELDS = ("Reproduces", "Claim checked", "Deviations", "Outputs", "Runtime")
+
+
+def test_there_are_notebooks():
+    assert NOTEBOOKS, "no notebooks/*.py found"
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=IDS)
+def test_notebook_contract(path):
+    nb = jupytext.read(path)
+    cells = nb.cells
+    # 1. a markdown header naming what it reproduces, the claim, deviations, outputs, runtime
+    assert cells[0].cell_type == "markdown" and cells[0].source.startswith("# ")
+    for field in HEADER_FIELDS:
+        assert f"**{field}" in cells[0].source, f"{path.name}: header lacks '{field}'"
+    # 2. exactly one parameters cell holding only typed knobs, QUICK and SEED among them
+    params = [c for c in cells if "parameters" in c.metadata.get("tags", [])]
+    assert len(params) == 1, f"{path.name}: needs exactly one cell tagged 'parameters'"
+    lines = [l for l in params[0].source.splitlines() if l.strip() and not l.strip().startswith("#")]
+    assert all(re.match(r"^[A-Z_][A-Z0-9_]*: \w+ = .+$", l) for l in lines), lines
+    names = {l.split(":")[0] for l in lines}
+    assert {"QUICK", "SEED"} <= names
+    # 3. project code only from studyutils (third-party numerics and plotting are fine)
+    code = "\n".join(c.source for c in cells if c.cell_type == "code")
+    for mod in re.findall(r"^\s*(?:from|import)\s+([\w.]+)", code, flags=re.M):
+        assert mod.split(".")[0] in {"studyutils", "numpy", "matplotlib"}, f"{path.name} imports {mod}"
+    # 4. figures through the helper; 5. a final check of the paper's claim
+    assert "figures.save_" in code, f"{path.name} saves no figure through studyutils.study.figures"
+    checks = [c for c in cells if c.cell_type == "code" and re.search(r"^assert ", c.source, flags=re.M)]
+    assert checks, f"{path.name} has no cell asserting its claim"
+    last_code = [c for c in cells if c.cell_type == "code"][-2:]
+    assert any(c is checks[-1] for c in last_code), f"{path.name}: the claim check must be at the end"
+
+
+@pytest.mark.notebook
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=IDS)
+def test_notebook_runs_quick(path):
+    figures = paths.BUILD_DIR / "figures"
+    out = notebooks.run_notebook(path, quick=True, out_dir=paths.BUILD_DIR / "executed", figures_dir=figures)
+    executed = json.loads(out.read_text())
+    errors = [o for c in executed["cells"] for o in c.get("outputs", []) if o.get("output_type") == "error"]
+    assert not errors
+    assert any(figures.glob(f"{path.stem}*.png")), f"{path.stem} wrote no figure to {figures}"

@@ -1,0 +1,83 @@
+"""Config presets and hashing, seeding streams, the figure helper."""
+
+import json
+
+import numpy as np
+import pytest
+
+from studyutils.study import config, figures, paths, seeding
+
+
+def test_presets_exist_and_differ_only_in_budget():
+    quick, full, paper = (config.get_preset(n) for n in config.PRESET_NAMES)
+    assert quick.preset == "quick" and full.preset == "full" and paper.preset == "paper"
+    assert quick.data.points_per_frame < full.data.points_per_frame < paper.data.points_per_frame
+    # what is computed stays the same: altitudes and the GT ratio are not budget fields
+    for cfg in (quick, paper):
+        assert cfg.data.gt_ratio == full.data.gt_ratio
+        assert cfg.data.ur_altitude_m == full.data.ur_altitude_m
+        assert cfg.data.rm_altitude_m == full.data.rm_altitude_m
+
+
+def test_unknown_preset_fails_clearly():
+    with pytest.raises(ValueError, match="unknown preset 'fast'.*quick, full, paper"):
+        config.get_preset("fast")
+
+
+def test_config_hash_is_stable_and_sensitive():
+    a = config.get_preset("full", seed=3)
+    b = config.get_preset("full", seed=3)
+    assert config.config_hash(a) == config.config_hash(b)
+    assert config.config_hash(a) != config.config_hash(config.get_preset("full", seed=4))
+    assert config.config_hash(a) != config.config_hash(config.get_preset("quick", seed=3))
+    # the hash is a function of the values alone: a golden value pins it across machines
+    text = json.dumps(config.to_dict(a), sort_keys=True, separators=(",", ":"))
+    import hashlib
+    assert config.config_hash(a) == hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+def test_config_round_trips_through_dict():
+    cfg = config.get_preset("quick", seed=7)
+    assert config.from_dict(config.StudyConfig, config.to_dict(cfg)) == cfg
+    with pytest.raises(ValueError, match="no field"):
+        config.from_dict(config.StudyConfig, {**config.to_dict(cfg), "bogus": 1})
+
+
+def test_streams_are_reproducible_and_independent():
+    a1 = seeding.stream(0, "terrain").normal(size=5)
+    a2 = seeding.stream(0, "terrain").normal(size=5)
+    b = seeding.stream(0, "sonar").normal(size=5)
+    c = seeding.stream(1, "terrain").normal(size=5)
+    np.testing.assert_array_equal(a1, a2)
+    assert not np.allclose(a1, b) and not np.allclose(a1, c)
+    g1 = seeding.torch_generator(0, "train")
+    g2 = seeding.torch_generator(0, "train")
+    import torch
+    assert torch.equal(torch.rand(4, generator=g1), torch.rand(4, generator=g2))
+    with pytest.raises(ValueError):
+        seeding.stream(-1, "x")
+    with pytest.raises(ValueError):
+        seeding.stream(0, "")
+
+
+def test_save_figure_writes_png_and_json_with_provenance(tmp_path, monkeypatch):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    monkeypatch.setenv(paths.ENV_FIGURES_DIR, str(tmp_path))
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [0, 1])
+    cfg = config.get_preset("quick", seed=5)
+    png = figures.save_figure(fig, "demo", {"cd_m": np.float64(0.5), "bad": float("nan"), "arr": np.arange(3)}, cfg)
+    assert png == tmp_path / "demo.png" and png.stat().st_size > 1000
+    payload = json.loads((tmp_path / "demo.json").read_text())
+    assert payload["numbers"] == {"cd_m": 0.5, "bad": None, "arr": [0, 1, 2]}
+    prov = payload["provenance"]
+    assert prov["preset"] == "quick" and prov["seed"] == 5
+    assert prov["config_hash"] == config.config_hash(cfg)
+    assert prov["packages"]["numpy"] == np.__version__
+    assert figures.load_numbers("demo", tmp_path)["cd_m"] == 0.5
+    with pytest.raises(ValueError):
+        figures.save_numbers("a/b", {})
