@@ -63,11 +63,11 @@ def test_beam_grid_matches_the_fan_geometry():
     assert np.allclose(d30[(a30 == 0) & (b30 == 0)], [[0.5, 0.0, np.sqrt(3) / 2]])
 
 
-@pytest.mark.parametrize("offset", [(0.0, 0.0), (512_345.0, 7_412_345.0)])  # local and UTM-sized
+@pytest.mark.parametrize("offset", [(0.0, 0.0), (512_345.37, 7_412_345.81)])  # local and UTM-sized
 def test_flat_plane_noise_free_ranges_are_analytic(offset):
     cfg = SonarConfig(noise=False)
     sonar = MBESSonar(cfg, *plane(50.0, offset=offset))
-    pose = pose_from(xyz=(offset[0], offset[1], 0.0))
+    pose = pose_from(xyz=(offset[0] + 0.13, offset[1] - 0.29, 0.0))
     p = sonar.ping(pose, np.random.default_rng(0))  # noise off: the generator is ignored
     a, b = np.radians(p.across_deg), np.radians(p.along_deg)
     expect = 50.0 / (np.cos(a) * np.cos(b))
@@ -82,6 +82,21 @@ def test_flat_plane_noise_free_ranges_are_analytic(offset):
     assert not p.outlier.any()
     q = MBESSonar(SonarConfig(), *plane(50.0, offset=offset)).ping(pose, None)  # rng=None: exact
     np.testing.assert_array_equal(q.ranges, p.ranges)
+
+
+def test_sloped_plane_at_utm_coordinates_keeps_float64_accuracy():
+    x0, y0, slope = 512_345.37, 7_412_345.81, 0.4  # z = 50 + slope (x - x0): float32 would lose cm
+    v = np.array([[x0 - 900, y0 - 900, 0.0], [x0 + 900, y0 - 900, 0.0], [x0 + 900, y0 + 900, 0.0],
+                  [x0 - 900, y0 + 900, 0.0]])
+    v[:, 2] = 50.0 + slope * (v[:, 0] - x0)
+    sonar = MBESSonar(SonarConfig(noise=False, range_max_m=300.0), v, np.array([[0, 1, 2], [0, 2, 3]]))
+    pose = pose_from(yaw_deg=-20.0, xyz=(x0 + 3.13, y0 - 7.29, 1.7))
+    p = sonar.ping(pose)
+    d = beam_directions(sonar.config)[0][p.beam_index] @ pose[:3, :3].T  # (M, 3) world
+    o = pose[:3, 3]
+    expect = (50.0 + slope * (o[0] - x0) - o[2]) / (d[:, 2] - slope * d[:, 0])
+    assert len(p) > 10000
+    np.testing.assert_allclose(p.ranges, expect, atol=1e-4, rtol=0)
 
 
 def test_rotated_pose_hits_the_plane_where_geometry_says():
@@ -155,10 +170,13 @@ def test_outlier_rate_per_beam_angle_matches_the_table(seed):
     for (lo, hi), rate in zip([(0, 30), (30, 40), (40, 50), (50, 61)], [0.012, 0.039, 0.043, 0.065]):
         m = (absa >= lo) & (absa < hi)
         assert abs(out[m].mean() - rate) < 0.005
-    p = pings[0]
-    ratio = p.ranges / (30.0 / (np.cos(np.radians(p.across_deg)) * np.cos(np.radians(p.along_deg))))
-    assert np.all((ratio[p.outlier] >= 0.5) & (ratio[p.outlier] <= 1.2))
-    assert np.all(np.abs(ratio[~p.outlier] - 1.0) < 0.012)  # 0.15 % std: within 8 sigma
+    a = np.radians(np.concatenate([p.across_deg for p in pings]))
+    b = np.radians(np.concatenate([p.along_deg for p in pings]))
+    ratio = np.concatenate([p.ranges for p in pings]) * np.cos(a) * np.cos(b) / 30.0
+    assert np.all((ratio[out] >= 0.5) & (ratio[out] <= 1.2))
+    assert abs(ratio[out].mean() - 0.85) < 0.02  # U(0.5, 1.2): mean 0.85, std 0.7 / sqrt(12)
+    assert abs(ratio[out].std() - 0.7 / np.sqrt(12)) < 0.02
+    assert np.all(np.abs(ratio[~out] - 1.0) < 0.012)  # 0.15 % std: within 8 sigma
 
 
 def test_dropout_rate_per_beam_angle_matches_the_table():
@@ -185,7 +203,8 @@ def test_grazing_beams_drop_out_more():
     for p in pings:
         kept[p.beam_index] += 1
     inc = np.degrees(np.arccos(np.cos(np.radians(a_all)) * np.cos(np.radians(b_all + 60.0))))
-    table = np.select([np.abs(a_all) < 30, np.abs(a_all) < 45, np.abs(a_all) < 55], [0.05, 0.15, 0.30], 0.45)
+    absa = np.abs(a_all)
+    table = np.select([absa < 30, absa < 45, absa < 55], [0.05, 0.15, 0.30], 0.45)
     expect = np.minimum(table + 0.5 * np.clip((inc - 65.0) / 25.0, 0, 1), 1.0)
     for lo, hi in [(40, 65), (65, 75), (75, 90)]:
         m = (inc >= lo) & (inc < hi)

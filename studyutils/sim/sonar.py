@@ -301,12 +301,14 @@ class MBESSonar:
         vertices = np.asarray(vertices, dtype=np.float64)
         triangles = np.asarray(triangles)
         if vertices.ndim != 2 or vertices.shape[1] != 3 or triangles.ndim != 2 or triangles.shape[1] != 3:
-            raise ValueError(f"need vertices (V, 3) and triangles (F, 3), got {vertices.shape}, {triangles.shape}")
+            raise ValueError(
+                f"need vertices (V, 3) and triangles (F, 3), got {vertices.shape}, {triangles.shape}")
         if len(vertices) == 0 or len(triangles) == 0:
             raise ValueError("the seabed mesh is empty (no vertices or no triangles)")
         if not np.all(np.isfinite(vertices)):
             raise ValueError("the seabed mesh has NaN or inf vertices")
-        if not np.issubdtype(triangles.dtype, np.integer) or triangles.min() < 0 or triangles.max() >= len(vertices):
+        if (not np.issubdtype(triangles.dtype, np.integer)
+                or triangles.min() < 0 or triangles.max() >= len(vertices)):
             raise ValueError(f"triangles must be integer indices in [0, {len(vertices)})")
         self.config = config
         self.dirs, self.across_deg, self.along_deg = beam_directions(config)  # (B, 3), (B,), (B,)
@@ -332,7 +334,12 @@ class MBESSonar:
         return self.ping_batch(pose[None], rng)[0]
 
     def ping_batch(self, poses: np.ndarray, rng: np.random.Generator | None = None) -> list[SonarPing]:
-        """Pings from poses (F, 4, 4) with one ray cast; equal to F calls of :meth:`ping`."""
+        """Pings from poses (F, 4, 4) with one ray cast (F x B rays).
+
+        The result equals F calls of :meth:`ping` with the same generator (each ping draws a
+        fixed number of variates in pose order). Batching saves little: the cast is about a
+        quarter of a ping's time, the rest is per-beam numpy.
+        """
         poses = check_pose(poses, "poses")
         if poses.ndim != 3:
             raise ValueError(f"poses must have shape (F, 4, 4), got {poses.shape}")
@@ -340,7 +347,7 @@ class MBESSonar:
         if n_f == 0:
             return []
         rot, org = poses[:, :3, :3], poses[:, :3, 3] - self._shift  # (F, 3, 3), (F, 3)
-        world_dirs = np.einsum("fij,bj->fbi", rot, self.dirs)  # (F, B, 3)
+        world_dirs = self.dirs @ np.swapaxes(rot, 1, 2)  # (F, B, 3)
         rays = np.concatenate([np.broadcast_to(org[:, None], (n_f, n_b, 3)), world_dirs], axis=-1)
         hit = self._scene.cast_rays(rays.reshape(-1, 6).astype(np.float32))
         t32 = hit["t_hit"].numpy().reshape(n_f, n_b).astype(np.float64)  # (F, B)
@@ -353,10 +360,10 @@ class MBESSonar:
         valid = np.isfinite(t32) & (prim != _INVALID_ID)  # (B,)
         ids = np.where(valid, prim, 0).astype(np.int64)
         n = self._normal[ids]  # (B, 3)
-        cos_n = np.einsum("bi,bi->b", n, world_dirs)  # (B,)
+        cos_n = (n * world_dirs).sum(axis=1)  # (B,)
         # Re-intersect the hit triangle's plane in float64 (open3d works in float32).
         with np.errstate(divide="ignore", invalid="ignore"):
-            t64 = np.einsum("bi,bi->b", n, self._v0[ids] - org) / cos_n
+            t64 = (n * (self._v0[ids] - org)).sum(axis=1) / cos_n
         ok = valid & np.isfinite(t64) & (np.abs(cos_n) > 1e-6) & (np.abs(t64 - t32) < 1e-3 * (1 + t32))
         r_true = np.where(ok, t64, t32)  # (B,)
         incidence = np.degrees(np.arccos(np.clip(np.abs(cos_n), 0.0, 1.0)))  # (B,)
@@ -366,13 +373,16 @@ class MBESSonar:
         drop = np.zeros(len(r_true), dtype=bool)
         nav_pose = pose
         if cfg.noise and rng is not None:
-            b = len(r_true)  # fixed draw counts per ping: the stream does not depend on the hits
+            # Fixed draw counts per ping, so the stream does not depend on which beams hit.
+            # Range error along the beam and across-track pointing error: together the TPU form
+            # sigma_z^2 = (cos phi sigma_R)^2 + (R sin phi sigma_theta)^2 (module docstring).
+            b = len(r_true)
             z_r, z_a = rng.standard_normal(b), rng.standard_normal(b)
             u_out, s_out, u_drop = rng.random(b), rng.uniform(*cfg.outlier_scale, b), rng.random(b)
             r_meas = np.where(valid, r_true, 0.0) + range_sigma(cfg, np.where(valid, r_true, 0.0)) * z_r
             dirs = _fan(self.across_deg + cfg.angle_sigma_deg * z_a, self.along_deg, cfg.tilt_deg)
             outlier = valid & (u_out < outlier_probability(cfg, self.across_deg))
-            pass
+            r_meas = np.where(outlier, r_true * s_out, r_meas)
             dirs = np.where(outlier[:, None], self.dirs, dirs)  # outliers stay on the nominal beam
             drop = u_drop < dropout_probability(cfg, self.across_deg, incidence)
             if any(cfg.nav_sigma_xyz_m) or any(cfg.nav_sigma_rpy_deg):

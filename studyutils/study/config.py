@@ -42,6 +42,10 @@ class DataConfig:
     """Angular spacing of the simulated MBES beams (paper: 0.5 deg)."""
     nav_tile_m: float = 250.0
     """Side of the held-out navigation tile (paper: 250 m x 250 m)."""
+    map_voxel_m: float = 0.25
+    """Voxel of the stitched global map the ground truth is cropped from (averaged per voxel)."""
+    ins_noise: bool = True
+    """Odometry with INS drift (the poses used for stitching and for X_{i-1}); False: perfect."""
 
 
 @dataclass(frozen=True)
@@ -56,12 +60,13 @@ class StudyConfig:
 def _quick() -> StudyConfig:
     return StudyConfig(
         preset="quick",
-        data=DataConfig(points_per_frame=300, ur_frames=40, rm_frames=30, beam_resolution_deg=2.0),
+        data=DataConfig(points_per_frame=300, ur_frames=150, rm_frames=100, beam_resolution_deg=2.0,
+                        map_voxel_m=0.5),
     )
 
 
 def _full() -> StudyConfig:
-    return StudyConfig(preset="full", data=DataConfig(points_per_frame=1000))
+    return StudyConfig(preset="full", data=DataConfig(points_per_frame=1000, map_voxel_m=0.5))
 
 
 def _paper() -> StudyConfig:

@@ -37,16 +37,22 @@ def hillshade(ax, heights: np.ndarray, resolution_m: tuple[float, float], cmap: 
 
 
 def table_figure(rows: list[list], header: list[str], title: str | None = None, col_width: float = 1.6):
-    """A matplotlib figure holding a table (for tables saved as PNG beside their JSON)."""
+    """A matplotlib figure holding a table (for tables saved as PNG beside their JSON).
+
+    The first column (the row labels) gets twice the width of the others.
+    """
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(max(6.0, col_width * len(header)), 0.45 * (len(rows) + 2)))
+    n = len(header)
+    fig, ax = plt.subplots(figsize=(max(6.0, col_width * (n + 1)), 0.3 * (len(rows) + 1) + 0.4))
     ax.axis("off")
     cells = [[f"{v:.4g}" if isinstance(v, float) else str(v) for v in row] for row in rows]
-    table = ax.table(cellText=cells, colLabels=header, loc="center", cellLoc="center")
+    widths = [2.0 / (n + 1)] + [1.0 / (n + 1)] * (n - 1)
+    table = ax.table(cellText=cells, colLabels=header, loc="center", cellLoc="center", colWidths=widths)
     table.auto_set_font_size(False)
     table.set_fontsize(9)
-    table.scale(1.0, 1.3)
+    table.scale(1.0, 1.25)
     if title:
         ax.set_title(title)
+    fig.tight_layout()
     return fig

@@ -88,7 +88,8 @@ def render_layers(layers, camera: Camera = Camera(), window_size=WINDOW_SIZE, ti
         ``"color"``) or ``{"surface": (x (nx,), y (ny,), depth (ny, nx))}`` (a height-field in NED,
         NaN cells hidden), optional ``"opacity"``.
     camera, window_size, title, scalar_bar, clim, cmap
-        Fixed view and style. ``clim`` defaults to the range of all scalars.
+        Fixed view and style. ``clim`` defaults to the 1st-99th percentile of the scalars of the
+        layers without a fixed ``color``.
 
     Returns
     -------
@@ -117,8 +118,11 @@ def render_layers(layers, camera: Camera = Camera(), window_size=WINDOW_SIZE, ti
         else:
             raise ValueError(f"a layer needs 'points' or 'surface', got keys {sorted(layer)}")
         actors.append((mesh, layer, np.asarray(scalars, float)))
-    all_s = np.concatenate([s for _, _, s in actors])
-    clim = clim or (float(np.nanmin(all_s)), float(np.nanmax(all_s)))
+    coloured = [s for _, layer, s in actors if "color" not in layer]
+    if clim is None and coloured:  # robust: the 1st to 99th percentile, so outliers do not wash it out
+        all_s = np.concatenate(coloured)
+        clim = (float(np.nanpercentile(all_s, 1)), float(np.nanpercentile(all_s, 99)))
+    clim = clim or (0.0, 1.0)
     for i, (mesh, layer, scalars) in enumerate(actors):
         mesh.scale([1.0, 1.0, camera.z_exaggeration], inplace=True)
         style = dict(opacity=layer.get("opacity", 1.0), show_scalar_bar=False)
@@ -129,7 +133,7 @@ def render_layers(layers, camera: Camera = Camera(), window_size=WINDOW_SIZE, ti
         if "points" in layer:
             style.update(render_points_as_spheres=False, point_size=layer.get("point_size", 3.0), style="points")
         pl.add_mesh(mesh, **style)
-    if scalar_bar:
+    if scalar_bar and coloured:
         pl.add_scalar_bar(scalar_bar, color="black", vertical=True, position_x=0.86, position_y=0.15,
                         height=0.7, width=0.06, title_font_size=14, label_font_size=12)
         pl.update_scalar_bar_range(clim)

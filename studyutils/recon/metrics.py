@@ -1,0 +1,65 @@
+"""Reconstruction metrics: Chamfer distance (paper eq. 11) and F-score (DESIGN.md sec. 7).
+
+* ``chamfer_distance``: CD = mean_y min_g |y - g| + mean_g min_y |g - y|, Euclidean distances
+  (not squared), the *sum* of the two means, in metres, as paper eq. 11. LiDiff reports half of
+  it; :func:`chamfer_distance` returns the paper's sum and :func:`chamfer_terms` both halves.
+* ``f_score``: precision P = share of reconstructed points within ``tau`` of the GT, recall
+  R = share of GT points within ``tau`` of the reconstruction,
+  F = (1 + b^2) P R / (b^2 P + R), b = 0.5, tau = 0.5 m. It lies in [0, 1].
+
+Nearest neighbours come from ``scipy.spatial.cKDTree`` (exact).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+def _cloud(points, name: str) -> np.ndarray:
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"{name} must be an (N, 3) point cloud, got shape {p.shape}")
+    if len(p) == 0:
+        raise ValueError(f"{name} is empty")
+    if not np.isfinite(p).all():
+        raise ValueError(f"{name} holds {int((~np.isfinite(p)).any(axis=1).sum())} non-finite points")
+    return p
+
+
+def nearest_distances(a, b) -> tuple[np.ndarray, np.ndarray]:
+    """(d_ab, d_ba): for every point of a its distance to b's nearest point, and vice versa."""
+    a, b = _cloud(a, "a"), _cloud(b, "b")
+    d_ab, _ = cKDTree(b).query(a)
+    d_ba, _ = cKDTree(a).query(b)
+    return d_ab, d_ba
+
+
+def chamfer_terms(pred, gt) -> tuple[float, float]:
+    """(mean_y min_g |y - g|, mean_g min_y |g - y|): accuracy and completeness terms, metres."""
+    d_pg, d_gp = nearest_distances(_cloud(pred, "reconstruction"), _cloud(gt, "ground truth"))
+    return float(d_pg.mean()), float(d_gp.mean())
+
+
+def chamfer_distance(pred, gt) -> float:
+    """Paper eq. 11: the sum of the two mean nearest-neighbour distances (metres)."""
+    return evaluate(pred, gt)["cd_m"]
+
+
+def f_score(pred, gt, tau_m: float = 0.5, beta: float = 0.5) -> tuple[float, float, float]:
+    """(F, precision, recall) at threshold ``tau_m`` with weight ``beta`` (paper: 0.5 m, 0.5)."""
+    m = evaluate(pred, gt, tau_m, beta)
+    return m["fscore"], m["precision"], m["recall"]
+
+
+def evaluate(pred, gt, tau_m: float = 0.5, beta: float = 0.5) -> dict:
+    """CD (paper, sum), CD/2 (LiDiff's half), both terms, F-score, precision, recall."""
+    if tau_m <= 0 or beta <= 0:
+        raise ValueError("tau_m and beta must be positive")
+    d_pg, d_gp = nearest_distances(_cloud(pred, "reconstruction"), _cloud(gt, "ground truth"))
+    acc, comp = float(d_pg.mean()), float(d_gp.mean())
+    p, r = float((d_pg <= tau_m).mean()), float((d_gp <= tau_m).mean())
+    b2 = beta * beta
+    f = 0.0 if p == 0 and r == 0 else (1 + b2) * p * r / (b2 * p + r)
+    return {"cd_m": acc + comp, "cd_half_m": 0.5 * (acc + comp), "accuracy_m": acc, "completeness_m": comp,
+            "fscore": f, "precision": p, "recall": r}

@@ -1,0 +1,510 @@
+"""Simulated MBES datasets: survey, frames, ground truth, splits, cache (paper Sec. VII-A).
+
+A dataset is one survey line flown by the AUV model (:mod:`studyutils.sim.auv`) at constant
+altitude over a seeded terrain (:mod:`studyutils.sim.terrain`), pinged at 1 Hz by the MBES
+simulator (:mod:`studyutils.sim.sonar`):
+
+* ``ur`` -- URTerrain-like, 50 m above the seabed, 420 frames (paper);
+* ``rm`` -- RMTerrain-like, 35 m above the seabed, 220 frames (paper).
+
+Per frame i (all in frame i's sensor coordinates: x forward, y starboard, z down):
+
+* ``points``   X_i: N returns drawn at random from the ping (noise, outliers, dropouts kept);
+* ``gt``       G_i, the paper's way: every ping of the survey stitched with the odometry poses
+  into a global map (outliers gated per column, voxel-averaged at ``map_voxel_m``), the part of the map inside frame i's
+  aperture and range gate cropped, and r x N points drawn from it;
+* ``gt_clean`` r x N points drawn uniformly over the same footprint on the true surface
+  (diagnostics: what a perfect reconstruction would be);
+* ``poses``    sensor-to-world 4 x 4 from the odometry; ``true_poses`` from the truth.
+
+Splits are chronological, 70/20/10, with guard gaps: a frame whose footprint overlaps a
+footprint of a later split is dropped from its own split, so no validation or test footprint
+overlaps a training one (and no test footprint a validation one). The number dropped is stored.
+
+Datasets are cached in ``<cache>/datasets/`` under a key made of the data config, the seed,
+the terrain and sonar configs, :data:`DATASET_VERSION` and a hash of the simulation code
+(:func:`code_version`); a change of any of them rebuilds.
+
+A separate navigation survey (:func:`build_nav_survey`) flies lawn-mower lines over a held-out
+250 m x 250 m tile of the same seabed for the terrain-map and planning notebooks.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from studyutils.sim import auv, sonar
+from studyutils.sim.terrain import Surface, Terrain, terrain_config
+from studyutils.study import paths
+from studyutils.study.config import DataConfig, StudyConfig, to_dict
+from studyutils.study.seeding import stream
+
+DATASET_VERSION = 1
+SPLITS = ("train", "val", "test")
+SPLIT_FRACTIONS = (0.7, 0.2, 0.1)
+MESH_RESOLUTION_M = 0.5
+FOOTPRINT_CELL_M = 2.0
+"""Raster cell used to decide whether two footprints overlap."""
+
+
+@dataclass(frozen=True)
+class SurveyLayout:
+    """Where a family's survey and navigation tile lie on its terrain (metres, NED)."""
+
+    strip_x: tuple[float, float]
+    strip_y: tuple[float, float]
+    line_y: float
+    line_x0: float
+    nav_tile_x0: float
+    nav_tile_y0: float
+    nav_window_x: tuple[float, float]
+    nav_window_y: tuple[float, float]
+
+
+LAYOUTS = {
+    # the strip holds the survey line and its swath (+-87 m at 50 m); the navigation window
+    # holds the tile and the swath of its outer lines, and does not touch the strip's footprints
+    "ur": SurveyLayout(strip_x=(0.0, 795.0), strip_y=(120.0, 380.0), line_y=250.0, line_x0=40.0,
+                       nav_tile_x0=280.0, nav_tile_y0=480.0, nav_window_x=(180.0, 630.0),
+                       nav_window_y=(400.0, 795.0)),
+    "rm": SurveyLayout(strip_x=(0.0, 560.0), strip_y=(10.0, 200.0), line_y=105.0, line_x0=60.0,
+                       nav_tile_x0=150.0, nav_tile_y0=270.0, nav_window_x=(90.0, 460.0),
+                       nav_window_y=(225.0, 545.0)),
+}
+
+
+def _family_params(data: DataConfig, family: str) -> tuple[int, float]:
+    if family == "ur":
+        return data.ur_frames, data.ur_altitude_m
+    if family == "rm":
+        return data.rm_frames, data.rm_altitude_m
+    raise ValueError(f"unknown dataset family {family!r}; choose 'ur' or 'rm'")
+
+
+def sonar_config(data: DataConfig) -> sonar.SonarConfig:
+    """The MBES of the study at the preset's beam spacing."""
+    return sonar.SonarConfig(resolution_deg=data.beam_resolution_deg)
+
+
+@dataclass
+class MBESDataset:
+    """Frames of one survey with their ground truth (arrays in sensor coordinates, float32).
+
+    points (F, N, 3), gt (F, rN, 3), gt_clean (F, rN, 3), poses / true_poses (F, 4, 4) float64,
+    t (F,), split (F,) int8 (0 train, 1 val, 2 test, -1 dropped by a guard gap), n_returns (F,),
+    n_map_points (F,) (map points inside each footprint before sampling), meta (dict).
+    """
+
+    points: np.ndarray
+    gt: np.ndarray
+    gt_clean: np.ndarray
+    poses: np.ndarray
+    true_poses: np.ndarray
+    t: np.ndarray
+    split: np.ndarray
+    n_returns: np.ndarray
+    n_map_points: np.ndarray
+    meta: dict
+
+    ARRAYS = ("points", "gt", "gt_clean", "poses", "true_poses", "t", "split", "n_returns", "n_map_points")
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def indices(self, split: str) -> np.ndarray:
+        """Frame indices of ``split`` (``train``, ``val`` or ``test``), in time order."""
+        if split not in SPLITS:
+            raise ValueError(f"unknown split {split!r}; choose one of {SPLITS}")
+        return np.flatnonzero(self.split == SPLITS.index(split))
+
+    def previous_in_frame(self, i: int) -> np.ndarray:
+        """X_{i-1} expressed in frame i's sensor coordinates through the odometry (X_0 for i = 0)."""
+        j = max(i - 1, 0)
+        rel = np.linalg.inv(self.poses[i]) @ self.poses[j]
+        return (self.points[j].astype(np.float64) @ rel[:3, :3].T + rel[:3, 3]).astype(np.float32)
+
+    def to_world(self, i: int, which: str = "points") -> np.ndarray:
+        """Frame i's ``points``, ``gt`` or ``gt_clean`` in world NED coordinates (odometry pose)."""
+        pose = self.poses[i]
+        return getattr(self, which)[i].astype(np.float64) @ pose[:3, :3].T + pose[:3, 3]
+
+    def save(self, path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp.npz")
+        np.savez(tmp, meta=np.array(json.dumps(self.meta)), **{k: getattr(self, k) for k in self.ARRAYS})
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path) -> "MBESDataset":
+        with np.load(path) as f:
+            missing = [k for k in (*cls.ARRAYS, "meta") if k not in f.files]
+            if missing:
+                raise ValueError(f"{path} is not a dataset of this version (missing {missing}); delete it")
+            return cls(**{k: f[k] for k in cls.ARRAYS}, meta=json.loads(str(f["meta"])))
+
+
+# ------------------------------------------------------------------------------------ geometry
+def _in_aperture(p_sensor: np.ndarray, cfg: sonar.SonarConfig) -> np.ndarray:
+    """Which sensor-frame points lie inside the fan (both apertures) and the range gate."""
+    r = np.linalg.norm(p_sensor, axis=1)
+    d = p_sensor / np.maximum(r, 1e-9)[:, None]
+    across = np.degrees(np.arcsin(np.clip(d[:, 1], -1, 1)))
+    along = np.degrees(np.arctan2(d[:, 0], d[:, 2])) - cfg.tilt_deg
+    return ((np.abs(across) <= cfg.across_aperture_deg / 2) & (np.abs(along) <= cfg.along_aperture_deg / 2)
+            & (r >= cfg.range_min_m) & (r <= cfg.range_max_m))
+
+
+def _to_sensor(p_world: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    return (p_world - pose[:3, 3]) @ pose[:3, :3]
+
+
+def _sample(rng: np.random.Generator, points: np.ndarray, n: int) -> np.ndarray:
+    """n of the points at random: without replacement when there are enough, else with."""
+    if len(points) == 0:
+        raise ValueError("cannot sample from an empty frame")
+    idx = rng.choice(len(points), size=n, replace=len(points) < n)
+    return points[idx]
+
+
+def _clean_footprint(surface: Surface, pose: np.ndarray, cfg: sonar.SonarConfig, n: int,
+                     rng: np.random.Generator, hint_world: np.ndarray) -> np.ndarray:
+    """n points uniform in area over the frame's footprint on the true surface (world NED)."""
+    lo, hi = hint_world[:, :2].min(0) - 2.0, hint_world[:, :2].max(0) + 2.0
+    x0, x1, y0, y1 = surface.extent
+    lo, hi = np.maximum(lo, [x0, y0]), np.minimum(hi, [x1, y1])
+    kept, total = [], 0
+    for _ in range(50):
+        xy = rng.uniform(lo, hi, size=(2 * n, 2))
+        p = np.column_stack([xy, surface.depth_at(xy[:, 0], xy[:, 1])])
+        p = p[_in_aperture(_to_sensor(p, pose), cfg)]
+        kept.append(p)
+        total += len(p)
+        if total >= n:
+            break
+    p = np.concatenate(kept)
+    if len(p) < n:
+        raise ValueError("the frame's footprint on the true surface is too small to sample")
+    return p[:n]
+
+
+MAP_CELL_M = 1.0
+MAP_GATE_M = 1.0
+
+
+def _global_map(world_points: list[np.ndarray], voxel_m: float) -> np.ndarray:
+    """Stitch frames into one map: robust per-cell outlier gate, then voxel averaging (open3d).
+
+    Gate: in every ``MAP_CELL_M`` column the depths of all stitched returns give a median and a
+    robust spread (IQR / 1.349); a return farther from the median than
+    ``max(MAP_GATE_M, 4 x spread)`` is dropped. Dozens of overlapping pings fall in each column,
+    so the sonar's range outliers (a few per cent, scattered through the water column) go while
+    true steps keep their points (a step widens the column's spread). Without the gate the
+    outliers survive voxel averaging (each in its own voxel) and swamp the map.
+    """
+    import open3d as o3d
+
+    p = np.concatenate(world_points)
+    ij = np.floor(p[:, :2] / MAP_CELL_M).astype(np.int64) + (1 << 20)
+    key = ij[:, 0] << 21 | ij[:, 1]
+    order = np.lexsort((p[:, 2], key))  # by column, then by depth within the column
+    p, key = p[order], key[order]
+    _, start, count = np.unique(key, return_index=True, return_counts=True)
+    med = p[start + count // 2, 2]
+    spread = (p[start + (3 * count) // 4, 2] - p[start + count // 4, 2]) / 1.349
+    gate = np.maximum(MAP_GATE_M, 4.0 * spread)
+    keep = np.abs(p[:, 2] - np.repeat(med, count)) <= np.repeat(gate, count)
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p[keep]))
+    return np.asarray(pcd.voxel_down_sample(voxel_m).points)
+
+
+def _footprint_cells(xy: np.ndarray) -> np.ndarray:
+    """Sorted unique int64 keys of the FOOTPRINT_CELL_M cells the points (K, 2) fall in."""
+    ij = np.floor(xy / FOOTPRINT_CELL_M).astype(np.int64) + (1 << 20)
+    return np.unique(ij[:, 0] << 21 | ij[:, 1])
+
+
+def _dilate(cells: np.ndarray) -> np.ndarray:
+    """The cells and their 8 neighbours."""
+    shifts = [(da << 21) + db for da in (-1, 0, 1) for db in (-1, 0, 1)]
+    return np.unique(np.concatenate([cells + s for s in shifts]))
+
+
+def guarded_split(n_frames: int, footprints: list[np.ndarray]) -> tuple[np.ndarray, dict]:
+    """Chronological 70/20/10 split; frames overlapping a later split's footprint are dropped.
+
+    Returns the split label per frame (0/1/2, -1 dropped) and the counts dropped per gap.
+    """
+    bounds = np.round(np.cumsum((0,) + SPLIT_FRACTIONS) * n_frames).astype(int)
+    split = np.empty(n_frames, dtype=np.int8)
+    for k in range(3):
+        split[bounds[k]:bounds[k + 1]] = k
+    dropped = {}
+    for k in (0, 1):  # train vs later splits, then val vs test
+        later = _dilate(np.unique(np.concatenate([footprints[i] for i in range(n_frames) if split[i] > k])))
+        n = 0
+        for i in range(bounds[k + 1] - 1, bounds[k] - 1, -1):
+            if np.isin(footprints[i], later, assume_unique=True).any():
+                split[i] = -1
+                n += 1
+        dropped[f"{SPLITS[k]}_dropped"] = n
+    for k, name in enumerate(SPLITS):
+        if not (split == k).any():
+            raise ValueError(f"the guard gaps leave no {name} frame; the survey is too short for its footprint")
+    return split, dropped
+
+
+# ------------------------------------------------------------------------------------ building
+def _fly_and_ping(surface: Surface, waypoints: np.ndarray, altitude_m: float, n_frames: int | None,
+                  data: DataConfig, seed: int, name: str, progress: bool):
+    """Fly the waypoints, ping once per second, return the trajectory's sensor poses and pings."""
+    from tqdm.auto import tqdm
+
+    cfg = sonar_config(data)
+    if not cfg.range_min_m < altitude_m < cfg.range_max_m:
+        raise ValueError(f"{name}: altitude {altitude_m} m is outside the sonar's range gate "
+                         f"{cfg.range_min_m}-{cfg.range_max_m} m: no return would be in the gate")
+    vertices, triangles = surface.mesh()
+    mbes = sonar.MBESSonar(cfg, vertices, triangles)
+    traj = auv.fly_survey(waypoints, altitude_m, lambda x, y: surface.depth_at(x, y, clamp=True), sample_dt=1.0 / cfg.rate_hz,
+                          ins_noise=auv.INSNoise() if data.ins_noise else None,
+                          rng=stream(seed, f"{name}/ins"))
+    if n_frames is not None:
+        if len(traj.t) < n_frames:
+            raise ValueError(f"{name}: the survey line gives {len(traj.t)} frames, fewer than {n_frames}")
+        traj = auv.Trajectory(traj.t[:n_frames], traj.states[:n_frames], traj.odometry[:n_frames],
+                              traj.controls[:n_frames])
+    altitude = surface.depth_at(traj.states[:, 0], traj.states[:, 1]) - traj.states[:, 2]
+    if altitude.min() <= cfg.range_min_m:
+        raise ValueError(f"{name}: the AUV comes within {altitude.min():.1f} m of the seabed, inside the "
+                         f"{cfg.range_min_m} m range gate; lower the terrain relief or raise the altitude")
+    true_poses = sonar.sensor_pose(traj.poses("states"), cfg)
+    odo_poses = sonar.sensor_pose(traj.poses("odometry"), cfg)
+    rng = stream(seed, f"{name}/sonar")
+    pings = [mbes.ping(p, rng) for p in tqdm(true_poses, desc=f"{name}: pings", disable=not progress)]
+    empty = [i for i, p in enumerate(pings) if len(p) == 0]
+    if empty:
+        raise ValueError(f"{name}: frames {empty[:10]} have no return inside the range gate")
+    return traj, cfg, true_poses, odo_poses, pings
+
+
+def _frames_with_gt(surface, cfg, true_poses, odo_poses, pings, data: DataConfig, seed: int, name: str,
+                    progress: bool):
+    """Sub-sample the frames, stitch the map, crop and sample the ground truth of every frame."""
+    from tqdm.auto import tqdm
+
+    n, m = data.points_per_frame, data.points_per_frame * data.gt_ratio
+    world = [p.points @ odo[:3, :3].T + odo[:3, 3] for p, odo in zip(pings, odo_poses)]
+    gmap = _global_map(world, data.map_voxel_m)
+    gmap = gmap[np.argsort(gmap[:, 0])]  # sorted by north: a frame's candidates are one slab
+    rng_in, rng_gt, rng_clean = (stream(seed, f"{name}/{s}") for s in ("subsample", "gt", "gt_clean"))
+    points, gt, gt_clean, n_map, footprints = [], [], [], [], []
+    for i in tqdm(range(len(pings)), desc=f"{name}: ground truth", disable=not progress):
+        odo, true = odo_poses[i], true_poses[i]
+        points.append(_sample(rng_in, pings[i].points, n))
+        lo, hi = world[i][:, :2].min(0) - 2.0, world[i][:, :2].max(0) + 2.0
+        a, b = np.searchsorted(gmap[:, 0], [lo[0], hi[0]])
+        cand = gmap[a:b]
+        cand = cand[(cand[:, 1] >= lo[1]) & (cand[:, 1] <= hi[1])]
+        local = _to_sensor(cand, odo)
+        local = local[_in_aperture(local, cfg)]
+        n_map.append(len(local))
+        gt.append(_sample(rng_gt, local, m))
+        clean_world = _clean_footprint(surface, true, cfg, m, rng_clean, pings[i].points @ true[:3, :3].T + true[:3, 3])
+        gt_clean.append(_to_sensor(clean_world, true))
+        footprints.append(_footprint_cells(clean_world[:, :2]))
+    f32 = lambda a: np.asarray(a, dtype=np.float32)  # noqa: E731
+    return f32(points), f32(gt), f32(gt_clean), np.array(n_map), footprints, gmap
+
+
+def code_version() -> str:
+    """Hash of the source of every module that shapes a dataset: an edit to any of them rebuilds."""
+    from studyutils.io import grids
+    from studyutils.sim import terrain
+
+    digest = hashlib.sha256()
+    for module in (auv, sonar, terrain, grids):
+        digest.update(open(module.__file__, "rb").read())
+    digest.update(open(__file__, "rb").read())
+    return digest.hexdigest()[:12]
+
+
+def _cache_key(cfg: StudyConfig, family: str, kind: str) -> str:
+    parts = {
+        "kind": kind, "family": family, "seed": cfg.seed, "data": to_dict(cfg.data),
+        "terrain": asdict(terrain_config(family)), "sonar": asdict(sonar_config(cfg.data)),
+        "layout": asdict(LAYOUTS[family]), "version": DATASET_VERSION, "code": code_version(),
+    }
+    text = json.dumps(parts, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+def dataset_path(cfg: StudyConfig, family: str, kind: str = "survey"):
+    return paths.cache_dir() / "datasets" / f"{kind}_{family}_{_cache_key(cfg, family, kind)}.npz"
+
+
+def build_dataset(cfg: StudyConfig, family: str, progress: bool = True, use_cache: bool = True) -> MBESDataset:
+    """The survey dataset of ``family`` (``ur`` or ``rm``) for a config, from the cache if it is there."""
+    n_frames, altitude = _family_params(cfg.data, family)
+    path = dataset_path(cfg, family)
+    if use_cache and path.is_file():
+        return MBESDataset.load(path)
+    start = time.perf_counter()
+    lay, name = LAYOUTS[family], f"{family}-survey"
+    terrain = Terrain(family, cfg.seed)
+    surface = terrain.surface(lay.strip_x, lay.strip_y, MESH_RESOLUTION_M)
+    line_end = lay.strip_x[1] - 25.0
+    waypoints = np.array([[lay.line_x0, lay.line_y], [line_end, lay.line_y]])
+    traj, scfg, true_poses, odo_poses, pings = _fly_and_ping(surface, waypoints, altitude, n_frames, cfg.data,
+                                                             cfg.seed, name, progress)
+    points, gt, gt_clean, n_map, footprints, _ = _frames_with_gt(surface, scfg, true_poses, odo_poses, pings,
+                                                                 cfg.data, cfg.seed, name, progress)
+    split, dropped = guarded_split(len(points), footprints)
+    meta = {
+        "family": family, "kind": "survey", "altitude_m": altitude, "seed": cfg.seed, "preset": cfg.preset,
+        "key": _cache_key(cfg, family, "survey"), "version": DATASET_VERSION, **dropped,
+        "build_s": time.perf_counter() - start,
+        "footprint_m2": [len(f) * FOOTPRINT_CELL_M**2 for f in footprints],
+        "n_outliers": [int(p.outlier.sum()) for p in pings],
+        "auv_altitude_m": (surface.depth_at(traj.states[:, 0], traj.states[:, 1]) - traj.states[:, 2]).tolist(),
+    }
+    ds = MBESDataset(points, gt, gt_clean, odo_poses, true_poses, traj.t, split,
+                     np.array([len(p) for p in pings]), n_map, meta)
+    ds.save(path)
+    return ds
+
+
+@dataclass
+class NavSurvey:
+    """The navigation survey: lawn-mower lines over a held-out tile, and the true seabed there.
+
+    ``frames`` is an :class:`MBESDataset` (every frame labelled ``test``: none is trained on);
+    ``surface`` the true seabed of the window (for collision checks); ``tile`` the
+    (x0, x1, y0, y1) of the 250 m x 250 m tile in world NED metres.
+    """
+
+    frames: MBESDataset
+    surface: Surface
+    tile: tuple[float, float, float, float]
+
+
+def build_nav_survey(cfg: StudyConfig, family: str = "ur", progress: bool = True,
+                     use_cache: bool = True) -> NavSurvey:
+    """Lawn-mower survey over the held-out navigation tile of ``family``'s seabed."""
+    _, altitude = _family_params(cfg.data, family)
+    lay, name = LAYOUTS[family], f"{family}-nav"
+    side = cfg.data.nav_tile_m
+    tile = (lay.nav_tile_x0, lay.nav_tile_x0 + side, lay.nav_tile_y0, lay.nav_tile_y0 + side)
+    terrain = Terrain(family, cfg.seed)
+    surface = terrain.surface(lay.nav_window_x, lay.nav_window_y, MESH_RESOLUTION_M)
+    path = dataset_path(cfg, family, "nav")
+    if use_cache and path.is_file():
+        return NavSurvey(MBESDataset.load(path), surface, tile)
+    start = time.perf_counter()
+    swath = 2 * altitude * np.tan(np.radians(sonar_config(cfg.data).across_aperture_deg / 2))
+    n_lines = max(2, int(np.ceil(side / (0.8 * swath))) + 1)
+    ys = np.linspace(tile[2] + 0.1 * side, tile[3] - 0.1 * side, n_lines)
+    waypoints = []
+    for k, y in enumerate(ys):  # lawn-mower: alternate directions
+        xs = (tile[0], tile[1]) if k % 2 == 0 else (tile[1], tile[0])
+        waypoints += [(xs[0], y), (xs[1], y)]
+    traj, scfg, true_poses, odo_poses, pings = _fly_and_ping(surface, np.array(waypoints), altitude, None,
+                                                             cfg.data, cfg.seed, name, progress)
+    points, gt, gt_clean, n_map, footprints, _ = _frames_with_gt(surface, scfg, true_poses, odo_poses, pings,
+                                                                 cfg.data, cfg.seed, name, progress)
+    meta = {"family": family, "kind": "nav", "altitude_m": altitude, "seed": cfg.seed, "preset": cfg.preset,
+            "tile": tile, "lines_y": ys.tolist(), "build_s": time.perf_counter() - start,
+            "key": _cache_key(cfg, family, "nav"), "version": DATASET_VERSION}
+    ds = MBESDataset(points, gt, gt_clean, odo_poses, true_poses, traj.t, np.full(len(points), 2, np.int8),
+                     np.array([len(p) for p in pings]), n_map, meta)
+    ds.save(path)
+    return NavSurvey(ds, surface, tile)
+
+
+# ------------------------------------------------------------------------------ torch dataset
+class FrameDataset:
+    """Map-style torch dataset over one split: yields (X_{i-1} in frame i, X_i, G_i, pose_i).
+
+    ``X_{i-1}`` is the previous frame of the survey (whatever its split: it is input, not truth)
+    moved into frame i's coordinates with the odometry. Tensors are float32; pose float64.
+    """
+
+    def __init__(self, dataset: MBESDataset, split: str, clean_gt: bool = False):
+        self.dataset, self.split = dataset, split
+        self.index = dataset.indices(split)
+        self.gt = dataset.gt_clean if clean_gt else dataset.gt
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, k: int):
+        import torch
+
+        if not 0 <= k < len(self.index):
+            raise IndexError(f"frame {k} out of range for the {len(self.index)} {self.split} frames")
+        i = int(self.index[k])
+        ds = self.dataset
+        return (torch.from_numpy(ds.previous_in_frame(i)), torch.from_numpy(ds.points[i]),
+                torch.from_numpy(self.gt[i]), torch.from_numpy(ds.poses[i]))
+
+
+# ------------------------------------------------------------------------------ statistics
+def survey_surface(cfg: StudyConfig, family: str) -> Surface:
+    """The true seabed under a family's survey strip (what :func:`build_dataset` flew over)."""
+    lay = LAYOUTS[family]
+    return Terrain(family, cfg.seed).surface(lay.strip_x, lay.strip_y, MESH_RESOLUTION_M)
+
+
+def frame_statistics(ds: MBESDataset, surface: Surface | None = None) -> dict:
+    """Per-dataset frame statistics (means over frames) for the comparison with the paper.
+
+    With the true ``surface``, ``stitch_error_m`` is the mean vertical distance of the stitched
+    ground-truth points (placed with the true pose) to the true seabed, and ``input_error_m``
+    the same for the input frames: the analogue of the paper's "2 cm mean Chamfer distance
+    error" of its global maps.
+    """
+    cells = [_footprint_cells(ds.to_world(i, "gt_clean")[:, :2]) for i in range(len(ds))]
+    overlap = [np.isin(cells[i], cells[i - 1], assume_unique=True).mean() for i in range(1, len(ds))]
+    ext = []
+    for i in range(0, len(ds), max(1, len(ds) // 50)):
+        g = ds.gt_clean[i].astype(np.float64)
+        ext.append(g[:, :2].max(0) - g[:, :2].min(0))
+    ext = np.array(ext)
+
+    def vertical_error(which: str) -> float | None:
+        if surface is None:
+            return None
+        errs = []
+        for i in range(0, len(ds), max(1, len(ds) // 40)):
+            pose = ds.true_poses[i]
+            w = getattr(ds, which)[i].astype(np.float64) @ pose[:3, :3].T + pose[:3, 3]
+            inside = surface.contains(w[:, 0], w[:, 1])
+            errs.append(np.abs(w[inside, 2] - surface.depth_at(w[inside, 0], w[inside, 1])))
+        return float(np.concatenate(errs).mean())
+    speed = np.linalg.norm(np.diff(ds.true_poses[:, :3, 3], axis=0), axis=1) / np.diff(ds.t)
+    out = {
+        "frames": len(ds),
+        "returns_per_ping_mean": float(ds.n_returns.mean()),
+        "returns_per_ping_min": int(ds.n_returns.min()),
+        "returns_per_ping_max": int(ds.n_returns.max()),
+        "points_per_frame": int(ds.points.shape[1]),
+        "gt_points_per_frame": int(ds.gt.shape[1]),
+        "map_points_in_footprint_mean": float(ds.n_map_points.mean()),
+        "footprint_m2_mean": float(np.mean([len(c) for c in cells]) * FOOTPRINT_CELL_M**2),
+        "footprint_along_m": float(ext[:, 0].mean()),
+        "footprint_across_m": float(ext[:, 1].mean()),
+        "consecutive_overlap_mean": float(np.mean(overlap)) if overlap else None,
+        "track_length_m": float(np.linalg.norm(np.diff(ds.true_poses[:, :3, 3], axis=0), axis=1).sum()),
+        "speed_mps_mean": float(speed.mean()),
+        "outliers_per_ping_mean": float(np.mean(ds.meta.get("n_outliers", [np.nan]))),
+        "stitch_error_m": vertical_error("gt"),
+        "input_error_m": vertical_error("points"),
+    }
+    for k, name in enumerate(SPLITS):
+        out[f"{name}_frames"] = int((ds.split == k).sum())
+    out["dropped_frames"] = int((ds.split < 0).sum())
+    return out
