@@ -2,8 +2,10 @@
 
 Commands
 --------
-notebooks   run notebooks through papermill (``--quick`` for the CI budget)
-data        check (and fetch) every file of the data registry
+notebooks    run notebooks through papermill (``--quick`` for the CI budget)
+data         check (and fetch) every file of the data registry
+train        train a reconstruction model on a simulated dataset (resumable)
+reconstruct  densify sonar frames with a checkpoint (npz or PLY in, npz or PLY out)
 """
 
 from __future__ import annotations
@@ -36,6 +38,87 @@ def _cmd_data(args) -> int:
     return 1 if failed else 0
 
 
+def _cmd_train(args) -> int:
+    from dataclasses import replace
+
+    from studyutils.recon.train import train, with_variant
+    from studyutils.study.config import get_preset
+
+    cfg = with_variant(get_preset(args.preset, seed=args.seed), args.variant)
+    overrides = {k: v for k, v in (("max_minutes", args.minutes), ("max_steps", args.steps)) if v is not None}
+    if overrides:
+        cfg = replace(cfg, train=replace(cfg.train, **overrides))
+    print(f"training variant {args.variant} on {args.dataset} ({args.preset} preset, seed {args.seed}); "
+          f"at most {cfg.train.max_minutes} min / {cfg.train.max_steps} steps")
+    train(cfg, args.dataset, out_dir=args.out, resume=not args.no_resume, export_dir=args.export_dir)
+    return 0
+
+
+def _read_frames(path):
+    """Frames and poses from an npz (points, frame, poses) or a single-frame PLY/PCD."""
+    import numpy as np
+
+    from pathlib import Path
+
+    path = Path(path)
+    if not path.is_file():
+        raise SystemExit(f"error: input {path} does not exist")
+    if path.suffix.lower() in (".ply", ".pcd"):
+        import open3d as o3d
+
+        pts = np.asarray(o3d.io.read_point_cloud(str(path)).points, dtype=np.float64)
+        return [pts], np.eye(4)[None]
+    with np.load(path) as f:
+        missing = [k for k in ("points", "frame", "poses") if k not in f.files]
+        if missing:
+            raise SystemExit(f"error: {path} lacks {missing}; it needs points (M, 3), frame (M,), poses (F, 4, 4)")
+        points, frame, poses = f["points"], f["frame"], f["poses"]
+    if points.ndim != 2 or points.shape[1] != 3 or frame.shape != (len(points),):
+        raise SystemExit(f"error: points must be (M, 3) and frame (M,), got {points.shape} and {frame.shape}")
+    if poses.ndim != 3 or poses.shape[1:] != (4, 4):
+        raise SystemExit(f"error: poses must be (F, 4, 4), got {poses.shape}")
+    if not np.isfinite(points).all():
+        raise SystemExit(f"error: {int((~np.isfinite(points)).any(1).sum())} points are NaN or inf")
+    frames = [points[frame == i] for i in range(len(poses))]
+    empty = [i for i, f in enumerate(frames) if len(f) == 0]
+    if empty:
+        raise SystemExit(f"error: frame(s) {empty[:10]} hold no point")
+    if frame.min() < 0 or frame.max() >= len(poses):
+        raise SystemExit(f"error: frame ids must lie in 0..{len(poses) - 1}")
+    return frames, poses
+
+
+def _cmd_reconstruct(args) -> int:
+    import time
+    from pathlib import Path
+
+    import numpy as np
+
+    from studyutils.recon.train import load_checkpoint, reconstruct_survey
+
+    recon, cfg, payload = load_checkpoint(args.checkpoint)
+    frames, poses = _read_frames(args.input)
+    print(f"checkpoint {args.checkpoint}: variant {cfg.model.variant}, {cfg.preset} preset, trained "
+          f"{payload['meta'].get('step')} steps; N = {recon.n}, r = {recon.r}")
+    print(f"reconstructing {len(frames)} frame(s) from {args.input} with {args.steps or cfg.model.sample_steps} "
+          f"solver steps, guidance {cfg.model.guidance if args.guidance is None else args.guidance}, seed {args.seed}")
+    start = time.perf_counter()
+    out = reconstruct_survey(recon, frames, poses, seed=args.seed, steps=args.steps, guidance=args.guidance,
+                             progress=True)
+    took = time.perf_counter() - start
+    dest = Path(args.output)
+    if dest.suffix.lower() in (".ply", ".pcd"):
+        import open3d as o3d
+
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.concatenate(out)))
+        o3d.io.write_point_cloud(str(dest), pcd)
+    else:
+        np.savez(dest, points=np.concatenate(out).astype(np.float32),
+                 frame=np.repeat(np.arange(len(out)), [len(o) for o in out]))
+    print(f"wrote {sum(len(o) for o in out)} points to {dest} ({took / len(out):.2f} s per frame)")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m studyutils", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -47,6 +130,25 @@ def main(argv: list[str] | None = None) -> int:
     nb.set_defaults(func=_cmd_notebooks)
     data = sub.add_parser("data", help="check and fetch the registry's data files")
     data.set_defaults(func=_cmd_data)
+    tr = sub.add_parser("train", help="train a reconstruction model")
+    tr.add_argument("--dataset", choices=("ur", "rm"), required=True)
+    tr.add_argument("--variant", choices=("lidiff", "ours_s", "ours_t", "ours", "pudm"), required=True)
+    tr.add_argument("--preset", default="full", help="quick | full | paper")
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--minutes", type=float, default=None, help="wall-time budget (default: the preset's)")
+    tr.add_argument("--steps", type=int, default=None, help="step budget (default: the preset's)")
+    tr.add_argument("--out", default=None, help="run folder (default build/train/<name>)")
+    tr.add_argument("--export-dir", default=None, help="where the final checkpoint goes (default data/checkpoints)")
+    tr.add_argument("--no-resume", action="store_true", help="start afresh even if the run folder has a checkpoint")
+    tr.set_defaults(func=_cmd_train)
+    rc = sub.add_parser("reconstruct", help="densify sonar frames with a checkpoint")
+    rc.add_argument("--checkpoint", required=True)
+    rc.add_argument("--input", required=True, help="npz with points (M,3), frame (M,), poses (F,4,4), or a PLY/PCD")
+    rc.add_argument("--output", required=True, help="npz (points, frame) or PLY/PCD")
+    rc.add_argument("--steps", type=int, default=None)
+    rc.add_argument("--guidance", type=float, default=None)
+    rc.add_argument("--seed", type=int, default=0)
+    rc.set_defaults(func=_cmd_reconstruct)
     args = parser.parse_args(argv)
     return args.func(args)
 

@@ -48,6 +48,77 @@ class DataConfig:
     """Odometry with INS drift (the poses used for stitching and for X_{i-1}); False: perfect."""
 
 
+VARIANTS = ("lidiff", "ours_s", "ours_t", "ours", "pudm")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """The reconstruction network and its diffusion process (paper Sec. IV; DESIGN.md sec. 5)."""
+
+    variant: str = "ours"
+    """``lidiff`` | ``ours_s`` (spatial attention) | ``ours_t`` (temporal) | ``ours`` (both) | ``pudm``."""
+    widths: tuple = (32, 32, 64, 128, 256)
+    """Channels of the stem and the 4 encoder stages (the decoder mirrors them); LiDiff's widths."""
+    voxel_m: float = 0.2
+    """Voxel of the finest level (paper: 0.2 m at 40,000 points)."""
+    attention_depth: int = 1
+    """Stacked attention blocks in each attention module (paper Fig. 6: 1 is the trade-off)."""
+    attention_heads: int = 4
+    time_dim: int = 64
+    """Sinusoidal timestep embedding size."""
+    cond_match: str = "per_level"
+    """``coarse``: every voxel takes its nearest bottleneck condition feature (LiDiff);
+    ``per_level``: the nearest condition voxel of the same stride, with its relative offset."""
+    schedule: str = "cosine"
+    """``cosine`` (paper) or ``linear`` (the authors' released config: 3.5e-5 .. 0.007)."""
+    timesteps: int = 1000
+    reg_weight: float = 5.0
+    """gamma of the noise regulariser (mean^2 + (std - 1)^2)."""
+    cond_dropout: float = 0.2
+    """Probability of dropping the condition in training (also at batch size 1)."""
+    guidance: float = 2.0
+    """Classifier-free guidance weight w (paper: 6; the CPU prototype found 1-2 best)."""
+    sample_steps: int = 10
+    """DPM-Solver++ steps at sampling (paper: 50)."""
+    gate_m: float = 1.0
+    """Input outlier gate: drop points whose depth is farther than this from the median of their
+    16 horizontal neighbours (DESIGN.md sec. 11)."""
+
+    def __post_init__(self):
+        if self.variant not in VARIANTS:
+            raise ValueError(f"unknown variant {self.variant!r}; choose one of {', '.join(VARIANTS)}")
+        if len(self.widths) != 5:
+            raise ValueError(f"widths needs 5 entries (stem + 4 stages), got {self.widths}")
+        if self.cond_match not in ("coarse", "per_level"):
+            raise ValueError(f"cond_match must be 'coarse' or 'per_level', got {self.cond_match!r}")
+        if self.schedule not in ("cosine", "linear"):
+            raise ValueError(f"schedule must be 'cosine' or 'linear', got {self.schedule!r}")
+        if not 0 <= self.cond_dropout < 1:
+            raise ValueError("cond_dropout must lie in [0, 1)")
+
+    @property
+    def spatial(self) -> bool:
+        return self.variant in ("ours_s", "ours")
+
+    @property
+    def temporal(self) -> bool:
+        return self.variant in ("ours_t", "ours")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation (DESIGN.md sec. 5): Adam 1e-3, batch 1, lr halved every 5 epochs, floor 1e-4."""
+
+    lr: float = 1e-3
+    lr_floor: float = 1e-4
+    lr_halve_every_epochs: int = 5
+    batch_size: int = 1
+    max_minutes: float = 30.0
+    max_steps: int = 100_000
+    checkpoint_every_steps: int = 250
+    log_every_steps: int = 25
+
+
 @dataclass(frozen=True)
 class StudyConfig:
     """Everything a notebook needs to know about its budget, in one frozen object."""
@@ -55,6 +126,8 @@ class StudyConfig:
     preset: str = "full"
     seed: int = 0
     data: DataConfig = field(default_factory=DataConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
 
 
 def _quick() -> StudyConfig:
@@ -62,15 +135,20 @@ def _quick() -> StudyConfig:
         preset="quick",
         data=DataConfig(points_per_frame=300, ur_frames=150, rm_frames=100, beam_resolution_deg=2.0,
                         map_voxel_m=0.5),
+        model=ModelConfig(widths=(8, 8, 16, 16, 32), voxel_m=1.0, sample_steps=4, time_dim=16),
+        train=TrainConfig(max_minutes=0.5, max_steps=40, checkpoint_every_steps=20, log_every_steps=5),
     )
 
 
 def _full() -> StudyConfig:
-    return StudyConfig(preset="full", data=DataConfig(points_per_frame=1000, map_voxel_m=0.5))
+    # 10,000 GT points are ~0.8 m apart: the paper's 0.2 m voxel at 40,000 points scales to ~0.5 m
+    return StudyConfig(preset="full", data=DataConfig(points_per_frame=1000, map_voxel_m=0.5),
+                       model=ModelConfig(widths=(16, 16, 32, 64, 128), voxel_m=0.5))
 
 
 def _paper() -> StudyConfig:
-    return StudyConfig(preset="paper", data=DataConfig(points_per_frame=4000))
+    return StudyConfig(preset="paper", data=DataConfig(points_per_frame=4000),
+                       model=ModelConfig(guidance=6.0, sample_steps=50), train=TrainConfig(max_minutes=24 * 60))
 
 
 _PRESETS = {"quick": _quick, "full": _full, "paper": _paper}
@@ -115,7 +193,11 @@ def from_dict(cls: type, values: dict) -> Any:
     for name, value in values.items():
         ftype = known[name].type
         sub = _DATACLASSES.get(ftype if isinstance(ftype, str) else getattr(ftype, "__name__", ""))
-        kwargs[name] = from_dict(sub, value) if sub is not None and isinstance(value, dict) else value
+        if sub is not None and isinstance(value, dict):
+            value = from_dict(sub, value)
+        elif isinstance(value, list):  # JSON turns tuples into lists
+            value = tuple(value)
+        kwargs[name] = value
     return cls(**kwargs)
 
 
@@ -125,4 +207,4 @@ def config_hash(cfg: Any, length: int = 12) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:length]
 
 
-_DATACLASSES = {"DataConfig": DataConfig, "StudyConfig": StudyConfig}
+_DATACLASSES = {c.__name__: c for c in (DataConfig, ModelConfig, TrainConfig, StudyConfig)}

@@ -1,0 +1,148 @@
+"""The local diffusion process, its loss and its sampler (paper Sec. IV, eqs. 2, 3, 6).
+
+Training (eq. 2, LiDiff's local forward process): noise is added to the ground-truth points,
+in metres, without the sqrt(abar) scaling of a DDPM::
+
+    g_t = g + sqrt(1 - abar_t) eps                              (variance exploding)
+
+Loss: ``MSE(eps, eps_hat) + gamma (mean(eps_hat)^2 + (std(eps_hat) - 1)^2)``, gamma = 5.
+
+Sampling (eq. 3): the input frame replicated r times is ``x_init``; the solver runs on the offsets
+``u = x_t - x_init`` from ``u_T = sigma_T eps``. The trap (DESIGN.md sec. 11): DPM-Solver is a VP
+solver (``x_t = alpha_t x_0 + sigma_t eps``), while ``u_t = d + sigma_t eps`` is variance
+exploding. Built from the training betas it divides by sqrt(abar_t) (4.9e-5 at t = 999 under the
+cosine schedule) and diverges. The exact fix keeps eps prediction: the VP twin of the same process
+has ``abar'_t = 1 / (2 - abar_t)``, because then ``sqrt(abar'_t) u_t = sqrt(abar'_t) d +
+sqrt(1 - abar'_t) eps``. The solver is built from the betas of ``abar'`` (``trained_betas``) and
+stepped on ``sqrt(abar'_t) u_t``; dividing by the solver's own alpha afterwards gives ``u``.
+
+Guidance (eq. 6): ``eps = eps_u + w (eps_c - eps_u)``, the conditional and unconditional passes in
+one batch; at w = 1 only the conditional pass runs.
+
+PUDM (the normalising baseline) is a global DDPM on unit-sphere-normalised coordinates:
+``x_t = sqrt(abar) x_0 + sqrt(1 - abar) eps``, sampled from pure noise with the training betas.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+LINEAR_BETAS = (3.5e-5, 0.007)
+"""The authors' released config (and LiDiff's): linear betas."""
+
+
+def make_betas(schedule: str, timesteps: int = 1000) -> torch.Tensor:
+    """Betas (T,) float64: ``cosine`` (Nichol & Dhariwal 2021, s = 0.008, clipped at 0.999) or ``linear``."""
+    if schedule == "linear":
+        return torch.linspace(*LINEAR_BETAS, timesteps, dtype=torch.float64)
+    if schedule == "cosine":
+        s = 0.008
+        f = lambda t: math.cos((t / timesteps + s) / (1 + s) * math.pi / 2) ** 2  # noqa: E731
+        return torch.tensor([min(1 - f(i + 1) / f(i), 0.999) for i in range(timesteps)], dtype=torch.float64)
+    raise ValueError(f"unknown schedule {schedule!r}; choose 'cosine' or 'linear'")
+
+
+def vp_twin_betas(alphas_cumprod: torch.Tensor) -> torch.Tensor:
+    """Betas of the VP process with ``abar' = 1 / (2 - abar)``: the local process's twin."""
+    twin = 1.0 / (2.0 - alphas_cumprod)
+    prev = torch.cat([torch.ones(1, dtype=twin.dtype), twin[:-1]])
+    return 1.0 - twin / prev
+
+
+class Schedule:
+    """A noise schedule: betas, ``alphas_cumprod`` and the per-step noise scales."""
+
+    def __init__(self, schedule: str = "cosine", timesteps: int = 1000):
+        self.name, self.T = schedule, timesteps
+        self.betas = make_betas(schedule, timesteps)
+        self.alphas_cumprod = torch.cumprod(1.0 - self.betas, 0)
+
+    def sigma(self, t: torch.Tensor) -> torch.Tensor:
+        """sqrt(1 - abar_t): the std of the local noise at step t (metres)."""
+        return torch.sqrt(1.0 - self.alphas_cumprod[t]).float()
+
+    def q_sample_local(self, g: torch.Tensor, t: torch.Tensor, eps: torch.Tensor) -> torch.Tensor:
+        """Eq. 2: ``g + sqrt(1 - abar_t) eps`` (t broadcast per point)."""
+        return g + self.sigma(t)[:, None] * eps
+
+    def q_sample_global(self, x0: torch.Tensor, t: torch.Tensor, eps: torch.Tensor) -> torch.Tensor:
+        """DDPM: ``sqrt(abar_t) x0 + sqrt(1 - abar_t) eps`` (PUDM)."""
+        a = torch.sqrt(self.alphas_cumprod[t]).float()[:, None]
+        return a * x0 + self.sigma(t)[:, None] * eps
+
+
+def diffusion_loss(eps_hat: torch.Tensor, eps: torch.Tensor, reg_weight: float = 5.0) -> torch.Tensor:
+    """``MSE + gamma (mean(eps_hat)^2 + (std(eps_hat) - 1)^2)`` over every predicted scalar."""
+    return torch.mean((eps_hat - eps) ** 2) + reg_weight * (eps_hat.mean() ** 2 + (eps_hat.std() - 1.0) ** 2)
+
+
+def _solver(betas: torch.Tensor, steps: int, **kwargs):
+    from diffusers import DPMSolverMultistepScheduler
+
+    sched = DPMSolverMultistepScheduler(num_train_timesteps=len(betas), trained_betas=betas.numpy(),
+                                        algorithm_type="dpmsolver++", solver_order=2, **kwargs)
+    sched.set_timesteps(steps)
+    return sched
+
+
+def _alpha(sigma) -> float:
+    """The VP alpha of a DPM-Solver sigma = sqrt((1 - abar) / abar): 1 / sqrt(1 + sigma^2)."""
+    return float(1.0 / math.sqrt(1.0 + float(sigma) ** 2))
+
+
+def sample_local(eps_fn, x_init: torch.Tensor, schedule: Schedule, steps: int,
+                 generator: torch.Generator | None = None) -> torch.Tensor:
+    """Reverse the local process from ``x_init`` with DPM-Solver++(2M) on the VP twin.
+
+    Parameters
+    ----------
+    eps_fn : callable(x_t (P, 3), t int) -> eps_hat (P, 3)
+    x_init : (P, 3) the replicated input points.
+    steps : number of solver steps.
+
+    Returns
+    -------
+    (P, 3) the reconstructed points ``x_init + u_0``.
+    """
+    if steps < 1:
+        raise ValueError("steps must be at least 1")
+    sched = _solver(vp_twin_betas(schedule.alphas_cumprod), steps)
+    sigmas = sched.sigmas
+    u = float(sigmas[0]) * torch.randn(x_init.shape, generator=generator)   # u_T = sigma_T eps
+    for k, t in enumerate(sched.timesteps):
+        a_t = _alpha(sigmas[k])
+        eps = eps_fn(x_init + u, int(t))
+        x_twin = sched.step(eps.double(), t, (a_t * u).double()).prev_sample
+        u = (x_twin / _alpha(sigmas[k + 1])).float()
+    return x_init + u
+
+
+def sample_global(eps_fn, shape, schedule: Schedule, steps: int, generator: torch.Generator | None = None):
+    """Reverse a global DDPM (PUDM) from pure noise with DPM-Solver++(2M) on the training betas.
+
+    The data lie in the unit sphere, so the solver's x_0 predictions are thresholded at 1.5
+    (diffusers' dynamic thresholding): near t = T it divides by sqrt(abar_T) ~ 1e-4.
+    """
+    if steps < 1:
+        raise ValueError("steps must be at least 1")
+    sched = _solver(schedule.betas, steps, thresholding=True, sample_max_value=1.5)
+    x = torch.randn(shape, generator=generator)
+    as_image = lambda a: a.double().T[None]  # noqa: E731  (N, 3) -> (1, 3, N): diffusers' thresholding layout
+    for t in sched.timesteps:
+        x = sched.step(as_image(eps_fn(x, int(t))), t, as_image(x)).prev_sample[0].T.float()
+    return x
+
+
+def guided(eps_cond: torch.Tensor, eps_uncond: torch.Tensor, w: float) -> torch.Tensor:
+    """Eq. 6: ``eps_u + w (eps_c - eps_u)``."""
+    return eps_uncond + w * (eps_cond - eps_uncond)
+
+
+def normalise(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """PUDM's normalisation: centre (3,) and scale so the frame fits the unit sphere."""
+    centre = points.mean(0)
+    scale = float(np.linalg.norm(points - centre, axis=1).max()) or 1.0
+    return centre, scale

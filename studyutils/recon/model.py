@@ -1,0 +1,274 @@
+"""The reconstruction network: condition encoder, spatial-temporal attention, noise U-Net (Sec. IV).
+
+One code path for every variant of Table II (and PUDM's network), chosen by ``ModelConfig``:
+
+======== ======================== ===================== ==================================
+variant  condition per stage       temporal attn (eq. 4) spatial attn (eq. 5)
+======== ======================== ===================== ==================================
+lidiff   nearest condition voxel   -                     -
+ours_t   nearest condition voxel   yes                   -
+ours_s   nearest condition voxel   -                     yes
+ours     nearest condition voxel   yes                   yes
+pudm     nearest condition voxel   -                     -   (global DDPM, normalised coords)
+======== ======================== ===================== ==================================
+
+* Condition encoder eps_c: a sparse U-Net encoder (stem + 4 strided stages) run on X_i and, for
+  the temporal variants, on X_{i-1} (already moved into frame i's coordinates) in the same batch.
+* Temporal attention (eq. 4) at the bottleneck (stride 16): Q from F_i, K and V from F_{i-1};
+  F_c = MLP(attn) + F_i.
+* Noise network eps_n: sparse U-Net (stem, 4 encoder stages, 4 decoder stages with skips). A
+  sinusoidal timestep embedding and the matched condition feature modulate every one of the 8
+  stages (LiDiff's fusion, ``x * (1 + MLP([tau, c]))``). With ``cond_match="per_level"`` each voxel
+  takes the condition voxel of its own stride (plus the relative offset) instead of LiDiff's
+  bottleneck feature: the prototype's main lever (DESIGN.md sec. 11).
+* Spatial attention (eq. 5) after the encoder: Q from the noisy bottleneck F_n, K and V from F_c;
+  F_f = F_n + MLP(attn) goes to the decoder.
+
+Deviation, documented: the paper's Ours-S *replaces* LiDiff's nearest-condition fusion by the
+spatial attention; here the attention is *added* to it, because without per-stage conditioning
+the decoder sees the condition only through the 8 m bottleneck (the prototype's round 1 lost
+0.03 m CD that way). The attention blocks are designed from the paper's text (the authors' code is
+not public): full multi-head attention over the bottleneck voxels of one frame, with a learned
+encoding of the voxel positions added to queries and keys, a zero-initialised output projection
+and a feed-forward residual; ``attention_depth`` blocks are stacked.
+
+Condition dropout (classifier-free guidance, eq. 6): for a dropped batch item every condition
+feature, offset and attention key/value is zero (an empty condition).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from scipy.spatial import cKDTree
+from torch import nn
+
+from studyutils.recon import sparse
+from studyutils.study.config import ModelConfig
+
+OFFSET_CLAMP = 8.0
+"""Relative offsets to the matched condition voxel are clamped to +-8 voxels of that level."""
+
+
+def timestep_embedding(t: torch.Tensor, dim: int) -> torch.Tensor:
+    """Sinusoidal embedding (B,) -> (B, dim): ``[sin(t f_i), cos(t f_i)]``, f_i = 10000^(-i/(half-1))."""
+    half = dim // 2
+    freqs = torch.exp(-math.log(10000.0) * torch.arange(half, dtype=torch.float32) / max(half - 1, 1))
+    args = t.float()[:, None] * freqs[None]
+    return torch.cat([torch.sin(args), torch.cos(args)], dim=1)
+
+
+class Film(nn.Module):
+    """``x * (1 + MLP([tau, c]))`` per voxel; the last layer starts at zero (identity)."""
+
+    def __init__(self, channels: int, time_dim: int, cond_dim: int):
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(time_dim + cond_dim, channels), nn.LeakyReLU(0.1),
+                                 nn.Linear(channels, channels))
+        nn.init.zeros_(self.net[2].weight)
+        nn.init.zeros_(self.net[2].bias)
+
+    def forward(self, x, tau: torch.Tensor, cond: torch.Tensor):
+        return x.replace_feature(x.features * (1 + self.net(torch.cat([tau, cond], 1))))
+
+
+class CrossAttention(nn.Module):
+    """Multi-head cross-attention of query voxels on key/value voxels, with position encodings.
+
+    ``out = q + W_o SDPA(W_q (q + P(x_q)), W_k (kv + P(x_kv)), W_v kv)``, then a feed-forward
+    residual. ``W_v`` and ``W_o`` carry no bias, so an all-zero (dropped) condition adds nothing
+    through the attention.
+    """
+
+    def __init__(self, dim: int, heads: int, pos_scale_m: float):
+        super().__init__()
+        self.heads = heads if dim % heads == 0 else 1
+        self.pos_scale = pos_scale_m
+        self.pos = nn.Sequential(nn.Linear(3, dim), nn.LeakyReLU(0.1), nn.Linear(dim, dim))
+        self.q, self.k = nn.Linear(dim, dim), nn.Linear(dim, dim)
+        self.v, self.o = nn.Linear(dim, dim, bias=False), nn.Linear(dim, dim, bias=False)
+        nn.init.zeros_(self.o.weight)
+        self.ffn = nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, 2 * dim), nn.GELU(), nn.Linear(2 * dim, dim))
+        nn.init.zeros_(self.ffn[3].weight)
+        nn.init.zeros_(self.ffn[3].bias)
+
+    def forward(self, q, q_pos, kv, kv_pos):
+        """q (Nq, C), q_pos (Nq, 3) m; kv (Nk, C), kv_pos (Nk, 3) m -> (Nq, C)."""
+        h, c = self.heads, q.shape[1]
+        split = lambda a: a.view(a.shape[0], h, c // h).transpose(0, 1)  # noqa: E731  (h, N, c/h)
+        qq = split(self.q(q + self.pos(q_pos / self.pos_scale)))
+        kk = split(self.k(kv + self.pos(kv_pos / self.pos_scale)))
+        vv = split(self.v(kv))
+        att = F.scaled_dot_product_attention(qq[None], kk[None], vv[None])[0]  # (h, Nq, c/h)
+        out = q + self.o(att.transpose(0, 1).reshape(q.shape[0], c))
+        return out + self.ffn(out)
+
+
+class AttentionStack(nn.Module):
+    """``depth`` cross-attention blocks applied per batch item (full attention within a frame)."""
+
+    def __init__(self, dim: int, heads: int, depth: int, pos_scale_m: float):
+        super().__init__()
+        self.blocks = nn.ModuleList(CrossAttention(dim, heads, pos_scale_m) for _ in range(depth))
+
+    def forward(self, q, q_pos, q_batch, kv, kv_pos, kv_batch, batch_size: int):
+        out = q.clone()
+        for b in range(batch_size):
+            qi, ki = q_batch == b, kv_batch == b
+            if not qi.any() or not ki.any():
+                continue
+            x = q[qi]
+            for block in self.blocks:
+                x = block(x, q_pos[qi], kv[ki], kv_pos[ki])
+            out[qi] = x
+        return out
+
+
+class ConditionEncoder(nn.Module):
+    """eps_c: stem + 4 strided stages; returns the sparse tensors of levels 0..4."""
+
+    def __init__(self, widths):
+        super().__init__()
+        w = widths
+        self.stem = sparse.spconv.SparseSequential(sparse.ConvBlock(6, w[0], "c0"), sparse.ConvBlock(w[0], w[0], "c0"))
+        self.stages = nn.ModuleList(
+            sparse.spconv.SparseSequential(sparse.Down(w[l - 1], f"cd{l}"), sparse.ResidualBlock(w[l - 1], w[l], f"c{l}"))
+            for l in range(1, 5))
+
+    def forward(self, x):
+        levels = [self.stem(x)]
+        for stage in self.stages:
+            levels.append(stage(levels[-1]))
+        return levels
+
+
+class DiffusionNet(nn.Module):
+    """The noise-prediction network eps_theta(x_t, X_i, X_{i-1}, t) for every variant.
+
+    Call with :meth:`forward`; all point sets are concatenated over the batch with a batch index.
+    """
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.cfg = cfg
+        w, td = cfg.widths, cfg.time_dim
+        self.encoder = ConditionEncoder(w)
+        self.time = nn.Sequential(nn.Linear(td, td), nn.LeakyReLU(0.1), nn.Linear(td, td))
+        cdim = (lambda l: w[l] + 3) if cfg.cond_match == "per_level" else (lambda l: w[4] + 3)
+        self.stem = sparse.spconv.SparseSequential(sparse.ConvBlock(6, w[0], "n0"), sparse.ConvBlock(w[0], w[0], "n0"))
+        self.enc_film = nn.ModuleList(Film(w[l], td, cdim(l)) for l in range(4))            # at levels 0..3
+        self.enc = nn.ModuleList(
+            sparse.spconv.SparseSequential(sparse.Down(w[l - 1], f"nd{l}"), sparse.ResidualBlock(w[l - 1], w[l], f"n{l}"))
+            for l in range(1, 5))
+        self.dec_film = nn.ModuleList(Film(w[l], td, cdim(l)) for l in range(4, 0, -1))     # at levels 4..1
+        self.up = nn.ModuleList(sparse.Up(w[l], w[l - 1], f"nd{l}") for l in range(4, 0, -1))
+        self.dec = nn.ModuleList(sparse.ResidualBlock(2 * w[l - 1], w[l - 1], f"n{l - 1}") for l in range(4, 0, -1))
+        coarse = cfg.voxel_m * 16
+        self.temporal = AttentionStack(w[4], cfg.attention_heads, cfg.attention_depth, 8 * coarse) if cfg.temporal else None
+        self.spatial = AttentionStack(w[4], cfg.attention_heads, cfg.attention_depth, 8 * coarse) if cfg.spatial else None
+        self.head = nn.Sequential(nn.Linear(w[0] + 3, 32), nn.LeakyReLU(0.1), nn.Linear(32, 3))
+
+    # -------------------------------------------------------------------------------- helpers
+    @staticmethod
+    def _match(query_idx, query_pos, key_idx, key_pos, batch_size):
+        """For every query voxel, the index of the nearest key voxel of the same batch item."""
+        out = torch.zeros(len(query_idx), dtype=torch.long)
+        qb, kb = query_idx[:, 0].numpy(), key_idx[:, 0].numpy()
+        qp, kp = query_pos.detach().numpy(), key_pos.detach().numpy()
+        for b in range(batch_size):
+            qi, ki = np.flatnonzero(qb == b), np.flatnonzero(kb == b)
+            if len(qi) == 0 or len(ki) == 0:
+                continue
+            _, nn_idx = cKDTree(kp[ki]).query(qp[qi])
+            out[torch.from_numpy(qi)] = torch.from_numpy(ki[nn_idx])
+        return out
+
+    def _cond_for(self, x, level, cond_levels, cond_pos, origin, voxel_m, keep, batch_size):
+        """Matched condition feature + relative offset (V, C + 3) for the voxels of ``x``."""
+        src = level if self.cfg.cond_match == "per_level" else 4
+        c = cond_levels[src]
+        pos = sparse.level_centres(x.indices, level, voxel_m, origin)
+        idx = self._match(x.indices, pos, c.indices, cond_pos[src], batch_size)
+        size = voxel_m * 2**src
+        offset = ((pos - cond_pos[src][idx]) / size).clamp(-OFFSET_CLAMP, OFFSET_CLAMP) / OFFSET_CLAMP
+        feat = torch.cat([c.features[idx], offset], 1)
+        return feat * keep[x.indices[:, 0].long()][:, None]
+
+    # -------------------------------------------------------------------------------- forward
+    def forward(self, x_t: torch.Tensor, x_batch: torch.Tensor, cond: torch.Tensor, cond_batch: torch.Tensor,
+                prev: torch.Tensor | None, prev_batch: torch.Tensor | None, t: torch.Tensor,
+                drop: torch.Tensor, voxel_m: float | None = None, scale_m: float = 50.0) -> torch.Tensor:
+        """Predict the noise of every point of x_t.
+
+        Parameters
+        ----------
+        x_t : (P, 3) noisy points; x_batch (P,) their batch index (0..B-1).
+        cond : (Q, 3) the condition frame X_i; cond_batch (Q,).
+        prev : (R, 3) X_{i-1} in frame i's coordinates, or None (used by the temporal variants).
+        t : (B,) int timesteps; drop : (B,) bool, True where the condition is dropped.
+        voxel_m, scale_m : grid size and feature scale (PUDM passes its normalised units).
+
+        Returns
+        -------
+        (P, 3) predicted noise.
+        """
+        with sparse.single_thread():
+            return self._forward(x_t, x_batch, cond, cond_batch, prev, prev_batch, t, drop,
+                                 voxel_m or self.cfg.voxel_m, scale_m)
+
+    def _forward(self, x_t, x_batch, cond, cond_batch, prev, prev_batch, t, drop, voxel_m, scale_m):
+        bsz = len(t)
+        sets = [x_t, cond] + ([prev] if prev is not None and self.temporal is not None else [])
+        origin = sparse.grid_origin(sets, voxel_m)
+        keep = (~drop).float()
+        # condition encoder on X_i (items 0..B-1) and X_{i-1} (items B..2B-1) in one batch
+        use_prev = self.temporal is not None and prev is not None
+        c_pts = torch.cat([cond, prev]) if use_prev else cond
+        c_bat = torch.cat([cond_batch, prev_batch + bsz]) if use_prev else cond_batch
+        cv = sparse.voxelize(c_pts, c_bat, 2 * bsz if use_prev else bsz, voxel_m, origin, scale_m)
+        c_all = self.encoder(cv.tensor())
+        cur = [c.indices[:, 0] < bsz for c in c_all]
+        cond_levels = [self._subset(c, m) for c, m in zip(c_all, cur)]
+        cond_pos = [sparse.level_centres(c.indices, l, voxel_m, origin) for l, c in enumerate(cond_levels)]
+        if use_prev:  # eq. 4 at the bottleneck: F_c = F_i + MLP(attn(Q=F_i, K,V=F_{i-1}))
+            c4 = c_all[4]
+            pm = ~cur[4]
+            pos4 = sparse.level_centres(c4.indices, 4, voxel_m, origin)
+            fused = self.temporal(cond_levels[4].features, cond_pos[4], cond_levels[4].indices[:, 0],
+                                  c4.features[pm], pos4[pm], c4.indices[pm, 0] - bsz, bsz)
+            cond_levels[4] = cond_levels[4].replace_feature(fused)
+        tau = self.time(timestep_embedding(t, self.cfg.time_dim))  # (B, td)
+
+        xv = sparse.voxelize(x_t, x_batch, bsz, voxel_m, origin, scale_m)
+        x = self.stem(xv.tensor())
+        skips = []
+        for l in range(4):  # encoder stages 1..4, each modulated at its input level l
+            x = self.enc_film[l](x, tau[x.indices[:, 0].long()],
+                                 self._cond_for(x, l, cond_levels, cond_pos, origin, voxel_m, keep, bsz))
+            skips.append(x)
+            x = self.enc[l](x)
+        if self.spatial is not None:  # eq. 5: F_f = F_n + MLP(attn(Q=F_n, K,V=F_c))
+            npos = sparse.level_centres(x.indices, 4, voxel_m, origin)
+            kv = cond_levels[4].features * keep[cond_levels[4].indices[:, 0].long()][:, None]
+            x = x.replace_feature(self.spatial(x.features, npos, x.indices[:, 0], kv, cond_pos[4],
+                                               cond_levels[4].indices[:, 0], bsz))
+        for k, l in enumerate(range(4, 0, -1)):  # decoder stages, modulated at their input level
+            x = self.dec_film[k](x, tau[x.indices[:, 0].long()],
+                                 self._cond_for(x, l, cond_levels, cond_pos, origin, voxel_m, keep, bsz))
+            x = self.up[k](x)
+            x = x.replace_feature(torch.cat([x.features, skips[l - 1].features], 1))
+            x = self.dec[k](x)
+        per_point = torch.cat([x.features[xv.point_voxel], xv.point_offset], 1)
+        return self.head(per_point)
+
+    @staticmethod
+    def _subset(x, mask):
+        """The sites of a sparse tensor where ``mask`` holds (features and indices only)."""
+        return sparse.spconv.SparseConvTensor(x.features[mask], x.indices[mask], x.spatial_shape, x.batch_size)
+
+
+def count_parameters(net: nn.Module) -> int:
+    return sum(p.numel() for p in net.parameters())

@@ -1,0 +1,127 @@
+"""From a sonar frame to its dense reconstruction: gate, condition, diffuse, denoise.
+
+:class:`Reconstructor` ties the network (:mod:`studyutils.recon.model`) to the diffusion process
+(:mod:`studyutils.recon.diffusion`) for every variant:
+
+* input: frame X_i (any number of points, sensor coordinates, metres) and, for the temporal
+  variants, X_{i-1} already moved into frame i's coordinates. Both pass the outlier gate
+  (:mod:`studyutils.recon.gate`) and are resampled to the model's N points.
+* training loss (:meth:`Reconstructor.loss`): eq. 2 on the ground truth, condition dropped with
+  probability ``cond_dropout`` for every item, whatever the batch size.
+* reconstruction (:meth:`Reconstructor.reconstruct`): r x N points, X_i replicated r times plus
+  unit noise, reversed by DPM-Solver with guidance.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from studyutils.recon import diffusion
+from studyutils.recon.gate import gate_and_resample
+from studyutils.recon.model import DiffusionNet
+from studyutils.study.config import ModelConfig
+
+
+PUDM_MIN_VOXEL = 0.02
+
+
+def _tensor(a) -> torch.Tensor:
+    return torch.as_tensor(np.asarray(a, dtype=np.float32))
+
+
+class Reconstructor:
+    """The model of one variant with its schedule; ``net`` is built fresh unless given."""
+
+    def __init__(self, cfg: ModelConfig, points_per_frame: int, gt_ratio: int, net: DiffusionNet | None = None):
+        self.cfg, self.n, self.r = cfg, int(points_per_frame), int(gt_ratio)
+        self.net = net if net is not None else DiffusionNet(cfg)
+        self.schedule = diffusion.Schedule(cfg.schedule, cfg.timesteps)
+        self.is_global = cfg.variant == "pudm"
+
+    # ------------------------------------------------------------------------------ inputs
+    def prepare(self, points: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Gate a frame and resample it to N points: (M, 3) -> (N, 3)."""
+        return gate_and_resample(points, self.n, rng, self.cfg.gate_m)
+
+    def _inputs(self, conds, prevs):
+        """Concatenate per-item (N, 3) arrays into the network's point sets with batch indices."""
+        b = len(conds)
+        cond = torch.cat([_tensor(c) for c in conds])
+        cond_batch = torch.repeat_interleave(torch.arange(b), torch.tensor([len(c) for c in conds]))
+        if prevs is None or not self.cfg.temporal:
+            return cond, cond_batch, None, None
+        prev = torch.cat([_tensor(p) for p in prevs])
+        prev_batch = torch.repeat_interleave(torch.arange(b), torch.tensor([len(p) for p in prevs]))
+        return cond, cond_batch, prev, prev_batch
+
+    # ------------------------------------------------------------------------------ training
+    def loss(self, conds: list, prevs: list | None, gts: list, generator: torch.Generator) -> torch.Tensor:
+        """Training loss on a batch: ``conds``/``prevs`` prepared (N, 3), ``gts`` (rN, 3) each."""
+        b = len(conds)
+        t = torch.randint(0, self.schedule.T, (b,), generator=generator)
+        drop = torch.rand(b, generator=generator) < self.cfg.cond_dropout   # also at batch size 1
+        if self.is_global:
+            conds, gts, voxel, scale = self._normalised(conds, gts)
+        else:
+            voxel, scale = self.cfg.voxel_m, 50.0
+        g = torch.cat([_tensor(x) for x in gts])
+        g_batch = torch.repeat_interleave(torch.arange(b), torch.tensor([len(x) for x in gts]))
+        eps = torch.randn(g.shape, generator=generator)
+        tt = t[g_batch]
+        x_t = self.schedule.q_sample_global(g, tt, eps) if self.is_global else self.schedule.q_sample_local(g, tt, eps)
+        cond, cond_batch, prev, prev_batch = self._inputs(conds, prevs)
+        eps_hat = self.net(x_t, g_batch, cond, cond_batch, prev, prev_batch, t, drop, voxel_m=voxel, scale_m=scale)
+        return diffusion.diffusion_loss(eps_hat, eps, self.cfg.reg_weight)
+
+    def _normalised(self, conds, gts):
+        """PUDM: each item normalised by its condition's centre and radius; voxel in those units."""
+        out_c, out_g, scales = [], [], []
+        for c, g in zip(conds, gts):
+            centre, scale = diffusion.normalise(np.asarray(c))
+            out_c.append((np.asarray(c) - centre) / scale)
+            out_g.append((np.asarray(g) - centre) / scale)
+            scales.append(scale)
+        return out_c, out_g, self._global_voxel(float(np.mean(scales))), 1.0
+
+    def _global_voxel(self, scale: float) -> float:
+        """PUDM's voxel in normalised units: the metric voxel, but at least 1/50 of the unit radius.
+
+        At t = T the normalised cloud spans about +-4; a finer grid overflows spconv's int32 sites.
+        """
+        return max(self.cfg.voxel_m / scale, PUDM_MIN_VOXEL)
+
+    # ------------------------------------------------------------------------------ sampling
+    @torch.no_grad()
+    def reconstruct(self, cond: np.ndarray, prev: np.ndarray | None = None, steps: int | None = None,
+                    guidance: float | None = None, generator: torch.Generator | None = None) -> np.ndarray:
+        """Dense reconstruction (rN, 3) of one prepared frame ``cond`` (N, 3) (and ``prev``)."""
+        steps = steps or self.cfg.sample_steps
+        w = self.cfg.guidance if guidance is None else guidance
+        self.net.eval()
+        cond = np.asarray(cond, dtype=np.float64)
+        if cond.shape != (self.n, 3):
+            raise ValueError(f"the prepared frame must be ({self.n}, 3), got {cond.shape}; call prepare() first")
+        if self.is_global:
+            centre, scale = diffusion.normalise(cond)
+            cond_in, prev_in, voxel, fscale = (cond - centre) / scale, None, self._global_voxel(scale), 1.0
+        else:
+            cond_in, prev_in, voxel, fscale = cond, prev, self.cfg.voxel_m, 50.0
+        items = [False] if w == 1.0 else [False, True]        # the cond and uncond passes in one batch
+        c, cb, p, pb = self._inputs([cond_in] * len(items), None if prev_in is None else [prev_in] * len(items))
+        drop = torch.tensor(items)
+        m = self.n * self.r
+
+        def eps_fn(x, t):
+            xb = torch.repeat_interleave(torch.arange(len(items)), m)
+            tt = torch.full((len(items),), t, dtype=torch.long)
+            eps = self.net(x.repeat(len(items), 1), xb, c, cb, p, pb, tt, drop, voxel_m=voxel, scale_m=fscale)
+            if len(items) == 1:
+                return eps
+            return diffusion.guided(eps[:m], eps[m:], w)
+
+        if self.is_global:
+            x = diffusion.sample_global(eps_fn, (m, 3), self.schedule, steps, generator)
+            return x.numpy().astype(np.float64) * scale + centre
+        x_init = _tensor(np.repeat(cond_in, self.r, axis=0))
+        return diffusion.sample_local(eps_fn, x_init, self.schedule, steps, generator).numpy().astype(np.float64)

@@ -1,0 +1,164 @@
+"""The diffusion model: sampler against an exact noise oracle, variants, loss, dropout, checkpoints."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from studyutils.recon import diffusion, sparse
+from studyutils.recon.pipeline import Reconstructor
+from studyutils.recon.train import load_checkpoint, save_checkpoint
+from studyutils.study import config
+
+
+@pytest.mark.parametrize("schedule", ["cosine", "linear"])
+@pytest.mark.parametrize("steps", [10, 50])
+def test_sampler_recovers_a_known_offset_field_with_an_exact_oracle(schedule, steps):
+    sch = diffusion.Schedule(schedule)
+    g = torch.Generator().manual_seed(0)
+    x_init = torch.randn(500, 3, generator=g) * 10
+    d = torch.randn(500, 3, generator=g) * 0.5  # the offsets to recover (metres)
+    sig = torch.sqrt(1 - sch.alphas_cumprod).float()
+
+    def oracle(x_t, t):  # u_t = d + sigma_t eps  =>  eps = (u_t - d) / sigma_t
+        return (x_t - x_init - d) / sig[t]
+
+    out = diffusion.sample_local(oracle, x_init, sch, steps, generator=g)
+    torch.testing.assert_close(out, x_init + d, atol=2e-3, rtol=0)
+
+
+def test_the_literal_scheduler_leaves_the_training_distribution_and_the_twin_does_not():
+    # DESIGN.md sec. 11: DPM-Solver built from the raw cosine betas and stepped on the offsets
+    # divides by sqrt(abar_t): even with an exact oracle its intermediate offsets jump to tens of
+    # metres, where a learned net has never been trained (sigma_t <= 1 m), so a real model diverges.
+    sch = diffusion.Schedule("cosine")
+    g = torch.Generator().manual_seed(1)
+    x_init, d = torch.zeros(200, 3), torch.randn(200, 3, generator=g) * 0.5
+    sig = torch.sqrt(1 - sch.alphas_cumprod).float()
+    seen = {"literal": [], "twin": []}
+
+    def oracle_for(name):
+        def oracle(x, t):
+            seen[name].append(float((x - x_init).abs().max()))
+            return (x - x_init - d) / sig[t]
+        return oracle
+
+    solver = diffusion._solver(sch.betas, 10)
+    u = torch.randn(200, 3, generator=g)
+    literal = oracle_for("literal")
+    for t in solver.timesteps:
+        u = solver.step(literal(x_init + u, int(t)).double(), t, u.double()).prev_sample.float()
+    diffusion.sample_local(oracle_for("twin"), x_init, sch, 10, generator=g)
+    assert max(seen["literal"]) > 20.0
+    assert max(seen["twin"]) < 6.0  # unit noise plus the 0.5 m offsets
+
+
+def test_vp_twin_has_the_local_noise_scale():
+    sch = diffusion.Schedule("cosine")
+    twin = torch.cumprod(1 - diffusion.vp_twin_betas(sch.alphas_cumprod), 0)
+    # sigma'/alpha' of the twin equals the local sigma sqrt(1 - abar)
+    torch.testing.assert_close(torch.sqrt((1 - twin) / twin), torch.sqrt(1 - sch.alphas_cumprod))
+
+
+def _tiny(variant, n=60, r=4):
+    cfg = config.get_preset("quick")
+    mc = dataclasses.replace(cfg.model, variant=variant)
+    torch.manual_seed(0)
+    return Reconstructor(mc, n, r), cfg
+
+
+def _surface(rng, m):
+    xy = rng.uniform(-15, 15, (m, 2))
+    return np.column_stack([xy, 50 + 2 * np.sin(xy[:, 0] / 4)])
+
+
+@pytest.mark.parametrize("variant", config.VARIANTS)
+def test_every_variant_gives_finite_noise_and_points_of_the_right_shape(variant):
+    rec, _ = _tiny(variant)
+    rng = np.random.default_rng(0)
+    c, p = rec.prepare(_surface(rng, 200), rng), rec.prepare(_surface(rng, 200), rng)
+    loss = rec.loss([c, c], [p, p], [_surface(rng, 240), _surface(rng, 240)], torch.Generator().manual_seed(0))
+    assert loss.ndim == 0 and torch.isfinite(loss)
+    out = rec.reconstruct(c, p, steps=2, generator=torch.Generator().manual_seed(0))
+    assert out.shape == (rec.n * rec.r, 3) and out.dtype == np.float64 and np.isfinite(out).all()
+    assert rec.net.cfg.spatial == (variant in ("ours", "ours_s"))
+    assert (rec.net.temporal is not None) == (variant in ("ours", "ours_t"))
+
+
+def test_loss_falls_when_overfitting_one_tiny_frame():
+    rec, _ = _tiny("ours")
+    rng = np.random.default_rng(0)
+    gt = _surface(rng, 240)
+    c, p = rec.prepare(gt[:100], rng), rec.prepare(gt[100:200], rng)
+    opt = torch.optim.Adam(rec.net.parameters(), 3e-3)
+    gen = torch.Generator().manual_seed(0)
+    losses = []
+    for _ in range(60):
+        loss = rec.loss([c], [p], [gt], gen)
+        opt.zero_grad()
+        with sparse.single_thread():
+            loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert np.mean(losses[-10:]) < 0.7 * np.mean(losses[:10])
+
+
+def test_condition_dropout_happens_at_batch_one_with_the_configured_rate(monkeypatch):
+    rec, _ = _tiny("lidiff", n=20, r=2)
+    rng = np.random.default_rng(0)
+    c = rec.prepare(_surface(rng, 40), rng)
+    gt = _surface(rng, 40)
+    seen = []
+    real = rec.net.forward
+
+    def spy(*args, **kwargs):
+        seen.append(bool(args[7][0]))  # the `drop` argument of the real forward
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(rec.net, "forward", spy)
+    gen = torch.Generator().manual_seed(3)
+    for _ in range(400):
+        rec.loss([c], None, [gt], gen)
+    rate = np.mean(seen)
+    # binomial(400, 0.2): std 0.02; a 4-sigma band
+    assert abs(rate - rec.cfg.cond_dropout) < 0.08 and len(seen) == 400
+
+
+def test_checkpoint_round_trip_same_seed_same_reconstruction(tmp_path):
+    rec, cfg = _tiny("ours")
+    cfg = dataclasses.replace(cfg, model=rec.cfg, data=dataclasses.replace(cfg.data, points_per_frame=rec.n,
+                                                                          gt_ratio=rec.r))
+    rng = np.random.default_rng(0)
+    c = rec.prepare(_surface(rng, 200), rng)
+    path = tmp_path / "m.pt"
+    save_checkpoint(path, rec, cfg, {"step": 0})
+    again, cfg2, _ = load_checkpoint(path, expect=cfg)
+    a = rec.reconstruct(c, c, steps=2, generator=torch.Generator().manual_seed(5))
+    b = again.reconstruct(c, c, steps=2, generator=torch.Generator().manual_seed(5))
+    np.testing.assert_array_equal(a, b)
+    other = rec.reconstruct(c, c, steps=2, generator=torch.Generator().manual_seed(6))
+    assert not np.allclose(a, other)
+    wrong = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, voxel_m=0.3))
+    with pytest.raises(ValueError, match="model.voxel_m"):
+        load_checkpoint(path, expect=wrong)
+    with pytest.raises(FileNotFoundError, match="no checkpoint"):
+        load_checkpoint(tmp_path / "missing.pt")
+    (tmp_path / "bad.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="not a readable checkpoint"):
+        load_checkpoint(tmp_path / "bad.pt")
+
+
+def test_bad_frames_fail_clearly():
+    rec, _ = _tiny("lidiff")
+    rng = np.random.default_rng(0)
+    with pytest.raises(ValueError, match="empty"):
+        rec.prepare(np.zeros((0, 3)), rng)
+    with pytest.raises(ValueError, match="non-finite"):
+        rec.prepare(np.array([[np.nan, 0, 0]] * 5), rng)
+    with pytest.raises(ValueError, match=r"\(M, 3\)"):
+        rec.prepare(np.zeros((5, 2)), rng)
+    with pytest.raises(ValueError, match="prepare"):
+        rec.reconstruct(np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="unknown variant"):
+        config.ModelConfig(variant="nope")

@@ -1,0 +1,301 @@
+"""Tests of studyutils.nav.planner: MPPI on the torpedo AUV with terrain-layer costs (Sec. VI).
+
+Behavioural, seeded tests in the style of pytorch_mppi's: same seed gives the same control, the
+cost falls as the optimisation iterates, bounds hold, the closed loop clears a ridge that a
+constant-depth line would hit; plus a cross-check of the MPPI core against ``pytorch_mppi`` on a
+double integrator and analytic checks of the cost terms.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from scipy.signal import savgol_filter
+
+from studyutils.nav.planner import (ClosedLoopResult, CostWeights, MPPI, MPPIConfig, TerrainCost,
+                                    run_closed_loop)
+from studyutils.sim.terrain import Surface
+
+
+# ---------------------------------------------------------------------------- test terrain maps
+def _surface(fn, x_range=(-20.0, 160.0), y_range=(-60.0, 60.0), res=1.0) -> Surface:
+    x = np.arange(x_range[0], x_range[1] + 1e-9, res)
+    y = np.arange(y_range[0], y_range[1] + 1e-9, res)
+    gx, gy = np.meshgrid(x, y, indexing="ij")
+    return Surface(x0=float(x[0]), y0=float(y[0]), resolution_m=res, depth=fn(gx, gy))
+
+
+class GridMap:
+    """The terrain-map protocol on a Surface: bilinear depth, slope from the grid gradient,
+    constant flatness and variance; valid inside the grid (and where ``valid_fn`` says so);
+    with ``nan_invalid`` the layers are NaN where invalid."""
+
+    def __init__(self, surface: Surface, flatness=0.1, variance=0.01, valid_fn=None,
+                 nan_invalid=False):
+        self.s, self.valid_fn, self.nan_invalid = surface, valid_fn, nan_invalid
+        gx, gy = np.gradient(surface.depth, surface.resolution_m)
+        self.layers = {"depth": surface.depth, "slope": np.arctan(np.hypot(gx, gy)),
+                       "flatness": np.full_like(surface.depth, flatness),
+                       "variance": np.full_like(surface.depth, variance)}
+        self.n_calls = 0
+
+    def lookup(self, x, y):
+        self.n_calls += 1
+        s = self.s
+        u = (np.asarray(x, dtype=float) - s.x0) / s.resolution_m
+        v = (np.asarray(y, dtype=float) - s.y0) / s.resolution_m
+        nx, ny = s.depth.shape
+        valid = (u >= 0) & (u <= nx - 1) & (v >= 0) & (v <= ny - 1)
+        if self.valid_fn is not None:
+            valid &= self.valid_fn(np.asarray(x), np.asarray(y))
+        i = np.clip(np.floor(u).astype(int), 0, nx - 2)
+        j = np.clip(np.floor(v).astype(int), 0, ny - 2)
+        fu, fv = np.clip(u - i, 0, 1), np.clip(v - j, 0, 1)
+        out = {k: (a[i, j] * (1 - fu) * (1 - fv) + a[i + 1, j] * fu * (1 - fv)
+                   + a[i, j + 1] * (1 - fu) * fv + a[i + 1, j + 1] * fu * fv)
+               for k, a in self.layers.items()}
+        if self.nan_invalid:                                        # as the real map does
+            out = {k: np.where(valid, a, np.nan) for k, a in out.items()}
+        out["valid"] = valid
+        return out
+
+
+def _flat(depth=40.0) -> Surface:
+    return _surface(lambda gx, gy: np.full_like(gx, depth))
+
+
+def _ridge(gx, gy):
+    """30 m seabed, a 12 m ridge across the path: crest at x = 70 m, 18 m deep, slopes to 31 deg."""
+    return 30.0 - 12.0 * np.exp(-0.5 * ((gx - 70.0) / 10.0) ** 2)
+
+
+def _cruise(x=0.0, z=24.0, psi=0.0, u=1.67) -> np.ndarray:
+    s = np.zeros(12)
+    s[[0, 2, 5, 6]] = x, z, psi, u
+    return s
+
+
+# ---------------------------------------------------------------------------- configuration
+def test_defaults_follow_the_paper_and_design():
+    c = MPPIConfig()
+    assert c.horizon_s == 10.0 and c.dt_s == 0.5 and c.horizon_steps == 20 and c.substeps == 5
+    assert c.num_samples >= 512 and c.gamma == 0.0
+    pl = MPPI(c)
+    np.testing.assert_allclose(pl.u_max, [math.radians(15), math.radians(15), 1525.0])
+    np.testing.assert_allclose(pl.U, np.tile([0.0, 0.0, 1000.0], (20, 1)))   # starts at trim
+
+
+@pytest.mark.parametrize("kw", [dict(num_samples=0), dict(lambda_=0.0), dict(sg_window=6),
+                                dict(sg_window=25), dict(noise_std=(0.1, 0.1)),
+                                dict(u_trim=(0.0, 0.0, 2000.0))])
+def test_bad_config_raises(kw):
+    with pytest.raises(ValueError):
+        MPPI(MPPIConfig(**kw))
+
+
+def test_savgol_matrix_equals_scipy_filter():
+    pl = MPPI(MPPIConfig(num_samples=8))
+    dU = np.random.default_rng(0).standard_normal((20, 3))
+    np.testing.assert_allclose(pl._sg @ dU, savgol_filter(dU, 7, 2, axis=0, mode="nearest"),
+                               atol=1e-12)
+
+
+# ---------------------------------------------------------------------------- cost terms
+def test_cost_terms_on_handmade_rollouts():
+    w = CostWeights()
+    m = GridMap(_flat(30.0), flatness=0.0)
+    goal = np.array([100.0, 0.0, 24.0])
+    X = np.zeros((3, 4, 12))                                        # K = 3, T = 3
+    X[:, :, 0] = [0.0, 1.0, 2.0, 3.0]
+    X[:, :, 6] = 1.5
+    X[0, :, 2] = 24.0                                               # at the target altitude
+    X[1, :, 2] = [24.0, 27.5, 29.5, 27.5]                           # dips to 0.5 m once
+    X[2, :, 2] = 24.0
+    X[2, :, 4] = math.radians(35.0)                                 # 10 deg past the pitch limit
+    terms = TerrainCost(w).terms(X, np.zeros((3, 3, 3)), m, goal)
+    assert terms["collision"].tolist() == [0.0, w.collision, 0.0]   # once, not per step
+    assert terms["clearance"][0] == 0.0
+    assert terms["clearance"][1] == pytest.approx(w.clearance * (0.5**2 + 2.5**2 + 0.5**2))
+    assert terms["altitude"][0] == pytest.approx(0.0, abs=1e-20)
+    assert terms["pitch_limit"][2] == pytest.approx(3 * w.pitch_limit * math.radians(10.0) ** 2)
+    assert terms["slope_pitch"][2] == pytest.approx(0.0, abs=1e-12)    # flat: slope 0
+    assert terms["flatness"][0] == pytest.approx(3 * w.flatness)       # exp(0) on a flat seabed
+    assert terms["speed"][0] == 0.0
+    np.testing.assert_allclose(terms["progress"][0], w.progress * (99 + 98 + 97))
+    assert terms["terminal"][0] == pytest.approx(w.terminal * 97.0)
+
+
+def test_unknown_cells_are_penalised_and_assumed_shallow():
+    # known seabed slopes up to the north (depth 40 - 0.1 x); x > 50 is unknown
+    surf = _surface(lambda gx, gy: 40.0 - 0.1 * gx)
+    m = GridMap(surf, valid_fn=lambda x, y: x <= 50.0, nan_invalid=True)
+    X = np.zeros((2, 3, 12))
+    X[:, :, 6] = 1.5
+    X[0, :, 0] = [0.0, 10.0, 20.0]                                  # known: depth 39, 38
+    X[1, :, 0] = [60.0, 70.0, 80.0]                                 # unknown
+    X[:, :, 2] = 30.0
+    w = dataclasses.replace(CostWeights(), target_altitude_m=0.0)  # altitude term = alt^2
+    terms = TerrainCost(w).terms(X, np.zeros((2, 2, 3)), m, np.array([100.0, 0.0, 30.0]))
+    assert terms["unknown"].tolist() == [0.0, 2 * w.unknown]
+    # the unknown seabed is taken as the shallowest valid depth in view (38 m): alt = 8 m
+    assert terms["altitude"][0] == pytest.approx(w.altitude * (9.0**2 + 8.0**2))
+    assert terms["altitude"][1] == pytest.approx(w.altitude * 2 * 8.0**2)
+    w2 = dataclasses.replace(w, unknown_depth_m=32.0)
+    t2 = TerrainCost(w2).terms(X, np.zeros((2, 2, 3)), m, np.array([100.0, 0.0, 30.0]))
+    assert t2["altitude"][1] == pytest.approx(w.altitude * 2 * 2.0**2)
+    assert t2["clearance"][1] == pytest.approx(w.clearance * 2 * 1.0**2)
+    assert all(np.isfinite(v).all() for v in t2.values())
+
+
+def test_depth_lower_confidence_bound():
+    m = GridMap(_flat(30.0), variance=0.25)                         # sigma 0.5 m
+    X = np.zeros((1, 3, 12))
+    X[..., 2], X[..., 6] = 24.0, 1.5
+    goal = np.array([100.0, 0.0, 24.0])
+    for k, alt in ((0.0, 6.0), (2.0, 5.0)):
+        w = dataclasses.replace(CostWeights(), depth_sigma_k=k, target_altitude_m=0.0)
+        terms = TerrainCost(w).terms(X, np.zeros((1, 2, 3)), m, goal)
+        assert terms["altitude"][0] == pytest.approx(w.altitude * 2 * alt**2)
+
+
+# ---------------------------------------------------------------------------- MPPI behaviour
+def test_same_seed_gives_same_control():
+    m, goal = GridMap(_flat()), np.array([100.0, 0.0, 34.0])
+    cfg = MPPIConfig(num_samples=128)
+    a, b, c = MPPI(cfg, seed=7), MPPI(cfg, seed=7), MPPI(cfg, seed=8)
+    x = _cruise(z=30.0, psi=0.3)
+    for _ in range(3):
+        ua, ub, uc = a.command(x, m, goal), b.command(x, m, goal), c.command(x, m, goal)
+    np.testing.assert_array_equal(ua, ub)
+    assert not np.allclose(ua, uc)                                  # the seed matters
+    a.reset()
+    np.testing.assert_array_equal(a.command(x, m, goal), MPPI(cfg, seed=7).command(x, m, goal))
+
+
+def test_cost_falls_over_repeated_commands():
+    # flat seabed 40 m, vehicle 20 m up (target 6 m) and 40 deg off the bearing to the goal
+    m, goal = GridMap(_flat(40.0)), np.array([100.0, 0.0, 34.0])
+    pl = MPPI(MPPIConfig(num_samples=256), seed=0)
+    x = _cruise(z=20.0, psi=math.radians(40.0))
+    costs = []
+    for _ in range(12):
+        pl.command(x, m, goal, shift=False)                         # iterate at one state
+        costs.append(pl.nominal_cost)
+    costs = np.array(costs)
+    assert costs[-1] < 0.9 * costs[0]
+    assert np.all(np.diff(costs) < 0.01 * costs[0])                 # (almost) monotone
+    assert m.n_calls == 12                                          # one lookup per command
+    assert 1.0 < pl.ess <= 256
+    # the plan dives toward the target altitude and turns toward the goal
+    nom = pl.nominal_rollout
+    assert nom.shape == (21, 12) and nom[-1, 2] > x[2] + 3.0 and nom[-1, 5] < x[5]
+    assert pl.sampled_rollouts.shape == (32, 21, 12) and pl.last_costs.shape == (256,)
+
+
+def test_controls_stay_within_bounds():
+    m, goal = GridMap(_flat()), np.array([100.0, 50.0, 34.0])
+    cfg = MPPIConfig(num_samples=128, noise_std=(1.0, 1.0, 3000.0))    # noise far past bounds
+    pl = MPPI(cfg, seed=3)
+    x, us = _cruise(z=30.0, psi=1.0), []
+    for _ in range(5):
+        us.append(pl.command(x, m, goal))
+        for U in (pl.planned_controls, pl.U):
+            assert np.all(U >= pl.u_min) and np.all(U <= pl.u_max)
+    us = np.array(us)
+    assert np.all(us >= pl.u_min) and np.all(us <= pl.u_max)
+    assert np.isclose(np.abs(pl.planned_controls[:, :2]), pl.u_max[0]).any()   # bounds active
+
+
+# ---------------------------------------------------------------------------- closed loop
+@pytest.fixture(scope="module")
+def ridge_run():
+    surf = _surface(_ridge)
+    x0, goal = _cruise(x=10.0, z=24.0), np.array([125.0, 0.0, 24.0])
+    res = run_closed_loop(MPPI(MPPIConfig(), seed=0), x0, GridMap(surf), goal, surf,
+                          duration_s=120.0)
+    return surf, x0, goal, res
+
+
+def test_closed_loop_clears_the_ridge(ridge_run):
+    surf, x0, goal, res = ridge_run
+    # a straight line at the start depth would hit the ridge (crest 18 m deep, line at 24 m)
+    xs = np.linspace(x0[0], goal[0], 500)
+    assert (surf.depth_at(xs, np.zeros_like(xs)) - x0[2]).min() < -5.0
+    assert res.reached and not res.collided and res.stop_reason == "goal"
+    assert res.min_clearance_m > 1.0                                # never inside the hard margin
+    S = res.states
+    alt = surf.depth_at(S[:, 0], S[:, 1]) - S[:, 2]
+    assert S[:, 2].min() < 18.0 - 1.0                               # it climbed over the crest
+    assert np.abs(alt[-20:] - 6.0).max() < 1.0                      # back at 6 m altitude after
+    assert np.degrees(np.abs(S[:, 4]).max()) < 35.0
+
+
+def test_closed_loop_result_layout(ridge_run):
+    _, x0, _, res = ridge_run
+    assert isinstance(res, ClosedLoopResult)
+    n = len(res.t)
+    assert res.states.shape == (n, 12) and res.actuators.shape == (n, 3)
+    assert res.controls.shape == (n - 1, 3) and res.plan_ms.shape == (n - 1,)
+    np.testing.assert_allclose(np.diff(res.t)[:-1], 0.5, atol=1e-9)    # replanning at 2 Hz
+    np.testing.assert_array_equal(res.states[0], x0)
+    assert np.all(res.plan_ms > 0)
+
+
+def test_closed_loop_stops_at_collision():
+    # a wall too steep to climb (14 m in 2 m) hit at full speed, with the planner blind to it
+    surf = _surface(lambda gx, gy: np.where(gx > 30.0, 10.0, 30.0))
+    blind = GridMap(_flat(30.0))
+    res = run_closed_loop(MPPI(MPPIConfig(num_samples=64), seed=0), _cruise(z=24.0), blind,
+                          np.array([120.0, 0.0, 24.0]), surf, duration_s=60.0)
+    assert res.collided and not res.reached and res.stop_reason == "collision"
+    assert 29.0 < res.states[-1, 0] < 32.0 and res.min_clearance_m < 0.0
+
+
+# ---------------------------------------------------------------------------- cross-check
+def test_core_matches_pytorch_mppi_on_double_integrator():
+    torch = pytest.importorskip("torch")
+    pytorch_mppi = pytest.importorskip("pytorch_mppi")
+    dt, T, K, n_steps = 0.1, 20, 256, 60
+    A = np.array([[1, 0, dt, 0], [0, 1, 0, dt], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+    B = np.array([[0.5 * dt**2, 0], [0, 0.5 * dt**2], [dt, 0], [0, dt]])
+
+    def q(x):                                                       # the shared quadratic cost
+        return (x[..., :2] ** 2).sum(-1) + 0.1 * (x[..., 2:] ** 2).sum(-1)
+
+    def rollout(x0, V):                                             # adapter: (K, T + 1, 4)
+        X = np.empty((V.shape[0], V.shape[1] + 1, 4))
+        X[:, 0] = x0
+        for t in range(V.shape[1]):
+            X[:, t + 1] = X[:, t] @ A.T + V[:, t] @ B.T
+        return X
+
+    def closed_loop(command):
+        x, qs = np.array([4.0, -3.0, 0.0, 0.0]), []
+        for _ in range(n_steps + 1):
+            qs.append(q(x))
+            x = A @ x + B @ np.clip(np.asarray(command(x), dtype=float), -1.0, 1.0)
+        return np.array(qs)
+
+    cfg = MPPIConfig(horizon_steps=T, dt_s=dt, num_samples=K, lambda_=1.0, noise_std=(0.5, 0.5),
+                     u_trim=(0.0, 0.0), u_min=(-1.0, -1.0), u_max=(1.0, 1.0),
+                     null_fraction=0.0, sg_window=0)
+    ours = MPPI(cfg, seed=0, dynamics=rollout, cost=lambda X, V, _m, _g: q(X[:, 1:]).sum(1))
+    q_ours = closed_loop(ours.command)
+
+    At, Bt = torch.tensor(A), torch.tensor(B)
+    f64 = dict(dtype=torch.float64)
+    with torch.random.fork_rng():
+        torch.manual_seed(0)
+        ref = pytorch_mppi.MPPI(
+            lambda x, u: x.contiguous() @ At.T + u.contiguous() @ Bt.T,   # no stride-0 trap
+            lambda x, u: q(x), 4, 0.25 * torch.eye(2, **f64), num_samples=K, horizon=T,
+            lambda_=1.0, u_min=-torch.ones(2, **f64), u_max=torch.ones(2, **f64),
+            u_init=torch.zeros(2, **f64), U_init=torch.zeros(T, 2, **f64))
+        q_ref = closed_loop(lambda x: ref.command(torch.tensor(x)).numpy())
+
+    for qs in (q_ours, q_ref):                                      # both converge ...
+        assert qs[40] < 0.05 * qs[0] and qs[40:].max() < 0.05 * qs[0]
+    assert 0.8 < q_ours.sum() / q_ref.sum() < 1.25                  # ... about equally fast
