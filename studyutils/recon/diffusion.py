@@ -94,7 +94,7 @@ def _alpha(sigma) -> float:
 
 
 def sample_local(eps_fn, x_init: torch.Tensor, schedule: Schedule, steps: int,
-                 generator: torch.Generator | None = None) -> torch.Tensor:
+                 generator: torch.Generator | None = None, callback=None) -> torch.Tensor:
     """Reverse the local process from ``x_init`` with DPM-Solver++(2M) on the VP twin.
 
     Parameters
@@ -102,6 +102,8 @@ def sample_local(eps_fn, x_init: torch.Tensor, schedule: Schedule, steps: int,
     eps_fn : callable(x_t (P, 3), t int) -> eps_hat (P, 3)
     x_init : (P, 3) the replicated input points.
     steps : number of solver steps.
+    callback : optional callable(k, t, x_t) called before every step and once at the end
+        (k = steps, t = -1) with the current points, e.g. to record the denoising trajectory.
 
     Returns
     -------
@@ -114,9 +116,13 @@ def sample_local(eps_fn, x_init: torch.Tensor, schedule: Schedule, steps: int,
     u = float(sigmas[0]) * torch.randn(x_init.shape, generator=generator)   # u_T = sigma_T eps
     for k, t in enumerate(sched.timesteps):
         a_t = _alpha(sigmas[k])
+        if callback is not None:
+            callback(k, int(t), x_init + u)
         eps = eps_fn(x_init + u, int(t))
         x_twin = sched.step(eps.double(), t, (a_t * u).double()).prev_sample
         u = (x_twin / _alpha(sigmas[k + 1])).float()
+    if callback is not None:
+        callback(len(sched.timesteps), -1, x_init + u)
     return x_init + u
 
 

@@ -95,6 +95,14 @@ class CrossAttention(nn.Module):
         nn.init.zeros_(self.ffn[3].weight)
         nn.init.zeros_(self.ffn[3].bias)
 
+    def weights(self, q, q_pos, kv, kv_pos) -> torch.Tensor:
+        """The attention weights (Nq, Nk), averaged over heads (what each query looks at)."""
+        h, c = self.heads, q.shape[1]
+        split = lambda a: a.view(a.shape[0], h, c // h).transpose(0, 1)  # noqa: E731
+        qq = split(self.q(q + self.pos(q_pos / self.pos_scale)))
+        kk = split(self.k(kv + self.pos(kv_pos / self.pos_scale)))
+        return torch.softmax(qq @ kk.transpose(1, 2) / math.sqrt(c // h), dim=-1).mean(0)
+
     def forward(self, q, q_pos, kv, kv_pos):
         """q (Nq, C), q_pos (Nq, 3) m; kv (Nk, C), kv_pos (Nk, 3) m -> (Nq, C)."""
         h, c = self.heads, q.shape[1]

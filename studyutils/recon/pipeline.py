@@ -94,8 +94,12 @@ class Reconstructor:
     # ------------------------------------------------------------------------------ sampling
     @torch.no_grad()
     def reconstruct(self, cond: np.ndarray, prev: np.ndarray | None = None, steps: int | None = None,
-                    guidance: float | None = None, generator: torch.Generator | None = None) -> np.ndarray:
-        """Dense reconstruction (rN, 3) of one prepared frame ``cond`` (N, 3) (and ``prev``)."""
+                    guidance: float | None = None, generator: torch.Generator | None = None,
+                    callback=None) -> np.ndarray:
+        """Dense reconstruction (rN, 3) of one prepared frame ``cond`` (N, 3) (and ``prev``).
+
+        ``callback(k, t, x_t)`` sees the denoising trajectory (local variants only).
+        """
         steps = steps or self.cfg.sample_steps
         w = self.cfg.guidance if guidance is None else guidance
         self.net.eval()
@@ -124,4 +128,5 @@ class Reconstructor:
             x = diffusion.sample_global(eps_fn, (m, 3), self.schedule, steps, generator)
             return x.numpy().astype(np.float64) * scale + centre
         x_init = _tensor(np.repeat(cond_in, self.r, axis=0))
-        return diffusion.sample_local(eps_fn, x_init, self.schedule, steps, generator).numpy().astype(np.float64)
+        return diffusion.sample_local(eps_fn, x_init, self.schedule, steps, generator,
+                                      callback).numpy().astype(np.float64)

@@ -508,3 +508,14 @@ def frame_statistics(ds: MBESDataset, surface: Surface | None = None) -> dict:
         out[f"{name}_frames"] = int((ds.split == k).sum())
     out["dropped_frames"] = int((ds.split < 0).sum())
     return out
+
+
+def mapping_frames(nav: NavSurvey, quick: bool) -> np.ndarray:
+    """The navigation-survey frames the terrain-map notebooks reconstruct and fuse.
+
+    Consecutive frames overlap by about 95 %, so every 8th frame (13 m apart against a 39 m
+    along-track footprint, i.e. each cell seen about 3 times) keeps the map complete while the
+    diffusion models reconstruct 8 times fewer frames on a CPU; quick mode takes every 4th.
+    Every method's map is built from the same frames.
+    """
+    return np.arange(0, len(nav.frames), 4 if quick else 8)

@@ -1,0 +1,221 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: ipynb,py:percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # Fig. 2: local diffusion with spatial-temporal attention, step by step
+#
+# **Reproduces:** the method figure of the paper (Fig. 2, Sec. IV) as a teaching walkthrough on
+# one validation frame of the URTerrain-like dataset, with the shipped `ours` checkpoint: the
+# local forward process (eq. 2), the denoising trajectory (eq. 3), what the temporal (eq. 4) and
+# spatial (eq. 5) attention look at, and the effect of the guidance weight (eq. 6). Also the
+# training curve of the shipped checkpoint.
+#
+# **Claim checked:** the reverse process turns the replicated sparse frame plus unit noise into a
+# reconstruction that is closer to the ground truth than the sparse input (CD, paper eq. 11).
+#
+# **Deviations from the paper:** CPU sizes (full preset: N = 1,000 input points, 10,000 output
+# points, widths 16-128, voxel 0.5 m, 10 solver steps, w = 2; the paper: 40,000 points, 50 steps,
+# w = 6). The sampler runs DPM-Solver on the VP twin of the local process (DESIGN.md sec. 11).
+#
+# **Outputs:** `fig02_forward.png`, `fig02_trajectory.png`, `fig02_attention.png`,
+# `fig02_guidance.png`, `fig02_training.png`, each with its `.json`.
+#
+# **Runtime:** quick about 20 s, full about 2 min (2 cores).
+
+# %% tags=["parameters"]
+QUICK: bool = False
+SEED: int = 0
+
+# %%
+import matplotlib.pyplot as plt
+import numpy as np
+import torch
+
+from studyutils.recon import diffusion, metrics, train
+from studyutils.sim import dataset as dsm
+from studyutils.study import config, figures, seeding
+
+CFG = config.preset_for(QUICK, SEED)
+CKPT = train.shipped_checkpoint("ur", "ours", CFG.preset)
+GUIDANCE_SWEEP = [1.0, 2.0, 4.0] if QUICK else [1.0, 2.0, 3.0, 4.0, 6.0]
+recon, ckpt_cfg, payload = train.load_checkpoint(CKPT, expect=CFG, fields=("data.points_per_frame", "data.gt_ratio"))
+print(f"{CKPT.name}: variant {ckpt_cfg.model.variant}, {payload['meta']['step']} steps, "
+      f"{payload['meta']['train_s'] / 60:.1f} min of training")
+
+# %% [markdown]
+# ## One validation frame
+# X_i (the sparse frame), X_{i-1} moved into frame i's coordinates with the odometry, and the
+# ground truth G_i cropped from the stitched map. The side view (along-track x against depth z)
+# of a 10 m strip across the swath centre shows the sonar noise and the outliers.
+
+# %%
+ds = dsm.build_dataset(CFG, "ur", progress=False)
+i = int(ds.indices("val")[len(ds.indices("val")) // 2])
+x_i, x_prev, g_i = ds.points[i].astype(float), ds.previous_in_frame(i).astype(float), ds.gt[i].astype(float)
+rng = seeding.stream(SEED, "fig02/prepare")
+cond, prev = recon.prepare(x_i, rng), recon.prepare(x_prev, rng)
+strip = lambda p: p[np.abs(p[:, 1]) < 5.0]  # noqa: E731
+print(f"frame {i}: {len(x_i)} input points, {len(g_i)} GT points; the gate kept "
+      f"{len(np.unique(cond, axis=0))} distinct points")
+
+# %% [markdown]
+# ## The local forward process (eq. 2)
+# Noise is added to each ground-truth point in metres, g_t = g + sqrt(1 - abar_t) eps, with no
+# sqrt(abar_t) shrinking: the process is variance exploding and its noise never exceeds 1 m, so
+# the network learns offsets at the scene's own scale. Right: the noise scale of the cosine and
+# linear schedules, and abar' = 1 / (2 - abar) of the VP twin the solver runs on (abar' never falls
+# below 0.5, where the cosine abar reaches 4.9e-5: dividing by sqrt(abar) is the sampler trap).
+
+# %%
+sched = recon.schedule
+gen = seeding.torch_generator(SEED, "fig02/forward")
+steps_shown = [0, 250, 500, 750, 999]
+fig, axes = plt.subplots(1, len(steps_shown) + 1, figsize=(20, 3.6), layout="constrained")
+g_t = torch.as_tensor(g_i, dtype=torch.float32)
+for ax, t in zip(axes, steps_shown):
+    noisy = sched.q_sample_local(g_t, torch.full((len(g_t),), t), torch.randn(g_t.shape, generator=gen)).numpy()
+    s = strip(noisy)
+    ax.scatter(s[:, 0], -s[:, 2], s=1)
+    ax.set(title=f"t = {t}: sigma = {float(sched.sigma(torch.tensor([t]))[0]):.2f} m", xlabel="x (m)")
+axes[0].set_ylabel("height in sensor frame (m)")
+cos, lin = diffusion.Schedule("cosine"), diffusion.Schedule("linear")
+tt = np.arange(1000)
+ax = axes[-1]
+ax.plot(tt, np.sqrt(1 - cos.alphas_cumprod), label="sigma_t, cosine")
+ax.plot(tt, np.sqrt(1 - lin.alphas_cumprod), label="sigma_t, linear")
+ax.plot(tt, cos.alphas_cumprod, "--", label="abar_t, cosine")
+ax.plot(tt, 1 / (2 - cos.alphas_cumprod), ":", label="abar'_t (VP twin)")
+ax.set(xlabel="t", title="schedules"); ax.legend(fontsize=7)
+figures.save_figure(fig, "fig02_forward", {"frame": i, "abar_T_cosine": float(cos.alphas_cumprod[-1]),
+                                           "abar_T_linear": float(lin.alphas_cumprod[-1])}, CFG)
+
+# %% [markdown]
+# ## The denoising trajectory (eq. 3)
+# X_i is replicated r times (x_init) and unit noise is added; DPM-Solver++ then removes the noise
+# step by step, each step one batched forward pass for the conditional and the unconditional
+# branch (eq. 6). The CD to the ground truth after each step:
+
+# %%
+trajectory = []
+out = recon.reconstruct(cond, prev, generator=seeding.torch_generator(SEED, "fig02/sample"),
+                        callback=lambda k, t, x: trajectory.append((k, t, x.numpy().copy())))
+cd_traj = [metrics.chamfer_distance(x, g_i) for _, _, x in trajectory]
+show = np.unique(np.linspace(0, len(trajectory) - 1, 4).astype(int))
+fig, axes = plt.subplots(1, len(show) + 1, figsize=(20, 3.6), layout="constrained")
+for ax, k in zip(axes, show):
+    s = strip(trajectory[k][2])
+    ax.scatter(s[:, 0], -s[:, 2], s=1, label="x_t")
+    sg = strip(g_i)
+    ax.scatter(sg[:, 0], -sg[:, 2], s=1, c="k", alpha=0.3, label="GT")
+    ax.set(title=f"step {trajectory[k][0]} (t = {trajectory[k][1]}): CD {cd_traj[k]:.2f} m", xlabel="x (m)")
+axes[0].legend(markerscale=8)
+axes[-1].plot([k for k, _, _ in trajectory], cd_traj, "o-")
+axes[-1].set(xlabel="solver step", ylabel="CD to GT (m)", title="CD along the trajectory")
+cd_in = metrics.evaluate(x_i, g_i)
+cd_out = metrics.evaluate(out, g_i)
+figures.save_figure(fig, "fig02_trajectory", {"cd_trajectory_m": cd_traj, "input": cd_in, "output": cd_out}, CFG)
+print(f"input  CD {cd_in['cd_m']:.3f} m, F {cd_in['fscore']:.3f}\noutput CD {cd_out['cd_m']:.3f} m, F {cd_out['fscore']:.3f}")
+
+# %% [markdown]
+# ## What the attention looks at
+# Both attention modules act on the bottleneck voxels (stride 16, 8 m in the full preset). For
+# the query voxel nearest the swath centre we plot its attention weights (averaged over heads):
+# temporal attention (eq. 4) over the voxels of X_{i-1}, spatial attention (eq. 5) over the
+# condition voxels F_c. We record the inputs of each module with a forward hook.
+
+# %%
+captured = {}
+
+
+def hook(name):
+    def fn(module, args, output):
+        captured[name] = args
+    return fn
+
+
+handles = [m.register_forward_hook(hook(n)) for n, m in (("temporal", recon.net.temporal),
+                                                          ("spatial", recon.net.spatial)) if m is not None]
+t_mid = torch.tensor([500])
+with torch.no_grad():
+    x_mid = sched.q_sample_local(g_t, t_mid.repeat(len(g_t)), torch.randn(g_t.shape, generator=gen))
+    c_t = torch.as_tensor(cond, dtype=torch.float32)
+    p_t = torch.as_tensor(prev, dtype=torch.float32)
+    recon.net(x_mid, torch.zeros(len(x_mid), dtype=torch.long), c_t, torch.zeros(len(c_t), dtype=torch.long),
+              p_t, torch.zeros(len(p_t), dtype=torch.long), t_mid, torch.tensor([False]))
+for h in handles:
+    h.remove()
+fig, axes = plt.subplots(1, 2, figsize=(14, 4.5), layout="constrained")
+attn_numbers = {}
+for ax, name in zip(axes, ("temporal", "spatial")):
+    if name not in captured:
+        ax.set_title(f"{name}: not in this variant"); continue
+    q, q_pos, q_b, kv, kv_pos, kv_b, _ = captured[name]
+    qi, ki = q_b == 0, kv_b == 0
+    qp, kp = q_pos[qi], kv_pos[ki]
+    centre = int(torch.argmin((qp[:, :2] ** 2).sum(1)))
+    block = getattr(recon.net, name).blocks[0]
+    with torch.no_grad():
+        w = block.weights(q[qi], qp, kv[ki], kp)[centre].numpy()
+    sc = ax.scatter(kp[:, 1], kp[:, 0], c=w, s=60, cmap="magma")
+    ax.scatter([qp[centre, 1]], [qp[centre, 0]], marker="*", s=250, c="cyan", label="query voxel")
+    ax.set(title=f"{name} attention of one bottleneck voxel (t = 500)", xlabel="y starboard (m)",
+           ylabel="x forward (m)"); ax.legend()
+    fig.colorbar(sc, ax=ax, label="weight")
+    attn_numbers[name] = {"n_keys": int(len(kp)), "max_weight": float(w.max()), "entropy": float(-(w * np.log(w + 1e-12)).sum())}
+figures.save_figure(fig, "fig02_attention", attn_numbers, CFG)
+attn_numbers
+
+# %% [markdown]
+# ## The guidance weight (eq. 6)
+# eps = eps_u + w (eps_c - eps_u); w = 1 is the purely conditional model. The paper uses w = 6;
+# the CPU prototype found w = 1-2 best. The same frame, the same noise seed, several w:
+
+# %%
+guid = {}
+for w in GUIDANCE_SWEEP:
+    o = recon.reconstruct(cond, prev, guidance=w, generator=seeding.torch_generator(SEED, "fig02/sample"))
+    guid[w] = metrics.evaluate(o, g_i)
+fig, ax = plt.subplots(figsize=(6, 3.5), layout="constrained")
+ax.plot(GUIDANCE_SWEEP, [guid[w]["cd_m"] for w in GUIDANCE_SWEEP], "o-", label="CD (m)")
+ax.plot(GUIDANCE_SWEEP, [guid[w]["fscore"] for w in GUIDANCE_SWEEP], "s-", label="F-score")
+ax.set(xlabel="guidance weight w", title=f"frame {i}: one frame, one seed"); ax.legend()
+figures.save_figure(fig, "fig02_guidance", {str(w): v for w, v in guid.items()}, CFG)
+
+# %% [markdown]
+# ## The shipped checkpoint's training curve
+
+# %%
+log = payload["meta"]["log"]
+fig, ax = plt.subplots(figsize=(7, 3.5), layout="constrained")
+ax.plot([r["step"] for r in log], [r["loss"] for r in log])
+ax.set(xlabel="step", ylabel="loss (MSE + 5 x regulariser)", yscale="log",
+       title=f"{CKPT.name}: {payload['meta']['step']} steps, {payload['meta']['train_s'] / 60:.1f} min on 2 cores")
+figures.save_figure(fig, "fig02_training", {"log": log, "checkpoint": CKPT.name}, CFG)
+
+# %% [markdown]
+# ## Check: the reconstruction is closer to the ground truth than the sparse input
+# The input frame has N points; the reconstruction r x N. The paper's claim for Fig. 2 is that the
+# local diffusion densifies the frame towards the ground truth (full mode: the shipped checkpoint).
+# In quick mode the checkpoint is a 40-step toy that does not denoise yet, so quick mode checks
+# only that the pipeline ran end to end: r x N finite points, all within 20 m of the ground truth.
+
+# %%
+print(f"{'':12s} {'CD (m)':>8s} {'F-0.5':>8s}")
+print(f"{'input':12s} {cd_in['cd_m']:8.3f} {cd_in['fscore']:8.3f}")
+print(f"{'ours':12s} {cd_out['cd_m']:8.3f} {cd_out['fscore']:8.3f}")
+print(f"first and last step of the trajectory: CD {cd_traj[0]:.3f} -> {cd_traj[-1]:.3f} m")
+assert out.shape == (recon.n * recon.r, 3) and np.isfinite(out).all()
+assert metrics.nearest_distances(out, g_i)[0].max() < 20.0, "reconstructed points far outside the frame"
+if not QUICK:
+    assert cd_traj[-1] < cd_traj[0], "the reverse process did not reduce the distance to the ground truth"
+    assert cd_out["cd_m"] < cd_in["cd_m"], "the reconstruction is not closer to the GT than the input"
+
+# %%
+figures.provenance(CFG)["packages"]

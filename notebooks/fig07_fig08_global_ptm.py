@@ -1,0 +1,290 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: ipynb,py:percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # Figs. 7 and 8: global terrain point maps and depth-error maps of the probabilistic terrain map
+#
+# **Reproduces:** paper Sec. VII-C, Fig. 7 (the global point maps stitched from the GT and the
+# reconstructed frames along the AUV track, coloured by height) and Fig. 8 (the error of each
+# method's probabilistic terrain depth map), plus the terrain-modelling runtime of Table IV
+# (34 ms per frame). The map is the PTM of Sec. V (`studyutils.nav.ptm`): OctoMap occupancy and a
+# Kalman elevation layer, 250 m x 250 m at 0.5 m, updated frame by frame with the odometry pose.
+#
+# **Claim checked:** "our method's reconstruction results exhibit the largest deep blue regions
+# in the error map" (Fig. 8): of Mid-I, LiDiff and Ours, the map built from Ours has the largest
+# area of the tile whose depth error against the true seabed is under 0.5 m.
+#
+# **Deviations from the paper:** the seabed, the survey and the models are ours (CPU-scale
+# presets, `fig00_dataset`); the maps fuse every 8th frame of the lawn-mower survey (every 4th in
+# quick mode, `mapping_frames`), the same frames for every method. The paper's error map is
+# against the map of the raw (GT) point clouds; our primary reference is the exact depth of the
+# true seabed at each cell (`TerrainMap.from_surface`), and we also give the error against the
+# map of the stitched GT frames, the paper's reference. The paper gives no numbers for Fig. 8, so
+# the statistics (mean |error|, share of cells under 0.5 m and 1 m, observed share) are ours.
+# Only the Ours map is built with the OctoMap backend (timed per frame); the other maps use
+# `occupancy_backend="none"`, because a 50 m sonar ray crosses about 100 voxels and OctoMap's
+# ray insertion dominates the cost. The occupancy tree never feeds the depth, slope and
+# flatness layers, so this changes no layer (checked below). In quick mode only the first
+# frames are inserted into OctoMap (its timing, not the maps, is the budget there).
+#
+# **Outputs:** `fig07_global_point_maps.png` (pyvista, 2 x 2), `fig08_depth_error_maps.png`,
+# `fig08_depth_error_table.png`, each with its `.json` (the statistics, timings and verdict).
+#
+# **Runtime:** quick about 1 min once the quick reconstructions are cached (about 2 min more the
+# first time); full about 5 min with cached reconstructions, plus about 7 min the first time
+# (about 70 frames per learned model). 2 cores.
+
+# %% tags=["parameters"]
+QUICK: bool = False
+SEED: int = 0
+
+# %%
+import time
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from studyutils.nav import ptm
+from studyutils.recon import methods
+from studyutils.sim import dataset as dsm
+from studyutils.study import config, figures, plots, render
+from studyutils.study.seeding import stream
+
+CFG = config.preset_for(QUICK, SEED)
+METHODS = ("gt", "mid_i", "lidiff", "ours")
+LABELS = {"gt": "GT (stitched frames)", **{m: methods.LABELS[m] for m in METHODS[1:]}}
+COMPARED = ("mid_i", "lidiff", "ours")  # the three methods of the paper's Fig. 8
+THRESHOLDS_M = (0.5, 1.0)  # "low error" (deep blue) thresholds on |depth error|
+OCTOMAP_METHOD = "ours"
+RENDER_POINTS = 200_000 if not QUICK else 60_000  # points per cloud in the pyvista views
+PAPER = {"terrain_modelling_ms": 34.0, "terrain_modelling_MB": 124.0, "map_size_m": 250.0, "resolution_m": 0.5,
+         "claim": "Ours has the largest low-error (deep blue) area in the depth-error map (Fig. 8)"}
+print(CFG.preset, CFG.data)
+
+# %% [markdown]
+# ## The navigation survey and the frames every map fuses
+# Lawn-mower lines 50 m above the held-out 250 m x 250 m tile of the URTerrain-like seabed
+# (`build_nav_survey`); every method reconstructs and maps the same frames (`mapping_frames`,
+# shared with the planning notebook so the cached reconstructions are reused).
+
+# %%
+nav = dsm.build_nav_survey(CFG, "ur")
+idx = dsm.mapping_frames(nav, QUICK)
+poses = nav.frames.poses[idx]
+print(f"{len(nav.frames)} survey frames, {len(idx)} mapped; tile {nav.tile}; "
+      f"{nav.frames.points.shape[1]} input and {nav.frames.gt.shape[1]} GT points per frame")
+
+# %% [markdown]
+# ## Reconstruct the mapped frames
+# GT is the stitched ground truth of each frame (`nav.frames.gt`); Mid-I runs on the
+# outlier-gated input; LiDiff and Ours are the trained checkpoints of this preset (cached on disk).
+
+# %%
+missing = [m for m in METHODS[1:] if not methods.available(m, CFG)]
+assert not missing, f"no {CFG.preset} checkpoint for {missing}: train them first (python -m studyutils train ...)"
+frames = {"gt": [nav.frames.gt[i].astype(np.float64) for i in idx]}
+recon_s = {}
+for m in METHODS[1:]:
+    start = time.perf_counter()
+    frames[m] = methods.reconstruct_frames(m, nav.frames, idx, CFG, train_family="ur", seed=SEED, progress=True)
+    recon_s[m] = time.perf_counter() - start
+print({m: f"{s:.1f} s" for m, s in recon_s.items()}, {m: frames[m][0].shape for m in METHODS})
+
+
+def to_world(points_sensor, pose):
+    """(N, 3) sensor-frame points -> (N, 3) world NED with the 4 x 4 sensor-to-world pose."""
+    return points_sensor @ pose[:3, :3].T + pose[:3, 3]
+
+
+world = {m: np.concatenate([to_world(p, T) for p, T in zip(frames[m], poses)]) for m in METHODS}
+x0, x1, y0, y1 = nav.tile
+in_tile = {m: float(np.mean((w[:, 0] >= x0) & (w[:, 0] < x1) & (w[:, 1] >= y0) & (w[:, 1] < y1)))
+           for m, w in world.items()}
+print({m: f"{len(w)} points, {100 * in_tile[m]:.1f} % in the tile" for m, w in world.items()})
+
+# %% [markdown]
+# ## Fig. 7: the global terrain point maps (pyvista)
+# The mapped frames of each method placed in the world with their odometry poses. As in the
+# paper, the colours are normalised to each cloud's own height range (1st to 99th percentile);
+# a random subset of the points is drawn so that each view holds the same number of points.
+
+# %%
+rng = stream(SEED, "fig07/render")
+cam = render.Camera(azimuth_deg=-30.0, elevation_deg=55.0, z_exaggeration=3.0, zoom=1.25)
+views, render_numbers = [], {}
+for m in METHODS:
+    w = world[m]
+    keep = w[rng.choice(len(w), min(RENDER_POINTS, len(w)), replace=False)]
+    views.append(render.render_layers([{"points": keep, "point_size": 2.0}], camera=cam,
+                                      title=f"{LABELS[m]}: {len(w):,} points", scalar_bar="height (m)"))
+    render_numbers[m] = {"points": len(w), "rendered": len(keep), "height_p1_p99_m":
+                         [float(-np.percentile(w[:, 2], 99)), float(-np.percentile(w[:, 2], 1))]}
+image = np.concatenate([np.concatenate(views[:2], axis=1), np.concatenate(views[2:], axis=1)], axis=0)
+plt.figure(figsize=(16, 11)); plt.imshow(image); plt.axis("off")
+figures.save_image(image, "fig07_global_point_maps",
+                   {"frames": [int(i) for i in idx], "clouds": render_numbers, "share_in_tile": in_tile}, CFG)
+
+# %% [markdown]
+# ## Build the probabilistic terrain maps
+# Each method's frames are fused in survey order into a 250 m x 250 m, 0.5 m map
+# (`TerrainMap.update`, one call per frame, the point variances from the sonar model). The true
+# map holds the exact depth of the true seabed at every cell centre (`TerrainMap.from_surface`),
+# its slope and flatness by the same plane fit.
+#
+# The Ours map is built a second time with the real OctoMap behind it, timed per frame: that is
+# the paper's "terrain modelling" step of Table IV (34 ms on its machine).
+
+# %%
+ptm_none = ptm.PTMConfig.from_tile(nav.tile, occupancy_backend="none")
+ptm_octo = ptm.PTMConfig.from_tile(nav.tile, occupancy_backend="octomap")
+truth = ptm.TerrainMap.from_surface(nav.surface, ptm_none).layers()
+
+
+def build_timed(frame_list, pose_list, cfg):
+    """Fuse the frames in order; returns the map and the wall time of each update (s)."""
+    tmap, took = ptm.TerrainMap(cfg), []
+    for p, T in zip(frame_list, pose_list):
+        start = time.perf_counter()
+        tmap.update(p, T)
+        took.append(time.perf_counter() - start)
+    return tmap, np.array(took)
+
+
+maps, update_ms = {}, {}
+for m in METHODS:
+    maps[m], took = build_timed(frames[m], poses, ptm_none)
+    update_ms[m] = 1e3 * float(np.mean(took))
+layers = {m: maps[m].layers() for m in METHODS}
+print("elevation-only update (ms per frame):", {m: round(v, 2) for m, v in update_ms.items()})
+
+n_octo = 12 if QUICK else len(idx)  # quick: time the first frames only
+octo_map, octo_took = build_timed(frames[OCTOMAP_METHOD][:n_octo], poses[:n_octo], ptm_octo)
+same_map, _ = build_timed(frames[OCTOMAP_METHOD][:n_octo], poses[:n_octo], ptm_none)
+octo_layers, same_layers = octo_map.layers(), same_map.layers()
+layers_identical = all(np.array_equal(octo_layers[k], same_layers[k], equal_nan=True) for k in ptm.LAYERS)
+
+# the occupancy tree at work: occupied at the mapped seabed, free 5 m above it
+obs_cells = np.argwhere(octo_layers["valid"])
+probe = obs_cells[stream(SEED, "fig07/probe").choice(len(obs_cells), min(500, len(obs_cells)), replace=False)]
+px, py = octo_map.x[probe[:, 0]], octo_map.y[probe[:, 1]]
+pz = octo_layers["depth"][probe[:, 0], probe[:, 1]]
+p_seabed = octo_map.occupancy(np.column_stack([px, py, pz]))
+p_above = octo_map.occupancy(np.column_stack([px, py, pz - 5.0]))
+timing = {
+    "method": OCTOMAP_METHOD, "frames_timed": int(n_octo), "points_per_frame": int(len(frames[OCTOMAP_METHOD][0])),
+    "octomap_ms_per_frame_mean": 1e3 * float(octo_took.mean()),
+    "octomap_ms_per_frame_median": 1e3 * float(np.median(octo_took)),
+    "elevation_only_ms_per_frame": update_ms[OCTOMAP_METHOD],
+    "octomap_map_MB": octo_map.nbytes() / 1e6, "elevation_only_map_MB": maps[OCTOMAP_METHOD].nbytes() / 1e6,
+    "layers_identical_with_and_without_octomap": bool(layers_identical),
+    "occupied_at_seabed_share": float(np.nanmean(p_seabed >= 0.5)),
+    "free_5m_above_share": float(np.nanmean(p_above < 0.5)),
+    "paper_ms": PAPER["terrain_modelling_ms"], "paper_MB": PAPER["terrain_modelling_MB"],
+}
+print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in timing.items()})
+
+# %% [markdown]
+# ## Fig. 8: depth error of each map against the true seabed
+# |depth of the map - depth of the true seabed| per cell, on the cells the map observed (white:
+# unobserved). Statistics per map: mean and median |error| over observed cells, the share of
+# observed cells under 0.5 m and 1 m, the observed share of the tile, and the low-error area:
+# the share of the *whole tile* that is observed with an error under the threshold (the paper's
+# "deep blue regions"; an unobserved cell is not low-error).
+
+# %%
+n_tile = truth["valid"].sum()
+
+
+def depth_stats(est, ref):
+    """Error statistics of depth layer ``est`` against ``ref`` (dicts of ptm layers)."""
+    both = est["valid"] & ref["valid"]
+    err = np.abs(est["depth"] - ref["depth"])[both]
+    out = {"observed_share": float(both.sum() / n_tile), "mean_abs_m": float(err.mean()),
+           "median_abs_m": float(np.median(err)), "p95_abs_m": float(np.percentile(err, 95))}
+    for t in THRESHOLDS_M:
+        out[f"share_observed_under_{t:g}m"] = float(np.mean(err < t))
+        out[f"low_error_area_under_{t:g}m"] = float((err < t).sum() / n_tile)
+        out[f"low_error_area_under_{t:g}m_m2"] = float((err < t).sum() * ptm_none.resolution_m ** 2)
+    return out
+
+
+stats = {m: depth_stats(layers[m], truth) for m in METHODS}
+stats_vs_gt_map = {m: depth_stats(layers[m], layers["gt"]) for m in COMPARED}
+errors = {m: np.where(layers[m]["valid"], np.abs(layers[m]["depth"] - truth["depth"]), np.nan) for m in METHODS}
+
+cmap = plt.get_cmap("jet").copy(); cmap.set_bad("white")
+extent = (y0, y1, x0, x1)
+fig, axes = plt.subplots(2, 2, figsize=(12, 11.5), layout="constrained")
+for ax, m in zip(axes.ravel(), METHODS):
+    im = ax.imshow(errors[m], origin="lower", extent=extent, cmap=cmap, vmin=0.0, vmax=2.0, interpolation="nearest")
+    s = stats[m]
+    ax.set(title=f"{LABELS[m]}: mean {s['mean_abs_m']:.2f} m, {100 * s['low_error_area_under_0.5m']:.1f} % "
+                 f"of tile < 0.5 m", xlabel="east (m)", ylabel="north (m)", aspect="equal")
+fig.colorbar(im, ax=axes, shrink=0.6, label="|depth error| against the true seabed (m)", extend="max")
+figures.save_figure(fig, "fig08_depth_error_maps", {"vs_true_seabed": stats, "vs_gt_frames_map": stats_vs_gt_map,
+                                                    "frames": [int(i) for i in idx]}, CFG)
+
+# %% [markdown]
+# ## The numbers behind Fig. 8, the runtime, and the paper's
+
+# %%
+header = ["map", "mean |e| (m)", "median |e| (m)", "< 0.5 m (obs.)", "< 1 m (obs.)", "observed",
+          "area < 0.5 m", "area < 1 m", "mean |e| vs GT map (m)"]
+rows = []
+for m in METHODS:
+    s = stats[m]
+    vs_gt = f"{stats_vs_gt_map[m]['mean_abs_m']:.3f}" if m in stats_vs_gt_map else "(reference)"
+    rows.append([LABELS[m], round(s["mean_abs_m"], 3), round(s["median_abs_m"], 3),
+                 f"{100 * s['share_observed_under_0.5m']:.1f} %", f"{100 * s['share_observed_under_1m']:.1f} %",
+                 f"{100 * s['observed_share']:.1f} %", f"{100 * s['low_error_area_under_0.5m']:.1f} %",
+                 f"{100 * s['low_error_area_under_1m']:.1f} %", vs_gt])
+rows.append(["paper (Fig. 8)", "-", "-", "-", "-", "-", "largest: Ours", "-", "-"])
+fig = plots.table_figure(rows, header, col_width=1.55,
+                         title=f"Depth error of the PTM against the true seabed ({CFG.preset} preset, {len(idx)} frames); "
+                               f"terrain modelling {timing['octomap_ms_per_frame_mean']:.0f} ms/frame with OctoMap "
+                               f"(paper 34 ms)")
+
+best = max(COMPARED, key=lambda m: stats[m]["low_error_area_under_0.5m"])
+claim_holds = best == "ours"
+verdict = ("reproduced: Ours has the largest low-error area" if claim_holds else
+           f"CLAIM NOT REPRODUCED: {LABELS[best]} has the largest low-error area, not Ours")
+numbers = {"rows": rows, "header": header, "vs_true_seabed": stats, "vs_gt_frames_map": stats_vs_gt_map,
+           "timing": timing, "update_ms_elevation_only": update_ms, "paper": PAPER,
+           "largest_low_error_area": best, "claim_holds": claim_holds, "verdict": verdict}
+figures.save_figure(fig, "fig08_depth_error_table", numbers, CFG)
+for r in rows:
+    print(" | ".join(str(v) for v in r))
+print(f"terrain modelling: {timing['octomap_ms_per_frame_mean']:.0f} ms per frame with OctoMap "
+      f"({timing['elevation_only_ms_per_frame']:.1f} ms elevation layers only), paper 34 ms; map "
+      f"{timing['octomap_map_MB']:.0f} MB (paper 124 MB)")
+print(verdict)
+
+# %% [markdown]
+# ## Check: the paper's claim
+# The claim (Ours has the largest area under 0.5 m of error among Mid-I, LiDiff and Ours) is
+# asserted in full mode, where the trained checkpoints are used; quick checkpoints are trained
+# for seconds, so in quick mode the verdict is printed, not asserted. In both modes the maps
+# must be meaningful: the GT-frames map within 0.5 m of the true seabed on average, every map
+# observing at least 40 % of the tile, and the OctoMap backend leaving every layer unchanged.
+
+# %%
+checks = {
+    "gt_map_mean_abs_under_0.5m": stats["gt"]["mean_abs_m"] < 0.5,
+    "every_map_observes_40pc": all(s["observed_share"] > 0.4 for s in stats.values()),
+    "octomap_layers_identical": layers_identical,
+    "octomap_free_above_seabed": timing["free_5m_above_share"] > 0.9,
+}
+print(checks, "|", verdict)
+assert all(checks.values()), checks
+if not QUICK:
+    assert claim_holds, verdict
+
+# %%
+figures.provenance(CFG)["packages"]

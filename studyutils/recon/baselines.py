@@ -1,0 +1,98 @@
+"""Non-learned baselines of Table I: midpoint interpolation (Mid-I) and a sparse GP.
+
+Each takes one frame (M, 3) in its sensor coordinates (already through the outlier gate, like
+every method) and returns ``n_out`` = r x N points in the same coordinates.
+
+* **Mid-I**: repeatedly add the midpoint between every point and its nearest neighbour (duplicates
+  removed) until there are at least ``n_out`` points, then draw ``n_out`` of them. It fills every
+  gap with a straight segment, which is what flattens boulders and steps (paper Fig. 4).
+* **GP**: a sparse GP regression of depth z over (x, y) (gpytorch SGPR: an RBF kernel with
+  ``InducingPointKernel``, M inducing points initialised on a random subset), hyper-parameters fit
+  by Adam on the exact marginal likelihood of the SGPR model, predicted at ``n_out`` positions
+  drawn uniformly over the frame's footprint (its convex hull in x, y).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import Delaunay, cKDTree
+
+
+def _frame(points) -> np.ndarray:
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"a frame must be (M, 3), got {p.shape}")
+    if len(p) < 3:
+        raise ValueError(f"a frame needs at least 3 points, got {len(p)}")
+    if not np.isfinite(p).all():
+        raise ValueError("the frame holds NaN or inf")
+    return p
+
+
+def mid_interpolation(points, n_out: int, rng: np.random.Generator) -> np.ndarray:
+    """Mid-I: midpoints between nearest neighbours until ``n_out`` points; (n_out, 3)."""
+    p = _frame(points)
+    cloud = np.unique(p, axis=0)
+    while len(cloud) < n_out:
+        _, idx = cKDTree(cloud).query(cloud, k=2)
+        mids = 0.5 * (cloud + cloud[idx[:, 1]])
+        grown = np.unique(np.concatenate([cloud, mids]), axis=0)
+        if len(grown) == len(cloud):  # nothing new (all points coincide): replicate
+            break
+        cloud = grown
+    return cloud[rng.choice(len(cloud), size=n_out, replace=len(cloud) < n_out)]
+
+
+def footprint_samples(points, n: int, rng: np.random.Generator) -> np.ndarray:
+    """n positions (n, 2) uniform over the convex hull of the frame's (x, y)."""
+    xy = _frame(points)[:, :2]
+    hull = Delaunay(xy)
+    lo, hi = xy.min(0), xy.max(0)
+    out = []
+    while sum(len(o) for o in out) < n:
+        cand = rng.uniform(lo, hi, size=(2 * n, 2))
+        out.append(cand[hull.find_simplex(cand) >= 0])
+    return np.concatenate(out)[:n]
+
+
+def gp_reconstruction(points, n_out: int, rng: np.random.Generator, n_inducing: int = 200,
+                      iterations: int = 60, lr: float = 0.1) -> np.ndarray:
+    """GP baseline: sparse GP of z over (x, y), predicted over the footprint; (n_out, 3)."""
+    import gpytorch
+    import torch
+
+    p = _frame(points)
+    xy = footprint_samples(p, n_out, rng)
+    mx, sx = p[:, :2].mean(0), p[:, :2].std(0).max() or 1.0
+    mz, sz = p[:, 2].mean(), p[:, 2].std() or 1.0
+    train_x = torch.as_tensor((p[:, :2] - mx) / sx, dtype=torch.float64)
+    train_y = torch.as_tensor((p[:, 2] - mz) / sz, dtype=torch.float64)
+    inducing = train_x[torch.as_tensor(rng.choice(len(p), min(n_inducing, len(p)), replace=False))].clone()
+    torch.manual_seed(int(rng.integers(2**31)))
+
+    class SGPR(gpytorch.models.ExactGP):
+        def __init__(self, x, y, likelihood):
+            super().__init__(x, y, likelihood)
+            self.mean = gpytorch.means.ConstantMean()
+            base = gpytorch.kernels.ScaleKernel(gpytorch.kernels.RBFKernel())
+            self.covar = gpytorch.kernels.InducingPointKernel(base, inducing_points=inducing, likelihood=likelihood)
+
+        def forward(self, x):
+            return gpytorch.distributions.MultivariateNormal(self.mean(x), self.covar(x))
+
+    likelihood = gpytorch.likelihoods.GaussianLikelihood().double()
+    model = SGPR(train_x, train_y, likelihood).double()
+    model.train()
+    likelihood.train()
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    mll = gpytorch.mlls.ExactMarginalLogLikelihood(likelihood, model)
+    for _ in range(iterations):
+        opt.zero_grad()
+        loss = -mll(model(train_x), train_y)
+        loss.backward()
+        opt.step()
+    model.eval()
+    likelihood.eval()
+    with torch.no_grad(), gpytorch.settings.fast_pred_var(), gpytorch.settings.skip_posterior_variances():
+        z = model(torch.as_tensor((xy - mx) / sx, dtype=torch.float64)).mean.numpy()
+    return np.column_stack([xy, z * sz + mz])

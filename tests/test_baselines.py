@@ -1,0 +1,56 @@
+"""Mid-I and GP baselines on a tiny frame: r x N finite points near the frame, seeded."""
+
+import numpy as np
+import pytest
+
+from studyutils.recon import baselines, gate
+
+
+def _frame(rng, m=120):
+    xy = rng.uniform(-20, 20, (m, 2))
+    return np.column_stack([xy, 50 + 0.05 * xy[:, 0] + np.sin(xy[:, 1] / 6)])
+
+
+@pytest.mark.parametrize("name", ["mid_i", "gp"])
+def test_baselines_return_rn_points_inside_the_frame_neighbourhood(name):
+    rng = np.random.default_rng(0)
+    f = _frame(rng)
+    fn = baselines.mid_interpolation if name == "mid_i" else baselines.gp_reconstruction
+    kw = {} if name == "mid_i" else {"n_inducing": 40, "iterations": 30}
+    out = fn(f, 600, np.random.default_rng(1), **kw)
+    assert out.shape == (600, 3) and np.isfinite(out).all()
+    lo, hi = f.min(0) - 1.0, f.max(0) + 1.0
+    assert ((out >= lo) & (out <= hi)).all()
+    again = fn(f, 600, np.random.default_rng(1), **kw)
+    np.testing.assert_array_equal(out, again)  # deterministic given the seed
+
+
+def test_mid_i_points_are_midpoints_of_the_input():
+    f = np.array([[0.0, 0, 50], [2.0, 0, 50], [0.0, 2, 52]])
+    out = baselines.mid_interpolation(f, 5, np.random.default_rng(0))
+    # first generation: the inputs plus midpoints of nearest-neighbour pairs
+    allowed = {tuple(p) for p in f} | {(1.0, 0.0, 50.0), (0.0, 1.0, 51.0)}
+    assert {tuple(p) for p in out} <= allowed
+
+
+def test_gp_recovers_a_smooth_surface():
+    rng = np.random.default_rng(2)
+    f = _frame(rng, 300)
+    out = baselines.gp_reconstruction(f, 500, np.random.default_rng(3), n_inducing=60, iterations=60)
+    truth = 50 + 0.05 * out[:, 0] + np.sin(out[:, 1] / 6)
+    assert np.sqrt(np.mean((out[:, 2] - truth) ** 2)) < 0.1
+
+
+def test_gate_removes_range_outliers_and_keeps_the_seabed():
+    rng = np.random.default_rng(4)
+    f = _frame(rng, 400)
+    f[:10, 2] -= 15.0  # ten returns 15 m above the seabed
+    keep = gate.outlier_gate(f, 1.0)
+    assert not keep[:10].any() and keep[10:].mean() > 0.98
+
+
+def test_bad_frames_fail_clearly():
+    with pytest.raises(ValueError, match="at least 3"):
+        baselines.mid_interpolation(np.zeros((2, 3)), 5, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="NaN"):
+        baselines.gp_reconstruction(np.full((5, 3), np.nan), 5, np.random.default_rng(0))
