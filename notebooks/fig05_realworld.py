@@ -1,0 +1,471 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: ipynb,py:percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # Fig. 5: reconstruction of real multibeam swaths (and the 0.8094 m real-data CD)
+#
+# **Reproduces:** paper Sec. VII-B(3) and Fig. 5: the model trained on simulated frames
+# reconstructs raw real MBES frames, scored by the Chamfer distance (paper eq. 11) against a
+# ground truth stitched from the survey (paper: CD 0.8094 m for ours, no baseline given). Also a
+# check of our simulator's noise model against real swaths (supports Sec. VII-A).
+#
+# **Claim checked:** on real data the reconstruction is closer to the ground truth than the
+# sparse input and than Mid-I (lower CD), with Mid-I, GP and the raw input on the same frames.
+#
+# **Deviations from the paper:** the paper's Antarctic EM2040 survey (100 m altitude) is not
+# reachable offline; we use a real R2Sonic 2026 swath from San Francisco Bay (923 pings x 256
+# beams, about 10 m depth, 38 m swath, one 36 m line). Its footprint is about 4.4x smaller than a
+# training frame's, so each real frame is scaled isotropically about a sensor-like origin until
+# its across-track footprint matches the training footprint (slopes kept), reconstructed, and
+# scaled back; the model is never fine-tuned on real data. A frame is a window of consecutive
+# pings as long (after scaling) as a training frame, sub-sampled to the model's N. The paper's
+# ground truth includes the input soundings; ours is **held out**: input from the odd pings only,
+# ground truth stitched from the even pings only (no sounding is in both); the paper-style ground
+# truth (all pings) is reported too. CD is given in real metres (our frames are 10 m deep, the
+# paper's 100 m, so the magnitudes are not comparable) and at the training scale; the F-score
+# (beta 0.5) is computed at 0.5 m at the training scale (0.11 m real).
+#
+# **Outputs:** `fig05_realworld_swath.png` (pyvista: the stitched real swath, coloured by
+# height, with the frames), `fig05_realworld.png` (pyvista: input, Mid-I, GP, ours, ground
+# truth of one frame, and a simulated training frame for comparison), `fig05_realworld_metrics.png`
+# (per-frame CD and F-score), `fig05_realworld_noise.png` (real vs simulated noise and outlier
+# statistics per beam angle), `fig05_realworld_table.png`, `fig05_realworld_claim.json`, each
+# PNG with its `.json`.
+#
+# **Runtime:** quick about 1 min (4 frames, GP on 2 of them), full about 3-4 min (16 frames; GP
+# about 4 s and the model about 2-4 s per frame on 2 cores), once the simulated dataset is cached.
+
+# %% tags=["parameters"]
+QUICK: bool = False
+SEED: int = 0
+
+# %%
+import time
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from studyutils.io import readers, realworld, registry
+from studyutils.recon import baselines, gate, metrics, train
+from studyutils.sim import dataset as dsm
+from studyutils.sim import sonar
+from studyutils.sim.terrain import Surface
+from studyutils.study import config, figures, plots, render
+from studyutils.study.seeding import stream, torch_generator
+
+CFG = config.preset_for(QUICK, SEED)
+N_FRAMES = 4 if QUICK else 16
+GP_FRAMES = 2 if QUICK else N_FRAMES  # GP costs about 4 s per frame
+SIM_PINGS = 4 if QUICK else 12  # simulated pings over a flat seabed for the noise check
+PAPER = {"cd_ours_m": 0.8094, "points_in": 4000, "points_out": 20000, "altitude_m": 100.0,
+         "sonar": "Kongsberg EM2040, 400 beams, 120 deg", "gt": "stitched from the same survey (input included)"}
+T0 = time.perf_counter()
+print(CFG.preset, CFG.data.points_per_frame, CFG.data.gt_ratio)
+
+# %% [markdown]
+# ## The real swath: read and georeference the R2Sonic pings
+# Ranges from the two-way travel times, roll and pitch applied by the reader, heading and the
+# positions (local north-east-down, metres) by `Swath.georeference()`.
+
+# %%
+swath = readers.read_r2sonic_xtf(registry.fetch("r2sonic_xtf"))
+ned = swath.georeference()  # (P, B, 3)
+valid = swath.valid & np.isfinite(ned).all(axis=2)
+n_pings, n_beams = valid.shape
+centre = np.nanmean(ned, axis=1)  # (P, 3) mean sounding per ping
+ping_step_m = float(np.nanmedian(np.linalg.norm(np.diff(centre[:, :2], axis=0), axis=1)))
+width_m = float(np.nanmedian(np.nanmax(swath.points[..., 1], axis=1) - np.nanmin(swath.points[..., 1], axis=1)))
+heading_deg = np.rad2deg(swath.attitude[:, 2])
+real = {
+    "pings": n_pings, "beams": n_beams, "valid_fraction": swath.valid_fraction,
+    "depth_below_sonar_m_p1_p50_p99": np.nanpercentile(swath.points[..., 2][valid], [1, 50, 99]),
+    "swath_width_m": width_m, "ping_step_m": ping_step_m,
+    "track_length_m": float(np.nansum(np.linalg.norm(np.diff(centre[:, :2], axis=0), axis=1))),
+    "heading_deg_min_max": [float(heading_deg.min()), float(heading_deg.max())],
+    "ping_period_s": float(np.median(np.diff(swath.time_s))),
+}
+for k, v in real.items():
+    print(f"{k:32s} {np.round(v, 4)}")
+
+# %% [markdown]
+# ## Adapting the real frames to the training geometry
+# The model was trained on URTerrain-like frames: one ping of a 120 deg x 40 deg fan 50 m above
+# the seabed, N points over a footprint of about 170 m x 39 m. The real swath is 38 m wide at
+# 10 m depth. We scale each real frame isotropically by `s` = (training across-track footprint) /
+# (real swath width), so that the across-track footprints match; a frame is the window of
+# consecutive pings whose along-track length, times `s`, equals the training along-track
+# footprint; and X_{i-1} is the window moved back by the distance the simulated AUV travels
+# between two frames (1 s at its survey speed), divided by `s`. Each frame is expressed in a
+# sensor-like frame: x forward along the window's mean heading, y starboard, z down, origin
+# above the centroid of the input soundings, at 50 m / `s` (so 50 m after scaling, the
+# training altitude). Reconstructions are scaled back by 1 / `s` before they are scored.
+
+# %%
+sim_ds = dsm.build_dataset(CFG, "ur")
+sim_stats = dsm.frame_statistics(sim_ds)
+ALTITUDE_M = CFG.data.ur_altitude_m
+SCALE = sim_stats["footprint_across_m"] / width_m
+PINGS_PER_FRAME = int(round(sim_stats["footprint_along_m"] / SCALE / ping_step_m))
+sonar_cfg = dsm.sonar_config(CFG.data)
+SHIFT = max(1, int(round(sim_stats["speed_mps_mean"] / sonar_cfg.rate_hz / SCALE / ping_step_m)))
+geometry = {
+    "scale": SCALE, "pings_per_frame": PINGS_PER_FRAME, "previous_shift_pings": SHIFT,
+    "train_footprint_along_m": sim_stats["footprint_along_m"], "train_footprint_across_m": sim_stats["footprint_across_m"],
+    "real_frame_along_m": PINGS_PER_FRAME * ping_step_m, "real_frame_across_m": width_m,
+    "train_speed_mps": sim_stats["speed_mps_mean"], "train_altitude_m": ALTITUDE_M,
+    "real_altitude_m": float(real["depth_below_sonar_m_p1_p50_p99"][1]),
+    "origin_altitude_real_m": ALTITUDE_M / SCALE,
+}
+for k, v in geometry.items():
+    print(f"{k:28s} {v:.4g}")
+
+# %% [markdown]
+# ## Protocol: input from the odd pings, ground truth held out (even pings only)
+# Ground truth as the paper builds it (all soundings stitched into one map, voxel-averaged at
+# the preset's map voxel divided by `s`, with the simulated datasets' per-column depth gate),
+# but from the **even pings only**; the inputs come from the odd pings. A frame's ground truth is
+# the map inside the footprint swept by its window (map points within two voxels of a sounding
+# of the window), r x N of them drawn at random. The paper-style ground truth (map of all pings,
+# input soundings included) is scored too. The frames are spread evenly over the line, so
+# neighbouring frames overlap.
+
+# %%
+rows = np.arange(n_pings)
+odd = rows % 2 == 1
+VOXEL_M = CFG.data.map_voxel_m / SCALE
+gt_map = realworld.stitch_map(ned[valid & ~odd[:, None]], VOXEL_M, cell_m=1.0 / SCALE, gate_m=1.0 / SCALE)
+paper_map = realworld.stitch_map(ned[valid], VOXEL_M, cell_m=1.0 / SCALE, gate_m=1.0 / SCALE)
+groups = realworld.ping_groups(n_pings, PINGS_PER_FRAME, N_FRAMES, first=SHIFT)
+frames = realworld.swath_frames(ned, valid, swath.attitude[:, 2], groups, odd, SHIFT, SCALE, ALTITUDE_M)
+N, M = CFG.data.points_per_frame, CFG.data.points_per_frame * CFG.data.gt_ratio
+overlap = max(0.0, 1.0 - (groups[1, 0] - groups[0, 0]) / PINGS_PER_FRAME) if len(groups) > 1 else 0.0
+protocol = {"input_pings": "odd", "gt_pings": "even", "map_voxel_real_m": VOXEL_M,
+            "gt_map_points": len(gt_map), "paper_map_points": len(paper_map), "frames": len(frames),
+            "windows": groups.tolist(), "consecutive_frame_overlap": overlap, "N": N, "rN": M}
+print(protocol)
+
+
+def sample(points, n, rng):
+    """n of the points at random (without replacement when there are enough)."""
+    return points[rng.choice(len(points), size=n, replace=len(points) < n)]
+
+
+cases = []
+for i, fr in enumerate(frames):
+    rng = stream(SEED, f"fig05/frame/{i}")
+    pl = fr.placement
+    gt_all = gt_map[realworld.footprint_mask(gt_map, fr.footprint_ned, 2 * VOXEL_M)]
+    gt_paper_all = paper_map[realworld.footprint_mask(paper_map, fr.footprint_ned, 2 * VOXEL_M)]
+    cases.append({
+        "x": sample(pl.to_frame(fr.input_ned), N, rng),  # X_i, model coordinates
+        "x_prev": sample(pl.to_frame(fr.previous_ned), N, rng),  # X_{i-1} in frame i's coordinates
+        "dense_input": sample(pl.to_frame(fr.input_ned), M, rng),  # reference: r x N real input soundings
+        "gt": sample(pl.to_frame(gt_all), M, rng), "gt_paper": sample(pl.to_frame(gt_paper_all), M, rng),
+        "gt_available": len(gt_all), "input_soundings": len(fr.input_ned),
+    })
+print(f"per frame: {np.mean([c['input_soundings'] for c in cases]):.0f} input soundings -> N = {N}; "
+      f"{np.mean([c['gt_available'] for c in cases]):.0f} held-out map points -> rN = {M}")
+# the scaled real frame beside a simulated training frame
+train_i = int(sim_ds.indices("test")[0])
+spacing = {"train_input_m": realworld.mean_spacing(sim_ds.points[train_i]),
+           "real_input_scaled_m": float(np.mean([realworld.mean_spacing(c["x"]) for c in cases])),
+           "train_relief_m": float(np.ptp(np.percentile(sim_ds.gt[train_i][:, 2], [1, 99]))),
+           "real_relief_scaled_m": float(np.mean([np.ptp(np.percentile(c["gt"][:, 2], [1, 99])) for c in cases])),
+           "real_depth_scaled_m": float(np.mean([c["gt"][:, 2].mean() for c in cases]))}
+print({k: round(v, 3) for k, v in spacing.items()})
+# the footprints actually swept by the frames, after scaling: along-track length of the central
+# strip (|y| < 10 m) and across-track width of the central strip (|x| < 2 m); the vessel turns by
+# about 8 deg per frame, so the swath's outer edge sweeps a longer strip than its centre
+def swept_extent(p):
+    return [np.ptp(p[np.abs(p[:, 1]) < 10.0, 0]), np.ptp(p[np.abs(p[:, 0]) < 2.0, 1])]
+
+
+swept = np.array([swept_extent(fr.placement.to_frame(fr.footprint_ned)) for fr in frames])
+geometry["frame_footprint_scaled_along_across_m"] = swept.mean(axis=0).tolist()
+print("scaled frame footprint (along, across):", np.round(swept.mean(axis=0), 1), "m; training:",
+      round(sim_stats["footprint_along_m"], 1), round(sim_stats["footprint_across_m"], 1), "m")
+# no input sounding of any frame is a sounding of a ground-truth (even) ping
+as_rows = lambda a: np.ascontiguousarray(a).view(np.dtype((np.void, 24))).ravel()  # noqa: E731
+even_rows = as_rows(ned[valid & ~odd[:, None]])
+input_in_gt = sum(int(np.isin(as_rows(fr.input_ned), even_rows).sum()) for fr in frames)
+protocol["input_soundings_in_gt_pings"] = input_in_gt
+print("input soundings that belong to ground-truth pings:", input_in_gt)
+
+# %% [markdown]
+# ## The real swath (pyvista)
+# The stitched map of all pings, coloured by height, with the first frame's input soundings
+# (red) and the input of the frame shown below (black).
+
+# %%
+SHOW = min(len(frames) // 2, GP_FRAMES - 1)  # a frame that the GP ran on
+show_map = paper_map[:: max(1, len(paper_map) // 60000)]
+image = render.render_layers(
+    [{"points": show_map, "point_size": 2.0},
+     {"points": frames[0].input_ned[::4], "color": "red", "point_size": 2.0},
+     {"points": frames[SHOW].input_ned[::4], "color": "black", "point_size": 2.0}],
+    camera=render.Camera(azimuth_deg=-30, elevation_deg=45, z_exaggeration=3.0),
+    title=f"R2Sonic 2026 swath, San Francisco Bay: {n_pings} pings x {n_beams} beams (z x3)",
+    scalar_bar="height (m)")
+plt.figure(figsize=(10, 6.5)); plt.imshow(image); plt.axis("off")
+figures.save_image(image, "fig05_realworld_swath", {"real": real, "geometry": geometry}, CFG)
+
+# %% [markdown]
+# ## Reconstruct every frame with the shipped checkpoint and the baselines
+# All methods see the same X_i (N points in the scaled frame). The raw input is X_i itself;
+# Mid-I and GP run on X_i after the outlier gate (like every method, DESIGN.md sec. 11); ours
+# is the shipped `ur_ours_<preset>` checkpoint (no fine-tuning), with X_{i-1} from the earlier
+# window. "input soundings (r x N)" is a reference, not a method: r x N real soundings of the
+# input pings, i.e. a perfect densification that keeps the sensor noise.
+
+# %%
+recon, ckpt_cfg, payload = train.load_checkpoint(train.shipped_checkpoint("ur", "ours", CFG.preset), expect=CFG,
+                                                 fields=("data.points_per_frame", "data.gt_ratio"))
+METHODS = {"raw": "raw input", "mid_i": "Mid-I", "gp": "GP", "ours": "Ours", "dense_input": "input soundings (r x N)"}
+outputs = {k: [] for k in METHODS}
+timing = {k: [] for k in METHODS}
+gated = []
+for i, c in enumerate(cases):
+    rng = stream(SEED, f"fig05/methods/{i}")
+    keep = gate.outlier_gate(c["x"], recon.cfg.gate_m)
+    gated.append(float(1 - keep.mean()))
+    kept = c["x"][keep]
+    for key in METHODS:
+        t = time.perf_counter()
+        if key == "raw":
+            out = c["x"]
+        elif key == "dense_input":
+            out = c["dense_input"]
+        elif key == "mid_i":
+            out = baselines.mid_interpolation(kept, M, rng)
+        elif key == "gp":
+            out = baselines.gp_reconstruction(kept, M, rng) if i < GP_FRAMES else None
+        else:
+            cond, prev = recon.prepare(c["x"], rng), recon.prepare(c["x_prev"], rng)
+            out = recon.reconstruct(cond, prev, None, None, torch_generator(SEED, f"fig05/ours/{i}"))
+        timing[key].append(time.perf_counter() - t)
+        outputs[key].append(out)
+print(f"outlier gate removed {100 * np.mean(gated):.2f} % of the input points; "
+      f"seconds per frame: " + ", ".join(f"{METHODS[k]} {np.mean(v):.2f}" for k, v in timing.items()))
+
+
+def score(key, against):
+    """Per-frame metrics of method ``key``: CD in real metres (paper eq. 11), F-score at 0.5 m at the
+    training scale (and at 0.5 m real)."""
+    rows = []
+    for out, c in zip(outputs[key], cases):
+        if out is None:
+            continue
+        model_units = metrics.evaluate(out, c[against])  # scaled frame: 0.5 m at the training scale
+        real_units = metrics.evaluate(out / SCALE, c[against] / SCALE)
+        rows.append({"cd_m": real_units["cd_m"], "cd_train_scale_m": model_units["cd_m"],
+                     "accuracy_m": real_units["accuracy_m"], "completeness_m": real_units["completeness_m"],
+                     "fscore": model_units["fscore"], "fscore_real_0p5": real_units["fscore"]})
+    return {k: [r[k] for r in rows] for k in rows[0]}
+
+
+results = {against: {k: score(k, against) for k in METHODS} for against in ("gt", "gt_paper")}
+summary = {against: {k: {m: float(np.mean(v)) for m, v in r.items()} | {"cd_std_m": float(np.std(r["cd_m"])),
+                                                                          "frames": len(r["cd_m"])}
+                     for k, r in res.items()} for against, res in results.items()}
+print(f"{'method':26s} {'CD held-out GT (m)':>19s} {'CD at train scale':>18s} {'F (0.5 m, train)':>17s} "
+      f"{'CD paper-style GT':>18s} frames")
+for k, name in METHODS.items():
+    s, p = summary["gt"][k], summary["gt_paper"][k]
+    print(f"{name:26s} {s['cd_m']:19.4f} {s['cd_train_scale_m']:18.4f} {s['fscore']:17.4f} {p['cd_m']:18.4f} "
+          f"{s['frames']:6d}")
+# the GP runs on the first GP_FRAMES frames only (quick mode): compare on those too
+sub = {k: float(np.mean(results["gt"][k]["cd_m"][:GP_FRAMES])) for k in METHODS}
+print("on the GP frames:", {METHODS[k]: round(v, 4) for k, v in sub.items()})
+
+# %% [markdown]
+# ## One frame: input, Mid-I, GP, ours, ground truth (pyvista)
+# Frame coordinates in real metres (x forward, y starboard, z down; shown as height, z x3),
+# one colour scale for all panels. The last panel is a simulated URTerrain-like test frame
+# divided by `s`: what the model was trained on, at the real frame's size.
+
+# %%
+c = cases[SHOW]
+panels = [("raw input X_i", c["x"]), ("Mid-I", outputs["mid_i"][SHOW]),
+          ("GP", outputs["gp"][SHOW]),
+          ("Ours", outputs["ours"][SHOW]), ("ground truth (held-out pings)", c["gt"]),
+          ("simulated training frame / s", sim_ds.points[train_i].astype(np.float64))]
+clim = tuple(np.percentile(-c["gt"][:, 2] / SCALE, [1, 99]))
+cam = render.Camera(azimuth_deg=-15, elevation_deg=50, zoom=1.5, z_exaggeration=3.0)
+views = []
+for name, pts in panels:
+    pts = pts / SCALE
+    cd = "" if name.startswith(("ground", "simulated")) else f": CD {metrics.evaluate(pts, c['gt'] / SCALE)['cd_m']:.3f} m"
+    views.append(render.render_layers([{"points": pts, "point_size": 5.0 if len(pts) <= N else 3.0}], camera=cam,
+                                      window_size=(700, 450),
+                                      title=f"{name}, {len(pts)} pts{cd}", scalar_bar=None,
+                                      clim=None if name.startswith("simulated") else clim))
+image = np.concatenate([np.concatenate(views[:3], axis=1), np.concatenate(views[3:], axis=1)], axis=0)
+plt.figure(figsize=(16, 7)); plt.imshow(image); plt.axis("off")
+figures.save_image(image, "fig05_realworld", {"frame": SHOW, "window": groups[SHOW].tolist(),
+                                              "height_clim_m": clim, "spacing": spacing}, CFG)
+
+# %% [markdown]
+# ## Per-frame scores
+
+# %%
+fig, axes = plt.subplots(1, 3, figsize=(16, 4.2), layout="constrained")
+for k, name in METHODS.items():
+    r = results["gt"][k]
+    x = np.arange(len(r["cd_m"]))
+    style = dict(marker="o", ms=3, ls=":" if k == "dense_input" else "-")
+    axes[0].plot(x, r["cd_m"], label=name, **style)
+    axes[1].plot(x, r["cd_train_scale_m"], label=name, **style)
+    axes[2].plot(x, r["fscore"], label=name, **style)
+axes[1].axhline(PAPER["cd_ours_m"], color="k", lw=1, ls="--", label="paper, ours (other data: 100 m, 4k -> 20k pts)")
+axes[0].set(xlabel="frame", ylabel="CD (m, real)", title="CD vs held-out ground truth")
+axes[1].set(xlabel="frame", ylabel="CD x s (m)", title="CD at the training scale")
+axes[2].set(xlabel="frame", ylabel="F-score", title="F-score (0.5 m at the training scale)", ylim=(0, 1))
+axes[1].legend(fontsize=8)
+figures.save_figure(fig, "fig05_realworld_metrics", {"results": results, "summary": summary, "timing_s": timing}, CFG)
+
+# %% [markdown]
+# ## Simulator check: real noise and outlier statistics beside our simulated sonar
+# Per |beam angle| bin: the depth residual against a local plane (fitted to the neighbouring
+# beams of the ping and its neighbours, the beam itself left out, standardised for the fit's own
+# error) as a robust std in % of depth, and the rate of rejected beams. Real: the EM302 GSF
+# (accept/reject flags of the processing) and the R2Sonic XTF used above (its quality flags
+# reject nothing; "gross" counts residuals beyond 5 robust std). Simulated: pings of our sonar
+# (the training datasets' configuration) over a flat seabed 50 m below, where the local plane is
+# exact and the residual is the noise model alone. The residual of a real survey also holds
+# seabed roughness and ping-to-ping motion error, which depend on the fit window: the error bar
+# is the EM302 value over windows of 3 x 3 to 5 x 5 beams.
+
+# %%
+def swath_stats(sw, pts, depth, half_window=(1, 2)):
+    slot = np.isfinite(sw.beam_angle_deg)
+    res = realworld.local_plane_residuals(pts, sw.valid, half_window)
+    return realworld.beam_angle_statistics(res, depth, sw.beam_angle_deg, slot, slot & ~sw.valid)
+
+
+em302 = readers.read_gsf(registry.fetch("noaa_em302_gsf"))
+em_ned = em302.georeference()
+noise = {"em302": swath_stats(em302, em_ned, em_ned[..., 2]),
+         "r2sonic": swath_stats(swath, ned, swath.points[..., 2])}
+em_windows = [swath_stats(em302, em_ned, em_ned[..., 2], hw)["residual_std_pct"] for hw in ((1, 1), (2, 2))]
+
+flat = Surface(-250.0, -250.0, 10.0, np.full((51, 51), ALTITUDE_M))
+mbes = sonar.MBESSonar(sonar_cfg, *flat.mesh())
+grid_shape = (sonar_cfg.n_along, sonar_cfg.n_across)
+rng = stream(SEED, "fig05/sim_noise")
+acc = {k: [] for k in ("res", "depth", "angle", "slot", "rej")}
+for k in range(SIM_PINGS):
+    pose = np.eye(4)
+    pose[0, 3] = 5.0 * k
+    ping = mbes.ping(pose, rng)
+    pts = realworld.scatter_beams(ping.points, ping.beam_index, mbes.n_beams).reshape(*grid_shape, 3)
+    ret = realworld.scatter_beams(np.ones(len(ping), bool), ping.beam_index, mbes.n_beams, False).reshape(grid_shape)
+    out = realworld.scatter_beams(ping.outlier, ping.beam_index, mbes.n_beams, False).reshape(grid_shape)
+    acc["res"].append(realworld.local_plane_residuals(pts, ret & ~out))
+    acc["depth"].append(pts[..., 2]); acc["angle"].append(mbes.across_deg.reshape(grid_shape))
+    acc["slot"].append(ret); acc["rej"].append(out)
+noise["simulated"] = realworld.beam_angle_statistics(*(np.concatenate(acc[k]) for k in ("res", "depth", "angle", "slot", "rej")))
+bins = noise["em302"]["bins"]
+mid_deg = np.array([15.0, 35.0, 45.0, 55.0])
+noise["sonar_config_outlier_pct"] = (100 * sonar.outlier_probability(sonar_cfg, mid_deg)).tolist()
+a = np.deg2rad(mid_deg)  # the model's depth std on a flat seabed (sonar module docstring, TPU form)
+noise["sonar_config_depth_pct"] = (100 * np.sqrt((np.cos(a) * sonar_cfg.range_sigma_m / ALTITUDE_M) ** 2
+                                                 + sonar_cfg.range_sigma_frac ** 2
+                                                 + (np.tan(a) * np.deg2rad(sonar_cfg.angle_sigma_deg)) ** 2)).tolist()
+em_res, sim_res = np.array(noise["em302"]["residual_std_pct"]), np.array(noise["simulated"]["residual_std_pct"])
+em_rej, sim_rej = np.array(noise["em302"]["rejected_pct"]), np.array(noise["simulated"]["rejected_pct"])
+lo_w, hi_w = np.minimum(*em_windows), np.maximum(*em_windows)
+# tolerances: depth noise within 0.05 % of depth (the EM302 measure itself moves by up to 0.04 %
+# with the fit window), rejected / outlier rates within 1 percentage point
+agreement = {
+    "depth_noise_diff_pct_of_depth": (sim_res - em_res).tolist(),
+    "depth_noise_agrees_0p05": bool(np.all(np.abs(sim_res - em_res) <= 0.05)),
+    "rejected_diff_points": (sim_rej - em_rej).tolist(),
+    "rejected_agrees_1_point": bool(np.all(np.abs(sim_rej - em_rej) <= 1.0)),
+    "r2sonic_over_sim_depth_noise": (np.array(noise["r2sonic"]["residual_std_pct"]) / sim_res).tolist(),
+}
+print(f"{'bin (deg)':10s} {'EM302 %d':>9s} {'sim %d':>7s} {'model %d':>8s} {'R2Sonic %d':>10s} | "
+      f"{'EM302 rej %':>11s} {'sim %':>6s} {'table %':>7s} {'R2S gross %':>11s}")
+for j, b in enumerate(bins):
+    print(f"{b:10s} {em_res[j]:9.3f} {sim_res[j]:7.3f} {noise['sonar_config_depth_pct'][j]:8.3f} "
+          f"{noise['r2sonic']['residual_std_pct'][j]:10.3f} | {em_rej[j]:11.2f} {sim_rej[j]:6.2f} "
+          f"{noise['sonar_config_outlier_pct'][j]:7.2f} {noise['r2sonic']['gross_pct'][j]:11.2f}")
+print(f"simulator vs EM302: depth noise {'agrees' if agreement['depth_noise_agrees_0p05'] else 'DISAGREES'} "
+      f"(max |diff| {np.max(np.abs(sim_res - em_res)):.3f} % of depth), outlier rates "
+      f"{'agree' if agreement['rejected_agrees_1_point'] else 'DISAGREE'} (max |diff| {np.max(np.abs(sim_rej - em_rej)):.2f} "
+      f"points); the R2Sonic is {np.min(agreement['r2sonic_over_sim_depth_noise']):.2f}-"
+      f"{np.max(agreement['r2sonic_over_sim_depth_noise']):.2f} x as noisy as the simulator and flags no beam")
+
+fig, axes = plt.subplots(1, 2, figsize=(13, 4.5), layout="constrained")
+x = np.arange(len(bins))
+axes[0].errorbar(x - 0.15, em_res, yerr=[np.clip(em_res - lo_w, 0, None), np.clip(hi_w - em_res, 0, None)], fmt="o",
+                 capsize=4, label="EM302 (real, 1.2-2.3 km)")
+axes[0].plot(x, sim_res, "s", label="our sonar, simulated pings (flat seabed)")
+axes[0].plot(x, noise["sonar_config_depth_pct"], "k_", ms=20, label="SonarConfig model (formula)")
+axes[0].plot(x + 0.15, noise["r2sonic"]["residual_std_pct"], "^", label="R2Sonic (real, 10 m)")
+axes[0].set(xticks=x, xticklabels=bins, xlabel="|beam angle| (deg)", ylabel="robust std (% of depth)",
+            title="depth residual against a local plane", ylim=(0, None))
+axes[0].legend(fontsize=8)
+w = 0.2
+axes[1].bar(x - 1.5 * w, em_rej, w, label="EM302 rejected (flags)")
+axes[1].bar(x - 0.5 * w, sim_rej, w, label="simulated outliers (measured)")
+axes[1].bar(x + 0.5 * w, noise["sonar_config_outlier_pct"], w, label="SonarConfig outlier table")
+axes[1].bar(x + 1.5 * w, noise["r2sonic"]["gross_pct"], w, label="R2Sonic gross residuals (> 5 sd)")
+axes[1].set(xticks=x, xticklabels=bins, xlabel="|beam angle| (deg)", ylabel="% of beams", title="outliers / rejected beams")
+axes[1].legend(fontsize=8)
+figures.save_figure(fig, "fig05_realworld_noise", {"noise": noise, "em302_window_range_pct": [lo_w, hi_w],
+                                                   "agreement": agreement}, CFG)
+
+# %% [markdown]
+# ## The paper's number beside ours, and the claim
+# The claim is an ordering on the same real frames: CD(ours) < CD(raw input) and
+# CD(ours) < CD(Mid-I), against the held-out ground truth. If it does not hold, the notebook
+# says CLAIM NOT REPRODUCED, records it in `fig05_realworld_claim.json`, and asserts only what
+# the numbers need to be meaningful: finite positive scores on every frame, ground truths of
+# r x N held-out points that share no ping with the input, a scaled footprint that matches the
+# training footprint, and a metric that ranks a perfect densification (the input soundings)
+# above the sparse input.
+
+# %%
+s = summary["gt"]
+table = [[METHODS[k], "0.8094" if k == "ours" else "-", s[k]["cd_m"], s[k]["cd_std_m"], s[k]["cd_train_scale_m"],
+          s[k]["fscore"], summary["gt_paper"][k]["cd_m"], s[k]["frames"]] for k in METHODS]
+fig = plots.table_figure(table, ["method", "paper CD (m)", "CD (m)", "CD std", "CD x s (m)", "F (0.5 m x s)",
+                                 "CD, paper-style GT", "frames"],
+                         title=f"Real R2Sonic frames ({CFG.preset} preset, scale s = {SCALE:.2f}, held-out GT)")
+figures.save_figure(fig, "fig05_realworld_table", {"table": table}, CFG)
+for row in table:
+    print(" | ".join(f"{v:.4f}" if isinstance(v, float) else str(v) for v in row))
+
+ours, raw, mid = s["ours"]["cd_m"], s["raw"]["cd_m"], s["mid_i"]["cd_m"]
+holds = bool(ours < raw and ours < mid)
+claim = {"claim": "CD(ours) < CD(raw input) and CD(ours) < CD(Mid-I) on real frames (held-out GT)",
+         "holds": holds, "preset": CFG.preset, "cd_m": {METHODS[k]: s[k]["cd_m"] for k in METHODS},
+         "cd_paper_style_gt_m": {METHODS[k]: summary["gt_paper"][k]["cd_m"] for k in METHODS},
+         "fscore": {METHODS[k]: s[k]["fscore"] for k in METHODS}, "paper": PAPER, "geometry": geometry,
+         "protocol": protocol, "simulator_agreement": agreement,
+         "asserted": "the claim" if holds else "only the sanity conditions (claim not reproduced)",
+         "runtime_s": time.perf_counter() - T0}
+figures.save_numbers("fig05_realworld_claim", claim, CFG)
+if holds:
+    print(f"claim holds: CD ours {ours:.4f} m < raw {raw:.4f} m and < Mid-I {mid:.4f} m (paper: ours 0.8094 m)")
+else:
+    print(f"CLAIM NOT REPRODUCED ({CFG.preset} preset): CD ours {ours:.4f} m, raw input {raw:.4f} m, "
+          f"Mid-I {mid:.4f} m, GP {s['gp']['cd_m']:.4f} m (paper: ours 0.8094 m). Asserting only the sanity checks.")
+scores = [v for k in METHODS for v in results["gt"][k]["cd_m"] + results["gt"][k]["fscore"]]
+assert all(np.isfinite(v) for v in scores) and min(results["gt"]["raw"]["cd_m"]) > 0, "non-finite scores"
+assert all(c["gt"].shape == (M, 3) and c["gt_available"] >= M // 2 for c in cases), "ground truths too small"
+assert input_in_gt == 0, "input soundings found in the ground-truth pings"
+assert np.allclose(swept.mean(axis=0), [sim_stats["footprint_along_m"], sim_stats["footprint_across_m"]], rtol=0.1), swept
+assert s["dense_input"]["cd_m"] < s["raw"]["cd_m"], "the metric does not rank a dense input above the sparse one"
+if holds:
+    assert ours < raw and ours < mid, claim
+
+# %%
+figures.provenance(CFG)["packages"]

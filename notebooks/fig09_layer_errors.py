@@ -1,0 +1,246 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: ipynb,py:percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # Fig. 9: depth, flatness and slope errors of the multilayer terrain map over one frame
+#
+# **Reproduces:** paper Sec. VII-C, Fig. 9: the error of each layer of the multilayer
+# probabilistic terrain map (depth, flatness, slope) built from Ours' reconstructions, over the
+# footprint of a single frame, with the paper's statistics: depth mean error 1.74 m and 74.23 %
+# of cells under 1 m; flatness mean error 2.31 and 90 % of cells under 5; slope mean error 0.31
+# and 66 % of cells under 0.25. Mid-I and LiDiff are given in the same table.
+#
+# **Claim checked:** "the terrain maps reconstructed by our method ... achieve an accuracy
+# sufficient for AUV path planning", read as: over the frame's footprint, at least the paper's
+# share of cells has a depth error under 1 m (74.23 %) and a slope error under 0.25 rad (66 %).
+#
+# **Deviations from the paper:** the seabed, survey and models are ours (`fig00_dataset`). "One
+# frame" is the footprint of the mapped frame nearest the tile's centre (the 2 m bins its
+# noise-free ground truth falls in; 3 m in quick mode, where frames hold fewer points), read
+# from the global map of all mapped frames (`mapping_frames`, as in `fig07_fig08_global_ptm`).
+# Our reference is the true seabed (`TerrainMap.from_surface`, its slope and flatness by the
+# same plane fit); the paper compares with the map of the raw point clouds, which we give too
+# (the GT-frames map). **Units:** our slope is the plane's inclination (errors in degrees; the
+# paper's 0.31 and 0.25 carry no unit and are read here as radians, 0.25 rad = 14.3 deg, with
+# 5 deg added); our flatness is the plane-fit residual RMS over a 5 x 5-cell (2.5 m) window, in
+# metres (0 on a plane). The paper defines no flatness formula and its errors (mean 2.31, 90 %
+# under 5) are unitless and cannot be on our scale (the true seabed's flatness is centimetres),
+# so we give the share under 0.25 m instead of under 5 and compare only its shape.
+#
+# **Outputs:** `fig09_layer_errors.png` (error maps, rows Ours, LiDiff, Mid-I),
+# `fig09_layer_errors_table.png`, each with its `.json` (statistics, region, verdict).
+#
+# **Runtime:** quick about 20 s and full about 40 s with the reconstructions cached by
+# `fig07_fig08_global_ptm` (else as that notebook's first run). 2 cores.
+
+# %% tags=["parameters"]
+QUICK: bool = False
+SEED: int = 0
+
+# %%
+import matplotlib.pyplot as plt
+import numpy as np
+
+from studyutils.nav import ptm
+from studyutils.recon import methods
+from studyutils.sim import dataset as dsm
+from studyutils.study import config, figures, plots
+
+CFG = config.preset_for(QUICK, SEED)
+METHODS = ("gt", "mid_i", "lidiff", "ours")
+LABELS = {"gt": "GT (stitched frames)", **{m: methods.LABELS[m] for m in METHODS[1:]}}
+FOOTPRINT_BIN_CELLS = 6 if QUICK else 4  # footprint raster: 3 m / 2 m bins of 0.5 m cells
+SLOPE_TOL_RAD, SLOPE_TOL_DEG, FLAT_TOL_M, DEPTH_TOL_M = 0.25, 5.0, 0.25, 1.0
+PAPER = {"depth_mean_m": 1.74, "depth_share_under_1m": 0.7423, "flatness_mean": 2.31,
+         "flatness_share_under_5": 0.90, "slope_mean": 0.31, "slope_share_under_0.25": 0.66}
+print(CFG.preset)
+
+# %% [markdown]
+# ## The maps: every mapped frame of each method, fused into the 250 m x 250 m PTM
+# The same frames and reconstructions as Figs. 7-8 (cached on disk); the occupancy tree does not
+# feed the depth, slope and flatness layers, so these maps run without it.
+
+# %%
+nav = dsm.build_nav_survey(CFG, "ur")
+idx = dsm.mapping_frames(nav, QUICK)
+poses = nav.frames.poses[idx]
+missing = [m for m in METHODS[1:] if not methods.available(m, CFG)]
+assert not missing, f"no {CFG.preset} checkpoint for {missing}: train them first (python -m studyutils train ...)"
+frames = {"gt": [nav.frames.gt[i].astype(np.float64) for i in idx]}
+for m in METHODS[1:]:
+    frames[m] = methods.reconstruct_frames(m, nav.frames, idx, CFG, train_family="ur", seed=SEED, progress=True)
+ptm_cfg = ptm.PTMConfig.from_tile(nav.tile, occupancy_backend="none")
+layers = {m: ptm.build_map(frames[m], poses, ptm_cfg).layers() for m in METHODS}
+truth_map = ptm.TerrainMap.from_surface(nav.surface, ptm_cfg)
+truth = truth_map.layers()
+print({m: f"{100 * l['valid'].mean():.1f} % of the tile observed" for m, l in layers.items()})
+
+# %% [markdown]
+# ## The region: the footprint of one frame
+# The mapped frame whose sensor is nearest the tile's centre; its footprint is the set of map
+# cells whose bin holds a point of the frame's noise-free ground truth.
+
+# %%
+x0, x1, y0, y1 = nav.tile
+res, n = ptm_cfg.resolution_m, ptm_cfg.n_cells
+centre = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
+k = int(np.argmin(np.linalg.norm(poses[:, :2, 3] - centre, axis=1)))
+frame = int(idx[k])
+w = nav.frames.to_world(frame, "gt_clean")  # (rN, 3) NED
+b = FOOTPRINT_BIN_CELLS
+ci = np.floor((w[:, 0] - x0) / res).astype(int)
+cj = np.floor((w[:, 1] - y0) / res).astype(int)
+ok = (ci >= 0) & (ci < n) & (cj >= 0) & (cj < n)
+bins = np.zeros((-(-n // b), -(-n // b)), bool)
+bins[ci[ok] // b, cj[ok] // b] = True
+region = bins[np.arange(n)[:, None] // b, np.arange(n)[None, :] // b]  # (n, n) cells of the footprint
+rows_i, cols_j = np.flatnonzero(region.any(axis=1)), np.flatnonzero(region.any(axis=0))
+box = (rows_i[0], rows_i[-1] + 1, cols_j[0], cols_j[-1] + 1)
+region_info = {"frame": frame, "sensor_north_east_m": poses[k, :2, 3].tolist(), "cells": int(region.sum()),
+               "area_m2": float(region.sum() * res ** 2), "share_of_footprint_in_tile": float(ok.mean()),
+               "bbox_north_m": [float(x0 + box[0] * res), float(x0 + box[1] * res)],
+               "bbox_east_m": [float(y0 + box[2] * res), float(y0 + box[3] * res)]}
+print(region_info)
+
+# %% [markdown]
+# ## Layer errors over the footprint
+# Per cell of the footprint that both maps hold: |depth error| (m), |flatness error| (m) and
+# |slope error| (deg). Slope and flatness need 6 observed cells in their 5 x 5 window, so they
+# cover slightly fewer cells than depth.
+
+# %%
+def layer_errors(est, ref):
+    """(n, n) absolute errors of the depth (m), flatness (m) and slope (deg) layers; NaN where undefined."""
+    return {"depth": np.abs(est["depth"] - ref["depth"]), "flatness": np.abs(est["flatness"] - ref["flatness"]),
+            "slope": np.degrees(np.abs(est["slope"] - ref["slope"]))}
+
+
+def region_stats(est, ref, mask):
+    err = layer_errors(est, ref)
+    d, f, s = (err[key][mask & np.isfinite(err[key])] for key in ("depth", "flatness", "slope"))
+    return {"observed_share": float(np.mean(est["valid"][mask])), "cells_depth": len(d), "cells_slope": len(s),
+            "depth_mean_m": float(d.mean()), "depth_share_under_1m": float(np.mean(d < DEPTH_TOL_M)),
+            "flatness_mean_m": float(f.mean()), "flatness_share_under_0.25m": float(np.mean(f < FLAT_TOL_M)),
+            "flatness_share_under_5m": float(np.mean(f < 5.0)),
+            "slope_mean_deg": float(s.mean()), "slope_mean_rad": float(np.radians(s.mean())),
+            "slope_share_under_0.25rad": float(np.mean(s < np.degrees(SLOPE_TOL_RAD))),
+            "slope_share_under_5deg": float(np.mean(s < SLOPE_TOL_DEG)),
+            "true_flatness_median_m": float(np.nanmedian(ref["flatness"][mask])),
+            "true_slope_median_deg": float(np.degrees(np.nanmedian(ref["slope"][mask])))}
+
+
+whole_tile = truth["valid"]
+stats = {m: region_stats(layers[m], truth, region) for m in METHODS}
+stats_vs_gt_map = {m: region_stats(layers[m], layers["gt"], region) for m in METHODS[1:]}
+stats_tile = {m: region_stats(layers[m], truth, whole_tile) for m in METHODS}
+for m in METHODS:
+    print(LABELS[m], {key: round(v, 3) for key, v in stats[m].items()})
+
+# %% [markdown]
+# ## Fig. 9: the error maps (footprint only; white: outside it or undefined)
+
+# %%
+SHOW = ("ours", "lidiff", "mid_i")
+SCALES = {"depth": (3.0, "|depth error| (m)"), "flatness": (0.5, "|flatness error| (m)"),
+          "slope": (20.0, "|slope error| (deg)")}
+cmap = plt.get_cmap("jet").copy(); cmap.set_bad("white")
+sl = (slice(box[0], box[1]), slice(box[2], box[3]))
+extent = (region_info["bbox_east_m"][0], region_info["bbox_east_m"][1],
+          region_info["bbox_north_m"][0], region_info["bbox_north_m"][1])
+fig, axes = plt.subplots(len(SHOW), 3, figsize=(18, 2.0 * len(SHOW) + 1.6), layout="constrained", squeeze=False)
+for r, m in enumerate(SHOW):
+    err = layer_errors(layers[m], truth)
+    s = stats[m]
+    notes = {"depth": f"mean {s['depth_mean_m']:.2f} m, {100 * s['depth_share_under_1m']:.1f} % < 1 m",
+             "flatness": f"mean {s['flatness_mean_m']:.3f} m, {100 * s['flatness_share_under_0.25m']:.1f} % < 0.25 m",
+             "slope": f"mean {s['slope_mean_deg']:.1f} deg, {100 * s['slope_share_under_0.25rad']:.1f} % < 0.25 rad"}
+    for c, key in enumerate(SCALES):
+        vmax, label = SCALES[key]
+        ax = axes[r, c]
+        im = ax.imshow(np.where(region, err[key], np.nan)[sl], origin="lower", extent=extent, cmap=cmap,
+                       vmin=0.0, vmax=vmax, interpolation="nearest")
+        ax.set(title=f"{LABELS[m]}, {key}: {notes[key]}", xlabel="east (m)", ylabel="north (m)", aspect="equal")
+        ax.title.set_fontsize(9)
+        if r == len(SHOW) - 1:
+            fig.colorbar(im, ax=axes[:, c], orientation="horizontal", shrink=0.8, label=label, extend="max")
+fig.suptitle(f"Layer errors against the true seabed over the footprint of frame {frame} ({CFG.preset} preset)")
+figures.save_figure(fig, "fig09_layer_errors", {"region": region_info, "vs_true_seabed": stats,
+                                                "vs_gt_frames_map": stats_vs_gt_map}, CFG)
+
+# %% [markdown]
+# ## The paper's numbers beside ours
+
+# %%
+def pct(v):
+    return f"{100 * v:.1f} %"
+
+
+header = ["map (reference)", "depth mean (m)", "depth < 1 m", "flatness mean", "flat. < 0.25 m",
+          "slope mean", "slope < 0.25 rad", "slope < 5 deg", "observed"]
+rows = [["paper, Ours (raw-cloud map)", PAPER["depth_mean_m"], pct(PAPER["depth_share_under_1m"]),
+         f"{PAPER['flatness_mean']} (no unit)", "(90 % < 5)", f"{PAPER['slope_mean']} (rad?)",
+         pct(PAPER["slope_share_under_0.25"]), "-", "-"]]
+
+
+def row(label, s):
+    return [label, round(s["depth_mean_m"], 3), pct(s["depth_share_under_1m"]), f"{s['flatness_mean_m']:.3f} m",
+            pct(s["flatness_share_under_0.25m"]), f"{s['slope_mean_deg']:.2f} deg = {s['slope_mean_rad']:.3f} rad",
+            pct(s["slope_share_under_0.25rad"]), pct(s["slope_share_under_5deg"]), pct(s["observed_share"])]
+
+
+for m in ("ours", "lidiff", "mid_i", "gt"):
+    rows.append(row(f"{LABELS[m]} (true seabed)", stats[m]))
+rows.append(row("Ours (GT-frames map)", stats_vs_gt_map["ours"]))
+rows.append(row("Ours, whole tile (true seabed)", stats_tile["ours"]))
+fig = plots.table_figure(rows, header, col_width=1.7,
+                         title=f"Fig. 9 statistics over the footprint of frame {frame} "
+                               f"({region_info['area_m2']:.0f} m^2, {CFG.preset} preset)")
+
+o = stats["ours"]
+claim = {"depth_share_under_1m_at_least_paper": o["depth_share_under_1m"] >= PAPER["depth_share_under_1m"],
+         "slope_share_under_0.25rad_at_least_paper": o["slope_share_under_0.25rad"] >= PAPER["slope_share_under_0.25"]}
+claim_holds = all(claim.values())
+verdict = ("reproduced: over the frame's footprint Ours' map has at least the paper's share of cells under 1 m "
+           "depth error and under 0.25 rad slope error" if claim_holds else
+           f"CLAIM NOT REPRODUCED: {', '.join(key for key, v in claim.items() if not v)} fails "
+           f"(depth < 1 m {pct(o['depth_share_under_1m'])} vs 74.23 %, slope < 0.25 rad "
+           f"{pct(o['slope_share_under_0.25rad'])} vs 66 %)")
+numbers = {"rows": rows, "header": header, "region": region_info, "vs_true_seabed": stats,
+           "vs_gt_frames_map": stats_vs_gt_map, "whole_tile_vs_true_seabed": stats_tile, "paper": PAPER,
+           "units": {"depth": "m", "flatness": "m, RMS of the vertical plane-fit residual over a 5 x 5-cell window",
+                     "slope": "deg (inclination of the 5 x 5-cell plane fit)"},
+           "claim": claim, "claim_holds": claim_holds, "verdict": verdict}
+figures.save_figure(fig, "fig09_layer_errors_table", numbers, CFG)
+for r in rows:
+    print(" | ".join(str(v) for v in r))
+print(verdict)
+
+# %% [markdown]
+# ## Check: the paper's claim
+# The claim (at least 74.23 % of the footprint's cells under 1 m of depth error and 66 % under
+# 0.25 rad of slope error for Ours) is asserted in full mode, with the trained checkpoints;
+# quick checkpoints are trained for seconds, so quick mode prints the verdict. In both modes the
+# comparison must be meaningful: the footprint holds at least 2,000 cells inside the tile, the
+# GT-frames map observes at least 40 % of it and meets both of the paper's bounds itself.
+
+# %%
+checks = {
+    "footprint_cells": region_info["cells"] >= 2000,
+    "gt_map_observes_40pc": stats["gt"]["observed_share"] > 0.4,
+    "gt_map_depth_under_1m": stats["gt"]["depth_share_under_1m"] >= PAPER["depth_share_under_1m"],
+    "gt_map_slope_under_0.25rad": stats["gt"]["slope_share_under_0.25rad"] >= PAPER["slope_share_under_0.25"],
+}
+print(checks, "|", verdict)
+assert all(checks.values()), checks
+if not QUICK:
+    assert claim_holds, verdict
+
+# %%
+figures.provenance(CFG)["packages"]

@@ -1,0 +1,206 @@
+"""Runtime and memory of the system's modules (paper Table IV): timed in isolated processes.
+
+Each benchmark runs in its own fresh Python process (``python -m studyutils.study.benchmark
+<name> <json-args>``), so its peak memory is its own: the peak resident set size during the work
+(the kernel's VmHWM, reset once the inputs are set up) minus the resident set size at that point. Times are wall-clock medians over repeats after warm-up, with the
+10th and 90th percentiles, on the thread count of the process (``OMP_NUM_THREADS``).
+
+Benchmarks:
+
+* ``encoder``  the condition encoder (eps_c) on one frame and its predecessor (and the temporal
+  attention, for the temporal variants);
+* ``sampler``  one frame's reverse diffusion (``steps`` solver steps, guidance ``w``);
+* ``terrain``  one terrain-map update with a reconstructed frame (r x N points), with or without
+  the OctoMap insert;
+* ``mppi``     one MPPI command with K samples on a terrain map.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+
+def _rss_mb() -> float:
+    """Current resident set size (MB); also resets the kernel's peak-RSS mark (VmHWM) to it.
+
+    Writing 5 to /proc/self/clear_refs resets VmHWM (Linux >= 4.0), so :func:`_peak_mb` after
+    the work sees the work's own peak, not the set-up's.
+    """
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+    except OSError:
+        pass
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def _peak_mb() -> float:
+    """Peak resident set size (MB) since the last reset (VmHWM), else the process's lifetime peak."""
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def time_repeats(fn, repeats: int, warmup: int = 1) -> dict:
+    """Median, p10, p90 (ms) of ``fn()`` over ``repeats`` calls after ``warmup`` calls."""
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(1e3 * (time.perf_counter() - start))
+    t = np.asarray(times)
+    return {"median_ms": float(np.median(t)), "p10_ms": float(np.percentile(t, 10)),
+            "p90_ms": float(np.percentile(t, 90)), "repeats": repeats}
+
+
+def timed(fn, *args, **kwargs):
+    """``(fn(*args, **kwargs), seconds)``: one wall-clock measurement."""
+    start = time.perf_counter()
+    out = fn(*args, **kwargs)
+    return out, time.perf_counter() - start
+
+
+def machine() -> dict:
+    return {"machine": platform.machine(), "cpus": os.cpu_count(), "python": platform.python_version(),
+            "omp_threads": os.environ.get("OMP_NUM_THREADS"), "processor": platform.processor() or None}
+
+
+# ------------------------------------------------------------------------------ the benchmarks
+def _setup_frame(preset: str, seed: int):
+    from studyutils.sim import dataset as dsm
+    from studyutils.study.config import get_preset
+
+    cfg = get_preset(preset, seed)
+    ds = dsm.build_dataset(cfg, "ur", progress=False)
+    i = int(ds.indices("test")[0])
+    return cfg, ds, i
+
+
+def bench_encoder(preset="full", seed=0, repeats=20, variant="ours"):
+    import torch
+
+    from studyutils.recon import sparse
+    from studyutils.recon.train import load_checkpoint, shipped_checkpoint
+
+    cfg, ds, i = _setup_frame(preset, seed)
+    recon, mcfg, _ = load_checkpoint(shipped_checkpoint("ur", variant, preset))
+    rng = np.random.default_rng(seed)
+    c = torch.as_tensor(recon.prepare(ds.points[i].astype(float), rng), dtype=torch.float32)
+    p = torch.as_tensor(recon.prepare(ds.previous_in_frame(i).astype(float), rng), dtype=torch.float32)
+    net = recon.net
+    base = _rss_mb()
+
+    def run():
+        with torch.no_grad(), sparse.single_thread():
+            origin = sparse.grid_origin([c, p], mcfg.model.voxel_m)
+            pts, bat = torch.cat([c, p]), torch.cat([torch.zeros(len(c)), torch.ones(len(p))]).long()
+            levels = net.encoder(sparse.voxelize(pts, bat, 2, mcfg.model.voxel_m, origin).tensor())
+            if net.temporal is not None:
+                l4 = levels[4]
+                cur = l4.indices[:, 0] == 0
+                pos = sparse.level_centres(l4.indices, 4, mcfg.model.voxel_m, origin)
+                net.temporal(l4.features[cur], pos[cur], l4.indices[cur, 0], l4.features[~cur], pos[~cur],
+                             l4.indices[~cur, 0] - 1, 1)
+
+    out = time_repeats(run, repeats, warmup=3)
+    out["peak_mb"] = max(0.0, _peak_mb() - base)
+    return out
+
+
+def bench_sampler(preset="full", seed=0, repeats=3, variant="ours", steps=None, guidance=None):
+    import torch
+
+    from studyutils.recon.train import load_checkpoint, shipped_checkpoint
+
+    cfg, ds, i = _setup_frame(preset, seed)
+    recon, _, _ = load_checkpoint(shipped_checkpoint("ur", variant, preset))
+    rng = np.random.default_rng(seed)
+    c = recon.prepare(ds.points[i].astype(float), rng)
+    p = recon.prepare(ds.previous_in_frame(i).astype(float), rng)
+    base = _rss_mb()
+    out = time_repeats(lambda: recon.reconstruct(c, p, steps, guidance, torch.Generator().manual_seed(0)),
+                       repeats, warmup=1)
+    out["peak_mb"] = max(0.0, _peak_mb() - base)
+    return out
+
+
+def bench_terrain(preset="full", seed=0, repeats=10, occupancy="octomap"):
+    from studyutils.nav import ptm
+    from studyutils.sim import dataset as dsm
+    from studyutils.study.config import get_preset
+
+    cfg = get_preset(preset, seed)
+    nav = dsm.build_nav_survey(cfg, "ur", progress=False)
+    pcfg = ptm.PTMConfig.from_tile(nav.tile, occupancy_backend=occupancy)
+    tmap = ptm.TerrainMap(pcfg)
+    frames = nav.frames
+    base = _rss_mb()
+    k = {"i": 0}
+
+    def run():  # the stitched GT frame stands in for a reconstruction: r x N points
+        i = k["i"] % len(frames)
+        tmap.update(frames.gt[i].astype(np.float64), frames.poses[i])
+        tmap.layers()
+        k["i"] += 7
+
+    out = time_repeats(run, repeats, warmup=2)
+    out["peak_mb"] = max(0.0, _peak_mb() - base)
+    out["map_mb"] = tmap.nbytes() / 2**20
+    out["points_per_frame"] = int(frames.gt.shape[1])
+    return out
+
+
+def bench_mppi(preset="full", seed=0, repeats=20, samples=512):
+    from studyutils.nav import planner, ptm
+    from studyutils.sim import dataset as dsm
+    from studyutils.study.config import get_preset
+
+    cfg = get_preset(preset, seed)
+    nav = dsm.build_nav_survey(cfg, "ur", progress=False)
+    tmap = ptm.TerrainMap.from_surface(nav.surface, ptm.PTMConfig.from_tile(nav.tile, occupancy_backend="none"))
+    x0, x1, y0, y1 = nav.tile
+    state = np.zeros(12)
+    state[:2] = (x0 + 30, y0 + 30)
+    state[2] = float(nav.surface.depth_at(state[0], state[1])) - 8.0
+    state[5], state[6] = np.pi / 4, 1.67
+    goal = np.array([x1 - 30, y1 - 30, state[2]])
+    mppi = planner.MPPI(planner.MPPIConfig(num_samples=samples), seed=seed)
+    base = _rss_mb()
+    out = time_repeats(lambda: mppi.command(state, tmap, goal), repeats, warmup=3)
+    out["peak_mb"] = max(0.0, _peak_mb() - base)
+    out["samples"] = samples
+    return out
+
+
+BENCHMARKS = {"encoder": bench_encoder, "sampler": bench_sampler, "terrain": bench_terrain, "mppi": bench_mppi}
+
+
+def run_isolated(name: str, timeout_s: float = 900, **kwargs) -> dict:
+    """Run benchmark ``name`` in a fresh process and return its numbers (plus the machine)."""
+    if name not in BENCHMARKS:
+        raise ValueError(f"unknown benchmark {name!r}; choose one of {', '.join(BENCHMARKS)}")
+    cmd = [sys.executable, "-m", "studyutils.study.benchmark", name, json.dumps(kwargs)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
+    if done.returncode != 0:
+        raise RuntimeError(f"benchmark {name} failed:\n{done.stderr[-3000:]}")
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    result.update(machine())
+    return result
+
+
+if __name__ == "__main__":
+    result = BENCHMARKS[sys.argv[1]](**json.loads(sys.argv[2] if len(sys.argv) > 2 else "{}"))
+    print(json.dumps(result))
