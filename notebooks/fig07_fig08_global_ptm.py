@@ -115,7 +115,7 @@ print({m: f"{len(w)} points, {100 * in_tile[m]:.1f} % in the tile" for m, w in w
 
 # %%
 rng = stream(SEED, "fig07/render")
-cam = render.Camera(azimuth_deg=-30.0, elevation_deg=55.0, z_exaggeration=3.0, zoom=1.25)
+cam = render.Camera(azimuth_deg=-30.0, elevation_deg=55.0, z_exaggeration=3.0, zoom=1.1)
 views, render_numbers = [], {}
 for m in METHODS:
     w = world[m][inside[m]]
@@ -236,7 +236,7 @@ figures.save_figure(fig, "fig08_depth_error_maps", {"vs_true_seabed": stats, "vs
 
 # %%
 header = ["map", "mean |e| (m)", "median |e| (m)", "< 0.5 m (obs.)", "< 1 m (obs.)", "observed",
-          "area < 0.5 m", "area < 1 m", "mean |e| vs GT map (m)"]
+          "area < 0.5 m", "area < 1 m", "vs GT map (m)"]
 rows = []
 for m in METHODS:
     s = stats[m]
