@@ -47,8 +47,6 @@ QUICK: bool = False
 SEED: int = 0
 
 # %%
-import time
-
 import matplotlib.pyplot as plt
 import numpy as np
 
@@ -66,7 +64,6 @@ GP_FRAMES = 2 if QUICK else N_FRAMES  # GP costs about 4 s per frame
 SIM_PINGS = 4 if QUICK else 12  # simulated pings over a flat seabed for the noise check
 PAPER = {"cd_ours_m": 0.8094, "points_in": 4000, "points_out": 20000, "altitude_m": 100.0,
          "sonar": "Kongsberg EM2040, 400 beams, 120 deg", "gt": "stitched from the same survey (input included)"}
-T0 = time.perf_counter()
 print(CFG.preset, CFG.data.points_per_frame, CFG.data.gt_ratio)
 
 # %% [markdown]
@@ -231,26 +228,31 @@ METHODS = {"raw": "raw input", "mid_i": "Mid-I", "gp": "GP", "ours": "Ours", "de
 outputs = {k: [] for k in METHODS}
 timing = {k: [] for k in METHODS}
 gated = []
+
+
+def run_method(key, i, c, rng):
+    """Method ``key`` on frame ``i``: (rN, 3) in the scaled frame (X_i itself for the raw input)."""
+    kept = c["x"][gate.outlier_gate(c["x"], recon.cfg.gate_m)]
+    if key == "raw":
+        return c["x"]
+    if key == "dense_input":
+        return c["dense_input"]
+    if key == "mid_i":
+        return baselines.mid_interpolation(kept, M, rng)
+    if key == "gp":
+        return baselines.gp_reconstruction(kept, M, rng) if i < GP_FRAMES else None
+    cond, prev = recon.prepare(c["x"], rng), recon.prepare(c["x_prev"], rng)
+    return recon.reconstruct(cond, prev, None, None, torch_generator(SEED, f"fig05/ours/{i}"))
+
+
 for i, c in enumerate(cases):
     rng = stream(SEED, f"fig05/methods/{i}")
-    keep = gate.outlier_gate(c["x"], recon.cfg.gate_m)
-    gated.append(float(1 - keep.mean()))
-    kept = c["x"][keep]
+    gated.append(float(1 - gate.outlier_gate(c["x"], recon.cfg.gate_m).mean()))
     for key in METHODS:
-        t = time.perf_counter()
-        if key == "raw":
-            out = c["x"]
-        elif key == "dense_input":
-            out = c["dense_input"]
-        elif key == "mid_i":
-            out = baselines.mid_interpolation(kept, M, rng)
-        elif key == "gp":
-            out = baselines.gp_reconstruction(kept, M, rng) if i < GP_FRAMES else None
-        else:
-            cond, prev = recon.prepare(c["x"], rng), recon.prepare(c["x_prev"], rng)
-            out = recon.reconstruct(cond, prev, None, None, torch_generator(SEED, f"fig05/ours/{i}"))
-        timing[key].append(time.perf_counter() - t)
+        out, seconds = realworld.timed(run_method, key, i, c, rng)
         outputs[key].append(out)
+        if out is not None:
+            timing[key].append(seconds)
 print(f"outlier gate removed {100 * np.mean(gated):.2f} % of the input points; "
       f"seconds per frame: " + ", ".join(f"{METHODS[k]} {np.mean(v):.2f}" for k, v in timing.items()))
 
@@ -297,7 +299,7 @@ panels = [("raw input X_i", c["x"]), ("Mid-I", outputs["mid_i"][SHOW]),
           ("Ours", outputs["ours"][SHOW]), ("ground truth (held-out pings)", c["gt"]),
           ("simulated training frame / s", sim_ds.points[train_i].astype(np.float64))]
 clim = tuple(np.percentile(-c["gt"][:, 2] / SCALE, [1, 99]))
-cam = render.Camera(azimuth_deg=-15, elevation_deg=50, zoom=1.5, z_exaggeration=3.0)
+cam = render.Camera(azimuth_deg=-8, elevation_deg=55, zoom=1.3, z_exaggeration=3.0)
 views = []
 for name, pts in panels:
     pts = pts / SCALE
@@ -451,7 +453,7 @@ claim = {"claim": "CD(ours) < CD(raw input) and CD(ours) < CD(Mid-I) on real fra
          "fscore": {METHODS[k]: s[k]["fscore"] for k in METHODS}, "paper": PAPER, "geometry": geometry,
          "protocol": protocol, "simulator_agreement": agreement,
          "asserted": "the claim" if holds else "only the sanity conditions (claim not reproduced)",
-         "runtime_s": time.perf_counter() - T0}
+         "seconds_per_frame": {METHODS[k]: float(np.mean(v)) for k, v in timing.items()}}
 figures.save_numbers("fig05_realworld_claim", claim, CFG)
 if holds:
     print(f"claim holds: CD ours {ours:.4f} m < raw {raw:.4f} m and < Mid-I {mid:.4f} m (paper: ours 0.8094 m)")

@@ -276,7 +276,7 @@ paths_2d = {}
 for m in (ORACLE, *METHODS):
     S = runs[m][0]["result"].states
     paths_2d[m] = S[:, :3]
-    ax.plot(S[:, 1], S[:, 0], "-", color=COLOURS[m], lw=2 if m != ORACLE else 1.2, ls="--" if m == ORACLE else "-",
+    ax.plot(S[:, 1], S[:, 0], color=COLOURS[m], lw=2 if m != ORACLE else 1.2, ls="--" if m == ORACLE else "-",
             label=f"{LABELS[m]}: {runs[m][0]['metrics']['length_m']:.1f} m, {runs[m][0]['result'].stop_reason}")
     along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(S[:, :2], axis=0), axis=1))])
     ax2.plot(along, surface.depth_at(S[:, 0], S[:, 1]) - S[:, 2], color=COLOURS[m], ls="--" if m == ORACLE else "-",

@@ -14,14 +14,18 @@ This module holds the geometry and statistics that the real-data notebook needs:
   (x forward along the mean heading, y starboard, z down, origin above the input's centroid),
   with an isotropic scale about that origin (slopes are kept).
 * :func:`footprint_mask`    which map points lie in the footprint swept by a ping window.
+* :class:`SwathFrame` / :func:`swath_frames`  the input, previous-frame and footprint
+  soundings of each window, split into input pings and held-out pings.
 * :func:`local_plane_residuals` / :func:`beam_angle_statistics`  depth noise as a robust
   std in % of depth and rejected-beam rates, per beam-angle bin (reference/data.md sec. 4).
+* :func:`timed`             a call and its wall-clock seconds (per-frame runtimes).
 
 Arrays are NED (x north, y east, z down), metres, unless a docstring says otherwise.
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -365,3 +369,10 @@ def scatter_beams(values, beam_index, n_beams: int, fill=np.nan) -> np.ndarray:
     out = np.full((n_beams,) + v.shape[1:], fill, dtype=np.result_type(v.dtype, np.asarray(fill).dtype))
     out[idx] = v
     return out
+
+
+def timed(fn, *args, **kwargs):
+    """``(fn(*args, **kwargs), seconds)``: the result and its wall-clock time (``perf_counter``)."""
+    start = time.perf_counter()
+    out = fn(*args, **kwargs)
+    return out, time.perf_counter() - start

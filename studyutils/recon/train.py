@@ -177,7 +177,15 @@ def train(cfg: StudyConfig, family: str, out_dir: Path | None = None, resume: bo
     order, pos = rng.permutation(train_idx), 0
     bar = tqdm(total=cfg.train.max_steps, initial=step, desc=f"train {name}", disable=not progress or rank != 0)
     recent, start = [], time.perf_counter() - spent_s
-    while step < cfg.train.max_steps and spent_s < budget_s:
+    def keep_going() -> bool:
+        go = step < cfg.train.max_steps and spent_s < budget_s
+        if world > 1:  # every rank stops on the same step (rank 0's clock), or DDP's allreduce hangs
+            flag = torch.tensor([float(go)])
+            torch.distributed.broadcast(flag, src=0)
+            go = bool(flag.item())
+        return go
+
+    while keep_going():
         if pos >= len(order):
             order, pos, epoch = rng.permutation(train_idx), 0, epoch + 1
         i = int(order[pos])
