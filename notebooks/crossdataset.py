@@ -79,8 +79,8 @@ if "rm->rm" in runs:
 for k, v in verdicts.items():
     print(f"{k:55s} {v}{'' if v else '   <- CLAIM NOT REPRODUCED'}")
 figures.save_numbers("crossdataset_claims", {"verdicts": verdicts, "summary": summary}, CFG)
-for r in runs.values():
-    assert len(r["cd_m"]) == len(idx) and np.isfinite(r["cd_m"]).all()
+assert all(len(r["cd_m"]) == len(idx) and np.isfinite(r["cd_m"]).all() for r in runs.values())
+assert "ur->rm" in runs and "gp" in runs
 
 # %%
 figures.provenance(CFG)["packages"]

@@ -36,7 +36,6 @@ SEED: int = 0
 # %%
 import matplotlib.pyplot as plt
 import numpy as np
-import torch
 
 from studyutils.recon import diffusion, metrics, train
 from studyutils.sim import dataset as dsm
@@ -78,12 +77,10 @@ sched = recon.schedule
 gen = seeding.torch_generator(SEED, "fig02/forward")
 steps_shown = [0, 250, 500, 750, 999]
 fig, axes = plt.subplots(1, len(steps_shown) + 1, figsize=(20, 3.6), layout="constrained")
-g_t = torch.as_tensor(g_i, dtype=torch.float32)
 for ax, t in zip(axes, steps_shown):
-    noisy = sched.q_sample_local(g_t, torch.full((len(g_t),), t), torch.randn(g_t.shape, generator=gen)).numpy()
-    s = strip(noisy)
+    s = strip(recon.noised(g_i, t, gen))
     ax.scatter(s[:, 0], -s[:, 2], s=1)
-    ax.set(title=f"t = {t}: sigma = {float(sched.sigma(torch.tensor([t]))[0]):.2f} m", xlabel="x (m)")
+    ax.set(title=f"t = {t}: sigma = {np.sqrt(1 - float(sched.alphas_cumprod[t])):.2f} m", xlabel="x (m)")
 axes[0].set_ylabel("height in sensor frame (m)")
 cos, lin = diffusion.Schedule("cosine"), diffusion.Schedule("linear")
 tt = np.arange(1000)
@@ -128,47 +125,23 @@ print(f"input  CD {cd_in['cd_m']:.3f} m, F {cd_in['fscore']:.3f}\noutput CD {cd_
 # Both attention modules act on the bottleneck voxels (stride 16, 8 m in the full preset). For
 # the query voxel nearest the swath centre we plot its attention weights (averaged over heads):
 # temporal attention (eq. 4) over the voxels of X_{i-1}, spatial attention (eq. 5) over the
-# condition voxels F_c. We record the inputs of each module with a forward hook.
+# condition voxels F_c (the library records each module's inputs with a forward hook).
 
 # %%
-captured = {}
-
-
-def hook(name):
-    def fn(module, args, output):
-        captured[name] = args
-    return fn
-
-
-handles = [m.register_forward_hook(hook(n)) for n, m in (("temporal", recon.net.temporal),
-                                                          ("spatial", recon.net.spatial)) if m is not None]
-t_mid = torch.tensor([500])
-with torch.no_grad():
-    x_mid = sched.q_sample_local(g_t, t_mid.repeat(len(g_t)), torch.randn(g_t.shape, generator=gen))
-    c_t = torch.as_tensor(cond, dtype=torch.float32)
-    p_t = torch.as_tensor(prev, dtype=torch.float32)
-    recon.net(x_mid, torch.zeros(len(x_mid), dtype=torch.long), c_t, torch.zeros(len(c_t), dtype=torch.long),
-              p_t, torch.zeros(len(p_t), dtype=torch.long), t_mid, torch.tensor([False]))
-for h in handles:
-    h.remove()
+maps = recon.attention_maps(cond, prev, recon.noised(g_i, 500, gen), 500)
 fig, axes = plt.subplots(1, 2, figsize=(14, 4.5), layout="constrained")
 attn_numbers = {}
 for ax, name in zip(axes, ("temporal", "spatial")):
-    if name not in captured:
+    if name not in maps:
         ax.set_title(f"{name}: not in this variant"); continue
-    q, q_pos, q_b, kv, kv_pos, kv_b, _ = captured[name]
-    qi, ki = q_b == 0, kv_b == 0
-    qp, kp = q_pos[qi], kv_pos[ki]
-    centre = int(torch.argmin((qp[:, :2] ** 2).sum(1)))
-    block = getattr(recon.net, name).blocks[0]
-    with torch.no_grad():
-        w = block.weights(q[qi], qp, kv[ki], kp)[centre].numpy()
+    kp, w, qp = maps[name]["keys"], maps[name]["weights"], maps[name]["query"]
     sc = ax.scatter(kp[:, 1], kp[:, 0], c=w, s=60, cmap="magma")
-    ax.scatter([qp[centre, 1]], [qp[centre, 0]], marker="*", s=250, c="cyan", label="query voxel")
+    ax.scatter([qp[1]], [qp[0]], marker="*", s=250, c="cyan", label="query voxel")
     ax.set(title=f"{name} attention of one bottleneck voxel (t = 500)", xlabel="y starboard (m)",
            ylabel="x forward (m)"); ax.legend()
     fig.colorbar(sc, ax=ax, label="weight")
-    attn_numbers[name] = {"n_keys": int(len(kp)), "max_weight": float(w.max()), "entropy": float(-(w * np.log(w + 1e-12)).sum())}
+    attn_numbers[name] = {"n_keys": int(len(kp)), "max_weight": float(w.max()), "uniform_weight": 1 / len(kp),
+                          "entropy": float(-(w * np.log(w + 1e-12)).sum()), "max_entropy": float(np.log(len(kp)))}
 figures.save_figure(fig, "fig02_attention", attn_numbers, CFG)
 attn_numbers
 

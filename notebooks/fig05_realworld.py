@@ -218,13 +218,15 @@ figures.save_image(image, "fig05_realworld_swath", {"real": real, "geometry": ge
 # All methods see the same X_i (N points in the scaled frame). The raw input is X_i itself;
 # Mid-I and GP run on X_i after the outlier gate (like every method, DESIGN.md sec. 11); ours
 # is the shipped `ur_ours_<preset>` checkpoint (no fine-tuning), with X_{i-1} from the earlier
-# window. "input soundings (r x N)" is a reference, not a method: r x N real soundings of the
-# input pings, i.e. a perfect densification that keeps the sensor noise.
+# window. "Ours, not rescaled" feeds the same frame at its real size (no adaptation), to show
+# what the rescaling does. "input soundings (r x N)" is a reference, not a method: r x N real
+# soundings of the input pings, i.e. a perfect densification that keeps the sensor noise.
 
 # %%
 recon, ckpt_cfg, payload = train.load_checkpoint(train.shipped_checkpoint("ur", "ours", CFG.preset), expect=CFG,
                                                  fields=("data.points_per_frame", "data.gt_ratio"))
-METHODS = {"raw": "raw input", "mid_i": "Mid-I", "gp": "GP", "ours": "Ours", "dense_input": "input soundings (r x N)"}
+METHODS = {"raw": "raw input", "mid_i": "Mid-I", "gp": "GP", "ours": "Ours", "ours_unscaled": "Ours, not rescaled",
+           "dense_input": "input soundings (r x N)"}
 outputs = {k: [] for k in METHODS}
 timing = {k: [] for k in METHODS}
 gated = []
@@ -241,6 +243,9 @@ def run_method(key, i, c, rng):
         return baselines.mid_interpolation(kept, M, rng)
     if key == "gp":
         return baselines.gp_reconstruction(kept, M, rng) if i < GP_FRAMES else None
+    if key == "ours_unscaled":  # the real frame at its own size (origin 50 m / s above it), for comparison
+        cond, prev = recon.prepare(c["x"] / SCALE, rng), recon.prepare(c["x_prev"] / SCALE, rng)
+        return SCALE * recon.reconstruct(cond, prev, None, None, torch_generator(SEED, f"fig05/ours_unscaled/{i}"))
     cond, prev = recon.prepare(c["x"], rng), recon.prepare(c["x_prev"], rng)
     return recon.reconstruct(cond, prev, None, None, torch_generator(SEED, f"fig05/ours/{i}"))
 
@@ -268,7 +273,8 @@ def score(key, against):
         real_units = metrics.evaluate(out / SCALE, c[against] / SCALE)
         rows.append({"cd_m": real_units["cd_m"], "cd_train_scale_m": model_units["cd_m"],
                      "accuracy_m": real_units["accuracy_m"], "completeness_m": real_units["completeness_m"],
-                     "fscore": model_units["fscore"], "fscore_real_0p5": real_units["fscore"]})
+                     "fscore": model_units["fscore"], "fscore_real_0p5": real_units["fscore"],
+                     "height_bias_m": float(c[against][:, 2].mean() - out[:, 2].mean()) / SCALE})
     return {k: [r[k] for r in rows] for k in rows[0]}
 
 
@@ -277,11 +283,11 @@ summary = {against: {k: {m: float(np.mean(v)) for m, v in r.items()} | {"cd_std_
                                                                           "frames": len(r["cd_m"])}
                      for k, r in res.items()} for against, res in results.items()}
 print(f"{'method':26s} {'CD held-out GT (m)':>19s} {'CD at train scale':>18s} {'F (0.5 m, train)':>17s} "
-      f"{'CD paper-style GT':>18s} frames")
+      f"{'CD paper-style GT':>18s} {'height bias (m)':>16s} frames")
 for k, name in METHODS.items():
     s, p = summary["gt"][k], summary["gt_paper"][k]
     print(f"{name:26s} {s['cd_m']:19.4f} {s['cd_train_scale_m']:18.4f} {s['fscore']:17.4f} {p['cd_m']:18.4f} "
-          f"{s['frames']:6d}")
+          f"{s['height_bias_m']:16.3f} {s['frames']:6d}")
 # the GP runs on the first GP_FRAMES frames only (quick mode): compare on those too
 sub = {k: float(np.mean(results["gt"][k]["cd_m"][:GP_FRAMES])) for k in METHODS}
 print("on the GP frames:", {METHODS[k]: round(v, 4) for k, v in sub.items()})
@@ -319,6 +325,8 @@ figures.save_image(image, "fig05_realworld", {"frame": SHOW, "window": groups[SH
 # %%
 fig, axes = plt.subplots(1, 3, figsize=(16, 4.2), layout="constrained")
 for k, name in METHODS.items():
+    if k == "ours_unscaled":  # off the scale (see the table)
+        continue
     r = results["gt"][k]
     x = np.arange(len(r["cd_m"]))
     style = dict(marker="o", ms=3, ls=":" if k == "dense_input" else "-")

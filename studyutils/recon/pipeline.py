@@ -130,3 +130,45 @@ class Reconstructor:
         x_init = _tensor(np.repeat(cond_in, self.r, axis=0))
         return diffusion.sample_local(eps_fn, x_init, self.schedule, steps, generator,
                                       callback).numpy().astype(np.float64)
+
+    # ------------------------------------------------------------------------------ teaching
+    def noised(self, gt: np.ndarray, t: int, generator: torch.Generator | None = None) -> np.ndarray:
+        """The forward process at step t (eq. 2, or the global DDPM for PUDM) on points (M, 3)."""
+        g = _tensor(gt)
+        tt = torch.full((len(g),), int(t))
+        eps = torch.randn(g.shape, generator=generator)
+        q = self.schedule.q_sample_global if self.is_global else self.schedule.q_sample_local
+        return q(g, tt, eps).numpy().astype(np.float64)
+
+    @torch.no_grad()
+    def attention_maps(self, cond: np.ndarray, prev: np.ndarray, x_t: np.ndarray, t: int) -> dict:
+        """What the attention modules look at, for the bottleneck query voxel nearest the frame centre.
+
+        Runs one forward pass on noisy points ``x_t`` at step ``t`` with forward hooks on the
+        temporal (eq. 4) and spatial (eq. 5) attention. Returns, per present module,
+        ``{"query": (3,), "keys": (K, 3) positions in metres, "weights": (K,)}`` (the first block's
+        weights, averaged over heads).
+        """
+        captured, handles = {}, []
+        for name in ("temporal", "spatial"):
+            module = getattr(self.net, name)
+            if module is not None:
+                handles.append(module.register_forward_hook(
+                    lambda mod, args, out, name=name: captured.__setitem__(name, args)))
+        self.net.eval()
+        c, cb, p, pb = self._inputs([cond], [prev])
+        x = _tensor(x_t)
+        try:
+            self.net(x, torch.zeros(len(x), dtype=torch.long), c, cb, p, pb, torch.tensor([int(t)]),
+                     torch.tensor([False]))
+        finally:
+            for h in handles:
+                h.remove()
+        out = {}
+        for name, (q, q_pos, q_b, kv, kv_pos, kv_b, _) in captured.items():
+            qi, ki = q_b == 0, kv_b == 0
+            qp, kp = q_pos[qi], kv_pos[ki]
+            centre = int(torch.argmin((qp[:, :2] ** 2).sum(1)))
+            w = getattr(self.net, name).blocks[0].weights(q[qi], qp, kv[ki], kp)[centre]
+            out[name] = {"query": qp[centre].numpy(), "keys": kp.numpy(), "weights": w.numpy()}
+        return out
