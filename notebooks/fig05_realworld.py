@@ -39,8 +39,9 @@
 # statistics per beam angle), `fig05_realworld_table.png`, `fig05_realworld_claim.json`, each
 # PNG with its `.json`.
 #
-# **Runtime:** quick about 1 min (4 frames, GP on 2 of them), full about 3-4 min (16 frames; GP
-# about 4 s and the model about 2-4 s per frame on 2 cores), once the simulated dataset is cached.
+# **Runtime:** quick about 30 s (4 frames, GP on 2 of them), full about 2.5 min (16 frames; GP
+# and the model about 3 s per frame each on 2 cores), once the simulated dataset is cached (a
+# rebuild adds about 1 min).
 
 # %% tags=["parameters"]
 QUICK: bool = False
@@ -114,7 +115,8 @@ sonar_cfg = dsm.sonar_config(CFG.data)
 SHIFT = max(1, int(round(sim_stats["speed_mps_mean"] / sonar_cfg.rate_hz / SCALE / ping_step_m)))
 geometry = {
     "scale": SCALE, "pings_per_frame": PINGS_PER_FRAME, "previous_shift_pings": SHIFT,
-    "train_footprint_along_m": sim_stats["footprint_along_m"], "train_footprint_across_m": sim_stats["footprint_across_m"],
+    "train_footprint_along_m": sim_stats["footprint_along_m"],
+    "train_footprint_across_m": sim_stats["footprint_across_m"],
     "real_frame_along_m": PINGS_PER_FRAME * ping_step_m, "real_frame_across_m": width_m,
     "train_speed_mps": sim_stats["speed_mps_mean"], "train_altitude_m": ALTITUDE_M,
     "real_altitude_m": float(real["depth_below_sonar_m_p1_p50_p99"][1]),
@@ -309,7 +311,8 @@ cam = render.Camera(azimuth_deg=-8, elevation_deg=55, zoom=1.3, z_exaggeration=3
 views = []
 for name, pts in panels:
     pts = pts / SCALE
-    cd = "" if name.startswith(("ground", "simulated")) else f": CD {metrics.evaluate(pts, c['gt'] / SCALE)['cd_m']:.3f} m"
+    scored = not name.startswith(("ground", "simulated"))
+    cd = f": CD {metrics.evaluate(pts, c['gt'] / SCALE)['cd_m']:.3f} m" if scored else ""
     views.append(render.render_layers([{"points": pts, "point_size": 5.0 if len(pts) <= N else 3.0}], camera=cam,
                                       window_size=(700, 450),
                                       title=f"{name}, {len(pts)} pts{cd}", scalar_bar=None,
@@ -337,7 +340,7 @@ axes[1].axhline(PAPER["cd_ours_m"], color="k", lw=1, ls="--", label="paper, ours
 axes[0].set(xlabel="frame", ylabel="CD (m, real)", title="CD vs held-out ground truth")
 axes[1].set(xlabel="frame", ylabel="CD x s (m)", title="CD at the training scale")
 axes[2].set(xlabel="frame", ylabel="F-score", title="F-score (0.5 m at the training scale)", ylim=(0, 1))
-axes[1].legend(fontsize=8)
+axes[2].legend(*axes[1].get_legend_handles_labels(), fontsize=8, loc="lower left")
 figures.save_figure(fig, "fig05_realworld_metrics", {"results": results, "summary": summary, "timing_s": timing}, CFG)
 
 # %% [markdown]
@@ -350,7 +353,11 @@ figures.save_figure(fig, "fig05_realworld_metrics", {"results": results, "summar
 # (the training datasets' configuration) over a flat seabed 50 m below, where the local plane is
 # exact and the residual is the noise model alone. The residual of a real survey also holds
 # seabed roughness and ping-to-ping motion error, which depend on the fit window: the error bar
-# is the EM302 value over windows of 3 x 3 to 5 x 5 beams.
+# is the EM302 value over windows of 3 x 3 to 5 x 5 beams. Agreement, decided with fixed
+# tolerances: depth noise within 0.05 % of depth in every bin, rejected / outlier rates within
+# 1 percentage point. The outlier table of `SonarConfig` was taken from this same EM302 file, so
+# agreement of the rates checks the simulator's implementation, not an independent validation;
+# the depth noise model is a two-parameter form fitted to the 0.15-0.20 % range.
 
 # %%
 def swath_stats(sw, pts, depth, half_window=(1, 2)):
@@ -380,7 +387,8 @@ for k in range(SIM_PINGS):
     acc["res"].append(realworld.local_plane_residuals(pts, ret & ~out))
     acc["depth"].append(pts[..., 2]); acc["angle"].append(mbes.across_deg.reshape(grid_shape))
     acc["slot"].append(ret); acc["rej"].append(out)
-noise["simulated"] = realworld.beam_angle_statistics(*(np.concatenate(acc[k]) for k in ("res", "depth", "angle", "slot", "rej")))
+noise["simulated"] = realworld.beam_angle_statistics(
+    *(np.concatenate(acc[k]) for k in ("res", "depth", "angle", "slot", "rej")))
 bins = noise["em302"]["bins"]
 mid_deg = np.array([15.0, 35.0, 45.0, 55.0])
 noise["sonar_config_outlier_pct"] = (100 * sonar.outlier_probability(sonar_cfg, mid_deg)).tolist()
@@ -408,9 +416,10 @@ for j, b in enumerate(bins):
           f"{noise['sonar_config_outlier_pct'][j]:7.2f} {noise['r2sonic']['gross_pct'][j]:11.2f}")
 print(f"simulator vs EM302: depth noise {'agrees' if agreement['depth_noise_agrees_0p05'] else 'DISAGREES'} "
       f"(max |diff| {np.max(np.abs(sim_res - em_res)):.3f} % of depth), outlier rates "
-      f"{'agree' if agreement['rejected_agrees_1_point'] else 'DISAGREE'} (max |diff| {np.max(np.abs(sim_rej - em_rej)):.2f} "
-      f"points); the R2Sonic is {np.min(agreement['r2sonic_over_sim_depth_noise']):.2f}-"
-      f"{np.max(agreement['r2sonic_over_sim_depth_noise']):.2f} x as noisy as the simulator and flags no beam")
+      f"{'agree' if agreement['rejected_agrees_1_point'] else 'DISAGREE'} "
+      f"(max |diff| {np.max(np.abs(sim_rej - em_rej)):.2f} points); the R2Sonic is "
+      f"{min(agreement['r2sonic_over_sim_depth_noise']):.2f}-{max(agreement['r2sonic_over_sim_depth_noise']):.2f} "
+      f"x as noisy as the simulator and flags no beam")
 
 fig, axes = plt.subplots(1, 2, figsize=(13, 4.5), layout="constrained")
 x = np.arange(len(bins))
@@ -427,13 +436,24 @@ axes[1].bar(x - 1.5 * w, em_rej, w, label="EM302 rejected (flags)")
 axes[1].bar(x - 0.5 * w, sim_rej, w, label="simulated outliers (measured)")
 axes[1].bar(x + 0.5 * w, noise["sonar_config_outlier_pct"], w, label="SonarConfig outlier table")
 axes[1].bar(x + 1.5 * w, noise["r2sonic"]["gross_pct"], w, label="R2Sonic gross residuals (> 5 sd)")
-axes[1].set(xticks=x, xticklabels=bins, xlabel="|beam angle| (deg)", ylabel="% of beams", title="outliers / rejected beams")
+axes[1].set(xticks=x, xticklabels=bins, xlabel="|beam angle| (deg)", ylabel="% of beams",
+            title="outliers / rejected beams")
 axes[1].legend(fontsize=8)
 figures.save_figure(fig, "fig05_realworld_noise", {"noise": noise, "em302_window_range_pct": [lo_w, hi_w],
                                                    "agreement": agreement}, CFG)
 
 # %% [markdown]
 # ## The paper's number beside ours, and the claim
+# What the full run (`figures/fig05_realworld_claim.json`) found: the rescaled model brings the
+# sparse real input closer to the held-out ground truth (CD 0.28 m against 0.38 m for the raw
+# input and 0.36 m for Mid-I; F-score 0.54 against 0.35 and 0.46), so the ordering the paper
+# claims holds on these frames; but the GP is better still (CD 0.21 m, F 0.66) on this smooth,
+# gently sloping bay floor, and no method reaches the r x N input soundings (0.17 m). Without the
+# rescaling the model fails (CD 0.61 m): it has learnt the training geometry. Our 0.28 m is in
+# real metres at 10 m depth and cannot be set against the paper's 0.8094 m at 100 m altitude
+# with 4,000 -> 20,000 points; at the training scale it is 1.23 m. (The quick preset's tiny model
+# does not beat the raw input: a quick run prints CLAIM NOT REPRODUCED.)
+#
 # The claim is an ordering on the same real frames: CD(ours) < CD(raw input) and
 # CD(ours) < CD(Mid-I), against the held-out ground truth. If it does not hold, the notebook
 # says CLAIM NOT REPRODUCED, records it in `fig05_realworld_claim.json`, and asserts only what
@@ -456,7 +476,7 @@ for row in table:
 ours, raw, mid = s["ours"]["cd_m"], s["raw"]["cd_m"], s["mid_i"]["cd_m"]
 holds = bool(ours < raw and ours < mid)
 claim = {"claim": "CD(ours) < CD(raw input) and CD(ours) < CD(Mid-I) on real frames (held-out GT)",
-         "holds": holds, "preset": CFG.preset, "cd_m": {METHODS[k]: s[k]["cd_m"] for k in METHODS},
+         "holds": holds, "preset": CFG.preset, "ours_beats_gp": bool(ours < s["gp"]["cd_m"]), "cd_m": {METHODS[k]: s[k]["cd_m"] for k in METHODS},
          "cd_paper_style_gt_m": {METHODS[k]: summary["gt_paper"][k]["cd_m"] for k in METHODS},
          "fscore": {METHODS[k]: s[k]["fscore"] for k in METHODS}, "paper": PAPER, "geometry": geometry,
          "protocol": protocol, "simulator_agreement": agreement,
@@ -472,7 +492,8 @@ scores = [v for k in METHODS for v in results["gt"][k]["cd_m"] + results["gt"][k
 assert all(np.isfinite(v) for v in scores) and min(results["gt"]["raw"]["cd_m"]) > 0, "non-finite scores"
 assert all(c["gt"].shape == (M, 3) and c["gt_available"] >= M // 2 for c in cases), "ground truths too small"
 assert input_in_gt == 0, "input soundings found in the ground-truth pings"
-assert np.allclose(swept.mean(axis=0), [sim_stats["footprint_along_m"], sim_stats["footprint_across_m"]], rtol=0.1), swept
+train_footprint = [sim_stats["footprint_along_m"], sim_stats["footprint_across_m"]]
+assert np.allclose(swept.mean(axis=0), train_footprint, rtol=0.1), (swept.mean(axis=0), train_footprint)
 assert s["dense_input"]["cd_m"] < s["raw"]["cd_m"], "the metric does not rank a dense input above the sparse one"
 if holds:
     assert ours < raw and ours < mid, claim

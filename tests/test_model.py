@@ -156,7 +156,7 @@ def test_bad_frames_fail_clearly():
         rec.prepare(np.zeros((0, 3)), rng)
     with pytest.raises(ValueError, match="non-finite"):
         rec.prepare(np.array([[np.nan, 0, 0]] * 5), rng)
-    with pytest.raises(ValueError, match=r"\(M, 3\)"):
+    with pytest.raises(ValueError, match=r"\(N, 3\)"):
         rec.prepare(np.zeros((5, 2)), rng)
     with pytest.raises(ValueError, match="prepare"):
         rec.reconstruct(np.zeros((3, 3)))

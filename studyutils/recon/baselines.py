@@ -17,16 +17,11 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import Delaunay, cKDTree
 
+from studyutils.study.checks import as_cloud
+
 
 def _frame(points) -> np.ndarray:
-    p = np.asarray(points, dtype=np.float64)
-    if p.ndim != 2 or p.shape[1] != 3:
-        raise ValueError(f"a frame must be (M, 3), got {p.shape}")
-    if len(p) < 3:
-        raise ValueError(f"a frame needs at least 3 points, got {len(p)}")
-    if not np.isfinite(p).all():
-        raise ValueError("the frame holds NaN or inf")
-    return p
+    return as_cloud(points, "the frame", min_points=3)
 
 
 def mid_interpolation(points, n_out: int, rng: np.random.Generator) -> np.ndarray:

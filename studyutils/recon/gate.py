@@ -11,16 +11,12 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from studyutils.study.checks import as_cloud
+
 
 def outlier_gate(points: np.ndarray, gate_m: float = 1.0, k: int = 16) -> np.ndarray:
     """Boolean mask (M,) of the points that pass the gate; ``points`` (M, 3) in a sensor frame."""
-    p = np.asarray(points, dtype=np.float64)
-    if p.ndim != 2 or p.shape[1] != 3:
-        raise ValueError(f"points must be (M, 3), got {p.shape}")
-    if len(p) == 0:
-        raise ValueError("the frame is empty: nothing to gate")
-    if not np.isfinite(p).all():
-        raise ValueError(f"the frame holds {int((~np.isfinite(p)).any(1).sum())} non-finite points")
+    p = as_cloud(points, "the frame")
     if len(p) <= 2:
         return np.ones(len(p), bool)
     kk = min(k + 1, len(p))

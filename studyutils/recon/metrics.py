@@ -15,21 +15,12 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-
-def _cloud(points, name: str) -> np.ndarray:
-    p = np.asarray(points, dtype=np.float64)
-    if p.ndim != 2 or p.shape[1] != 3:
-        raise ValueError(f"{name} must be an (N, 3) point cloud, got shape {p.shape}")
-    if len(p) == 0:
-        raise ValueError(f"{name} is empty")
-    if not np.isfinite(p).all():
-        raise ValueError(f"{name} holds {int((~np.isfinite(p)).any(axis=1).sum())} non-finite points")
-    return p
+from studyutils.study.checks import as_cloud
 
 
 def nearest_distances(a, b) -> tuple[np.ndarray, np.ndarray]:
     """(d_ab, d_ba): for every point of a its distance to b's nearest point, and vice versa."""
-    a, b = _cloud(a, "a"), _cloud(b, "b")
+    a, b = as_cloud(a, "a"), as_cloud(b, "b")
     d_ab, _ = cKDTree(b).query(a)
     d_ba, _ = cKDTree(a).query(b)
     return d_ab, d_ba
@@ -37,7 +28,7 @@ def nearest_distances(a, b) -> tuple[np.ndarray, np.ndarray]:
 
 def chamfer_terms(pred, gt) -> tuple[float, float]:
     """(mean_y min_g |y - g|, mean_g min_y |g - y|): accuracy and completeness terms, metres."""
-    d_pg, d_gp = nearest_distances(_cloud(pred, "reconstruction"), _cloud(gt, "ground truth"))
+    d_pg, d_gp = nearest_distances(as_cloud(pred, "reconstruction"), as_cloud(gt, "ground truth"))
     return float(d_pg.mean()), float(d_gp.mean())
 
 
@@ -56,7 +47,7 @@ def evaluate(pred, gt, tau_m: float = 0.5, beta: float = 0.5) -> dict:
     """CD (paper, sum), CD/2 (LiDiff's half), both terms, F-score, precision, recall."""
     if tau_m <= 0 or beta <= 0:
         raise ValueError("tau_m and beta must be positive")
-    d_pg, d_gp = nearest_distances(_cloud(pred, "reconstruction"), _cloud(gt, "ground truth"))
+    d_pg, d_gp = nearest_distances(as_cloud(pred, "reconstruction"), as_cloud(gt, "ground truth"))
     acc, comp = float(d_pg.mean()), float(d_gp.mean())
     p, r = float((d_pg <= tau_m).mean()), float((d_gp <= tau_m).mean())
     b2 = beta * beta

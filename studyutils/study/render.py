@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from studyutils.study.checks import as_cloud
+
 os.environ.setdefault("PYVISTA_OFF_SCREEN", "true")
 os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 
@@ -48,14 +50,7 @@ def ned_to_enu(points: np.ndarray) -> np.ndarray:
 
 
 def _check_points(points: np.ndarray) -> np.ndarray:
-    p = np.asarray(points, dtype=np.float64)
-    if p.ndim != 2 or p.shape[1] != 3:
-        raise ValueError(f"points must be (N, 3), got {p.shape}")
-    if len(p) == 0:
-        raise ValueError("cannot render an empty point cloud")
-    if not np.isfinite(p).all():
-        raise ValueError(f"point cloud holds {int((~np.isfinite(p)).any(axis=1).sum())} non-finite points")
-    return p
+    return as_cloud(points, "the cloud to render")
 
 
 def _plotter(window_size):
