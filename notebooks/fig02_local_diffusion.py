@@ -21,8 +21,9 @@
 # reconstruction that is closer to the ground truth than the sparse input (CD, paper eq. 11).
 #
 # **Deviations from the paper:** CPU sizes (full preset: N = 1,000 input points, 10,000 output
-# points, widths 16-128, voxel 0.5 m, 10 solver steps, w = 2; the paper: 40,000 points, 50 steps,
-# w = 6). The sampler runs DPM-Solver on the VP twin of the local process (DESIGN.md sec. 11).
+# points, widths 16-128, 2.8 M parameters, voxel 0.5 m, 10 solver steps; the paper: 40,000
+# points, LiDiff's widths, 50 steps); guidance w = 6 as the paper. The sampler runs DPM-Solver on
+# the VP twin of the local process (DESIGN.md sec. 11).
 #
 # **Outputs:** `fig02_forward.png`, `fig02_trajectory.png`, `fig02_attention.png`,
 # `fig02_guidance.png`, `fig02_training.png`, each with its `.json`.
@@ -148,7 +149,8 @@ attn_numbers
 # %% [markdown]
 # ## The guidance weight (eq. 6)
 # eps = eps_u + w (eps_c - eps_u); w = 1 is the purely conditional model. The paper uses w = 6;
-# the CPU prototype found w = 1-2 best. The same frame, the same noise seed, several w:
+# the CPU prototype found w = 1-2 best, and 5 validation frames favoured w = 6 for the shipped
+# models (the full preset now samples at w = 6). The same frame, the same noise seed, several w:
 
 # %%
 guid = {}

@@ -21,7 +21,7 @@
 # diffusion methods beat the normalising ones (PUDM, Grad-PU, PoinTr).
 #
 # **Deviations from the paper:** CPU sizes (N = 1,000 points in, 10,000 out, ~30 min of training
-# per model on 2 cores, 10 solver steps, w = 2). Methods without a trained checkpoint in
+# per model on 2 cores, 10 solver steps; guidance w = 6 as the paper). Methods without a trained checkpoint in
 # `data/checkpoints/` (this release: PUDM, Grad-PU, PoinTr) are listed with the paper's numbers and
 # "not run"; the claim about normalising methods is then not checked here.
 #

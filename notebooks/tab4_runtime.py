@@ -53,7 +53,7 @@ print(benchmark.machine())
 # %% [markdown]
 # ## Where the sampler's time goes: steps, guidance and CD
 # A few test frames reconstructed with the shipped `ours` checkpoint at several solver step counts,
-# with guidance w = 2 (two network passes per step, batched) and w = 1 (one pass). CD against the
+# with the preset's guidance w = 6 (two network passes per step, batched) and w = 1 (one pass). CD against the
 # stitched ground truth.
 
 # %%

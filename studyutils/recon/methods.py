@@ -67,6 +67,8 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     indices = [int(i) for i in indices]
+    steps = cfg.model.sample_steps if steps is None else steps
+    guidance = cfg.model.guidance if guidance is None else guidance
     n, m = cfg.data.points_per_frame, cfg.data.points_per_frame * cfg.data.gt_ratio
     recon = None
     if method in LEARNED:

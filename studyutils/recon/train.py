@@ -85,7 +85,9 @@ def load_checkpoint(path, expect: StudyConfig | None = None, fields: tuple = ("m
     """Load a checkpoint: returns (Reconstructor, StudyConfig, payload).
 
     With ``expect``, the checkpoint's config must agree on ``fields`` (dotted names; a whole
-    section or one field); a mismatch raises ValueError listing every differing value.
+    section or one field); a mismatch raises ValueError listing every differing value. The
+    sampling settings (``guidance``, ``sample_steps``) are taken from the current code's preset
+    of the checkpoint's name, since they need no retraining.
     """
     path = Path(path)
     if not path.is_file():
@@ -98,6 +100,12 @@ def load_checkpoint(path, expect: StudyConfig | None = None, fields: tuple = ("m
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path} is not a checkpoint of format {CHECKPOINT_FORMAT}")
     cfg = from_dict(StudyConfig, payload["config"])
+    if cfg.preset in ("quick", "full", "paper"):
+        # sampling settings need no retraining: they come from the code's preset, not the file
+        from studyutils.study.config import get_preset
+
+        now = get_preset(cfg.preset).model
+        cfg = replace(cfg, model=replace(cfg.model, guidance=now.guidance, sample_steps=now.sample_steps))
     if expect is not None:
         got, want = to_dict(cfg), to_dict(expect)
         diffs = []

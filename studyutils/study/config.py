@@ -76,8 +76,10 @@ class ModelConfig:
     """gamma of the noise regulariser (mean^2 + (std - 1)^2)."""
     cond_dropout: float = 0.2
     """Probability of dropping the condition in training (also at batch size 1)."""
-    guidance: float = 2.0
-    """Classifier-free guidance weight w (paper: 6; the CPU prototype found 1-2 best)."""
+    guidance: float = 6.0
+    """Classifier-free guidance weight w (paper: 6). On 5 validation frames of the full preset
+    (notebook fig02 and the note of the model issue) w = 6 beat w = 1-3 for both shipped models;
+    the prototype had found 1-2 best before per-level conditioning."""
     sample_steps: int = 10
     """DPM-Solver++ steps at sampling (paper: 50)."""
     gate_m: float = 1.0
@@ -148,7 +150,7 @@ def _full() -> StudyConfig:
 
 def _paper() -> StudyConfig:
     return StudyConfig(preset="paper", data=DataConfig(points_per_frame=4000),
-                       model=ModelConfig(guidance=6.0, sample_steps=50), train=TrainConfig(max_minutes=24 * 60))
+                       model=ModelConfig(sample_steps=50), train=TrainConfig(max_minutes=24 * 60))
 
 
 _PRESETS = {"quick": _quick, "full": _full, "paper": _paper}
