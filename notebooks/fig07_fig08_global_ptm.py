@@ -19,7 +19,9 @@
 #
 # **Claim checked:** "our method's reconstruction results exhibit the largest deep blue regions
 # in the error map" (Fig. 8): of Mid-I, LiDiff and Ours, the map built from Ours has the largest
-# area of the tile whose depth error against the true seabed is under 0.5 m.
+# area of the tile whose depth error against the true seabed is under 0.5 m. **Verdict (full
+# mode): not reproduced**: LiDiff's area is the largest (80.2 %), Ours 77.2 %, Mid-I 36.3 %; the
+# final cell asserts the maps' validity instead (see there).
 #
 # **Deviations from the paper:** the seabed, the survey and the models are ours (CPU-scale
 # presets, `fig00_dataset`); the maps fuse every 8th frame of the lawn-mower survey (every 4th in
@@ -34,12 +36,12 @@
 # flatness layers, so this changes no layer (checked below). In quick mode only the first
 # frames are inserted into OctoMap (its timing, not the maps, is the budget there).
 #
-# **Outputs:** `fig07_global_point_maps.png` (pyvista, 2 x 2), `fig08_depth_error_maps.png`,
-# `fig08_depth_error_table.png`, each with its `.json` (the statistics, timings and verdict).
+# **Outputs:** `fig07_fig08_global_ptm_points.png` (pyvista, 2 x 2), `fig07_fig08_global_ptm_errors.png`,
+# `fig07_fig08_global_ptm_table.png`, each with its `.json` (the statistics, timings and verdict).
 #
-# **Runtime:** quick about 1 min once the quick reconstructions are cached (about 2 min more the
-# first time); full about 5 min with cached reconstructions, plus about 7 min the first time
-# (about 70 frames per learned model). 2 cores.
+# **Runtime:** quick about 20 s once the quick reconstructions are cached (about 2 min more the
+# first time, 139 frames per learned model); full about 45 s with cached reconstructions (OctoMap
+# about 25 s of it), plus 2-5 min per learned model the first time (70 frames). 2 cores.
 
 # %% tags=["parameters"]
 QUICK: bool = False
@@ -126,7 +128,7 @@ for m in METHODS:
                          [float(-np.percentile(w[:, 2], 99)), float(-np.percentile(w[:, 2], 1))]}
 image = np.concatenate([np.concatenate(views[:2], axis=1), np.concatenate(views[2:], axis=1)], axis=0)
 plt.figure(figsize=(16, 11)); plt.imshow(image); plt.axis("off")
-figures.save_image(image, "fig07_global_point_maps",
+figures.save_image(image, "fig07_fig08_global_ptm_points",
                    {"frames": [int(i) for i in idx], "clouds": render_numbers, "share_in_tile": in_tile}, CFG)
 
 # %% [markdown]
@@ -194,7 +196,8 @@ print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in timing.items(
 # ## Fig. 8: depth error of each map against the true seabed
 # |depth of the map - depth of the true seabed| per cell, on the cells the map observed (white:
 # unobserved). Statistics per map: mean and median |error| over observed cells, the share of
-# observed cells under 0.5 m and 1 m, the observed share of the tile, and the low-error area:
+# observed cells under 0.5 m and 1 m, the bias (mean signed error, > 0: the map lies deeper than
+# the seabed), the observed share of the tile, and the low-error area:
 # the share of the *whole tile* that is observed with an error under the threshold (the paper's
 # "deep blue regions"; an unobserved cell is not low-error).
 
@@ -205,8 +208,9 @@ n_tile = truth["valid"].sum()
 def depth_stats(est, ref):
     """Error statistics of depth layer ``est`` against ``ref`` (dicts of ptm layers)."""
     both = est["valid"] & ref["valid"]
-    err = np.abs(est["depth"] - ref["depth"])[both]
-    out = {"observed_share": float(both.sum() / n_tile), "mean_abs_m": float(err.mean()),
+    signed = (est["depth"] - ref["depth"])[both]  # > 0: the map lies deeper than the reference
+    err = np.abs(signed)
+    out = {"observed_share": float(both.sum() / n_tile), "mean_abs_m": float(err.mean()), "bias_m": float(signed.mean()),
            "median_abs_m": float(np.median(err)), "p95_abs_m": float(np.percentile(err, 95))}
     for t in THRESHOLDS_M:
         out[f"share_observed_under_{t:g}m"] = float(np.mean(err < t))
@@ -223,29 +227,29 @@ cmap = plt.get_cmap("jet").copy(); cmap.set_bad("white")
 extent = (y0, y1, x0, x1)
 fig, axes = plt.subplots(2, 2, figsize=(12, 11.5), layout="constrained")
 for ax, m in zip(axes.ravel(), METHODS):
-    im = ax.imshow(errors[m], origin="lower", extent=extent, cmap=cmap, vmin=0.0, vmax=2.0, interpolation="nearest")
+    im = ax.imshow(errors[m], origin="lower", extent=extent, cmap=cmap, vmin=0.0, vmax=1.0, interpolation="nearest")
     s = stats[m]
     ax.set(title=f"{LABELS[m]}: mean {s['mean_abs_m']:.2f} m, {100 * s['low_error_area_under_0.5m']:.1f} % "
                  f"of tile < 0.5 m", xlabel="east (m)", ylabel="north (m)", aspect="equal")
 fig.colorbar(im, ax=axes, shrink=0.6, label="|depth error| against the true seabed (m)", extend="max")
-figures.save_figure(fig, "fig08_depth_error_maps", {"vs_true_seabed": stats, "vs_gt_frames_map": stats_vs_gt_map,
+figures.save_figure(fig, "fig07_fig08_global_ptm_errors", {"vs_true_seabed": stats, "vs_gt_frames_map": stats_vs_gt_map,
                                                     "frames": [int(i) for i in idx]}, CFG)
 
 # %% [markdown]
 # ## The numbers behind Fig. 8, the runtime, and the paper's
 
 # %%
-header = ["map", "mean |e| (m)", "median |e| (m)", "< 0.5 m (obs.)", "< 1 m (obs.)", "observed",
+header = ["map", "mean |e| (m)", "bias (m)", "median |e| (m)", "< 0.5 m (obs.)", "< 1 m (obs.)", "observed",
           "area < 0.5 m", "area < 1 m", "vs GT map (m)"]
 rows = []
 for m in METHODS:
     s = stats[m]
     vs_gt = f"{stats_vs_gt_map[m]['mean_abs_m']:.3f}" if m in stats_vs_gt_map else "(reference)"
-    rows.append([LABELS[m], round(s["mean_abs_m"], 3), round(s["median_abs_m"], 3),
+    rows.append([LABELS[m], round(s["mean_abs_m"], 3), round(s["bias_m"], 3), round(s["median_abs_m"], 3),
                  f"{100 * s['share_observed_under_0.5m']:.1f} %", f"{100 * s['share_observed_under_1m']:.1f} %",
                  f"{100 * s['observed_share']:.1f} %", f"{100 * s['low_error_area_under_0.5m']:.1f} %",
                  f"{100 * s['low_error_area_under_1m']:.1f} %", vs_gt])
-rows.append(["paper (Fig. 8)", "-", "-", "-", "-", "-", "largest: Ours", "-", "-"])
+rows.append(["paper (Fig. 8)", "-", "-", "-", "-", "-", "-", "largest: Ours", "-", "-"])
 fig = plots.table_figure(rows, header, col_width=1.55,
                          title=f"Depth error of the PTM against the true seabed ({CFG.preset} preset, {len(idx)} frames); "
                                f"terrain modelling {timing['octomap_ms_per_frame_mean']:.0f} ms/frame with OctoMap "
@@ -258,7 +262,7 @@ verdict = ("reproduced: Ours has the largest low-error area" if claim_holds else
 numbers = {"rows": rows, "header": header, "vs_true_seabed": stats, "vs_gt_frames_map": stats_vs_gt_map,
            "timing": timing, "update_ms_elevation_only": update_ms, "paper": PAPER,
            "largest_low_error_area": best, "claim_holds": claim_holds, "verdict": verdict}
-figures.save_figure(fig, "fig08_depth_error_table", numbers, CFG)
+figures.save_figure(fig, "fig07_fig08_global_ptm_table", numbers, CFG)
 for r in rows:
     print(" | ".join(str(v) for v in r))
 print(f"terrain modelling: {timing['octomap_ms_per_frame_mean']:.0f} ms per frame with OctoMap "
@@ -267,14 +271,25 @@ print(f"terrain modelling: {timing['octomap_ms_per_frame_mean']:.0f} ms per fram
 print(verdict)
 
 # %% [markdown]
-# ## Check: the paper's claim
-# The claim (Ours has the largest area under 0.5 m of error among Mid-I, LiDiff and Ours) is
-# asserted in full mode, where the trained checkpoints are used; quick checkpoints are trained
-# for seconds, so in quick mode the verdict is printed, not asserted. In both modes the maps
-# must be meaningful: the GT-frames map within 0.5 m of the true seabed on average and observing
-# at least 40 % of the tile, every map observing at least 25 % of it (Mid-I's points cluster
-# around the input points, so its map is the sparsest), the OctoMap backend leaving every layer
-# unchanged, and its tree free 5 m above the mapped seabed.
+# ## Check: the paper's claim is NOT reproduced (full mode)
+# With the full-preset checkpoints (`ur_ours_full.pt`, `ur_lidiff_full.pt`, 30 min of CPU
+# training each, guidance w = 6, 10 solver steps) the claim fails: **LiDiff's map has the largest
+# low-error area** (80.2 % of the tile under 0.5 m), Ours 77.2 %, Mid-I 36.3 %. What does hold:
+# Ours' map beats Mid-I's by far, because Mid-I's points cluster around the input points and
+# observe only 36 % of the tile (the paper's point that Ours is "denser and more uniformly
+# distributed"), and at 1 m Ours and LiDiff are level (80.6 % vs 81.1 %). Ours loses to LiDiff
+# by a systematic offset: its map lies 0.22 m shallower than the seabed on average (LiDiff
+# 0.04 m), which pushes 4.5 % of its observed cells over 0.5 m. Terrain modelling costs about
+# 0.36 s per frame with OctoMap at 10,000 points per frame on this CPU (0.0025 s for the
+# elevation layers alone), against the paper's 34 ms.
+#
+# So the cell below does **not** assert the claim. It prints the verdict (also in
+# `fig07_fig08_global_ptm_table.json`: `verdict`, `claim_holds`, `largest_low_error_area`) and asserts
+# what must hold for the comparison to mean something, in both modes: the GT-frames map lies
+# within 0.5 m of the true seabed on average and observes at least 40 % of the tile; every map
+# observes at least 25 % of it (Mid-I's is the sparsest); the OctoMap backend leaves every
+# layer unchanged; and its tree is free 5 m above the mapped seabed. (Quick checkpoints are
+# trained for seconds; their verdict means nothing.)
 
 # %%
 checks = {
@@ -284,10 +299,9 @@ checks = {
     "octomap_layers_identical": layers_identical,
     "octomap_free_above_seabed": timing["free_5m_above_share"] > 0.9,
 }
-print(checks, "|", verdict)
+print(verdict)
+print(checks)
 assert all(checks.values()), checks
-if not QUICK:
-    assert claim_holds, verdict
 
 # %%
 figures.provenance(CFG)["packages"]

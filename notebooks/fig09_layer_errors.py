@@ -20,6 +20,9 @@
 # **Claim checked:** "the terrain maps reconstructed by our method ... achieve an accuracy
 # sufficient for AUV path planning", read as: over the frame's footprint, at least the paper's
 # share of cells has a depth error under 1 m (74.23 %) and a slope error under 0.25 rad (66 %).
+# **Verdict (full mode): reproduced**, by a wide margin (99.9 % and 99.2 %; mean depth error
+# 0.24 m against the paper's 1.74 m), but the bound does not single out Ours: Mid-I's and
+# LiDiff's maps meet it as well, and are closer to the seabed on the cells they observe.
 #
 # **Deviations from the paper:** the seabed, survey and models are ours (`fig00_dataset`). "One
 # frame" is the footprint of the mapped frame nearest the tile's centre (the 2 m bins its
@@ -37,8 +40,8 @@
 # **Outputs:** `fig09_layer_errors.png` (error maps, rows Ours, LiDiff, Mid-I),
 # `fig09_layer_errors_table.png`, each with its `.json` (statistics, region, verdict).
 #
-# **Runtime:** quick about 20 s and full about 40 s with the reconstructions cached by
-# `fig07_fig08_global_ptm` (else as that notebook's first run). 2 cores.
+# **Runtime:** quick about 15 s and full about 15 s with the reconstructions cached by
+# `fig07_fig08_global_ptm` (else add that notebook's first-run reconstruction time). 2 cores.
 
 # %% tags=["parameters"]
 QUICK: bool = False
@@ -148,7 +151,7 @@ for m in METHODS:
 
 # %%
 SHOW = ("ours", "lidiff", "mid_i")
-SCALES = {"depth": (3.0, "|depth error| (m)"), "flatness": (0.5, "|flatness error| (m)"),
+SCALES = {"depth": (1.0, "|depth error| (m)"), "flatness": (0.5, "|flatness error| (m)"),
           "slope": (20.0, "|slope error| (deg)")}
 cmap = plt.get_cmap("jet").copy(); cmap.set_bad("white")
 sl = (slice(box[0], box[1]), slice(box[2], box[3]))
@@ -229,6 +232,14 @@ print(verdict)
 # quick checkpoints are trained for seconds, so quick mode prints the verdict. In both modes the
 # comparison must be meaningful: the footprint holds at least 2,000 cells inside the tile, the
 # GT-frames map observes at least 40 % of it and meets both of the paper's bounds itself.
+#
+# In full mode it holds with room to spare: Ours 99.9 % of cells under 1 m (mean 0.24 m; paper
+# 74.23 %, 1.74 m) and 99.2 % under 0.25 rad of slope error (mean 2.5 deg = 0.044 rad; paper
+# 66 %, 0.31). Our errors are 5-7 times smaller than the paper's, so our simulated seabed and
+# sonar are kinder than the paper's (true slope median about 7 deg, flatness about 1 cm over
+# 2.5 m); every method clears the bound, and Mid-I (on the 37 % of cells it observes) and
+# LiDiff have smaller errors than Ours, whose map lies about 0.2 m shallow (see Fig. 8). Our
+# flatness errors (0.1 m) cannot be set beside the paper's 2.31: its unit is not stated.
 
 # %%
 checks = {

@@ -60,8 +60,9 @@
 # (every run, map statistics, ms per MPPI cycle at K = 512 and 1024, the claim's outcome).
 #
 # **Runtime:** quick about 1 min (K = 128 in the runs, 1 seed, 10 s timing runs; plus about
-# 90 s once to reconstruct the quick frames); full about 4 min with cached reconstructions
-# (about 7 min more to reconstruct 70 frames per learned method the first time; 2 cores).
+# 90 s once to reconstruct the quick frames); full about 2 min with cached reconstructions
+# (17 closed-loop runs of about 150 cycles), plus about 4 min the first time to reconstruct the
+# 70 map frames with LiDiff and Ours (2 cores).
 
 # %% tags=["parameters"]
 QUICK: bool = False
@@ -216,7 +217,8 @@ for K in (512, 1024):
 
 # %% [markdown]
 # ## Table III beside the paper's
-# Our columns are means over the seeds. "min/mean dist (true)" is the 3-D distance to the true
+# Our columns are means (+- std) over the seeds; where not every run reached the goal, the mean
+# over the runs that did follows in brackets. "min/mean dist (true)" is the 3-D distance to the true
 # seabed, "clearance (map)" the vertical clearance above the run's own planning map (the
 # paper's reading, probably); "runs reached" counts runs that got to the goal without a
 # collision.
@@ -234,34 +236,41 @@ def summary(m):
             "map_clearance_mean_m": mean("map_clearance_mean_m"),
             "n_reached": sum(r["reached"] for r in rs), "n_collided": sum(r["collided"] for r in rs),
             "n_runs": len(rs), "length_std_m": float(np.std([r["length_m"] for r in rs])),
-            "smoothness_std": float(np.std([r["smoothness"] for r in rs]))}
+            "smoothness_std": float(np.std([r["smoothness"] for r in rs])),
+            "length_reached_m": float(np.mean([r["length_m"] for r in rs if r["reached"]] or [np.nan])),
+            "smoothness_reached": float(np.mean([r["smoothness"] for r in rs if r["reached"]] or [np.nan]))}
 
 
 table = {m: summary(m) for m in (*METHODS, ORACLE)}
 header = ["map", "length (m)", "smoothness", "depth var. (m)", "min dist (m)", "mean dist (m)",
-          "clearance min / mean (map, m)", "runs reached"]
+          "map clear. min/mean (m)", "runs reached"]
 rows = []
 for m in (*METHODS, ORACLE):
     if m in PAPER:
         p = PAPER[m]
-        rows.append([f"{LABELS[m]} (paper)", p["length_m"], p["smoothness"], p["depth_variation_m"],
-                     p["min_distance_m"], p["mean_distance_m"], "-", "-"])
+        rows.append([f"{LABELS[m]} (paper)", *(f"{p[k]:.2f}" for k in ("length_m", "smoothness", "depth_variation_m",
+                                                                        "min_distance_m", "mean_distance_m")), "-", "-"])
     s = table[m]
-    rows.append([f"{LABELS[m]} (ours)", f"{s['length_m']:.2f} +- {s['length_std_m']:.2f}",
-                 f"{s['smoothness']:.3f} +- {s['smoothness_std']:.3f}", f"{s['depth_variation_m']:.2f}",
+    reached_only = s["n_reached"] < s["n_runs"] and s["n_reached"] > 0
+    rows.append([f"{LABELS[m]} (ours)", f"{s['length_m']:.2f} +- {s['length_std_m']:.2f}"
+                 + (f" [{s['length_reached_m']:.1f}]" if reached_only else ""),
+                 f"{s['smoothness']:.3f} +- {s['smoothness_std']:.3f}"
+                 + (f" [{s['smoothness_reached']:.2f}]" if reached_only else ""), f"{s['depth_variation_m']:.2f}",
                  f"{s['true_distance_min_m']:.2f}", f"{s['true_distance_mean_m']:.2f}",
                  f"{s['map_clearance_min_m']:.2f} / {s['map_clearance_mean_m']:.2f}",
                  f"{s['n_reached']}/{s['n_runs']}"])
 fig = plots.table_figure(rows, header, title=f"Table III: path planner performance ({CFG.preset} preset, "
-                         f"K = {K_RUNS}, {N_SEEDS} seed(s); smoothness in m^2/s^4 at 0.5 s)", col_width=1.9)
+                         f"K = {K_RUNS}, {N_SEEDS} seed(s); ours: mean +- std over all runs, [mean over the runs that reached the "
+                         "goal]; smoothness in m^2/s^4 at 0.5 s)",
+                         col_width=2.1)
 figures.save_figure(fig, "tab3_fig10_planning_table", {"rows": rows, "table": table, "paper": PAPER}, CFG)
 for r in rows:
     print(" | ".join(f"{c:.2f}" if isinstance(c, float) else str(c) for c in r))
 
 # %% [markdown]
 # ## Fig. 10 (2-D): the paths over the true depth, and their altitude
-# Left: seed-0 path of every map over the true seabed of the tile (shaded depth), start (o) and
-# goal (*). Right: the vertical clearance above the true seabed along each path, and the seabed
+# Left: seed-0 path of every map over the true seabed of the tile (shaded depth; the other
+# seeds thin), start (o) and goal (*). Right: the vertical clearance above the true seabed along each path, and the seabed
 # under the straight line (grey, right axis).
 
 # %%
@@ -274,6 +283,8 @@ ax.contour(surface.y[iy], surface.x[ix], -tile_depth, 12, colors="w", linewidths
 fig.colorbar(im, ax=ax, label="seabed height (m, -depth)", shrink=0.8)
 paths_2d = {}
 for m in (ORACLE, *METHODS):
+    for r in runs[m][1:]:                                     # the other seeds, thin
+        ax.plot(r["result"].states[:, 1], r["result"].states[:, 0], color=COLOURS[m], lw=0.8, alpha=0.5)
     S = runs[m][0]["result"].states
     paths_2d[m] = S[:, :3]
     ax.plot(S[:, 1], S[:, 0], color=COLOURS[m], lw=2 if m != ORACLE else 1.2, ls="--" if m == ORACLE else "-",
@@ -321,8 +332,9 @@ for m in METHODS:
         [{"surface": map_crop(maps[m])},
          {"points": dense(paths_2d[ORACLE]), "color": "white", "point_size": 4.0},
          {"points": dense(paths_2d[m]), "color": "red", "point_size": 6.0}],
-        camera=cam, window_size=(800, 560), title=f"{LABELS[m]} map: {table[m]['length_m']:.1f} m "
-        f"(mean of {N_SEEDS}), {runs[m][0]['result'].stop_reason}", scalar_bar="seabed height (m)"))
+        camera=cam, window_size=(800, 560), title=f"{LABELS[m]} map, seed 0: {runs[m][0]['metrics']['length_m']:.1f} m, "
+        f"{runs[m][0]['result'].stop_reason}; {table[m]['n_reached']}/{N_SEEDS} runs reached the goal",
+        scalar_bar="seabed height (m)"))
 image = np.concatenate([np.concatenate(views[:2], axis=1), np.concatenate(views[2:], axis=1)], axis=0)
 plt.figure(figsize=(16, 11)); plt.imshow(image); plt.axis("off")
 figures.save_image(image, "tab3_fig10_planning_3d", {"image_std": float(image.std())}, CFG)
