@@ -19,9 +19,9 @@
 #
 # **Claim checked:** "our method's reconstruction results exhibit the largest deep blue regions
 # in the error map" (Fig. 8): of Mid-I, LiDiff and Ours, the map built from Ours has the largest
-# area of the tile whose depth error against the true seabed is under 0.5 m. **Verdict (full
-# mode): not reproduced**: LiDiff's area is the largest (80.2 %), Ours 77.2 %, Mid-I 36.3 %; the
-# final cell asserts the maps' validity instead (see there).
+# area of the tile whose depth error against the true seabed is under 0.5 m. The verdict is
+# measured and printed in the last cells and stored in the JSON; the claim is not asserted
+# (it did not hold in our full-mode run), the final cell asserts the maps' validity instead.
 #
 # **Deviations from the paper:** the seabed, the survey and the models are ours (CPU-scale
 # presets, `fig00_dataset`); the maps fuse every 8th frame of the lawn-mower survey (every 4th in

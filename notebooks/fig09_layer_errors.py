@@ -20,9 +20,8 @@
 # **Claim checked:** "the terrain maps reconstructed by our method ... achieve an accuracy
 # sufficient for AUV path planning", read as: over the frame's footprint, at least the paper's
 # share of cells has a depth error under 1 m (74.23 %) and a slope error under 0.25 rad (66 %).
-# **Verdict (full mode): reproduced**, by a wide margin (99.9 % and 99.2 %; mean depth error
-# 0.24 m against the paper's 1.74 m), but the bound does not single out Ours: Mid-I's and
-# LiDiff's maps meet it as well, and are closer to the seabed on the cells they observe.
+# The verdict is measured and printed in the last cells (asserted in full mode); note that the
+# bound does not single out Ours: the table shows Mid-I's and LiDiff's maps against it too.
 #
 # **Deviations from the paper:** the seabed, survey and models are ours (`fig00_dataset`). "One
 # frame" is the footprint of the mapped frame nearest the tile's centre (the 2 m bins its
