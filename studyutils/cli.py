@@ -98,8 +98,9 @@ def _cmd_reconstruct(args) -> int:
 
     recon, cfg, payload = load_checkpoint(args.checkpoint)
     frames, poses = _read_frames(args.input)
+    device = next(recon.net.parameters()).device
     print(f"checkpoint {args.checkpoint}: variant {cfg.model.variant}, {cfg.preset} preset, trained "
-          f"{payload['meta'].get('step')} steps; N = {recon.n}, r = {recon.r}")
+          f"{payload['meta'].get('step')} steps; N = {recon.n}, r = {recon.r}; network on {device}")
     print(f"reconstructing {len(frames)} frame(s) from {args.input} with {args.steps or cfg.model.sample_steps} "
           f"solver steps, guidance {cfg.model.guidance if args.guidance is None else args.guidance}, seed {args.seed}")
     start = time.perf_counter()

@@ -56,7 +56,7 @@ OFFSET_CLAMP = 8.0
 def timestep_embedding(t: torch.Tensor, dim: int) -> torch.Tensor:
     """Sinusoidal embedding (B,) -> (B, dim): ``[sin(t f_i), cos(t f_i)]``, f_i = 10000^(-i/(half-1))."""
     half = dim // 2
-    freqs = torch.exp(-math.log(10000.0) * torch.arange(half, dtype=torch.float32) / max(half - 1, 1))
+    freqs = torch.exp(-math.log(10000.0) * torch.arange(half, dtype=torch.float32, device=t.device) / max(half - 1, 1))
     args = t.float()[:, None] * freqs[None]
     return torch.cat([torch.sin(args), torch.cos(args)], dim=1)
 
@@ -184,15 +184,15 @@ class DiffusionNet(nn.Module):
     def _match(query_idx, query_pos, key_idx, key_pos, batch_size):
         """For every query voxel, the index of the nearest key voxel of the same batch item."""
         out = torch.zeros(len(query_idx), dtype=torch.long)
-        qb, kb = query_idx[:, 0].numpy(), key_idx[:, 0].numpy()
-        qp, kp = query_pos.detach().numpy(), key_pos.detach().numpy()
+        qb, kb = query_idx[:, 0].cpu().numpy(), key_idx[:, 0].cpu().numpy()
+        qp, kp = query_pos.detach().cpu().numpy(), key_pos.detach().cpu().numpy()
         for b in range(batch_size):
             qi, ki = np.flatnonzero(qb == b), np.flatnonzero(kb == b)
             if len(qi) == 0 or len(ki) == 0:
                 continue
             _, nn_idx = cKDTree(kp[ki]).query(qp[qi])
             out[torch.from_numpy(qi)] = torch.from_numpy(ki[nn_idx])
-        return out
+        return out.to(query_idx.device)
 
     def _cond_for(self, x, level, cond_levels, cond_pos, origin, voxel_m, keep, batch_size):
         """Matched condition feature + relative offset (V, C + 3) for the voxels of ``x``."""
@@ -223,9 +223,12 @@ class DiffusionNet(nn.Module):
         -------
         (P, 3) predicted noise.
         """
+        dev = next(self.parameters()).device  # inputs may live on the CPU; the net where it was put
+        to = lambda a: None if a is None else a.to(dev)  # noqa: E731
         with sparse.single_thread():
-            return self._forward(x_t, x_batch, cond, cond_batch, prev, prev_batch, t, drop,
-                                 voxel_m or self.cfg.voxel_m, scale_m)
+            out = self._forward(to(x_t), to(x_batch), to(cond), to(cond_batch), to(prev), to(prev_batch),
+                                to(t), to(drop), voxel_m or self.cfg.voxel_m, scale_m)
+        return out.to(x_t.device)
 
     def _forward(self, x_t, x_batch, cond, cond_batch, prev, prev_batch, t, drop, voxel_m, scale_m):
         bsz = len(t)

@@ -120,10 +120,11 @@ def voxelize(points: torch.Tensor, batch: torch.Tensor, batch_size: int, voxel_m
     key = ((batch * shape[0] + ijk[:, 0]) * shape[1] + ijk[:, 1]) * shape[2] + ijk[:, 2]
     uniq, inverse = torch.unique(key, return_inverse=True)
     n_vox = len(uniq)
-    count = torch.zeros(n_vox).index_add_(0, inverse, torch.ones(len(points)))
+    dev = points.device
+    count = torch.zeros(n_vox, device=dev).index_add_(0, inverse, torch.ones(len(points), device=dev))
     offset = (rel - ijk.float() - 0.5).float()
-    mean_off = torch.zeros(n_vox, 3).index_add_(0, inverse, offset) / count[:, None]
-    mean_pos = torch.zeros(n_vox, 3).index_add_(0, inverse, points.float()) / count[:, None]
+    mean_off = torch.zeros(n_vox, 3, device=dev).index_add_(0, inverse, offset) / count[:, None]
+    mean_pos = torch.zeros(n_vox, 3, device=dev).index_add_(0, inverse, points.float()) / count[:, None]
     b = uniq // (shape[0] * shape[1] * shape[2])
     r = uniq % (shape[0] * shape[1] * shape[2])
     i, j, k = r // (shape[1] * shape[2]), (r // shape[2]) % shape[1], r % shape[2]

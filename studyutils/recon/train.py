@@ -7,8 +7,9 @@ hundred steps. At the end the model is exported (fp16 weights, no optimiser) wit
 variant, dataset key, code version and log, which is what ships in ``data/checkpoints/``.
 
 Under ``torchrun`` (``WORLD_SIZE`` > 1) the same command trains with DistributedDataParallel
-over the gloo backend: each rank takes every WORLD_SIZE-th frame and rank 0 writes the files.
-Tensors stay on the CPU (device placement for GPUs is not implemented; see environment.md).
+(nccl on GPUs, gloo on CPUs): each rank takes every WORLD_SIZE-th frame and rank 0 writes the
+files. The network runs on ``cuda:<LOCAL_RANK>`` when torch sees a GPU (:func:`default_device`);
+the diffusion arithmetic and the inputs stay on the CPU and move to the network per call.
 """
 
 from __future__ import annotations
@@ -49,6 +50,13 @@ def _world() -> tuple[int, int]:
     return int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1))
 
 
+def default_device() -> torch.device:
+    """``cuda:<LOCAL_RANK>`` when torch sees a GPU, else the CPU."""
+    if torch.cuda.is_available():
+        return torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
+    return torch.device("cpu")
+
+
 def lr_at(epoch: int, cfg: StudyConfig) -> float:
     """lr halved every ``lr_halve_every_epochs`` epochs, never below ``lr_floor``."""
     t = cfg.train
@@ -81,7 +89,7 @@ def _config_diff(a: dict, b: dict, prefix: str = "") -> list[str]:
 
 
 def load_checkpoint(path, expect: StudyConfig | None = None, fields: tuple = ("model", "data.points_per_frame",
-                                                                                "data.gt_ratio")):
+                                                                                "data.gt_ratio"), device=None):
     """Load a checkpoint: returns (Reconstructor, StudyConfig, payload).
 
     With ``expect``, the checkpoint's config must agree on ``fields`` (dotted names; a whole
@@ -120,6 +128,7 @@ def load_checkpoint(path, expect: StudyConfig | None = None, fields: tuple = ("m
     recon = pipeline.Reconstructor(cfg.model, cfg.data.points_per_frame, cfg.data.gt_ratio)
     state = {k: v.float() if v.is_floating_point() else v for k, v in payload["model"].items()}
     recon.net.load_state_dict(state)
+    recon.net.to(device or default_device())
     recon.net.eval()
     return recon, cfg, payload
 
@@ -145,8 +154,9 @@ def train(cfg: StudyConfig, family: str, out_dir: Path | None = None, resume: bo
     from tqdm.auto import tqdm
 
     rank, world = _world()
+    device = default_device()
     if world > 1 and not torch.distributed.is_initialized():
-        torch.distributed.init_process_group("gloo")
+        torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")
     name = run_name(cfg, family)
     out_dir = Path(out_dir or paths.BUILD_DIR / "train" / name)
     export_dir = Path(export_dir or paths.CHECKPOINTS_DIR)
@@ -155,10 +165,13 @@ def train(cfg: StudyConfig, family: str, out_dir: Path | None = None, resume: bo
     train_idx = ds.indices("train")[rank::world]
     inputs = _frames(ds, train_idx, cfg)
     recon = pipeline.Reconstructor(cfg.model, cfg.data.points_per_frame, cfg.data.gt_ratio)
+    recon.net.to(device)
     optimizer = torch.optim.Adam(recon.net.parameters(), lr=cfg.train.lr, betas=(0.9, 0.999))
     net = recon.net
+    ddp = lambda m: torch.nn.parallel.DistributedDataParallel(  # noqa: E731
+        m, device_ids=[device.index] if device.type == "cuda" else None, find_unused_parameters=True)
     if world > 1:
-        recon.net = torch.nn.parallel.DistributedDataParallel(net, find_unused_parameters=True)
+        recon.net = ddp(net)
     rng, gen = stream(cfg.seed, f"train/{name}/{rank}"), torch_generator(cfg.seed, f"train/{name}/{rank}/torch")
     step, epoch, spent_s, log_rows = 0, 0, 0.0, []
     last = out_dir / "last.pt"
@@ -167,7 +180,7 @@ def train(cfg: StudyConfig, family: str, out_dir: Path | None = None, resume: bo
         if _config_diff(payload["config"], to_dict(cfg)):
             raise ValueError(f"{last} was trained with another config; delete it or pass --no-resume:\n  "
                              + "\n  ".join(_config_diff(payload["config"], to_dict(cfg))))
-        net.load_state_dict(payload["model"])
+        net.load_state_dict({k: v.to(device) for k, v in payload["model"].items()})
         optimizer.load_state_dict(payload["optimizer"])
         m = payload["meta"]
         step, epoch, spent_s, log_rows = m["step"], m["epoch"], m["train_s"], m["log"]
@@ -221,7 +234,7 @@ def train(cfg: StudyConfig, family: str, out_dir: Path | None = None, resume: bo
             recon.net = net
             save_checkpoint(last, recon, cfg, snapshot(), optimizer)
             if world > 1:
-                recon.net = torch.nn.parallel.DistributedDataParallel(net, find_unused_parameters=True)
+                recon.net = ddp(net)
     bar.close()
     recon.net = net
     if rank != 0:
