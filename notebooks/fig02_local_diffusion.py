@@ -25,8 +25,8 @@
 # points, LiDiff's widths, 50 steps); guidance w = 6 as the paper. The sampler runs DPM-Solver on
 # the VP twin of the local process (DESIGN.md sec. 11).
 #
-# **Outputs:** `fig02_forward.png`, `fig02_trajectory.png`, `fig02_attention.png`,
-# `fig02_guidance.png`, `fig02_training.png`, each with its `.json`.
+# **Outputs:** `fig02_local_diffusion_{forward,trajectory,attention,guidance,training}.png`,
+# each with its `.json`.
 #
 # **Runtime:** quick about 20 s, full about 2 min (2 cores).
 
@@ -91,7 +91,7 @@ ax.plot(tt, np.sqrt(1 - lin.alphas_cumprod), label="sigma_t, linear")
 ax.plot(tt, cos.alphas_cumprod, "--", label="abar_t, cosine")
 ax.plot(tt, 1 / (2 - cos.alphas_cumprod), ":", label="abar'_t (VP twin)")
 ax.set(xlabel="t", title="schedules"); ax.legend(fontsize=7)
-figures.save_figure(fig, "fig02_forward", {"frame": i, "abar_T_cosine": float(cos.alphas_cumprod[-1]),
+figures.save_figure(fig, "fig02_local_diffusion_forward", {"frame": i, "abar_T_cosine": float(cos.alphas_cumprod[-1]),
                                            "abar_T_linear": float(lin.alphas_cumprod[-1])}, CFG)
 
 # %% [markdown]
@@ -118,7 +118,7 @@ axes[-1].plot([k for k, _, _ in trajectory], cd_traj, "o-")
 axes[-1].set(xlabel="solver step", ylabel="CD to GT (m)", title="CD along the trajectory")
 cd_in = metrics.evaluate(x_i, g_i)
 cd_out = metrics.evaluate(out, g_i)
-figures.save_figure(fig, "fig02_trajectory", {"cd_trajectory_m": cd_traj, "input": cd_in, "output": cd_out}, CFG)
+figures.save_figure(fig, "fig02_local_diffusion_trajectory", {"cd_trajectory_m": cd_traj, "input": cd_in, "output": cd_out}, CFG)
 print(f"input  CD {cd_in['cd_m']:.3f} m, F {cd_in['fscore']:.3f}\noutput CD {cd_out['cd_m']:.3f} m, F {cd_out['fscore']:.3f}")
 
 # %% [markdown]
@@ -143,7 +143,7 @@ for ax, name in zip(axes, ("temporal", "spatial")):
     fig.colorbar(sc, ax=ax, label="weight")
     attn_numbers[name] = {"n_keys": int(len(kp)), "max_weight": float(w.max()), "uniform_weight": 1 / len(kp),
                           "entropy": float(-(w * np.log(w + 1e-12)).sum()), "max_entropy": float(np.log(len(kp)))}
-figures.save_figure(fig, "fig02_attention", attn_numbers, CFG)
+figures.save_figure(fig, "fig02_local_diffusion_attention", attn_numbers, CFG)
 attn_numbers
 
 # %% [markdown]
@@ -161,7 +161,7 @@ fig, ax = plt.subplots(figsize=(6, 3.5), layout="constrained")
 ax.plot(GUIDANCE_SWEEP, [guid[w]["cd_m"] for w in GUIDANCE_SWEEP], "o-", label="CD (m)")
 ax.plot(GUIDANCE_SWEEP, [guid[w]["fscore"] for w in GUIDANCE_SWEEP], "s-", label="F-score")
 ax.set(xlabel="guidance weight w", title=f"frame {i}: one frame, one seed"); ax.legend()
-figures.save_figure(fig, "fig02_guidance", {str(w): v for w, v in guid.items()}, CFG)
+figures.save_figure(fig, "fig02_local_diffusion_guidance", {str(w): v for w, v in guid.items()}, CFG)
 
 # %% [markdown]
 # ## The shipped checkpoint's training curve
@@ -172,7 +172,7 @@ fig, ax = plt.subplots(figsize=(7, 3.5), layout="constrained")
 ax.plot([r["step"] for r in log], [r["loss"] for r in log])
 ax.set(xlabel="step", ylabel="loss (MSE + 5 x regulariser)", yscale="log",
        title=f"{CKPT.name}: {payload['meta']['step']} steps, {payload['meta']['train_s'] / 60:.1f} min on 2 cores")
-figures.save_figure(fig, "fig02_training", {"log": log, "checkpoint": CKPT.name}, CFG)
+figures.save_figure(fig, "fig02_local_diffusion_training", {"log": log, "checkpoint": CKPT.name}, CFG)
 
 # %% [markdown]
 # ## Check: the reconstruction is closer to the ground truth than the sparse input

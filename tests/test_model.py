@@ -162,3 +162,20 @@ def test_bad_frames_fail_clearly():
         rec.reconstruct(np.zeros((3, 3)))
     with pytest.raises(ValueError, match="unknown variant"):
         config.ModelConfig(variant="nope")
+
+
+def test_cached_condition_branch_gives_the_same_noise():
+    rec, _ = _tiny("ours")
+    rng = np.random.default_rng(0)
+    c, p = rec.prepare(_surface(rng, 200), rng), rec.prepare(_surface(rng, 200), rng)
+    cond, cb, prev, pb = rec._inputs([c, c], [p, p])
+    x = torch.as_tensor(np.repeat(c, rec.r, 0), dtype=torch.float32).repeat(2, 1)
+    xb = torch.repeat_interleave(torch.arange(2), len(x) // 2)
+    t, drop = torch.tensor([300, 300]), torch.tensor([False, True])
+    origin = sparse.grid_origin([x - 5.0, cond, prev], rec.cfg.voxel_m)
+    rec.net.eval()
+    with torch.no_grad():
+        direct = rec.net(x, xb, cond, cb, prev, pb, t, drop, origin=origin)
+        state = rec.net.condition(cond, cb, prev, pb, 2, origin)
+        cached = rec.net(x, xb, cond, cb, prev, pb, t, drop, origin=origin, cond_state=state)
+    torch.testing.assert_close(direct, cached, rtol=0, atol=0)

@@ -11,8 +11,9 @@ that frame's sensor coordinates. Methods:
   (``data/checkpoints/<train_family>_<variant>_<preset>.pt``), X_{i-1} from the survey.
 
 Results are cached in ``<cache>/recon/`` under a key of the method, the dataset key, the frame
-indices, the seed, the sampling settings and the checkpoint file's sha256 (or the baselines'
-code), so notebooks that need the same reconstructions share them.
+indices, the seed, the sampling settings, the checkpoint file's sha256 and the model code's
+version (or the baselines' code), so notebooks that need the same reconstructions share them and
+any code change recomputes them.
 """
 
 from __future__ import annotations
@@ -52,7 +53,10 @@ def _key(method, ds, indices, cfg, train_family, seed, steps, guidance) -> str:
     parts = {"method": method, "dataset": ds.meta["key"], "indices": [int(i) for i in indices], "seed": seed,
              "n": cfg.data.points_per_frame, "r": cfg.data.gt_ratio, "gate": cfg.model.gate_m}
     if method in LEARNED:
-        parts.update(ckpt=_file_sha(checkpoint_path(method, cfg, train_family)), steps=steps, guidance=guidance)
+        from studyutils.recon.train import code_version
+
+        parts.update(ckpt=_file_sha(checkpoint_path(method, cfg, train_family)), steps=steps, guidance=guidance,
+                     code=code_version())
     else:
         parts.update(code=_file_sha(Path(baselines.__file__)) + _file_sha(Path(gate.__file__)))
     return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:16]

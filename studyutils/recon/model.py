@@ -208,7 +208,8 @@ class DiffusionNet(nn.Module):
     # -------------------------------------------------------------------------------- forward
     def forward(self, x_t: torch.Tensor, x_batch: torch.Tensor, cond: torch.Tensor, cond_batch: torch.Tensor,
                 prev: torch.Tensor | None, prev_batch: torch.Tensor | None, t: torch.Tensor,
-                drop: torch.Tensor, voxel_m: float | None = None, scale_m: float = 50.0) -> torch.Tensor:
+                drop: torch.Tensor, voxel_m: float | None = None, scale_m: float = 50.0,
+                origin: torch.Tensor | None = None, cond_state: dict | None = None) -> torch.Tensor:
         """Predict the noise of every point of x_t.
 
         Parameters
@@ -218,6 +219,9 @@ class DiffusionNet(nn.Module):
         prev : (R, 3) X_{i-1} in frame i's coordinates, or None (used by the temporal variants).
         t : (B,) int timesteps; drop : (B,) bool, True where the condition is dropped.
         voxel_m, scale_m : grid size and feature scale (PUDM passes its normalised units).
+        origin : (3,) grid origin shared by every tensor; default: below all the points given.
+        cond_state : the output of :meth:`condition` for the same condition, batch and origin:
+            the condition branch is then not recomputed (it does not change during sampling).
 
         Returns
         -------
@@ -225,16 +229,28 @@ class DiffusionNet(nn.Module):
         """
         dev = next(self.parameters()).device  # inputs may live on the CPU; the net where it was put
         to = lambda a: None if a is None else a.to(dev)  # noqa: E731
+        voxel_m = voxel_m or self.cfg.voxel_m
+        if origin is None:
+            sets = [x_t, cond] + ([prev] if prev is not None and self.temporal is not None else [])
+            origin = sparse.grid_origin(sets, voxel_m)
         with sparse.single_thread():
-            out = self._forward(to(x_t), to(x_batch), to(cond), to(cond_batch), to(prev), to(prev_batch),
-                                to(t), to(drop), voxel_m or self.cfg.voxel_m, scale_m)
+            if cond_state is None:
+                cond_state = self._condition(to(cond), to(cond_batch), to(prev), to(prev_batch), len(t),
+                                             voxel_m, to(origin), scale_m)
+            out = self._forward(to(x_t), to(x_batch), to(t), to(drop), voxel_m, scale_m, to(origin), cond_state)
         return out.to(x_t.device)
 
-    def _forward(self, x_t, x_batch, cond, cond_batch, prev, prev_batch, t, drop, voxel_m, scale_m):
-        bsz = len(t)
-        sets = [x_t, cond] + ([prev] if prev is not None and self.temporal is not None else [])
-        origin = sparse.grid_origin(sets, voxel_m)
-        keep = (~drop).float()
+    @torch.no_grad()
+    def condition(self, cond, cond_batch, prev, prev_batch, batch_size: int, origin: torch.Tensor,
+                  voxel_m: float | None = None, scale_m: float = 50.0) -> dict:
+        """The condition branch alone (encoder and temporal attention), to reuse across solver steps."""
+        dev = next(self.parameters()).device
+        to = lambda a: None if a is None else a.to(dev)  # noqa: E731
+        with sparse.single_thread():
+            return self._condition(to(cond), to(cond_batch), to(prev), to(prev_batch), batch_size,
+                                   voxel_m or self.cfg.voxel_m, to(origin), scale_m)
+
+    def _condition(self, cond, cond_batch, prev, prev_batch, bsz, voxel_m, origin, scale_m) -> dict:
         # condition encoder on X_i (items 0..B-1) and X_{i-1} (items B..2B-1) in one batch
         use_prev = self.temporal is not None and prev is not None
         c_pts = torch.cat([cond, prev]) if use_prev else cond
@@ -251,6 +267,12 @@ class DiffusionNet(nn.Module):
             fused = self.temporal(cond_levels[4].features, cond_pos[4], cond_levels[4].indices[:, 0],
                                   c4.features[pm], pos4[pm], c4.indices[pm, 0] - bsz, bsz)
             cond_levels[4] = cond_levels[4].replace_feature(fused)
+        return {"levels": cond_levels, "pos": cond_pos}
+
+    def _forward(self, x_t, x_batch, t, drop, voxel_m, scale_m, origin, cond_state):
+        bsz = len(t)
+        keep = (~drop).float()
+        cond_levels, cond_pos = cond_state["levels"], cond_state["pos"]
         tau = self.time(timestep_embedding(t, self.cfg.time_dim))  # (B, td)
 
         xv = sparse.voxelize(x_t, x_batch, bsz, voxel_m, origin, scale_m)

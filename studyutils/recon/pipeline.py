@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from studyutils.recon import diffusion
+from studyutils.recon import diffusion, sparse
 from studyutils.recon.gate import gate_and_resample
 from studyutils.recon.model import DiffusionNet
 from studyutils.study.config import ModelConfig
@@ -115,11 +115,19 @@ class Reconstructor:
         c, cb, p, pb = self._inputs([cond_in] * len(items), None if prev_in is None else [prev_in] * len(items))
         drop = torch.tensor(items)
         m = self.n * self.r
+        x_init = _tensor(np.repeat(cond_in, self.r, axis=0))
+        # one grid for the whole reverse process: the condition branch is computed once. The
+        # origin lies two coarse voxels (16 voxels) below every input point; the noisy points
+        # stay within a few sigma (<= 1 m local, ~4 normalised units for PUDM) of it.
+        span = [torch.cat([x_init, x_init - 5.0 if not self.is_global else x_init - 6.0]), c]
+        origin = sparse.grid_origin(span + ([p] if p is not None else []), voxel)
+        state = self.net.condition(c, cb, p, pb, len(items), origin, voxel_m=voxel, scale_m=fscale)
 
         def eps_fn(x, t):
             xb = torch.repeat_interleave(torch.arange(len(items)), m)
             tt = torch.full((len(items),), t, dtype=torch.long)
-            eps = self.net(x.repeat(len(items), 1), xb, c, cb, p, pb, tt, drop, voxel_m=voxel, scale_m=fscale)
+            eps = self.net(x.repeat(len(items), 1), xb, c, cb, p, pb, tt, drop, voxel_m=voxel, scale_m=fscale,
+                           origin=origin, cond_state=state)
             if len(items) == 1:
                 return eps
             return diffusion.guided(eps[:m], eps[m:], w)
@@ -127,7 +135,6 @@ class Reconstructor:
         if self.is_global:
             x = diffusion.sample_global(eps_fn, (m, 3), self.schedule, steps, generator)
             return x.numpy().astype(np.float64) * scale + centre
-        x_init = _tensor(np.repeat(cond_in, self.r, axis=0))
         return diffusion.sample_local(eps_fn, x_init, self.schedule, steps, generator,
                                       callback).numpy().astype(np.float64)
 
