@@ -181,25 +181,34 @@ class DiffusionNet(nn.Module):
 
     # -------------------------------------------------------------------------------- helpers
     @staticmethod
-    def _match(query_idx, query_pos, key_idx, key_pos, batch_size):
+    def _key_trees(key_idx, key_pos, batch_size) -> list:
+        """Per batch item: (indices of its key voxels, a KD-tree of their positions), or None."""
+        kb, kp = key_idx[:, 0].cpu().numpy(), key_pos.detach().cpu().numpy()
+        out = []
+        for b in range(batch_size):
+            ki = np.flatnonzero(kb == b)
+            out.append((ki, cKDTree(kp[ki])) if len(ki) else None)
+        return out
+
+    @staticmethod
+    def _match(query_idx, query_pos, trees):
         """For every query voxel, the index of the nearest key voxel of the same batch item."""
         out = torch.zeros(len(query_idx), dtype=torch.long)
-        qb, kb = query_idx[:, 0].cpu().numpy(), key_idx[:, 0].cpu().numpy()
-        qp, kp = query_pos.detach().cpu().numpy(), key_pos.detach().cpu().numpy()
-        for b in range(batch_size):
-            qi, ki = np.flatnonzero(qb == b), np.flatnonzero(kb == b)
-            if len(qi) == 0 or len(ki) == 0:
+        qb, qp = query_idx[:, 0].cpu().numpy(), query_pos.detach().cpu().numpy()
+        for b, tree in enumerate(trees):
+            qi = np.flatnonzero(qb == b)
+            if len(qi) == 0 or tree is None:
                 continue
-            _, nn_idx = cKDTree(kp[ki]).query(qp[qi])
-            out[torch.from_numpy(qi)] = torch.from_numpy(ki[nn_idx])
+            _, nn_idx = tree[1].query(qp[qi])
+            out[torch.from_numpy(qi)] = torch.from_numpy(tree[0][nn_idx])
         return out.to(query_idx.device)
 
-    def _cond_for(self, x, level, cond_levels, cond_pos, origin, voxel_m, keep, batch_size):
+    def _cond_for(self, x, level, cond_state, origin, voxel_m, keep):
         """Matched condition feature + relative offset (V, C + 3) for the voxels of ``x``."""
         src = level if self.cfg.cond_match == "per_level" else 4
-        c = cond_levels[src]
+        c, cond_pos = cond_state["levels"][src], cond_state["pos"]
         pos = sparse.level_centres(x.indices, level, voxel_m, origin)
-        idx = self._match(x.indices, pos, c.indices, cond_pos[src], batch_size)
+        idx = self._match(x.indices, pos, cond_state["trees"][src])
         size = voxel_m * 2**src
         offset = ((pos - cond_pos[src][idx]) / size).clamp(-OFFSET_CLAMP, OFFSET_CLAMP) / OFFSET_CLAMP
         feat = torch.cat([c.features[idx], offset], 1)
@@ -267,7 +276,8 @@ class DiffusionNet(nn.Module):
             fused = self.temporal(cond_levels[4].features, cond_pos[4], cond_levels[4].indices[:, 0],
                                   c4.features[pm], pos4[pm], c4.indices[pm, 0] - bsz, bsz)
             cond_levels[4] = cond_levels[4].replace_feature(fused)
-        return {"levels": cond_levels, "pos": cond_pos}
+        trees = [self._key_trees(c.indices, pos, bsz) for c, pos in zip(cond_levels, cond_pos)]
+        return {"levels": cond_levels, "pos": cond_pos, "trees": trees}
 
     def _forward(self, x_t, x_batch, t, drop, voxel_m, scale_m, origin, cond_state):
         bsz = len(t)
@@ -280,7 +290,7 @@ class DiffusionNet(nn.Module):
         skips = []
         for l in range(4):  # encoder stages 1..4, each modulated at its input level l
             x = self.enc_film[l](x, tau[x.indices[:, 0].long()],
-                                 self._cond_for(x, l, cond_levels, cond_pos, origin, voxel_m, keep, bsz))
+                                 self._cond_for(x, l, cond_state, origin, voxel_m, keep))
             skips.append(x)
             x = self.enc[l](x)
         if self.spatial is not None:  # eq. 5: F_f = F_n + MLP(attn(Q=F_n, K,V=F_c))
@@ -290,7 +300,7 @@ class DiffusionNet(nn.Module):
                                                cond_levels[4].indices[:, 0], bsz))
         for k, l in enumerate(range(4, 0, -1)):  # decoder stages, modulated at their input level
             x = self.dec_film[k](x, tau[x.indices[:, 0].long()],
-                                 self._cond_for(x, l, cond_levels, cond_pos, origin, voxel_m, keep, bsz))
+                                 self._cond_for(x, l, cond_state, origin, voxel_m, keep))
             x = self.up[k](x)
             x = x.replace_feature(torch.cat([x.features, skips[l - 1].features], 1))
             x = self.dec[k](x)
