@@ -120,14 +120,18 @@ class Reconstructor:
         # origin lies two coarse voxels (16 voxels) below every input point; the noisy points
         # stay within a few sigma (<= 1 m local, ~4 normalised units for PUDM) of it.
         span = [torch.cat([x_init, x_init - 5.0 if not self.is_global else x_init - 6.0]), c]
-        origin = sparse.grid_origin(span + ([p] if p is not None else []), voxel)
-        state = self.net.condition(c, cb, p, pb, len(items), origin, voxel_m=voxel, scale_m=fscale)
+        grid = {"origin": sparse.grid_origin(span + ([p] if p is not None else []), voxel)}
+        grid["state"] = self.net.condition(c, cb, p, pb, len(items), grid["origin"], voxel_m=voxel, scale_m=fscale)
 
         def eps_fn(x, t):
+            if (x.min(0).values < grid["origin"]).any():  # a diverging sample left the grid: regrid
+                grid["origin"] = sparse.grid_origin([x, c] + ([p] if p is not None else []), voxel)
+                grid["state"] = self.net.condition(c, cb, p, pb, len(items), grid["origin"], voxel_m=voxel,
+                                                   scale_m=fscale)
             xb = torch.repeat_interleave(torch.arange(len(items)), m)
             tt = torch.full((len(items),), t, dtype=torch.long)
             eps = self.net(x.repeat(len(items), 1), xb, c, cb, p, pb, tt, drop, voxel_m=voxel, scale_m=fscale,
-                           origin=origin, cond_state=state)
+                           origin=grid["origin"], cond_state=grid["state"])
             if len(items) == 1:
                 return eps
             return diffusion.guided(eps[:m], eps[m:], w)
