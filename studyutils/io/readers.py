@@ -38,6 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
+from studyutils.study.checks import as_cloud
+
 WGS84_A_M = 6_378_137.0
 WGS84_E2 = 6.694_379_990_14e-3
 
@@ -1058,13 +1060,7 @@ def write_point_cloud(path, points) -> Path:
 
     path = Path(path)
     _point_cloud_kind(path)
-    pts = np.asarray(points, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise ValueError(f"{path}: points must be (N, 3), got {pts.shape}")
-    if len(pts) == 0:
-        raise ValueError(f"{path}: refusing to write an empty point cloud")
-    if not np.isfinite(pts).all():
-        raise ValueError(f"{path}: refusing to write {int((~np.isfinite(pts)).any(axis=1).sum())} points with NaN/inf")
+    pts = as_cloud(points, f"{path}: the cloud to write")
     cloud = o3d.t.geometry.PointCloud(o3d.core.Tensor(np.ascontiguousarray(pts)))
     if not o3d.t.io.write_point_cloud(str(path), cloud, write_ascii=False):
         raise OSError(f"{path}: open3d could not write the point cloud")

@@ -31,21 +31,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from studyutils.study.checks import as_cloud
+
 MAD_TO_STD = 1.482_602_218_505_602
 """std / median absolute deviation for a Gaussian."""
 ANGLE_BINS_DEG = (0.0, 30.0, 40.0, 50.0, 60.0)
 """|beam angle| bin edges of the EX1811 reject statistics (reference/data.md sec. 4)."""
-
-
-def _cloud(points, name: str = "points") -> np.ndarray:
-    p = np.asarray(points, dtype=np.float64)
-    if p.ndim != 2 or p.shape[1] != 3:
-        raise ValueError(f"{name} must be (M, 3), got {p.shape}")
-    if len(p) == 0:
-        raise ValueError(f"{name} is empty")
-    if not np.isfinite(p).all():
-        raise ValueError(f"{name} holds {int((~np.isfinite(p)).any(axis=1).sum())} non-finite points")
-    return p
 
 
 # ------------------------------------------------------------------------------------ stitching
@@ -66,7 +57,7 @@ def stitch_map(points, voxel_m: float, cell_m: float, gate_m: float, spread_fact
     -------
     (K, 3) float64, K <= M, sorted by voxel key.
     """
-    p = _cloud(points)
+    p = as_cloud(points)
     for name, v in (("voxel_m", voxel_m), ("cell_m", cell_m), ("gate_m", gate_m)):
         if not v > 0:
             raise ValueError(f"{name} must be positive, got {v}")
@@ -150,7 +141,7 @@ class FramePlacement:
 def place_frame(input_ned, headings_rad, scale: float, altitude_m: float) -> FramePlacement:
     """The placement of one frame: heading = circular mean of its pings' headings, origin
     ``altitude_m / scale`` above the centroid of its input points (``input_ned`` (M, 3))."""
-    p = _cloud(input_ned, "input_ned")
+    p = as_cloud(input_ned, "input_ned")
     if not (scale > 0 and altitude_m > 0):
         raise ValueError(f"scale and altitude_m must be positive, got {scale}, {altitude_m}")
     origin = p.mean(axis=0) - np.array([0.0, 0.0, altitude_m / scale])
@@ -221,7 +212,7 @@ def footprint_mask(map_points, footprint_points, radius_m: float) -> np.ndarray:
     ``footprint_points`` (M, 3) are the soundings of the ping window (all of them, input and
     held-out), so the footprint is the area the sonar swept during the window.
     """
-    m, f = _cloud(map_points, "map_points"), _cloud(footprint_points, "footprint_points")
+    m, f = as_cloud(map_points, "map_points"), as_cloud(footprint_points, "footprint_points")
     if not radius_m > 0:
         raise ValueError(f"radius_m must be positive, got {radius_m}")
     lo, hi = f[:, :2].min(0) - radius_m, f[:, :2].max(0) + radius_m
@@ -235,7 +226,7 @@ def footprint_mask(map_points, footprint_points, radius_m: float) -> np.ndarray:
 
 def mean_spacing(points) -> float:
     """Mean horizontal distance from each point to its nearest neighbour (metres)."""
-    p = _cloud(points)
+    p = as_cloud(points)
     if len(p) < 2:
         raise ValueError("need at least two points for a spacing")
     d, _ = cKDTree(p[:, :2]).query(p[:, :2], k=2)
