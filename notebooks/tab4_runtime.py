@@ -26,7 +26,7 @@
 # memory.
 #
 # **Outputs:** `tab4_runtime.png` (the table), `tab4_runtime_steps.png` (CD and time against the
-# solver steps), with their `.json`.
+# solver steps), with their `.json`; `tab4_runtime_profile.json` (where the sampler's time goes).
 #
 # **Runtime:** quick about 1.5 min, full about 8 min (2 cores, idle machine).
 
@@ -49,6 +49,20 @@ N_FRAMES = 2 if QUICK else 6
 REPEATS = {"encoder": 5 if QUICK else 20, "sampler": 1 if QUICK else 3, "terrain": 3 if QUICK else 10,
            "mppi": 5 if QUICK else 20}
 print(benchmark.machine())
+
+# %% [markdown]
+# ## Profile first: where one frame's sampling spends its time
+# cProfile's own time per function for one reconstruction at the preset's settings (10 steps,
+# w = 6), in a separate process. The sparse convolutions are `indice_conv`, `gather_cpu`,
+# `scatter_add_cpu` and `mm`; `get_indice_pairs` builds spconv's index maps for every step; the
+# condition branch (encoder, temporal attention, KD-trees) is computed once per frame.
+
+# %%
+prof = benchmark.run_isolated("profile", preset=CFG.preset, seed=SEED)
+for name, share in prof["top"]:
+    print(f"{100 * share:5.1f} %  {name}")
+print(f"total {prof['total_s']:.2f} s")
+figures.save_numbers("tab4_runtime_profile", prof, CFG)
 
 # %% [markdown]
 # ## Where the sampler's time goes: steps, guidance and CD

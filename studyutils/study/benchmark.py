@@ -24,6 +24,7 @@ import resource
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -185,7 +186,39 @@ def bench_mppi(preset="full", seed=0, repeats=20, samples=512):
     return out
 
 
-BENCHMARKS = {"encoder": bench_encoder, "sampler": bench_sampler, "terrain": bench_terrain, "mppi": bench_mppi}
+def profile_sampler(preset="full", seed=0, variant="ours", steps=None, guidance=None, top: int = 8) -> dict:
+    """Where one frame's sampling spends its time: cProfile's own time per function, as shares.
+
+    Returns ``{"total_s": ..., "top": [(function, share of the total), ...]}`` over the ``top``
+    functions by own time (the sparse convolutions are ``indice_conv``/``gather``/``scatter``,
+    the index-pair building ``get_indice_pairs``, the condition matching ``_match``).
+    """
+    import cProfile
+    import pstats
+
+    import torch
+
+    from studyutils.recon.train import load_checkpoint, shipped_checkpoint
+
+    cfg, ds, i = _setup_frame(preset, seed)
+    recon, _, _ = load_checkpoint(shipped_checkpoint("ur", variant, preset))
+    rng = np.random.default_rng(seed)
+    c = recon.prepare(ds.points[i].astype(float), rng)
+    p = recon.prepare(ds.previous_in_frame(i).astype(float), rng)
+    recon.reconstruct(c, p, 2, guidance, torch.Generator().manual_seed(0))  # warm-up
+    prof = cProfile.Profile()
+    prof.enable()
+    recon.reconstruct(c, p, steps, guidance, torch.Generator().manual_seed(0))
+    prof.disable()
+    stats = pstats.Stats(prof).stats  # {(file, line, name): (cc, nc, tottime, cumtime, callers)}
+    total = sum(v[2] for v in stats.values())
+    rows = sorted(((f"{k[2]} ({Path(k[0]).name}:{k[1]})", v[2] / total) for k, v in stats.items()),
+                  key=lambda r: -r[1])[:top]
+    return {"total_s": total, "top": rows}
+
+
+BENCHMARKS = {"encoder": bench_encoder, "sampler": bench_sampler, "terrain": bench_terrain, "mppi": bench_mppi,
+              "profile": profile_sampler}
 
 
 def run_isolated(name: str, timeout_s: float = 900, **kwargs) -> dict:

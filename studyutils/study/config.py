@@ -77,9 +77,9 @@ class ModelConfig:
     cond_dropout: float = 0.2
     """Probability of dropping the condition in training (also at batch size 1)."""
     guidance: float = 6.0
-    """Classifier-free guidance weight w (paper: 6). On 5 validation frames of the full preset
-    (notebook fig02 and the note of the model issue) w = 6 beat w = 1-3 for both shipped models;
-    the prototype had found 1-2 best before per-level conditioning."""
+    """Classifier-free guidance weight w (paper: 6). The guidance sweep of notebook fig02 (a
+    validation frame) finds CD falling from w = 1 to w = 6; the prototype had found 1-2 best
+    before per-level conditioning."""
     sample_steps: int = 10
     """DPM-Solver++ steps at sampling (paper: 50)."""
     gate_m: float = 1.0
