@@ -12,10 +12,7 @@ from studyutils.sim.terrain import Surface
 
 
 def _surface(fn, x_range=(-10.0, 110.0), y_range=(-30.0, 30.0), res=0.5) -> Surface:
-    x = np.arange(x_range[0], x_range[1] + 1e-9, res)
-    y = np.arange(y_range[0], y_range[1] + 1e-9, res)
-    gx, gy = np.meshgrid(x, y, indexing="ij")
-    return Surface(x0=float(x[0]), y0=float(y[0]), resolution_m=res, depth=fn(gx, gy))
+    return Surface.sample(fn, x_range, y_range, res)
 
 
 class ConstantMap:

@@ -22,10 +22,7 @@ from studyutils.sim.terrain import Surface
 
 # ---------------------------------------------------------------------------- test terrain maps
 def _surface(fn, x_range=(-20.0, 160.0), y_range=(-60.0, 60.0), res=1.0) -> Surface:
-    x = np.arange(x_range[0], x_range[1] + 1e-9, res)
-    y = np.arange(y_range[0], y_range[1] + 1e-9, res)
-    gx, gy = np.meshgrid(x, y, indexing="ij")
-    return Surface(x0=float(x[0]), y0=float(y[0]), resolution_m=res, depth=fn(gx, gy))
+    return Surface.sample(fn, x_range, y_range, res)
 
 
 class GridMap:

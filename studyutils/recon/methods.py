@@ -74,16 +74,20 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
     steps = cfg.model.sample_steps if steps is None else steps
     guidance = cfg.model.guidance if guidance is None else guidance
     n, m = cfg.data.points_per_frame, cfg.data.points_per_frame * cfg.data.gt_ratio
-    recon = None
-    if method in LEARNED:
+    if method in LEARNED and not checkpoint_path(method, cfg, train_family).is_file():
         from studyutils.recon.train import load_checkpoint
 
-        ckpt = checkpoint_path(method, cfg, train_family)
-        recon, _, _ = load_checkpoint(ckpt, expect=cfg, fields=("data.points_per_frame", "data.gt_ratio"))
+        load_checkpoint(checkpoint_path(method, cfg, train_family))  # raises the clear "no checkpoint" error
     path = paths.cache_dir() / "recon" / f"{method}_{_key(method, ds, indices, cfg, train_family, seed, steps, guidance)}.npz"
     if cache and path.is_file():
         with np.load(path) as f:
             return list(f["points"].astype(np.float64))
+    recon = None
+    if method in LEARNED:  # loaded only when something has to be reconstructed
+        from studyutils.recon.train import load_checkpoint
+
+        recon, _, _ = load_checkpoint(checkpoint_path(method, cfg, train_family), expect=cfg,
+                                      fields=("data.points_per_frame", "data.gt_ratio"))
     out = []
     for i in tqdm(indices, desc=f"{LABELS[method]}", disable=not progress):
         rng = stream(seed, f"methods/{method}/{i}")

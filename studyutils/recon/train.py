@@ -28,7 +28,7 @@ import torch
 from studyutils.recon import diffusion, gate, model, pipeline, sparse
 from studyutils.sim import dataset as dsm
 from studyutils.study import paths
-from studyutils.study.config import ModelConfig, StudyConfig, from_dict, to_dict
+from studyutils.study.config import StudyConfig, from_dict, to_dict
 from studyutils.study.seeding import stream, torch_generator
 
 CHECKPOINT_FORMAT = 1
@@ -286,5 +286,4 @@ def reconstruct_survey(recon: pipeline.Reconstructor, frames: list[np.ndarray], 
 
 def with_variant(cfg: StudyConfig, variant: str) -> StudyConfig:
     """The same study config with another model variant."""
-    return replace(cfg, model=ModelConfig(**{**to_dict(cfg.model), "variant": variant,
-                                              "widths": tuple(cfg.model.widths)}))
+    return replace(cfg, model=replace(cfg.model, variant=variant))

@@ -105,6 +105,15 @@ class Surface:
     resolution_m: float
     depth: np.ndarray
 
+    @classmethod
+    def sample(cls, fn, x_range: tuple[float, float], y_range: tuple[float, float],
+               resolution_m: float) -> "Surface":
+        """A Surface of ``depth = fn(x, y)`` (broadcast over ij grids) on a window, endpoints included."""
+        x = np.arange(x_range[0], x_range[1] + 1e-9, resolution_m)
+        y = np.arange(y_range[0], y_range[1] + 1e-9, resolution_m)
+        gx, gy = np.meshgrid(x, y, indexing="ij")
+        return cls(float(x[0]), float(y[0]), float(resolution_m), np.asarray(fn(gx, gy), dtype=float))
+
     @property
     def x(self) -> np.ndarray:
         return self.x0 + self.resolution_m * np.arange(self.depth.shape[0])

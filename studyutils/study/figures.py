@@ -94,7 +94,7 @@ def save_numbers(stem: str, numbers: dict, cfg: StudyConfig | None = None) -> Pa
 def save_figure(fig, stem: str, numbers: dict, cfg: StudyConfig | None = None, dpi: int = 120) -> Path:
     """Save a matplotlib figure as ``<stem>.png`` with its numbers in ``<stem>.json``.
 
-    Returns the PNG path. The figure is closed afterwards only if it was saved.
+    Returns the PNG path; the figure stays open (a notebook still shows it).
     """
     save_numbers(stem, numbers, cfg)
     path = paths.figures_dir() / f"{stem}.png"

@@ -49,10 +49,6 @@ def ned_to_enu(points: np.ndarray) -> np.ndarray:
     return np.column_stack([p[:, 1], p[:, 0], -p[:, 2]])
 
 
-def _check_points(points: np.ndarray) -> np.ndarray:
-    return as_cloud(points, "the cloud to render")
-
-
 def _plotter(window_size):
     import pyvista as pv
 
@@ -98,7 +94,7 @@ def render_layers(layers, camera: Camera = Camera(), window_size=WINDOW_SIZE, ti
     actors = []
     for layer in layers:
         if "points" in layer:
-            enu = ned_to_enu(_check_points(layer["points"]))
+            enu = ned_to_enu(as_cloud(layer["points"], "the cloud to render"))
             mesh = pv.PolyData(enu)
             scalars = layer.get("scalars", enu[:, 2])
         elif "surface" in layer:
