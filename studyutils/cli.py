@@ -42,15 +42,29 @@ def _cmd_train(args) -> int:
     from dataclasses import replace
 
     from studyutils.recon.train import train, with_variant
-    from studyutils.study.config import get_preset
+    from studyutils.study.config import get_preset, override
 
-    cfg = with_variant(get_preset(args.preset, seed=args.seed), args.variant)
+    base = get_preset(args.preset, seed=args.seed)
+    cfg = base if args.variant in ("gradpu", "pointr") else with_variant(base, args.variant)
     overrides = {k: v for k, v in (("max_minutes", args.minutes), ("max_steps", args.steps)) if v is not None}
     if overrides:
         cfg = replace(cfg, train=replace(cfg.train, **overrides))
+    if args.set and not args.tag:
+        raise SystemExit("--set changes the model: give the run a --tag so it does not overwrite the preset's checkpoint")
+    cfg = override(cfg, args.set or [])
     print(f"training variant {args.variant} on {args.dataset} ({args.preset} preset, seed {args.seed}); "
-          f"at most {cfg.train.max_minutes} min / {cfg.train.max_steps} steps")
-    train(cfg, args.dataset, out_dir=args.out, resume=not args.no_resume, export_dir=args.export_dir)
+          f"at most {cfg.train.max_minutes} min / {cfg.train.max_steps} steps"
+          + (f"; overrides {', '.join(args.set)} (tag {args.tag})" if args.set else ""))
+    if args.variant in ("gradpu", "pointr"):
+        if args.set:
+            raise SystemExit("--set applies to the diffusion model's variants, not to gradpu / pointr")
+        from studyutils.recon import upsamplers
+
+        upsamplers.train(cfg, args.dataset, args.variant, out_dir=args.out, resume=not args.no_resume,
+                         export_dir=args.export_dir)
+        return 0
+    train(cfg, args.dataset, out_dir=args.out, resume=not args.no_resume, export_dir=args.export_dir,
+          tag=args.tag or "")
     return 0
 
 
@@ -133,7 +147,8 @@ def main(argv: list[str] | None = None) -> int:
     data.set_defaults(func=_cmd_data)
     tr = sub.add_parser("train", help="train a reconstruction model")
     tr.add_argument("--dataset", choices=("ur", "rm"), required=True)
-    tr.add_argument("--variant", choices=("lidiff", "ours_s", "ours_t", "ours", "pudm"), required=True)
+    tr.add_argument("--variant", choices=("lidiff", "ours_s", "ours_t", "ours", "pudm", "gradpu", "pointr"),
+                    required=True, help="a variant of the diffusion model, or the baseline gradpu / pointr")
     tr.add_argument("--preset", default="full", help="quick | full | paper")
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--minutes", type=float, default=None, help="wall-time budget (default: the preset's)")
@@ -141,6 +156,9 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--out", default=None, help="run folder (default build/train/<name>)")
     tr.add_argument("--export-dir", default=None, help="where the final checkpoint goes (default data/checkpoints)")
     tr.add_argument("--no-resume", action="store_true", help="start afresh even if the run folder has a checkpoint")
+    tr.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE",
+                    help="override one config field, e.g. model.attention_depth=2 (repeatable; needs --tag)")
+    tr.add_argument("--tag", default=None, help="suffix of the run and checkpoint name, e.g. depth2")
     tr.set_defaults(func=_cmd_train)
     rc = sub.add_parser("reconstruct", help="densify sonar frames with a checkpoint")
     rc.add_argument("--checkpoint", required=True)

@@ -63,3 +63,11 @@ def test_reconstruct_refuses_bad_input(tmp_path):
         cli.main(["reconstruct", "--checkpoint", str(CKPT), "--input", str(tmp_path / "nope.npz"), "--output", "x.npz"])
     with pytest.raises(FileNotFoundError, match="no checkpoint"):
         cli.main(["reconstruct", "--checkpoint", str(tmp_path / "none.pt"), "--input", "a", "--output", "b"])
+
+
+def test_train_with_overrides_needs_a_tag():
+    with pytest.raises(SystemExit, match="--tag"):
+        cli.main(["train", "--dataset", "ur", "--variant", "ours", "--preset", "quick", "--set", "model.voxel_m=2"])
+    with pytest.raises(SystemExit, match="not to gradpu"):
+        cli.main(["train", "--dataset", "ur", "--variant", "gradpu", "--preset", "quick", "--set", "model.voxel_m=2",
+                  "--tag", "v2"])

@@ -81,3 +81,15 @@ def test_save_figure_writes_png_and_json_with_provenance(tmp_path, monkeypatch):
     assert figures.load_numbers("demo", tmp_path)["cd_m"] == 0.5
     with pytest.raises(ValueError):
         figures.save_numbers("a/b", {})
+
+
+def test_override_sets_typed_fields_and_refuses_bad_ones():
+    from studyutils.study.config import get_preset, override
+
+    cfg = override(get_preset("full"), ["model.attention_depth=2", "model.voxel_m=1", "model.widths=[8,8,16,16,32]"])
+    assert cfg.model.attention_depth == 2 and cfg.model.voxel_m == 1.0 and cfg.model.widths == (8, 8, 16, 16, 32)
+    assert cfg.data == get_preset("full").data
+    for bad, match in (("model.depth=2", "no field"), ("voxel=1", "section.field"), ("preset.x=1", "no field"),
+                       ("model.attention_depth=two", "takes a int"), ("model.variant=foo", "unknown variant")):
+        with pytest.raises(ValueError, match=match):
+            override(cfg, [bad])

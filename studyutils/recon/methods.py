@@ -8,7 +8,9 @@ that frame's sensor coordinates. Methods:
 * ``mid_i``      Mid-I on the outlier-gated input (the baseline to beat, DESIGN.md sec. 11);
 * ``gp``         the sparse GP on the gated input;
 * ``lidiff``, ``ours``, ``ours_s``, ``ours_t``, ``pudm``: a trained checkpoint
-  (``data/checkpoints/<train_family>_<variant>_<preset>.pt``), X_{i-1} from the survey.
+  (``data/checkpoints/<train_family>_<variant>_<preset>[_<tag>].pt``), X_{i-1} from the survey;
+* ``gradpu``, ``pointr``: the trained upsampling baselines (:mod:`studyutils.recon.upsamplers`) on
+  the gated input.
 
 Results are cached in ``<cache>/recon/`` under a key of the method, the dataset key, the frame
 indices, the seed, the sampling settings, the checkpoint file's sha256 and the model code's
@@ -30,33 +32,40 @@ from studyutils.study.config import StudyConfig
 from studyutils.study.seeding import stream
 
 BASELINES = ("raw", "mid_i_raw", "mid_i", "gp")
-LEARNED = ("lidiff", "ours_s", "ours_t", "ours", "pudm")
+DIFFUSION = ("lidiff", "ours_s", "ours_t", "ours", "pudm")
+UPSAMPLERS = ("gradpu", "pointr")
+LEARNED = DIFFUSION + UPSAMPLERS
 METHODS = BASELINES + LEARNED
 LABELS = {"raw": "raw input", "mid_i_raw": "Mid-I (raw input)", "mid_i": "Mid-I", "gp": "GP",
-          "lidiff": "LiDiff", "ours_s": "Ours-S", "ours_t": "Ours-T", "ours": "Ours", "pudm": "PUDM"}
+          "lidiff": "LiDiff", "ours_s": "Ours-S", "ours_t": "Ours-T", "ours": "Ours", "pudm": "PUDM",
+          "gradpu": "Grad-PU", "pointr": "PoinTr"}
 
 
 def _file_sha(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
 
 
-def checkpoint_path(method: str, cfg: StudyConfig, train_family: str) -> Path:
-    return paths.CHECKPOINTS_DIR / f"{train_family}_{method}_{cfg.preset}.pt"
+def checkpoint_path(method: str, cfg: StudyConfig, train_family: str, tag: str = "") -> Path:
+    return paths.CHECKPOINTS_DIR / (f"{train_family}_{method}_{cfg.preset}" + (f"_{tag}" if tag else "") + ".pt")
 
 
-def available(method: str, cfg: StudyConfig, train_family: str = "ur") -> bool:
+def available(method: str, cfg: StudyConfig, train_family: str = "ur", tag: str = "") -> bool:
     """Whether ``method`` can run: baselines always, learned ones when their checkpoint exists."""
-    return method in BASELINES or checkpoint_path(method, cfg, train_family).is_file()
+    return method in BASELINES or checkpoint_path(method, cfg, train_family, tag).is_file()
 
 
-def _key(method, ds, indices, cfg, train_family, seed, steps, guidance) -> str:
+def _key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag) -> str:
     parts = {"method": method, "dataset": ds.meta["key"], "indices": [int(i) for i in indices], "seed": seed,
              "n": cfg.data.points_per_frame, "r": cfg.data.gt_ratio, "gate": cfg.model.gate_m}
-    if method in LEARNED:
+    if method in DIFFUSION:
         from studyutils.recon.train import code_version
 
-        parts.update(ckpt=_file_sha(checkpoint_path(method, cfg, train_family)), steps=steps, guidance=guidance,
+        parts.update(ckpt=_file_sha(checkpoint_path(method, cfg, train_family, tag)), steps=steps, guidance=guidance,
                      code=code_version())
+    elif method in UPSAMPLERS:
+        from studyutils.recon.upsamplers import code_version
+
+        parts.update(ckpt=_file_sha(checkpoint_path(method, cfg, train_family)), code=code_version())
     else:
         parts.update(code=_file_sha(Path(baselines.__file__)) + _file_sha(Path(gate.__file__)))
     return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:16]
@@ -64,8 +73,12 @@ def _key(method, ds, indices, cfg, train_family, seed, steps, guidance) -> str:
 
 def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family: str = "ur", seed: int = 0,
                        steps: int | None = None, guidance: float | None = None, progress: bool = False,
-                       cache: bool = True) -> list[np.ndarray]:
-    """Reconstructions of frames ``indices`` of dataset ``ds`` by ``method``: list of (rN, 3)."""
+                       cache: bool = True, tag: str = "") -> list[np.ndarray]:
+    """Reconstructions of frames ``indices`` of dataset ``ds`` by ``method``: list of (rN, 3).
+
+    ``tag`` picks a diffusion checkpoint trained with overridden settings (e.g. ``depth2_s1500``);
+    ``steps`` and ``guidance`` (default: the preset's) apply to the diffusion methods only.
+    """
     from tqdm.auto import tqdm
 
     if method not in METHODS:
@@ -74,20 +87,27 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
     steps = cfg.model.sample_steps if steps is None else steps
     guidance = cfg.model.guidance if guidance is None else guidance
     n, m = cfg.data.points_per_frame, cfg.data.points_per_frame * cfg.data.gt_ratio
-    if method in LEARNED and not checkpoint_path(method, cfg, train_family).is_file():
-        from studyutils.recon.train import load_checkpoint
+    if tag and method not in DIFFUSION:
+        raise ValueError(f"tag {tag!r} applies to the diffusion methods only, not {method!r}")
+    ckpt = checkpoint_path(method, cfg, train_family, tag)
+    if method in LEARNED and not ckpt.is_file():
+        from studyutils.recon import train, upsamplers
 
-        load_checkpoint(checkpoint_path(method, cfg, train_family))  # raises the clear "no checkpoint" error
-    path = paths.cache_dir() / "recon" / f"{method}_{_key(method, ds, indices, cfg, train_family, seed, steps, guidance)}.npz"
+        (upsamplers.load if method in UPSAMPLERS else train.load_checkpoint)(ckpt)  # the clear "no checkpoint" error
+    key = _key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag)
+    path = paths.cache_dir() / "recon" / f"{method}{'_' + tag if tag else ''}_{key}.npz"
     if cache and path.is_file():
         with np.load(path) as f:
             return list(f["points"].astype(np.float64))
-    recon = None
-    if method in LEARNED:  # loaded only when something has to be reconstructed
+    recon = net = None
+    if method in DIFFUSION:  # loaded only when something has to be reconstructed
         from studyutils.recon.train import load_checkpoint
 
-        recon, _, _ = load_checkpoint(checkpoint_path(method, cfg, train_family), expect=cfg,
-                                      fields=("data.points_per_frame", "data.gt_ratio"))
+        recon, _, _ = load_checkpoint(ckpt, expect=cfg, fields=("data.points_per_frame", "data.gt_ratio"))
+    elif method in UPSAMPLERS:
+        from studyutils.recon import upsamplers
+
+        net, _, _ = upsamplers.load(ckpt, expect=cfg)
     out = []
     for i in tqdm(indices, desc=f"{LABELS[method]}", disable=not progress):
         rng = stream(seed, f"methods/{method}/{i}")
@@ -100,6 +120,11 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
             continue
         if recon is None:
             kept = frame[gate.outlier_gate(frame, cfg.model.gate_m)]
+            if net is not None:
+                from studyutils.recon import upsamplers
+
+                out.append(upsamplers.reconstruct(net, kept, m))
+                continue
             fn = baselines.mid_interpolation if method == "mid_i" else baselines.gp_reconstruction
             out.append(fn(kept, m, rng))
             continue

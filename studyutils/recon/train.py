@@ -42,8 +42,9 @@ def code_version() -> str:
     return digest.hexdigest()[:12]
 
 
-def run_name(cfg: StudyConfig, family: str) -> str:
-    return f"{family}_{cfg.model.variant}_{cfg.preset}"
+def run_name(cfg: StudyConfig, family: str, tag: str = "") -> str:
+    """``<family>_<variant>_<preset>``, plus ``_<tag>`` for a run with overridden settings."""
+    return f"{family}_{cfg.model.variant}_{cfg.preset}" + (f"_{tag}" if tag else "")
 
 
 def _world() -> tuple[int, int]:
@@ -145,7 +146,7 @@ def _frames(ds: dsm.MBESDataset, idx: np.ndarray, cfg: StudyConfig):
 
 
 def train(cfg: StudyConfig, family: str, out_dir: Path | None = None, resume: bool = True,
-          progress: bool = True, export_dir: Path | None = None) -> Path:
+          progress: bool = True, export_dir: Path | None = None, tag: str = "") -> Path:
     """Train ``cfg.model.variant`` on ``family``'s training split; returns the exported checkpoint.
 
     Stops after ``cfg.train.max_minutes`` of wall time or ``cfg.train.max_steps`` steps, whichever
@@ -157,7 +158,7 @@ def train(cfg: StudyConfig, family: str, out_dir: Path | None = None, resume: bo
     device = default_device()
     if world > 1 and not torch.distributed.is_initialized():
         torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")
-    name = run_name(cfg, family)
+    name = run_name(cfg, family, tag)
     out_dir = Path(out_dir or paths.BUILD_DIR / "train" / name)
     export_dir = Path(export_dir or paths.CHECKPOINTS_DIR)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -254,9 +255,9 @@ def train(cfg: StudyConfig, family: str, out_dir: Path | None = None, resume: bo
     return final
 
 
-def shipped_checkpoint(family: str, variant: str, preset: str = "full") -> Path:
+def shipped_checkpoint(family: str, variant: str, preset: str = "full", tag: str = "") -> Path:
     """The path of a shipped checkpoint (which may not exist yet: :func:`load_checkpoint` says so)."""
-    return paths.CHECKPOINTS_DIR / f"{family}_{variant}_{preset}.pt"
+    return paths.CHECKPOINTS_DIR / (f"{family}_{variant}_{preset}" + (f"_{tag}" if tag else "") + ".pt")
 
 
 def reconstruct_survey(recon: pipeline.Reconstructor, frames: list[np.ndarray], poses: np.ndarray,

@@ -178,6 +178,38 @@ def preset_for(quick: bool, seed: int = 0) -> StudyConfig:
     return get_preset("quick" if quick else "full", seed=seed)
 
 
+def override(cfg: StudyConfig, assignments: list[str]) -> StudyConfig:
+    """``cfg`` with fields set from ``"section.field=value"`` strings (the value is parsed as JSON,
+    else kept as a string), e.g. ``["model.attention_depth=2", "model.voxel_m=0.75"]``.
+
+    Raises
+    ------
+    ValueError
+        For a malformed assignment, an unknown section or field, or a value the field refuses.
+    """
+    for text in assignments:
+        key, sep, raw = text.partition("=")
+        section, dot, name = key.strip().partition(".")
+        if not sep or not dot:
+            raise ValueError(f"override {text!r} is not of the form section.field=value")
+        sub = getattr(cfg, section, None)
+        if section not in ("data", "model", "train") or name not in {f.name for f in fields(sub)}:
+            raise ValueError(f"override {text!r}: no field {key!r} (sections: data, model, train)")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        current = getattr(sub, name)
+        if isinstance(current, tuple):
+            value = tuple(value)
+        elif isinstance(current, float) and isinstance(value, int):
+            value = float(value)
+        if type(value) is not type(current):
+            raise ValueError(f"override {text!r}: {key} takes a {type(current).__name__}, got {value!r}")
+        cfg = replace(cfg, **{section: replace(sub, **{name: value})})
+    return cfg
+
+
 def to_dict(cfg: Any) -> dict:
     """A plain, JSON-serialisable dict of a (nested) config dataclass."""
     if not is_dataclass(cfg):
