@@ -260,6 +260,18 @@ def shipped_checkpoint(family: str, variant: str, preset: str = "full", tag: str
     return paths.CHECKPOINTS_DIR / (f"{family}_{variant}_{preset}" + (f"_{tag}" if tag else "") + ".pt")
 
 
+def checkpoint_meta(path: Path) -> dict:
+    """What a shipped checkpoint's JSON sidecar says: ``{"file", "steps", "train_min", "config", ...}``."""
+    side = Path(path).with_suffix(".json")
+    if not side.is_file():
+        raise FileNotFoundError(f"no {side.name} beside {Path(path).name}; train the checkpoint with "
+                                f"`python -m studyutils train` (scripts/train_checkpoints.sh lists every run)")
+    info = json.loads(side.read_text())
+    meta = info["meta"]
+    return {"file": Path(path).name, "steps": int(meta["step"]), "train_min": round(meta["train_s"] / 60, 1),
+            "dataset_key": meta.get("dataset_key"), "config": info["config"], "parameters": info.get("parameters")}
+
+
 def reconstruct_survey(recon: pipeline.Reconstructor, frames: list[np.ndarray], poses: np.ndarray,
                        seed: int = 0, steps: int | None = None, guidance: float | None = None,
                        progress: bool = False) -> list[np.ndarray]:

@@ -121,13 +121,13 @@ def bench_encoder(preset="full", seed=0, repeats=20, variant="ours"):
     return out
 
 
-def bench_sampler(preset="full", seed=0, repeats=3, variant="ours", steps=None, guidance=None):
+def bench_sampler(preset="full", seed=0, repeats=3, variant="ours", steps=None, guidance=None, tag=""):
     import torch
 
     from studyutils.recon.train import load_checkpoint, shipped_checkpoint
 
     cfg, ds, i = _setup_frame(preset, seed)
-    recon, _, _ = load_checkpoint(shipped_checkpoint("ur", variant, preset))
+    recon, _, _ = load_checkpoint(shipped_checkpoint("ur", variant, preset, tag))
     rng = np.random.default_rng(seed)
     c = recon.prepare(ds.points[i].astype(float), rng)
     p = recon.prepare(ds.previous_in_frame(i).astype(float), rng)

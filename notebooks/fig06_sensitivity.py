@@ -1,0 +1,165 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: ipynb,py:percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # Fig. 6: sensitivity to attention depth, voxel size and guidance weight
+#
+# **Reproduces:** paper Fig. 6 (Sec. VII-B(5)): CD on URTerrain-like against the attention depth
+# (blue), the voxel size of the finest level (green) and the classifier-free guidance weight (red).
+#
+# **Claim checked:** (a) deeper attention gives no significant improvement over depth 1; (b) a
+# smaller voxel gives no significant improvement over the chosen one, while a larger one costs
+# accuracy; (c) CD has an interior optimum in the guidance weight (paper: at w = 6).
+#
+# **Deviations from the paper:** the paper's text gives no numbers for Fig. 6, only its reading of
+# the curves, so only the claims are compared. CPU sizes: the chosen voxel is 0.5 m at 10,000
+# output points (the paper's 0.2 m at 40,000 scaled, DESIGN.md sec. 5); the swept voxels are 0.35,
+# 0.5, 0.75 and 1.0 m. Every depth and voxel model is trained from scratch for the same 1,500
+# steps (`ur_ours_full_sweep_*`, `scripts/train_checkpoints.sh`), including the reference (depth
+# 1, 0.5 m), so the sweep compares like with like; these are shorter runs than the shipped Ours
+# (3,728 steps), whose checkpoint is used for the guidance sweep (no retraining needed). The
+# evaluation uses every second URTerrain-like test frame (21 frames) to bound the runtime; the
+# statistical claims use a paired bootstrap on those frames. Cost is the measured time per frame
+# (10 steps, one thread, its own process) and the parameter count.
+#
+# **Outputs:** `fig06_sensitivity.png` (three curves with cost), `fig06_sensitivity.json`,
+# `fig06_sensitivity_claims.json`.
+#
+# **Runtime:** quick about 1 min; full about 10 min the first time (13 settings x 21 frames, plus
+# the timings), about 2 min afterwards (cached reconstructions; the timings rerun).
+
+# %% tags=["parameters"]
+QUICK: bool = False
+SEED: int = 0
+
+# %%
+import matplotlib.pyplot as plt
+import numpy as np
+
+from studyutils.recon import methods, train
+from studyutils.sim import dataset as dsm
+from studyutils.study import benchmark, config, figures
+
+CFG = config.preset_for(QUICK, SEED)
+REF_VOXEL = CFG.model.voxel_m
+if QUICK:
+    DEPTHS, VOXELS, GUIDANCE = [1, 2], [REF_VOXEL, 2.0], [1.0, 3.0, 6.0]
+else:
+    DEPTHS, VOXELS, GUIDANCE = [1, 2, 3], [0.35, REF_VOXEL, 0.75, 1.0], [1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 10.0]
+
+
+def tag(depth=1, voxel=REF_VOXEL):
+    """The checkpoint tag of one sweep setting (the reference is depth 1 at the preset's voxel)."""
+    if depth == 1 and voxel == REF_VOXEL:
+        return "sweep_ref"
+    return f"sweep_depth{depth}" if depth != 1 else f"sweep_voxel{voxel}"
+
+
+ds = dsm.build_dataset(CFG, "ur", progress=False)
+idx = ds.indices("test")[::2]
+print(f"{len(idx)} test frames; depths {DEPTHS}, voxels {VOXELS} m, guidance {GUIDANCE}")
+
+# %% [markdown]
+# ## Attention depth and voxel size: one model per setting, same training budget
+
+# %%
+settings = [("depth", d, tag(depth=d)) for d in DEPTHS] + [("voxel", v, tag(voxel=v)) for v in VOXELS]
+runs = {}
+for kind, value, t in settings:
+    if t in runs:
+        continue
+    info = train.checkpoint_meta(train.shipped_checkpoint("ur", "ours", CFG.preset, t))
+    r = methods.evaluate("ours", ds, idx, CFG, train_family="ur", seed=SEED, tag=t, progress=True)
+    bench = benchmark.run_isolated("sampler", preset=CFG.preset, seed=SEED, repeats=2, tag=t)
+    runs[t] = {**r, "checkpoint": info["file"], "steps": info["steps"], "train_min": info["train_min"],
+               "parameters": info["parameters"], "ms_per_frame": bench["median_ms"]}
+    print(f"{t:16s} CD {r['cd_mean']:.4f} +- {r['cd_std']:.4f} m  FS {r['fscore_mean']:.4f}  "
+          f"{info['steps']} steps  {info['parameters'] / 1e6:.2f} M params  {bench['median_ms']:.0f} ms/frame")
+
+# %% [markdown]
+# ## Guidance weight: the shipped Ours, sampled at each w
+
+# %%
+guid = {}
+for w in GUIDANCE:
+    guid[w] = methods.evaluate("ours", ds, idx, CFG, train_family="ur", seed=SEED, guidance=w, progress=True)
+    print(f"w = {w:4.1f}  CD {guid[w]['cd_mean']:.4f} m  FS {guid[w]['fscore_mean']:.4f}")
+
+# %%
+fig, axes = plt.subplots(1, 3, figsize=(14, 3.9), layout="constrained")
+panels = [("depth", DEPTHS, "attention depth", "tab:blue"), ("voxel", VOXELS, "voxel size (m)", "tab:green")]
+for ax, (kind, values, label, colour) in zip(axes, panels):
+    keys = [tag(depth=v) if kind == "depth" else tag(voxel=v) for v in values]
+    cd = [runs[k]["cd_mean"] for k in keys]
+    sd = [runs[k]["cd_std"] / np.sqrt(len(idx)) for k in keys]
+    ax.errorbar(values, cd, yerr=sd, color=colour, marker="o", capsize=3, label="CD (mean +- s.e.)")
+    ax.set(xlabel=label, ylabel="CD (m)", title=f"{label}: 1,500-step models")
+    cost = ax.twinx()
+    cost.plot(values, [runs[k]["ms_per_frame"] / 1000 for k in keys], "k--", marker="x", label="s per frame")
+    cost.set_ylabel("sampling time per frame (s)")
+    ax.legend(loc="upper left", fontsize=8)
+    cost.legend(loc="upper right", fontsize=8)
+ax = axes[2]
+ax.errorbar(GUIDANCE, [guid[w]["cd_mean"] for w in GUIDANCE],
+            yerr=[guid[w]["cd_std"] / np.sqrt(len(idx)) for w in GUIDANCE], color="tab:red", marker="o", capsize=3)
+ax.set(xlabel="guidance weight w", ylabel="CD (m)", title="guidance weight: shipped Ours (3,728 steps)")
+summary = {"depth": {d: {k: runs[tag(depth=d)][k] for k in ("cd_mean", "cd_std", "fscore_mean", "ms_per_frame", "parameters", "steps")}
+                     for d in DEPTHS},
+           "voxel_m": {v: {k: runs[tag(voxel=v)][k] for k in ("cd_mean", "cd_std", "fscore_mean", "ms_per_frame", "parameters", "steps")}
+                       for v in VOXELS},
+           "guidance": {w: {k: guid[w][k] for k in ("cd_mean", "cd_std", "fscore_mean")} for w in GUIDANCE}}
+figures.save_figure(fig, "fig06_sensitivity", {"summary": summary, "frames": [int(i) for i in idx],
+                                               "checkpoints": {t: runs[t]["checkpoint"] for t in runs}}, CFG)
+
+# %% [markdown]
+# ## Check: the paper's claims
+# "Significant" is read as: the paired bootstrap 90 % interval of the per-frame CD difference lies
+# wholly below zero. Verdicts are printed and stored (CLAIM NOT REPRODUCED where one fails); in
+# quick mode the models are 40-step toys and only the asserts matter. The asserts check that every
+# setting covered every chosen frame with finite scores.
+
+# %%
+rng = np.random.default_rng(SEED)
+
+
+def paired_ci(a, b):
+    """90 % bootstrap interval of mean(a - b) over the shared frames."""
+    d = np.asarray(a) - np.asarray(b)
+    boot = [d[rng.integers(0, len(d), len(d))].mean() for _ in range(2000)]
+    return float(d.mean()), float(np.quantile(boot, 0.05)), float(np.quantile(boot, 0.95))
+
+
+ref = runs["sweep_ref"]["cd_m"]
+intervals = {f"depth {d} - depth 1": paired_ci(runs[tag(depth=d)]["cd_m"], ref) for d in DEPTHS if d != 1}
+intervals |= {f"voxel {v} - voxel {REF_VOXEL}": paired_ci(runs[tag(voxel=v)]["cd_m"], ref) for v in VOXELS if v != REF_VOXEL}
+for k, (m, lo, hi) in intervals.items():
+    print(f"{k:22s} {m:+.4f} m  (90 % CI {lo:+.4f} .. {hi:+.4f})")
+smaller = [v for v in VOXELS if v < REF_VOXEL]
+larger = [v for v in VOXELS if v > REF_VOXEL]
+best_w = min(GUIDANCE, key=lambda w: guid[w]["cd_mean"])
+verdicts = {
+    "deeper attention: no significant improvement": bool(all(intervals[f"depth {d} - depth 1"][2] >= 0 for d in DEPTHS if d != 1)),
+    "larger voxel costs accuracy": bool(all(intervals[f"voxel {v} - voxel {REF_VOXEL}"][0] > 0 for v in larger)),
+    "guidance weight has an interior optimum": bool(GUIDANCE[0] < best_w < GUIDANCE[-1]),
+}
+if smaller:
+    verdicts["smaller voxel: no significant improvement"] = bool(
+        all(intervals[f"voxel {v} - voxel {REF_VOXEL}"][2] >= 0 for v in smaller))
+verdicts["optimum at w = 6 (paper)"] = bool(best_w == 6.0)
+for k, v in verdicts.items():
+    print(f"{k:50s} {v}{'' if v else '   <- CLAIM NOT REPRODUCED'}")
+print(f"best guidance weight on these frames: w = {best_w}")
+figures.save_numbers("fig06_sensitivity_claims", {"verdicts": verdicts, "intervals_m": intervals, "best_guidance": best_w,
+                                                  "summary": summary}, CFG)
+assert all(len(r["cd_m"]) == len(idx) and np.isfinite(r["cd_m"]).all() for r in [*runs.values(), *guid.values()])
+assert {tag(depth=d) for d in DEPTHS} | {tag(voxel=v) for v in VOXELS} <= set(runs)
+
+# %%
+figures.provenance(CFG)["packages"]

@@ -1,0 +1,133 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: ipynb,py:percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # Table II: ablation of the spatial and the temporal attention
+#
+# **Reproduces:** paper Table II (Sec. VII-B(4)): CD mean, CD std (metres, paper eq. 11) and
+# FS-0.5 on the URTerrain-like test set for LiDiff (closest-point linear fusion only), Ours-S
+# (+ spatial attention, eq. 5), Ours-T (+ temporal attention, eq. 4) and Ours (both).
+#
+# **Claim checked:** each attention helps (Ours-S and Ours-T beat LiDiff) and both together help
+# most (Ours beats Ours-S and Ours-T), in CD mean and FS-0.5.
+#
+# **Deviations from the paper:** CPU sizes (N = 1,000 in, 10,000 out; widths 16-128). Ours-S and
+# Ours-T are trained for the same 3,728 steps as the shipped Ours (one thread each); LiDiff's
+# shipped checkpoint had 4,477 steps in the same 30 minutes (it is cheaper per step), so LiDiff
+# has seen ~20 % more frames than the others. Spatial attention is added to LiDiff's fusion rather
+# than replacing it (`studyutils/recon/model.py`). A paired comparison per frame is shown because
+# the four models see the same test frames.
+#
+# **Outputs:** `tab2_ablation.png` (the table), `tab2_ablation_frames.png` (paired per-frame
+# differences against LiDiff), `tab2_ablation.json`, `tab2_ablation_claims.json`.
+#
+# **Runtime:** quick about 30 s; full about 5 min the first time (4 models x 42 test frames, about
+# 1.5 s per frame), seconds afterwards (shared, cached reconstructions with `tab1_reconstruction`).
+
+# %% tags=["parameters"]
+QUICK: bool = False
+SEED: int = 0
+
+# %%
+import matplotlib.pyplot as plt
+import numpy as np
+
+from studyutils.recon import methods, train
+from studyutils.sim import dataset as dsm
+from studyutils.study import config, figures, plots
+
+CFG = config.preset_for(QUICK, SEED)
+ORDER = ["lidiff", "ours_s", "ours_t", "ours"]
+PAPER = {  # Table II: CD mean (m), CD std (m), FS-0.5
+    "lidiff": (0.8451, 0.1937, 0.8709),
+    "ours_s": (0.7238, 0.1398, 0.8770),
+    "ours_t": (0.7291, 0.1447, 0.8747),
+    "ours": (0.7180, 0.1294, 0.9002),
+}
+ds = dsm.build_dataset(CFG, "ur", progress=False)
+idx = ds.indices("test")
+
+# %% [markdown]
+# ## The four checkpoints
+# Which file produced each number, with its training budget.
+
+# %%
+ckpts = {}
+for m in ORDER:
+    info = train.checkpoint_meta(train.shipped_checkpoint("ur", m, CFG.preset))
+    ckpts[m] = {k: info[k] for k in ("file", "steps", "train_min")}
+    print(f"{methods.LABELS[m]:8s} {info['file']:22s} {info['steps']:5d} steps  {info['train_min']:5.1f} min")
+
+# %% [markdown]
+# ## Evaluate on every URTerrain-like test frame
+
+# %%
+results = {m: methods.evaluate(m, ds, idx, CFG, train_family="ur", seed=SEED, progress=True) for m in ORDER}
+rows = []
+for m in ORDER:
+    r, p = results[m], PAPER[m]
+    rows.append([methods.LABELS[m], f"{p[0]:.4f}", f"{r['cd_mean']:.4f}", f"{p[1]:.4f}", f"{r['cd_std']:.4f}",
+                 f"{p[2]:.4f}", f"{r['fscore_mean']:.4f}", str(ckpts[m]["steps"])])
+header = ["method", "CD mean paper", "CD mean ours", "CD std paper", "CD std ours", "FS paper", "FS ours", "train steps"]
+fig = plots.table_figure(rows, header, title=f"Table II, URTerrain-like ({CFG.preset} preset; CD = eq. 11, m)",
+                         col_width=1.35)
+summary = {m: {k: results[m][k] for k in ("cd_mean", "cd_std", "fscore_mean", "fscore_std")} for m in ORDER}
+figures.save_figure(fig, "tab2_ablation", {"summary": summary, "per_frame": results, "paper": PAPER,
+                                           "checkpoints": ckpts}, CFG)
+for r in rows:
+    print(" | ".join(f"{c:>9s}" for c in r))
+
+# %% [markdown]
+# ## Paired differences against LiDiff, frame by frame
+# A mean difference of a few centimetres means little if it flips sign from frame to frame: the
+# share of frames where each variant beats LiDiff, and a paired bootstrap 90 % interval of the
+# mean CD difference, say how firm each ordering is.
+
+# %%
+rng = np.random.default_rng(SEED)
+paired = {}
+fig, ax = plt.subplots(figsize=(9, 3.6), layout="constrained")
+base = np.array(results["lidiff"]["cd_m"])
+for m in ORDER[1:]:
+    d = np.array(results[m]["cd_m"]) - base
+    boot = np.array([d[rng.integers(0, len(d), len(d))].mean() for _ in range(2000)])
+    paired[m] = {"mean_diff_m": float(d.mean()), "ci90_m": [float(np.quantile(boot, 0.05)), float(np.quantile(boot, 0.95))],
+                 "share_better": float((d < 0).mean())}
+    ax.plot(results[m]["frames"], d, ".-", label=f"{methods.LABELS[m]} - LiDiff: mean {d.mean():+.3f} m")
+    print(f"{methods.LABELS[m]:7s} - LiDiff: {d.mean():+.4f} m (90 % CI {paired[m]['ci90_m'][0]:+.4f} .. "
+          f"{paired[m]['ci90_m'][1]:+.4f}), better on {100 * paired[m]['share_better']:.0f} % of frames")
+ax.axhline(0, color="k", lw=0.8)
+ax.set(xlabel="URTerrain-like test frame", ylabel="CD difference to LiDiff (m)", title="Negative = better than LiDiff")
+ax.legend(fontsize=8)
+figures.save_figure(fig, "tab2_ablation_frames", {"paired": paired}, CFG)
+
+# %% [markdown]
+# ## Check: the paper's claims
+# Verdicts are printed and stored; a failed claim is flagged CLAIM NOT REPRODUCED. In quick mode
+# the checkpoints are 40-step toys and only the asserts matter. The asserts check that all four
+# models were evaluated on every test frame with finite scores.
+
+# %%
+cd = {m: results[m]["cd_mean"] for m in ORDER}
+fs = {m: results[m]["fscore_mean"] for m in ORDER}
+verdicts = {
+    "spatial attention helps (Ours-S beats LiDiff, CD and FS)": bool(cd["ours_s"] < cd["lidiff"] and fs["ours_s"] > fs["lidiff"]),
+    "temporal attention helps (Ours-T beats LiDiff, CD and FS)": bool(cd["ours_t"] < cd["lidiff"] and fs["ours_t"] > fs["lidiff"]),
+    "both help most (Ours best in CD and FS)": bool(cd["ours"] == min(cd.values()) and fs["ours"] == max(fs.values())),
+}
+for k, v in verdicts.items():
+    print(f"{k:60s} {v}{'' if v else '   <- CLAIM NOT REPRODUCED'}")
+figures.save_numbers("tab2_ablation_claims", {"verdicts": verdicts, "summary": summary, "paired": paired,
+                                              "checkpoints": ckpts}, CFG)
+assert all(len(results[m]["cd_m"]) == len(idx) and np.isfinite(results[m]["cd_m"]).all() for m in ORDER)
+assert all(0 <= fs[m] <= 1 for m in ORDER)
+
+# %%
+figures.provenance(CFG)["packages"]
