@@ -23,6 +23,7 @@ test: setup
 figures: setup
 	@echo "make figures: every notebook in full mode, figures and numbers to figures/"
 	$(PY) -m studyutils notebooks
+	$(PY) -m studyutils claims
 
 quick: setup
 	$(PY) -m studyutils notebooks --quick

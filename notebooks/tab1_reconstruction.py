@@ -20,15 +20,18 @@
 # **Claim checked:** ours beats LiDiff on both datasets (CD lower, FS higher), and the local
 # diffusion methods beat the normalising ones (PUDM, Grad-PU, PoinTr).
 #
-# **Deviations from the paper:** CPU sizes (N = 1,000 points in, 10,000 out, ~30 min of training
-# per model on 2 cores, 10 solver steps; guidance w = 6 as the paper). Methods without a trained checkpoint in
-# `data/checkpoints/` (this release: PUDM, Grad-PU, PoinTr) are listed with the paper's numbers and
-# "not run"; the claim about normalising methods is then not checked here.
+# **Deviations from the paper:** CPU sizes (N = 1,000 points in, 10,000 out; 15-30 min of training
+# per model on 2 cores; 10 solver steps; guidance w = 6 as the paper). Grad-PU and PoinTr are
+# compact pure-PyTorch versions (`studyutils/recon/gradpu.py`, `pointr.py`: PoinTr at width 192
+# with 4 + 4 transformer blocks instead of 384 with 6 + 8); PUDM is a variant of our network with a
+# global (unit-sphere) diffusion, not the authors' PointNet++ (`studyutils/recon/model.py`). Which
+# checkpoint produced each number, and its training steps, is listed below the table. A method
+# without a checkpoint in `data/checkpoints/` is listed as "not run".
 #
 # **Outputs:** `tab1_reconstruction.png` (the table), `tab1_reconstruction.json` (per-frame numbers).
 #
-# **Runtime:** quick about 1 min; full about 10 min the first time (GP ~4 s and each diffusion model
-# ~3 s per frame, 64 test frames), seconds afterwards (cached reconstructions).
+# **Runtime:** quick about 1 min; full about 15 min the first time (GP ~4 s, Grad-PU ~2 s, each
+# diffusion model ~1.5-3 s per frame, 64 test frames), seconds afterwards (cached reconstructions).
 
 # %% tags=["parameters"]
 QUICK: bool = False
@@ -38,14 +41,14 @@ SEED: int = 0
 import matplotlib.pyplot as plt
 import numpy as np
 
-from studyutils.recon import methods
+from studyutils.recon import methods, train
 from studyutils.sim import dataset as dsm
 from studyutils.study import config, figures, plots
 
 CFG = config.preset_for(QUICK, SEED)
 FAMILIES = {"ur": "URTerrain", "rm": "RMTerrain"}
 ORDER = ["raw", "mid_i_raw", "mid_i", "gp", "gradpu", "pointr", "pudm", "lidiff", "ours"]
-LABELS = {**methods.LABELS, "gradpu": "Grad-PU", "pointr": "PoinTr"}
+LABELS = methods.LABELS
 PAPER = {  # Table I: (CD m, FS-0.5) per dataset; Mid-I's FS is blank in the paper
     "mid_i": {"ur": (0.8232, None), "rm": (1.1033, None)},
     "gp": {"ur": (7.2018, 0.6576), "rm": (4.8034, 0.5283)},
@@ -93,10 +96,16 @@ header = ["method"] + [f"{FAMILIES[f]} {k}" for f in FAMILIES for k in ("CD pape
 fig = plots.table_figure(rows, header, title=f"Table I ({CFG.preset} preset; CD = paper eq. 11, metres)", col_width=1.3)
 summary = {fam: {m: {k: results[fam][m][k] for k in ("cd_mean", "cd_std", "fscore_mean", "fscore_std")}
                  for m in results[fam]} for fam in FAMILIES}
+ckpts = {f"{fam}/{m}": train.checkpoint_meta(methods.checkpoint_path(m, CFG, fam))
+         for fam in FAMILIES for m in results[fam] if m in methods.LEARNED}
+ckpts = {k: {f: v[f] for f in ("file", "steps", "train_min")} for k, v in ckpts.items()}
 figures.save_figure(fig, "tab1_reconstruction", {"summary": summary, "per_frame": results, "paper": PAPER,
+                                                  "checkpoints": ckpts,
                                                   "cd_convention": "sum of both means (paper eq. 11)"}, CFG)
 for r in rows:
     print(" | ".join(f"{c:>9s}" for c in r))
+for k, v in ckpts.items():
+    print(f"{k:10s} {v['file']:22s} {v['steps']:5d} steps {v['train_min']:5.1f} min")
 
 # %% [markdown]
 # ## CD per frame along the test line

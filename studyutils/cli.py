@@ -68,6 +68,14 @@ def _cmd_train(args) -> int:
     return 0
 
 
+def _cmd_claims(args) -> int:
+    from studyutils.study import claims
+
+    rows = claims.write(args.figures)
+    print(claims.markdown(rows))
+    return 0
+
+
 def _read_frames(path):
     """Frames and poses from an npz (points, frame, poses) or a single-frame PLY/PCD."""
     import numpy as np
@@ -160,6 +168,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="override one config field, e.g. model.attention_depth=2 (repeatable; needs --tag)")
     tr.add_argument("--tag", default=None, help="suffix of the run and checkpoint name, e.g. depth2")
     tr.set_defaults(func=_cmd_train)
+    cl = sub.add_parser("claims", help="summarise every checked paper claim from the figures' JSON (and the README)")
+    cl.add_argument("--figures", default=None, help="figures folder (default: figures/ or STUDYUTILS_FIGURES_DIR)")
+    cl.set_defaults(func=_cmd_claims)
     rc = sub.add_parser("reconstruct", help="densify sonar frames with a checkpoint")
     rc.add_argument("--checkpoint", required=True)
     rc.add_argument("--input", required=True, help="npz with points (M,3), frame (M,), poses (F,4,4), or a PLY/PCD")

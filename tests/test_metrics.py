@@ -47,3 +47,21 @@ def test_bad_clouds_fail_clearly():
         metrics.chamfer_distance(np.array([[np.nan, 0, 0]]), good)
     with pytest.raises(ValueError, match=r"\(N, 3\)"):
         metrics.f_score(np.zeros((4, 2)), good)
+
+
+def test_obstacle_errors_flag_points_bridging_a_cliff():
+    from studyutils.recon.metrics import obstacle_errors
+
+    g = np.stack(np.meshgrid(np.arange(0, 20, 0.25), np.arange(0, 10, 0.25)), -1).reshape(-1, 2)
+    gt = np.column_stack([g, np.where(g[:, 0] < 10, 50.0, 47.0)])  # a 3 m cliff at x = 10
+    on = gt[::7]
+    bridge = np.column_stack([np.full(20, 10.0), np.linspace(1, 9, 20), np.full(20, 48.5)])  # mid-air
+    out = obstacle_errors(np.concatenate([on, bridge]), gt)
+    assert out["off"][len(on):].all() and not out["off"][:len(on)].any()
+    assert out["relief"][len(on):].all()  # the bridge lies where the seabed spans 3 m
+    assert out["share_off"] == pytest.approx(20 / (len(on) + 20))
+    far = np.abs(on[:, 0] - 10) > 2.5
+    assert not out["relief"][:len(on)][far].any()  # flat seabed away from the cliff is not relief
+    n_relief = out["relief"].sum()
+    assert out["share_off_in_relief"] == pytest.approx(20 / n_relief) and 20 < n_relief < 20 + len(on) / 3
+    assert obstacle_errors(on, gt)["share_off"] == 0.0

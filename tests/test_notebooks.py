@@ -53,3 +53,28 @@ def test_notebook_runs_quick(path):
     errors = [o for c in executed["cells"] for o in c.get("outputs", []) if o.get("output_type") == "error"]
     assert not errors
     assert any(figures.glob(f"{path.stem}*.png")), f"{path.stem} wrote no figure to {figures}"
+
+
+@pytest.mark.notebook
+def test_every_claim_resolves_in_the_quick_outputs(tmp_path):
+    """After the quick runs above, every claim of the summary finds its notebook's numbers."""
+    from studyutils.study import claims
+
+    figures = paths.BUILD_DIR / "figures"
+    rows = claims.summary(figures)
+    unresolved = [r["claim"] for r in rows if isinstance(r["holds"], str) and r["holds"].startswith("not checked (no ")]
+    assert not unresolved, f"claims whose key is missing from their notebook's JSON: {unresolved}"
+
+
+
+def test_claims_summary_writes_its_table_and_refreshes_the_readme(tmp_path):
+    from studyutils.study import claims
+
+    readme = tmp_path / "README.md"
+    readme.write_text("intro\n<!-- claims:begin -->\nold table\n<!-- claims:end -->\nrest\n")
+    rows = claims.write(tmp_path, readme)  # an empty folder: nothing was run
+    assert len(rows) == len(claims.CLAIMS) and all(r["holds"].startswith("not checked") for r in rows)
+    text = readme.read_text()
+    assert "old table" not in text and text.startswith("intro\n") and text.endswith("rest\n")
+    assert f"0 of {len(rows)} claims hold" in text
+    assert (tmp_path / "claims_summary.md").is_file() and (tmp_path / "claims_summary.png").is_file()

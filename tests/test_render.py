@@ -39,3 +39,18 @@ def test_bad_clouds_are_refused():
         render.render_points(bad)
     with pytest.raises(ValueError, match=r"\(N, 3\)"):
         render.render_points(np.zeros((4, 2)))
+
+
+def test_a_fixed_extent_gives_one_view_for_different_clouds():
+    full = _cloud()
+    part = full[full[:, 0] < 25]  # half the scene: its own bounds would move the camera
+    a = render.render_points(full, window_size=(320, 240), clim=(-45, -35), extent=full)
+    b = render.render_layers([{"points": full}, {"points": part, "color": "red"}], window_size=(320, 240),
+                             clim=(-45, -35), extent=full)
+    own = render.render_points(part, window_size=(320, 240), clim=(-45, -35))
+    fixed = render.render_points(part, window_size=(320, 240), clim=(-45, -35), extent=full)
+    drawn = lambda img: (img < 250).any(axis=2)  # noqa: E731
+    # with the extent fixed, the half cloud covers a subset of the full cloud's pixels
+    assert (drawn(fixed) & ~drawn(a)).mean() < 0.01
+    assert (drawn(own) & ~drawn(a)).mean() > 0.05  # its own camera zooms in: not a subset
+    assert b.std() > 20

@@ -54,3 +54,28 @@ def evaluate(pred, gt, tau_m: float = 0.5, beta: float = 0.5) -> dict:
     f = 0.0 if p == 0 and r == 0 else (1 + b2) * p * r / (b2 * p + r)
     return {"cd_m": acc + comp, "cd_half_m": 0.5 * (acc + comp), "accuracy_m": acc, "completeness_m": comp,
             "fscore": f, "precision": p, "recall": r}
+
+
+def obstacle_errors(pred, gt, tau_m: float = 0.5, radius_m: float = 2.0, relief_m: float = 1.0) -> dict:
+    """Where a reconstruction leaves the seabed near obstacles (paper Sec. VII-B(2), Fig. 4).
+
+    A reconstructed point is *in relief* when the ground truth within ``radius_m`` of it
+    (horizontally) spans more than ``relief_m`` in depth: a cliff, a boulder or a ridge flank. It is
+    *off the seabed* when its nearest ground-truth point is farther than ``tau_m``. Straight-line
+    filling (Mid-I) puts points across such places that no seabed supports.
+
+    Returns ``{"off": (M,) bool, "relief": (M,) bool, "share_off": float, "share_off_in_relief": float,
+    "share_in_relief": float}`` for the M reconstructed points (``share_off_in_relief`` is NaN when
+    no point lies in relief).
+    """
+    pred, gt = as_cloud(pred, "reconstruction"), as_cloud(gt, "ground truth")
+    d, _ = cKDTree(gt).query(pred)
+    off = d > tau_m
+    z = gt[:, 2]
+    relief = np.zeros(len(pred), bool)
+    for i, nb in enumerate(cKDTree(gt[:, :2]).query_ball_point(pred[:, :2], r=radius_m)):
+        if len(nb) > 1:
+            relief[i] = np.ptp(z[nb]) > relief_m
+    share = float(off[relief].mean()) if relief.any() else float("nan")
+    return {"off": off, "relief": relief, "share_off": float(off.mean()), "share_off_in_relief": share,
+            "share_in_relief": float(relief.mean())}

@@ -81,23 +81,24 @@ def _plain(value: Any) -> Any:
     return value
 
 
-def save_numbers(stem: str, numbers: dict, cfg: StudyConfig | None = None) -> Path:
-    """Write ``<stem>.json`` (numbers + provenance) to the figures folder; returns its path."""
+def save_numbers(stem: str, numbers: dict, cfg: StudyConfig | None = None, folder: Path | None = None) -> Path:
+    """Write ``<stem>.json`` (numbers + provenance) to the figures folder (or ``folder``); returns its path."""
     if not stem or "/" in stem:
         raise ValueError(f"a figure stem is a plain file name without extension, got {stem!r}")
-    path = paths.figures_dir() / f"{stem}.json"
+    path = Path(folder or paths.figures_dir()) / f"{stem}.json"
     payload = {"stem": stem, "numbers": _plain(numbers), "provenance": provenance(cfg)}
     path.write_text(json.dumps(payload, indent=2, sort_keys=False) + "\n")
     return path
 
 
-def save_figure(fig, stem: str, numbers: dict, cfg: StudyConfig | None = None, dpi: int = 120) -> Path:
+def save_figure(fig, stem: str, numbers: dict, cfg: StudyConfig | None = None, dpi: int = 120,
+                folder: Path | None = None) -> Path:
     """Save a matplotlib figure as ``<stem>.png`` with its numbers in ``<stem>.json``.
 
     Returns the PNG path; the figure stays open (a notebook still shows it).
     """
-    save_numbers(stem, numbers, cfg)
-    path = paths.figures_dir() / f"{stem}.png"
+    save_numbers(stem, numbers, cfg, folder)
+    path = Path(folder or paths.figures_dir()) / f"{stem}.png"
     fig.savefig(path, dpi=dpi, bbox_inches="tight")
     return path
 

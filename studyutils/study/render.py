@@ -69,7 +69,8 @@ def _place_camera(pl, bounds, camera: Camera):
 
 
 def render_layers(layers, camera: Camera = Camera(), window_size=WINDOW_SIZE, title: str | None = None,
-                  scalar_bar: str | None = "height (m)", clim=None, cmap: str = CMAP) -> np.ndarray:
+                  scalar_bar: str | None = "height (m)", clim=None, cmap: str = CMAP,
+                  extent: np.ndarray | None = None) -> np.ndarray:
     """Render several layers into one image.
 
     Parameters
@@ -81,6 +82,9 @@ def render_layers(layers, camera: Camera = Camera(), window_size=WINDOW_SIZE, ti
     camera, window_size, title, scalar_bar, clim, cmap
         Fixed view and style. ``clim`` defaults to the 1st-99th percentile of the scalars of the
         layers without a fixed ``color``.
+    extent : (M, 3) NED points, optional
+        Place the camera on the bounding box of these points instead of the layers' own bounds, so
+        that several renders of one scene (e.g. one per method) share exactly one view.
 
     Returns
     -------
@@ -131,6 +135,10 @@ def render_layers(layers, camera: Camera = Camera(), window_size=WINDOW_SIZE, ti
     if title:
         pl.add_text(title, font_size=11, color="black")
     bounds = pl.bounds
+    if extent is not None:
+        e = ned_to_enu(as_cloud(extent, "the extent"))
+        lo, hi = e.min(0) * [1, 1, camera.z_exaggeration], e.max(0) * [1, 1, camera.z_exaggeration]
+        bounds = (lo[0], hi[0], lo[1], hi[1], min(lo[2], hi[2]), max(lo[2], hi[2]))
     _place_camera(pl, bounds, camera)
     image = pl.screenshot(return_img=True)
     pl.close()

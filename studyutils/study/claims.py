@@ -1,0 +1,193 @@
+"""The summary of every paper claim the notebooks check: paper number, our number, holds or not.
+
+Nothing here measures anything: each row reads the verdict and the numbers a notebook stored in
+its figure JSON (``figures/<stem>.json``), so the table is only as fresh as the last
+``make figures``. ``python -m studyutils claims`` writes ``claims_summary.{md,json,png}`` to the
+figures folder and refreshes the table in the README between its ``claims:begin`` / ``claims:end``
+markers; ``make figures`` runs it last.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+from studyutils.study import paths
+
+
+@dataclass(frozen=True)
+class Claim:
+    source: str
+    """Where the paper makes the claim."""
+    claim: str
+    paper: str
+    """The paper's numbers behind it."""
+    ours: Callable[[Callable[[str], dict]], str]
+    """Our numbers, formatted, from the notebooks' JSON (``get(stem)`` -> its numbers)."""
+    holds: Callable[[Callable[[str], dict]], bool | str]
+    """The notebook's verdict: True, False, or a string saying why it was not checked."""
+    notebook: str
+
+
+def _t1(get, fam, m):
+    return get("tab1_reconstruction")["summary"][fam].get(m)
+
+
+def _cd(get, fam, methods_):
+    parts = []
+    for m in methods_:
+        r = _t1(get, fam, m)
+        parts.append(f"{m} {r['cd_mean']:.3f}/{r['fscore_mean']:.3f}" if r else f"{m} not run")
+    return ", ".join(parts)
+
+
+def _v(stem, key):
+    return lambda get: get(stem)["verdicts"][key]
+
+
+CLAIMS = [
+    Claim("Table I", "URTerrain: ours beats LiDiff (CD and FS-0.5)", "CD/FS ours 0.718/0.900, LiDiff 0.845/0.871",
+          lambda g: _cd(g, "ur", ["ours", "lidiff"]), _v("tab1_reconstruction_claims", "ur: ours beats LiDiff (CD and FS)"),
+          "tab1_reconstruction"),
+    Claim("Table I", "RMTerrain: ours beats LiDiff (CD and FS-0.5)", "CD/FS ours 1.281/0.897, LiDiff 1.375/0.849",
+          lambda g: _cd(g, "rm", ["ours", "lidiff"]), _v("tab1_reconstruction_claims", "rm: ours beats LiDiff (CD and FS)"),
+          "tab1_reconstruction"),
+    Claim("Table I", "URTerrain: local diffusion (LiDiff, ours) beats the normalising methods (CD)",
+          "CD PUDM 1.009, Grad-PU 21.5, PoinTr 15.2 vs 0.718-0.845",
+          lambda g: _cd(g, "ur", ["pudm", "gradpu", "pointr"]),
+          _v("tab1_reconstruction_claims", "ur: local diffusion beats normalising"), "tab1_reconstruction"),
+    Claim("Table I", "RMTerrain: local diffusion (LiDiff, ours) beats the normalising methods (CD)",
+          "CD PUDM 1.320, Grad-PU 34.3, PoinTr 30.9 vs 1.281-1.375",
+          lambda g: _cd(g, "rm", ["pudm", "gradpu", "pointr"]),
+          _v("tab1_reconstruction_claims", "rm: local diffusion beats normalising"), "tab1_reconstruction"),
+    Claim("Table I", "URTerrain: ours beats Mid-I (gated input)", "CD Mid-I 0.823 (FS out of range)",
+          lambda g: _cd(g, "ur", ["ours", "mid_i"]), _v("tab1_reconstruction_claims", "ur: ours beats gated Mid-I (CD and FS)"),
+          "tab1_reconstruction"),
+    Claim("Table II", "spatial attention helps (Ours-S beats LiDiff)", "CD 0.724 vs 0.845, FS 0.877 vs 0.871",
+          lambda g: ", ".join(f"{m} {g('tab2_ablation_claims')['summary'][m]['cd_mean']:.3f}" for m in ("ours_s", "lidiff")),
+          _v("tab2_ablation_claims", "spatial attention helps (Ours-S beats LiDiff, CD and FS)"), "tab2_ablation"),
+    Claim("Table II", "temporal attention helps (Ours-T beats LiDiff)", "CD 0.729 vs 0.845, FS 0.875 vs 0.871",
+          lambda g: ", ".join(f"{m} {g('tab2_ablation_claims')['summary'][m]['cd_mean']:.3f}" for m in ("ours_t", "lidiff")),
+          _v("tab2_ablation_claims", "temporal attention helps (Ours-T beats LiDiff, CD and FS)"), "tab2_ablation"),
+    Claim("Table II", "both attentions help most (Ours best of the four)", "CD 0.718, FS 0.900",
+          lambda g: ", ".join(f"{m} {v['cd_mean']:.3f}" for m, v in g("tab2_ablation_claims")["summary"].items()),
+          _v("tab2_ablation_claims", "both help most (Ours best in CD and FS)"), "tab2_ablation"),
+    Claim("Fig. 4", "Mid-I fills obstacles: near relief it leaves the seabed more than ours", "qualitative",
+          lambda g: ", ".join(f"{m} {100 * s:.1f} % off" for m, s in g("fig04_qualitative_claims")["share_off_in_relief"].items()
+                              if m in ("mid_i", "ours")),
+          _v("fig04_qualitative_claims", "Mid-I leaves the seabed near obstacles more than ours"), "fig04_qualitative"),
+    Claim("Fig. 6", "deeper attention gives no significant improvement", "curve only",
+          lambda g: ", ".join(f"depth {d}: {v['cd_mean']:.3f}" for d, v in g("fig06_sensitivity_claims")["summary"]["depth"].items()),
+          _v("fig06_sensitivity_claims", "deeper attention: no significant improvement"), "fig06_sensitivity"),
+    Claim("Fig. 6", "a larger voxel costs accuracy", "curve only",
+          lambda g: ", ".join(f"{v} m: {r['cd_mean']:.3f}" for v, r in g("fig06_sensitivity_claims")["summary"]["voxel_m"].items()),
+          _v("fig06_sensitivity_claims", "larger voxel costs accuracy"), "fig06_sensitivity"),
+    Claim("Fig. 6", "the guidance weight has an interior optimum (paper: w = 6)", "best at w = 6",
+          lambda g: f"best at w = {g('fig06_sensitivity_claims')['best_guidance']}",
+          _v("fig06_sensitivity_claims", "guidance weight has an interior optimum"), "fig06_sensitivity"),
+    Claim("Sec. VII-B(3), Fig. 5", "real data: ours beats the raw input and Mid-I", "CD ours 0.809 m (other methods not given)",
+          lambda g: ", ".join(f"{k} {g('fig05_realworld_claim')['cd_m'][k]:.3f}" for k in ("Ours", "raw input", "Mid-I", "GP")),
+          lambda g: g("fig05_realworld_claim")["holds"], "fig05_realworld"),
+    Claim("Sec. VII-E(b)", "UR-trained model on RMTerrain: worse than RM-trained", "CD 1.908 vs 1.281",
+          lambda g: " vs ".join(f"{g('crossdataset_claims')['summary'][k]['cd_mean']:.3f}" for k in ("ur->rm", "rm->rm")),
+          _v("crossdataset_claims", "transfer costs accuracy (UR->RM worse than RM->RM)"), "crossdataset"),
+    Claim("Sec. VII-E(b)", "UR-trained model on RMTerrain still beats GP", "CD 1.908 vs GP 4.803",
+          lambda g: " vs GP ".join(f"{g('crossdataset_claims')['summary'][k]['cd_mean']:.3f}" for k in ("ur->rm", "gp")),
+          _v("crossdataset_claims", "UR-trained beats GP on RM"), "crossdataset"),
+    Claim("Fig. 8", "ours has the largest low-error area of the depth-error map", "largest: ours",
+          lambda g: ", ".join(f"{r[0]} {r[7]}" for r in g("fig07_fig08_global_ptm_table")["rows"][1:4]),
+          lambda g: g("fig07_fig08_global_ptm_table")["claim_holds"], "fig07_fig08_global_ptm"),
+    Claim("Fig. 9", "ours' map: depth and slope errors at least as good as the paper's shares",
+          "depth < 1 m 74.2 %, slope < 0.25 rad 66.0 %",
+          lambda g: f"{g('fig09_layer_errors_table')['rows'][1][2]}, {g('fig09_layer_errors_table')['rows'][1][6]}",
+          lambda g: g("fig09_layer_errors_table")["claim_holds"], "fig09_layer_errors"),
+    Claim("Table III", "planning on ours' map: shortest and smoothest path (of the learned maps)",
+          "length 153.7 m (LiDiff 158.7), smoothness 13.97 (18.38)",
+          lambda g: ", ".join(f"{m} {g('tab3_fig10_planning')['table'][m]['length_m']:.1f} m / "
+                              f"{g('tab3_fig10_planning')['table'][m]['smoothness']:.2f}" for m in ("ours", "lidiff", "mid_i")),
+          lambda g: g("tab3_fig10_planning")["claim_holds"], "tab3_fig10_planning"),
+    Claim("Table IV", "the whole loop fits the 1 s sonar period", "encoder 5.3 + sampler 847 + map 34 + MPPI 42 ms",
+          lambda g: f"{g('tab4_runtime_claims')['loop_ms']:.0f} ms per frame",
+          lambda g: g("tab4_runtime_claims")["fits_1s"], "tab4_runtime"),
+]
+
+
+def _loader(folder: Path):
+    cache: dict[str, dict] = {}
+
+    def get(stem: str) -> dict:
+        if stem not in cache:
+            path = folder / f"{stem}.json"
+            if not path.is_file():
+                raise FileNotFoundError(f"{path} is missing: run its notebook (`make figures`)")
+            cache[stem] = json.loads(path.read_text())["numbers"]
+        return cache[stem]
+
+    return get
+
+
+def summary(folder: Path | None = None) -> list[dict]:
+    """One row per claim: source, claim, paper, ours, holds (True / False / why not checked), notebook."""
+    get = _loader(Path(folder or paths.figures_dir()))
+    rows = []
+    for c in CLAIMS:
+        try:
+            ours, holds = c.ours(get), c.holds(get)
+        except FileNotFoundError as err:
+            ours, holds = "not run", f"not checked ({err})"
+        except KeyError as err:
+            ours, holds = "not run", f"not checked (no {err} in the notebook's numbers)"
+        rows.append({"source": c.source, "claim": c.claim, "paper": c.paper, "ours": ours, "holds": holds,
+                     "notebook": c.notebook})
+    return rows
+
+
+def _mark(holds) -> str:
+    return "holds" if holds is True else "**not reproduced**" if holds is False else str(holds)
+
+
+def markdown(rows: list[dict]) -> str:
+    lines = ["| paper | claim | paper's numbers | ours | verdict | notebook |", "|---|---|---|---|---|---|"]
+    lines += [f"| {r['source']} | {r['claim']} | {r['paper']} | {r['ours']} | {_mark(r['holds'])} | `{r['notebook']}` |"
+              for r in rows]
+    held = sum(r["holds"] is True for r in rows)
+    failed = sum(r["holds"] is False for r in rows)
+    lines.append(f"\n{held} of {len(rows)} claims hold, {failed} are not reproduced, "
+                 f"{len(rows) - held - failed} were not checked.")
+    return "\n".join(lines) + "\n"
+
+
+def _preset(path: Path) -> str | None:
+    """The preset a figure JSON was made with (from its provenance), if the file exists."""
+    for p in (path, *sorted(path.parent.glob(path.stem + "_*.json"))):
+        if p.is_file():
+            return json.loads(p.read_text()).get("provenance", {}).get("preset")
+    return None
+
+
+def write(folder: Path | None = None, readme: Path | None = None) -> list[dict]:
+    """Write ``claims_summary.{md,json,png}`` to ``folder`` and refresh the README's table."""
+    import matplotlib.pyplot as plt
+
+    from studyutils.study import figures, plots
+
+    folder = Path(folder or paths.figures_dir())
+    rows = summary(folder)
+    presets = sorted({p for p in (_preset(folder / f"{c.notebook}.json") for c in CLAIMS) if p})
+    table = f"Preset of the figures: {', '.join(presets) or 'none run'}.\n\n" + markdown(rows)
+    (folder / "claims_summary.md").write_text("# Paper claims, checked\n\n" + table)
+    fig = plots.table_figure([[r["source"], r["claim"][:58], r["ours"][:58], _mark(r["holds"]).strip("*")[:30]]
+                              for r in rows], ["paper", "claim", "ours", "verdict"],
+                             title="Paper claims against this reproduction", col_width=4.2)
+    figures.save_figure(fig, "claims_summary", {"claims": rows}, folder=folder)
+    plt.close(fig)
+    readme = Path(readme or paths.ROOT / "README.md")
+    if readme.is_file():
+        text = readme.read_text()
+        pattern = re.compile(r"(<!-- claims:begin -->\n).*?(<!-- claims:end -->)", re.S)
+        if pattern.search(text):
+            readme.write_text(pattern.sub(lambda m: m.group(1) + table + m.group(2), text))
+    return rows
