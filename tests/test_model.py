@@ -179,3 +179,22 @@ def test_cached_condition_branch_gives_the_same_noise():
         state = rec.net.condition(cond, cb, prev, pb, 2, origin)
         cached = rec.net(x, xb, cond, cb, prev, pb, t, drop, origin=origin, cond_state=state)
     torch.testing.assert_close(direct, cached, rtol=0, atol=0)
+
+
+def test_training_exports_and_resumes_with_a_larger_budget(tmp_path):
+    from dataclasses import replace
+
+    from studyutils.recon import train
+
+    cfg = config.get_preset("quick")
+    cfg = replace(cfg, train=replace(cfg.train, max_steps=4, checkpoint_every_steps=2, log_every_steps=2))
+    path = train.train(cfg, "ur", out_dir=tmp_path / "run", export_dir=tmp_path, progress=False, tag="t")
+    assert path.name == "ur_ours_quick_t.pt"
+    assert train.checkpoint_meta(path)["steps"] == 4 and (tmp_path / "run" / "log.csv").is_file()
+    more = replace(cfg, train=replace(cfg.train, max_steps=6))
+    train.train(more, "ur", out_dir=tmp_path / "run", export_dir=tmp_path, progress=False, tag="t")
+    assert train.checkpoint_meta(path)["steps"] == 6
+    load_checkpoint(path, expect=more)
+    other = replace(cfg, model=replace(cfg.model, attention_depth=2))
+    with pytest.raises(ValueError, match="another config"):
+        train.train(other, "ur", out_dir=tmp_path / "run", export_dir=tmp_path, progress=False, tag="t")

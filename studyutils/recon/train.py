@@ -65,17 +65,41 @@ def lr_at(epoch: int, cfg: StudyConfig) -> float:
 
 
 # ----------------------------------------------------------------------------- checkpoints
-def save_checkpoint(path: Path, recon: pipeline.Reconstructor, cfg: StudyConfig, meta: dict,
-                    optimizer: torch.optim.Optimizer | None = None, half: bool = False) -> None:
-    state = {k: (v.half() if half and v.is_floating_point() else v) for k, v in recon.net.state_dict().items()}
-    payload = {"format": CHECKPOINT_FORMAT, "config": to_dict(cfg), "variant": cfg.model.variant,
-               "model": state, "meta": meta, "code_version": code_version()}
+def write_checkpoint(path: Path, net: torch.nn.Module, payload: dict,
+                     optimizer: torch.optim.Optimizer | None = None, half: bool = False) -> None:
+    """Write ``payload`` plus the network's weights (fp16 when ``half``) and the optimiser state,
+    atomically (a killed run never leaves a truncated file)."""
+    state = {k: (v.half() if half and v.is_floating_point() else v) for k, v in net.state_dict().items()}
+    payload = {**payload, "model": state}
     if optimizer is not None:
         payload["optimizer"] = optimizer.state_dict()
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")
     torch.save(payload, tmp)
     tmp.replace(path)
+
+
+def without_budget(config: dict) -> dict:
+    """A config dict as JSON stores it, less the budget: a run may resume with more time or steps."""
+    config = json.loads(json.dumps(config))
+    for key in ("max_minutes", "max_steps"):
+        config["train"].pop(key, None)
+    return config
+
+
+def write_log(path: Path, rows: list[dict]) -> None:
+    """The training log as CSV: step, epoch, lr, loss, elapsed_s."""
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=["step", "epoch", "lr", "loss", "elapsed_s"])
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def save_checkpoint(path: Path, recon: pipeline.Reconstructor, cfg: StudyConfig, meta: dict,
+                    optimizer: torch.optim.Optimizer | None = None, half: bool = False) -> None:
+    payload = {"format": CHECKPOINT_FORMAT, "config": to_dict(cfg), "variant": cfg.model.variant,
+               "meta": meta, "code_version": code_version()}
+    write_checkpoint(path, recon.net, payload, optimizer, half)
 
 
 def _config_diff(a: dict, b: dict, prefix: str = "") -> list[str]:
@@ -178,9 +202,10 @@ def train(cfg: StudyConfig, family: str, out_dir: Path | None = None, resume: bo
     last = out_dir / "last.pt"
     if resume and last.is_file():
         payload = torch.load(last, map_location="cpu", weights_only=False)
-        if _config_diff(payload["config"], to_dict(cfg)):
+        diffs = _config_diff(without_budget(payload["config"]), without_budget(to_dict(cfg)))
+        if diffs:
             raise ValueError(f"{last} was trained with another config; delete it or pass --no-resume:\n  "
-                             + "\n  ".join(_config_diff(payload["config"], to_dict(cfg))))
+                             + "\n  ".join(diffs))
         net.load_state_dict({k: v.to(device) for k, v in payload["model"].items()})
         optimizer.load_state_dict(payload["optimizer"])
         m = payload["meta"]
@@ -241,10 +266,7 @@ def train(cfg: StudyConfig, family: str, out_dir: Path | None = None, resume: bo
     if rank != 0:
         return last
     save_checkpoint(last, recon, cfg, snapshot(), optimizer)
-    with open(out_dir / "log.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=["step", "epoch", "lr", "loss", "elapsed_s"])
-        writer.writeheader()
-        writer.writerows(log_rows)
+    write_log(out_dir / "log.csv", log_rows)
     final = export_dir / f"{name}.pt"
     meta = {k: v for k, v in snapshot().items() if k not in ("rng_state", "torch_rng_state")}
     save_checkpoint(final, recon, cfg, meta, half=True)

@@ -9,7 +9,6 @@ config, the study config, the dataset key and the loss log.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import hashlib
 import json
@@ -64,23 +63,11 @@ def _optimizer(method, net, net_cfg, cfg):
 
 
 def _save(path: Path, method, net, net_cfg, cfg, meta, optimizer=None, half: bool = False):
-    state = {k: (v.half() if half and v.is_floating_point() else v) for k, v in net.state_dict().items()}
+    from studyutils.recon.train import write_checkpoint
+
     payload = {"format": FORMAT, "method": method, "net_config": dataclasses.asdict(net_cfg), "config": to_dict(cfg),
-               "model": state, "meta": meta, "code_version": code_version()}
-    if optimizer is not None:
-        payload["optimizer"] = optimizer.state_dict()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    torch.save(payload, tmp)
-    tmp.replace(path)
-
-
-def _without_budget(config: dict) -> dict:
-    """The config as JSON would store it, less the budget (a run may resume with more time or steps)."""
-    config = json.loads(json.dumps(config))
-    for key in ("max_minutes", "max_steps"):
-        config["train"].pop(key, None)
-    return config
+               "meta": meta, "code_version": code_version()}
+    write_checkpoint(path, net, payload, optimizer, half)
 
 
 def train(cfg: StudyConfig, family: str, method: str, out_dir: Path | None = None, resume: bool = True,
@@ -88,7 +75,7 @@ def train(cfg: StudyConfig, family: str, method: str, out_dir: Path | None = Non
     """Train ``method`` (``gradpu`` | ``pointr``) on ``family``'s training split; returns the checkpoint."""
     from tqdm.auto import tqdm
 
-    from studyutils.recon.train import lr_at
+    from studyutils.recon.train import lr_at, without_budget, write_log
 
     module = _module(method)
     net_cfg = module.config_for(cfg.preset)
@@ -109,7 +96,7 @@ def train(cfg: StudyConfig, family: str, method: str, out_dir: Path | None = Non
     last = out_dir / "last.pt"
     if resume and last.is_file():
         payload = torch.load(last, map_location="cpu", weights_only=False)
-        if _without_budget(payload["config"]) != _without_budget(to_dict(cfg)) \
+        if without_budget(payload["config"]) != without_budget(to_dict(cfg)) \
                 or payload["net_config"] != json.loads(json.dumps(dataclasses.asdict(net_cfg))):
             raise ValueError(f"{last} was trained with another config; delete it or pass --no-resume")
         net.load_state_dict(payload["model"])
@@ -158,10 +145,7 @@ def train(cfg: StudyConfig, family: str, method: str, out_dir: Path | None = Non
             _save(last, method, net, net_cfg, cfg, snapshot(), optimizer)
     bar.close()
     _save(last, method, net, net_cfg, cfg, snapshot(), optimizer)
-    with open(out_dir / "log.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=["step", "epoch", "lr", "loss", "elapsed_s"])
-        writer.writeheader()
-        writer.writerows(log_rows)
+    write_log(out_dir / "log.csv", log_rows)
     final = export_dir / f"{name}.pt"
     meta = {k: v for k, v in snapshot().items() if k != "rng_state"}
     _save(final, method, net, net_cfg, cfg, meta, half=True)
