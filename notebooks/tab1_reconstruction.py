@@ -121,6 +121,39 @@ axes[0].legend(fontsize=8)
 figures.save_figure(fig, "tab1_reconstruction_frames", {"summary": summary}, CFG)
 
 # %% [markdown]
+# ## Why the diffusion models fall short here: what one network call can undo
+# For the first URTerrain-like test frame, the ground truth is noised to step t with each model's
+# own forward process and denoised by one network call. Where the one-step estimate of the clean
+# points is *worse* than the noise it started from (x0 error above the noise level), the network
+# has not learned to undo that noise. LiDiff's network gives every point of a voxel the same
+# noise (reference/anchors-model.md sec. 2.1); at this CPU scale the finest voxel (0.5 m) is
+# as large as most of the local process's noise (sigma <= 1 m), and PUDM's unit-sphere voxel is
+# 1-2 m at frame scale.
+
+# %%
+from studyutils.recon import diagnostics
+
+ds_ur = dsm.build_dataset(CFG, "ur", progress=False)
+i0 = int(ds_ur.indices("test")[0])
+TS = [5, 20, 50, 100, 200, 400, 700, 900]
+denoise = {}
+fig, ax = plt.subplots(figsize=(7, 3.8), layout="constrained")
+for m in [m for m in ("lidiff", "ours", "pudm") if m in results["ur"]]:
+    recon, _, _ = train.load_checkpoint(methods.checkpoint_path(m, CFG, "ur"))
+    rng = np.random.default_rng(SEED)
+    cond = recon.prepare(ds_ur.points[i0].astype(float), rng)
+    prev = recon.prepare(ds_ur.previous_in_frame(i0).astype(float), rng)
+    denoise[m] = diagnostics.denoising_error(recon, cond, prev, ds_ur.gt[i0].astype(float), TS, seed=SEED)
+    ratio = [r["x0_error_median_m"] / r["noise_m"] for r in denoise[m]]
+    ax.semilogx(TS, ratio, "o-", label=LABELS[m])
+    print(LABELS[m], " ".join(f"t={r['t']}: {r['x0_error_median_m']:.2f}/{r['noise_m']:.2f} m" for r in denoise[m]))
+ax.axhline(1.0, color="k", lw=0.8)
+ax.set(xlabel="diffusion step t", ylabel="one-step x0 error / noise level",
+       title=f"URTerrain-like frame {i0}: below 1 the network removes noise")
+ax.legend()
+figures.save_figure(fig, "tab1_reconstruction_denoising", {"frame": i0, "denoising": denoise}, CFG)
+
+# %% [markdown]
 # ## Check: the paper's claims
 # Only claims whose methods ran are checked; the verdict of each is printed and stored in
 # `tab1_reconstruction_claims.json` (and a failed claim is flagged CLAIM NOT REPRODUCED, never
