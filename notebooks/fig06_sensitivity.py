@@ -21,18 +21,17 @@
 # **Deviations from the paper:** the paper's text gives no numbers for Fig. 6, only its reading of
 # the curves, so only the claims are compared. CPU sizes: the chosen voxel is 0.5 m at 10,000
 # output points (the paper's 0.2 m at 40,000 scaled, DESIGN.md sec. 5); the swept voxels are 0.35,
-# 0.5, 0.75 and 1.0 m. Every depth and voxel model is trained from scratch for the same 1,500
-# steps (`ur_ours_full_sweep_*`, `scripts/train_checkpoints.sh`), including the reference (depth
-# 1, 0.5 m), so the sweep compares like with like; these are shorter runs than the shipped Ours
-# (3,728 steps), whose checkpoint is used for the guidance sweep (no retraining needed). The
-# evaluation uses every second URTerrain-like test frame (21 frames) to bound the runtime; the
+# 0.5, 0.75 and 1.0 m. Every depth and voxel model changes one setting of the shipped Ours
+# (`ur_ours_full`, depth 1, 0.5 m, 3,728 steps) and is trained from scratch for the same 3,728
+# steps with the same seed (`ur_ours_full_sweep_*`, `scripts/train_checkpoints.sh`); the shipped
+# Ours is the reference of both sweeps and the model of the guidance sweep. The evaluation uses every second URTerrain-like test frame (21 frames) to bound the runtime; the
 # statistical claims use a paired bootstrap on those frames. Cost is the measured time per frame
 # (10 steps, one thread, its own process) and the parameter count.
 #
 # **Outputs:** `fig06_sensitivity.png` (three curves with cost), `fig06_sensitivity.json`,
 # `fig06_sensitivity_claims.json`.
 #
-# **Runtime:** quick about 1 min; full about 10 min the first time (13 settings x 21 frames, plus
+# **Runtime:** quick about 1 min; full about 10 min the first time (12 settings x 21 frames, plus
 # the timings), about 2 min afterwards (cached reconstructions; the timings rerun).
 
 # %% tags=["parameters"]
@@ -56,9 +55,9 @@ else:
 
 
 def tag(depth=1, voxel=REF_VOXEL):
-    """The checkpoint tag of one sweep setting (the reference is depth 1 at the preset's voxel)."""
+    """The checkpoint tag of one sweep setting ("": the shipped Ours, depth 1 at the preset's voxel)."""
     if depth == 1 and voxel == REF_VOXEL:
-        return "sweep_ref"
+        return ""
     return f"sweep_depth{depth}" if depth != 1 else f"sweep_voxel{voxel}"
 
 
@@ -80,7 +79,7 @@ for kind, value, t in settings:
     bench = benchmark.run_isolated("sampler", preset=CFG.preset, seed=SEED, repeats=2, tag=t)
     runs[t] = {**r, "checkpoint": info["file"], "steps": info["steps"], "train_min": info["train_min"],
                "parameters": info["parameters"], "ms_per_frame": bench["median_ms"]}
-    print(f"{t:16s} CD {r['cd_mean']:.4f} +- {r['cd_std']:.4f} m  FS {r['fscore_mean']:.4f}  "
+    print(f"{t or 'reference':16s} CD {r['cd_mean']:.4f} +- {r['cd_std']:.4f} m  FS {r['fscore_mean']:.4f}  "
           f"{info['steps']} steps  {info['parameters'] / 1e6:.2f} M params  {bench['median_ms']:.0f} ms/frame")
 
 # %% [markdown]
@@ -100,7 +99,7 @@ for ax, (kind, values, label, colour) in zip(axes, panels):
     cd = [runs[k]["cd_mean"] for k in keys]
     sd = [runs[k]["cd_std"] / np.sqrt(len(idx)) for k in keys]
     ax.errorbar(values, cd, yerr=sd, color=colour, marker="o", capsize=3, label="CD (mean +- s.e.)")
-    ax.set(xlabel=label, ylabel="CD (m)", title=f"{label}: 1,500-step models")
+    ax.set(xlabel=label, ylabel="CD (m)", title=f"{label}: {runs[keys[0]]['steps']}-step models")
     cost = ax.twinx()
     cost.plot(values, [runs[k]["ms_per_frame"] / 1000 for k in keys], "k--", marker="x", label="s per frame")
     cost.set_ylabel("sampling time per frame (s)")
@@ -109,14 +108,14 @@ for ax, (kind, values, label, colour) in zip(axes, panels):
 ax = axes[2]
 ax.errorbar(GUIDANCE, [guid[w]["cd_mean"] for w in GUIDANCE],
             yerr=[guid[w]["cd_std"] / np.sqrt(len(idx)) for w in GUIDANCE], color="tab:red", marker="o", capsize=3)
-ax.set(xlabel="guidance weight w", ylabel="CD (m)", title="guidance weight: shipped Ours (3,728 steps)")
+ax.set(xlabel="guidance weight w", ylabel="CD (m)", title=f"guidance weight: shipped Ours ({runs['']['steps']} steps)")
 summary = {"depth": {d: {k: runs[tag(depth=d)][k] for k in ("cd_mean", "cd_std", "fscore_mean", "ms_per_frame", "parameters", "steps")}
                      for d in DEPTHS},
            "voxel_m": {v: {k: runs[tag(voxel=v)][k] for k in ("cd_mean", "cd_std", "fscore_mean", "ms_per_frame", "parameters", "steps")}
                        for v in VOXELS},
            "guidance": {w: {k: guid[w][k] for k in ("cd_mean", "cd_std", "fscore_mean")} for w in GUIDANCE}}
 figures.save_figure(fig, "fig06_sensitivity", {"summary": summary, "frames": [int(i) for i in idx],
-                                               "checkpoints": {t: runs[t]["checkpoint"] for t in runs}}, CFG)
+                                               "checkpoints": {t or "reference": runs[t]["checkpoint"] for t in runs}}, CFG)
 
 # %% [markdown]
 # ## Check: the paper's claims
@@ -136,7 +135,7 @@ def paired_ci(a, b):
     return float(d.mean()), float(np.quantile(boot, 0.05)), float(np.quantile(boot, 0.95))
 
 
-ref = runs["sweep_ref"]["cd_m"]
+ref = runs[""]["cd_m"]
 intervals = {f"depth {d} - depth 1": paired_ci(runs[tag(depth=d)]["cd_m"], ref) for d in DEPTHS if d != 1}
 intervals |= {f"voxel {v} - voxel {REF_VOXEL}": paired_ci(runs[tag(voxel=v)]["cd_m"], ref) for v in VOXELS if v != REF_VOXEL}
 for k, (m, lo, hi) in intervals.items():

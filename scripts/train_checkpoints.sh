@@ -18,15 +18,16 @@ run() {  # run <dataset> <variant> <checkpoint stem> [train args...]
 }
 
 lane_a() {
-    run ur ours ur_ours_full --minutes 30           # shipped in session 1 (3,728 steps)
+    run ur ours ur_ours_full --minutes 30           # shipped in session 1 (3,728 steps; the Fig. 6 reference)
     run ur lidiff ur_lidiff_full --minutes 30       # (4,477 steps)
     run ur pudm ur_pudm_full --minutes 20
     run ur ours_s ur_ours_s_full --steps 3728 --minutes 45   # Table II: the step count of Ours
     run ur gradpu ur_gradpu_full --minutes 15
     run rm gradpu rm_gradpu_full --minutes 15
-    run ur ours ur_ours_full_sweep_ref --steps 1500 --minutes 30 --tag sweep_ref                    # Fig. 6 reference
-    run ur ours ur_ours_full_sweep_depth3 --steps 1500 --minutes 30 --tag sweep_depth3 --set model.attention_depth=3
-    run ur ours ur_ours_full_sweep_voxel1.0 --steps 1500 --minutes 30 --tag sweep_voxel1.0 --set model.voxel_m=1.0
+    # Fig. 6: one setting changed, the same 3,728 steps as Ours
+    run ur ours ur_ours_full_sweep_depth3 --steps 3728 --minutes 60 --tag sweep_depth3 --set model.attention_depth=3
+    run ur ours ur_ours_full_sweep_voxel1.0 --steps 3728 --minutes 60 --tag sweep_voxel1.0 --set model.voxel_m=1.0
+    run ur ours ur_ours_full_sweep_voxel0.75 --steps 3728 --minutes 60 --tag sweep_voxel0.75 --set model.voxel_m=0.75
 }
 
 lane_b() {
@@ -36,9 +37,8 @@ lane_b() {
     run ur ours_t ur_ours_t_full --steps 3728 --minutes 45
     run ur pointr ur_pointr_full --minutes 15
     run rm pointr rm_pointr_full --minutes 15
-    run ur ours ur_ours_full_sweep_depth2 --steps 1500 --minutes 30 --tag sweep_depth2 --set model.attention_depth=2
-    run ur ours ur_ours_full_sweep_voxel0.35 --steps 1500 --minutes 30 --tag sweep_voxel0.35 --set model.voxel_m=0.35
-    run ur ours ur_ours_full_sweep_voxel0.75 --steps 1500 --minutes 30 --tag sweep_voxel0.75 --set model.voxel_m=0.75
+    run ur ours ur_ours_full_sweep_depth2 --steps 3728 --minutes 60 --tag sweep_depth2 --set model.attention_depth=2
+    run ur ours ur_ours_full_sweep_voxel0.35 --steps 3728 --minutes 60 --tag sweep_voxel0.35 --set model.voxel_m=0.35
 }
 
 case "${1:-both}" in
