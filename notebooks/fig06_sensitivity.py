@@ -99,7 +99,7 @@ for ax, (kind, values, label, colour) in zip(axes, panels):
     cd = [runs[k]["cd_mean"] for k in keys]
     sd = [runs[k]["cd_std"] / np.sqrt(len(idx)) for k in keys]
     ax.errorbar(values, cd, yerr=sd, color=colour, marker="o", capsize=3, label="CD (mean +- s.e.)")
-    ax.set(xlabel=label, ylabel="CD (m)", title=f"{label}: {runs[keys[0]]['steps']}-step models")
+    ax.set(xlabel=label, ylabel="CD (m)", title=f"{label}: {runs[keys[0]]['steps']}-step models", xticks=values)
     cost = ax.twinx()
     cost.plot(values, [runs[k]["ms_per_frame"] / 1000 for k in keys], "k--", marker="x", label="s per frame")
     cost.set_ylabel("sampling time per frame (s)")
