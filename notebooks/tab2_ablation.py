@@ -121,6 +121,10 @@ verdicts = {
     "spatial attention helps (Ours-S beats LiDiff, CD and FS)": bool(cd["ours_s"] < cd["lidiff"] and fs["ours_s"] > fs["lidiff"]),
     "temporal attention helps (Ours-T beats LiDiff, CD and FS)": bool(cd["ours_t"] < cd["lidiff"] and fs["ours_t"] > fs["lidiff"]),
     "both help most (Ours best in CD and FS)": bool(cd["ours"] == min(cd.values()) and fs["ours"] == max(fs.values())),
+    # the same claims in CD alone, with the paired interval: the two metrics can disagree
+    "CD alone: Ours-S below LiDiff (90 % CI below 0)": bool(paired["ours_s"]["ci90_m"][1] < 0),
+    "CD alone: Ours-T below LiDiff (90 % CI below 0)": bool(paired["ours_t"]["ci90_m"][1] < 0),
+    "CD alone: Ours below Ours-S and Ours-T": bool(cd["ours"] < min(cd["ours_s"], cd["ours_t"])),
 }
 for k, v in verdicts.items():
     print(f"{k:60s} {v}{'' if v else '   <- CLAIM NOT REPRODUCED'}")

@@ -44,6 +44,11 @@ def _cd(get, fam, methods_):
     return ", ".join(parts)
 
 
+def _t2(get, methods_):
+    summ = get("tab2_ablation_claims")["summary"]
+    return ", ".join(f"{m} {summ[m]['cd_mean']:.3f}/{summ[m]['fscore_mean']:.3f}" for m in methods_)
+
+
 def _v(stem, key):
     return lambda get: get(stem)["verdicts"][key]
 
@@ -67,13 +72,13 @@ CLAIMS = [
           lambda g: _cd(g, "ur", ["ours", "mid_i"]), _v("tab1_reconstruction_claims", "ur: ours beats gated Mid-I (CD and FS)"),
           "tab1_reconstruction"),
     Claim("Table II", "spatial attention helps (Ours-S beats LiDiff)", "CD 0.724 vs 0.845, FS 0.877 vs 0.871",
-          lambda g: ", ".join(f"{m} {g('tab2_ablation_claims')['summary'][m]['cd_mean']:.3f}" for m in ("ours_s", "lidiff")),
+          lambda g: _t2(g, ("ours_s", "lidiff")),
           _v("tab2_ablation_claims", "spatial attention helps (Ours-S beats LiDiff, CD and FS)"), "tab2_ablation"),
     Claim("Table II", "temporal attention helps (Ours-T beats LiDiff)", "CD 0.729 vs 0.845, FS 0.875 vs 0.871",
-          lambda g: ", ".join(f"{m} {g('tab2_ablation_claims')['summary'][m]['cd_mean']:.3f}" for m in ("ours_t", "lidiff")),
+          lambda g: _t2(g, ("ours_t", "lidiff")),
           _v("tab2_ablation_claims", "temporal attention helps (Ours-T beats LiDiff, CD and FS)"), "tab2_ablation"),
     Claim("Table II", "both attentions help most (Ours best of the four)", "CD 0.718, FS 0.900",
-          lambda g: ", ".join(f"{m} {v['cd_mean']:.3f}" for m, v in g("tab2_ablation_claims")["summary"].items()),
+          lambda g: _t2(g, ("ours", "ours_s", "ours_t", "lidiff")),
           _v("tab2_ablation_claims", "both help most (Ours best in CD and FS)"), "tab2_ablation"),
     Claim("Fig. 4", "Mid-I fills obstacles: near relief it leaves the seabed more than ours", "qualitative",
           lambda g: ", ".join(f"{m} {100 * s:.1f} % off" for m, s in g("fig04_qualitative_claims")["share_off_in_relief"].items()
