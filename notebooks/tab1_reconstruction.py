@@ -26,7 +26,9 @@
 # with 4 + 4 transformer blocks instead of 384 with 6 + 8); PUDM is a variant of our network with a
 # global (unit-sphere) diffusion, not the authors' PointNet++ (`studyutils/recon/model.py`). Which
 # checkpoint produced each number, and its training steps, is listed below the table. A method
-# without a checkpoint in `data/checkpoints/` is listed as "not run".
+# without a checkpoint in `data/checkpoints/` is listed as "not run". Beyond the paper: "x_T (start)"
+# is the local diffusion's own starting point (the gated input tiled r times plus N(0, 1 m^2)
+# noise, eq. 2 at t = T), the yardstick of how much the reverse process adds.
 #
 # **Outputs:** `tab1_reconstruction.png` (the table), `tab1_reconstruction.json` (per-frame numbers).
 #
@@ -47,7 +49,7 @@ from studyutils.study import config, figures, plots
 
 CFG = config.preset_for(QUICK, SEED)
 FAMILIES = {"ur": "URTerrain", "rm": "RMTerrain"}
-ORDER = ["raw", "mid_i_raw", "mid_i", "gp", "gradpu", "pointr", "pudm", "lidiff", "ours"]
+ORDER = ["raw", "mid_i_raw", "mid_i", "gp", "x_t", "gradpu", "pointr", "pudm", "lidiff", "ours"]
 LABELS = methods.LABELS
 PAPER = {  # Table I: (CD m, FS-0.5) per dataset; Mid-I's FS is blank in the paper
     "mid_i": {"ur": (0.8232, None), "rm": (1.1033, None)},
@@ -171,6 +173,9 @@ for fam in FAMILIES:
     if "ours" in res and "mid_i" in res:
         verdicts[f"{fam}: ours beats gated Mid-I (CD and FS)"] = bool(
             res["ours"]["cd_mean"] < res["mid_i"]["cd_mean"] and res["ours"]["fscore_mean"] > res["mid_i"]["fscore_mean"])
+    if "ours" in res and "x_t" in res:  # not a paper claim: a sanity check of the reverse process
+        verdicts[f"{fam}: (sanity, not in the paper) ours beats its start x_T in CD"] = bool(
+            res["ours"]["cd_mean"] < res["x_t"]["cd_mean"])
     normalising = [m for m in ("pudm", "gradpu", "pointr") if m in res]
     local = [m for m in ("lidiff", "ours") if m in res]
     if normalising and local:

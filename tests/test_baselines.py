@@ -11,12 +11,12 @@ def _frame(rng, m=120):
     return np.column_stack([xy, 50 + 0.05 * xy[:, 0] + np.sin(xy[:, 1] / 6)])
 
 
-@pytest.mark.parametrize("name", ["mid_i", "gp"])
+@pytest.mark.parametrize("name", ["mid_i", "gp", "x_t"])
 def test_baselines_return_rn_points_inside_the_frame_neighbourhood(name):
     rng = np.random.default_rng(0)
     f = _frame(rng)
-    fn = baselines.mid_interpolation if name == "mid_i" else baselines.gp_reconstruction
-    kw = {} if name == "mid_i" else {"n_inducing": 40, "iterations": 30}
+    fn = {"mid_i": baselines.mid_interpolation, "gp": baselines.gp_reconstruction, "x_t": baselines.diffusion_start}[name]
+    kw = {"gp": {"n_inducing": 40, "iterations": 30}, "x_t": {"sigma_m": 0.2}}.get(name, {})
     out = fn(f, 600, np.random.default_rng(1), **kw)
     assert out.shape == (600, 3) and np.isfinite(out).all()
     lo, hi = f.min(0) - 1.0, f.max(0) + 1.0
@@ -54,3 +54,10 @@ def test_bad_frames_fail_clearly():
         baselines.mid_interpolation(np.zeros((2, 3)), 5, np.random.default_rng(0))
     with pytest.raises(ValueError, match="NaN"):
         baselines.gp_reconstruction(np.full((5, 3), np.nan), 5, np.random.default_rng(0))
+
+
+def test_diffusion_start_is_the_input_tiled_plus_unit_noise():
+    f = _frame(np.random.default_rng(5), 100)
+    out = baselines.diffusion_start(f, 1000, np.random.default_rng(6))
+    d = out - np.tile(f, (10, 1))
+    assert abs(d.std() - 1.0) < 0.05 and abs(d.mean()) < 0.05

@@ -6,6 +6,9 @@ every method) and returns ``n_out`` = r x N points in the same coordinates.
 * **Mid-I**: repeatedly add the midpoint between every point and its nearest neighbour (duplicates
   removed) until there are at least ``n_out`` points, then draw ``n_out`` of them. It fills every
   gap with a straight segment, which is what flattens boulders and steps (paper Fig. 4).
+* **x_T**: the local diffusion's own starting point, the input replicated to ``n_out`` points
+  plus N(0, sigma_T^2) noise with sigma_T = sqrt(1 - abar_T) ~ 1 m (eq. 2 at t = T). Not a
+  method of the paper: the yardstick of how much the reverse process adds.
 * **GP**: a sparse GP regression of depth z over (x, y) (gpytorch SGPR: an RBF kernel with
   ``InducingPointKernel``, M inducing points initialised on a random subset), hyper-parameters fit
   by Adam on the exact marginal likelihood of the SGPR model, predicted at ``n_out`` positions
@@ -36,6 +39,12 @@ def mid_interpolation(points, n_out: int, rng: np.random.Generator) -> np.ndarra
             break
         cloud = grown
     return cloud[rng.choice(len(cloud), size=n_out, replace=len(cloud) < n_out)]
+
+
+def diffusion_start(points, n_out: int, rng: np.random.Generator, sigma_m: float = 1.0) -> np.ndarray:
+    """x_T of the local diffusion: the input tiled to ``n_out`` points plus N(0, sigma_m^2); (n_out, 3)."""
+    p = _frame(points)
+    return p[np.arange(n_out) % len(p)] + rng.normal(0.0, sigma_m, (n_out, 3))
 
 
 def footprint_samples(points, n: int, rng: np.random.Generator) -> np.ndarray:

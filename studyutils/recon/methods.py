@@ -7,6 +7,8 @@ that frame's sensor coordinates. Methods:
 * ``mid_i_raw``  Mid-I on the raw (ungated) input;
 * ``mid_i``      Mid-I on the outlier-gated input (the baseline to beat, DESIGN.md sec. 11);
 * ``gp``         the sparse GP on the gated input;
+* ``x_t``        the local diffusion's starting point x_T (gated input tiled r times + N(0, 1 m^2)):
+  not a paper method, the yardstick of what the reverse process adds;
 * ``lidiff``, ``ours``, ``ours_s``, ``ours_t``, ``pudm``: a trained checkpoint
   (``data/checkpoints/<train_family>_<variant>_<preset>[_<tag>].pt``), X_{i-1} from the survey;
 * ``gradpu``, ``pointr``: the trained upsampling baselines (:mod:`studyutils.recon.upsamplers`) on
@@ -31,12 +33,12 @@ from studyutils.study import paths
 from studyutils.study.config import StudyConfig
 from studyutils.study.seeding import stream
 
-BASELINES = ("raw", "mid_i_raw", "mid_i", "gp")
+BASELINES = ("raw", "mid_i_raw", "mid_i", "gp", "x_t")
 DIFFUSION = ("lidiff", "ours_s", "ours_t", "ours", "pudm")
 UPSAMPLERS = ("gradpu", "pointr")
 LEARNED = DIFFUSION + UPSAMPLERS
 METHODS = BASELINES + LEARNED
-LABELS = {"raw": "raw input", "mid_i_raw": "Mid-I (raw input)", "mid_i": "Mid-I", "gp": "GP",
+LABELS = {"raw": "raw input", "mid_i_raw": "Mid-I (raw input)", "mid_i": "Mid-I", "gp": "GP", "x_t": "x_T (start)",
           "lidiff": "LiDiff", "ours_s": "Ours-S", "ours_t": "Ours-T", "ours": "Ours", "pudm": "PUDM",
           "gradpu": "Grad-PU", "pointr": "PoinTr"}
 
@@ -125,7 +127,8 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
 
                 out.append(upsamplers.reconstruct(net, kept, m))
                 continue
-            fn = baselines.mid_interpolation if method == "mid_i" else baselines.gp_reconstruction
+            fn = {"mid_i": baselines.mid_interpolation, "gp": baselines.gp_reconstruction,
+                  "x_t": baselines.diffusion_start}[method]
             out.append(fn(kept, m, rng))
             continue
         import torch
