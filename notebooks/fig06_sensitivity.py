@@ -21,7 +21,7 @@
 # **Deviations from the paper:** the paper's text gives no numbers for Fig. 6, only its reading of
 # the curves, so only the claims are compared. CPU sizes: the chosen voxel is 0.5 m at 10,000
 # output points (the paper's 0.2 m at 40,000 scaled, DESIGN.md sec. 5); the swept voxels are 0.35,
-# 0.5, 0.75 and 1.0 m. Every depth and voxel model changes one setting of the shipped Ours
+# 0.5 and 1.0 m. Every depth and voxel model changes one setting of the shipped Ours
 # (`ur_ours_full`, depth 1, 0.5 m, 3,728 steps) and is trained from scratch for the same 3,728
 # steps with the same seed (`ur_ours_full_sweep_*`, `scripts/train_checkpoints.sh`); the shipped
 # Ours is the reference of both sweeps and the model of the guidance sweep. The evaluation uses every second URTerrain-like test frame (21 frames) to bound the runtime; the
@@ -31,7 +31,7 @@
 # **Outputs:** `fig06_sensitivity.png` (three curves with cost), `fig06_sensitivity.json`,
 # `fig06_sensitivity_claims.json`.
 #
-# **Runtime:** quick about 1 min; full about 10 min the first time (12 settings x 21 frames, plus
+# **Runtime:** quick about 1 min; full about 10 min the first time (11 settings x 21 frames, plus
 # the timings), about 2 min afterwards (cached reconstructions; the timings rerun).
 
 # %% tags=["parameters"]
@@ -51,7 +51,7 @@ REF_VOXEL = CFG.model.voxel_m
 if QUICK:
     DEPTHS, VOXELS, GUIDANCE = [1, 2], [REF_VOXEL, 2.0], [1.0, 3.0, 6.0]
 else:
-    DEPTHS, VOXELS, GUIDANCE = [1, 2, 3], [0.35, REF_VOXEL, 0.75, 1.0], [1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 10.0]
+    DEPTHS, VOXELS, GUIDANCE = [1, 2, 3], [0.35, REF_VOXEL, 1.0], [1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 10.0]
 
 
 def tag(depth=1, voxel=REF_VOXEL):

@@ -125,9 +125,10 @@ figures.save_figure(fig, "tab1_reconstruction_frames", {"summary": summary}, CFG
 # %% [markdown]
 # ## Why the diffusion models fall short here: what one network call can undo
 # For the first URTerrain-like test frame, the ground truth is noised to step t with each model's
-# own forward process and denoised by one network call. Where the one-step estimate of the clean
-# points is *worse* than the noise it started from (x0 error above the noise level), the network
-# has not learned to undo that noise. LiDiff's network gives every point of a voxel the same
+# own forward process and denoised by one network call. The plot divides the error of that
+# one-step estimate of the clean points by the error of doing nothing (x0 = x_t): below 1 the
+# network removes noise at step t; at sqrt(2) its output is as good as unit noise independent of
+# the true one (what the loss's std regulariser makes of an output that has learnt nothing). LiDiff's network gives every point of a voxel the same
 # noise (reference/anchors-model.md sec. 2.1); at this CPU scale the finest voxel (0.5 m) is
 # as large as most of the local process's noise (sigma <= 1 m), and PUDM's unit-sphere voxel is
 # 1-2 m at frame scale.
@@ -146,11 +147,11 @@ for m in [m for m in ("lidiff", "ours", "pudm") if m in results["ur"]]:
     cond = recon.prepare(ds_ur.points[i0].astype(float), rng)
     prev = recon.prepare(ds_ur.previous_in_frame(i0).astype(float), rng)
     denoise[m] = diagnostics.denoising_error(recon, cond, prev, ds_ur.gt[i0].astype(float), TS, seed=SEED)
-    ratio = [r["x0_error_median_m"] / r["noise_m"] for r in denoise[m]]
-    ax.semilogx(TS, ratio, "o-", label=LABELS[m])
-    print(LABELS[m], " ".join(f"t={r['t']}: {r['x0_error_median_m']:.2f}/{r['noise_m']:.2f} m" for r in denoise[m]))
+    ax.semilogx(TS, [r["ratio"] for r in denoise[m]], "o-", label=LABELS[m])
+    print(LABELS[m], " ".join(f"t={r['t']}: {r['ratio']:.2f}" for r in denoise[m]))
 ax.axhline(1.0, color="k", lw=0.8)
-ax.set(xlabel="diffusion step t", ylabel="one-step x0 error / noise level",
+ax.axhline(np.sqrt(2), color="0.5", lw=0.8, ls="--")
+ax.set(xlabel="diffusion step t", ylabel="one-step x0 error / error of x0 = x_t",
        title=f"URTerrain-like frame {i0}: below 1 the network removes noise")
 ax.legend()
 figures.save_figure(fig, "tab1_reconstruction_denoising", {"frame": i0, "denoising": denoise}, CFG)

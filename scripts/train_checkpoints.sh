@@ -27,7 +27,6 @@ lane_a() {
     # Fig. 6: one setting changed, the same 3,728 steps as Ours
     run ur ours ur_ours_full_sweep_depth3 --steps 3728 --minutes 60 --tag sweep_depth3 --set model.attention_depth=3
     run ur ours ur_ours_full_sweep_voxel1.0 --steps 3728 --minutes 60 --tag sweep_voxel1.0 --set model.voxel_m=1.0
-    run ur ours ur_ours_full_sweep_voxel0.75 --steps 3728 --minutes 60 --tag sweep_voxel0.75 --set model.voxel_m=0.75
 }
 
 lane_b() {

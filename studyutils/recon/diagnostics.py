@@ -2,8 +2,10 @@
 
 :func:`denoising_error` noises a frame's ground truth to step t with the model's own forward
 process (eq. 2 for the local variants, the global DDPM in the unit sphere for PUDM), runs the
-network once, and compares its one-step estimate of the clean points with the truth. A network
-that has learned nothing at step t has an eps-MSE near 1 and an x0 error near the noise level.
+network once, and compares its one-step estimate of the clean points with the truth, and with
+the estimate that does nothing (x0 = x_t, rescaled for PUDM). A ratio of the two errors below 1
+means the network removes noise at step t; a network whose output is unit noise independent of
+the true eps (what the loss's std regulariser pulls an unlearnt output to) gives sqrt(2).
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from studyutils.recon.pipeline import Reconstructor
 @torch.no_grad()
 def denoising_error(recon: Reconstructor, cond: np.ndarray, prev: np.ndarray | None, gt: np.ndarray,
                     ts, seed: int = 0) -> list[dict]:
-    """Per step t: ``{"t", "eps_mse", "x0_error_median_m", "noise_m"}``.
+    """Per step t: ``{"t", "eps_mse", "x0_error_median_m", "identity_error_median_m", "ratio", "noise_m"}``.
 
     ``cond`` (N, 3) and ``prev`` are prepared frames (:meth:`Reconstructor.prepare`), ``gt`` the
     frame's (rN, 3) ground truth, all in metres in the frame's coordinates. ``noise_m`` is the std
@@ -47,7 +49,8 @@ def denoising_error(recon: Reconstructor, cond: np.ndarray, prev: np.ndarray | N
         sigma = float(s.sigma(torch.tensor([int(t)]))[0])
         a = float(torch.sqrt(s.alphas_cumprod[int(t)])) if recon.is_global else 1.0
         x0 = (x_t - sigma * eps_hat) / a
-        rows.append({"t": int(t), "eps_mse": float(((eps_hat - eps) ** 2).mean()),
-                     "x0_error_median_m": float((x0 - g).norm(dim=1).median()) * scale,
-                     "noise_m": sigma / a * scale})
+        err = float((x0 - g).norm(dim=1).median()) * scale
+        nothing = float((x_t / a - g).norm(dim=1).median()) * scale
+        rows.append({"t": int(t), "eps_mse": float(((eps_hat - eps) ** 2).mean()), "x0_error_median_m": err,
+                     "identity_error_median_m": nothing, "ratio": err / nothing, "noise_m": sigma / a * scale})
     return rows
