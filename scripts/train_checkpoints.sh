@@ -22,8 +22,8 @@ lane_a() {
     run ur lidiff ur_lidiff_full --minutes 30       # (4,477 steps)
     run ur pudm ur_pudm_full --minutes 20
     run ur ours_s ur_ours_s_full --steps 3728 --minutes 45   # Table II: the step count of Ours
-    run ur gradpu ur_gradpu_full --minutes 15
-    run rm gradpu rm_gradpu_full --minutes 15
+    run ur gradpu ur_gradpu_full --minutes 12
+    run rm gradpu rm_gradpu_full --minutes 12
     # Fig. 6: one setting changed, the same 3,728 steps as Ours
     run ur ours ur_ours_full_sweep_depth3 --steps 3728 --minutes 60 --tag sweep_depth3 --set model.attention_depth=3
     run ur ours ur_ours_full_sweep_voxel1.0 --steps 3728 --minutes 60 --tag sweep_voxel1.0 --set model.voxel_m=1.0

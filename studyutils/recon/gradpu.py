@@ -7,12 +7,16 @@ The algorithm, as in the authors' code (reference/anchors-model.md sec. 4):
 2. **P2PNet** (:class:`P2PNet`): a point-to-point distance network. A DenseNet-style stack of
    k-NN edge convolutions (k = 16) encodes a patch of input points; a query's feature is the
    inverse-distance-weighted mix of its 3 nearest patch points' features, concatenated with the
-   patch's max-pooled global feature and the query itself; a 4-layer MLP with a ReLU output
+   patch's max-pooled global feature and the query itself; a 4-layer MLP with a positive output
    regresses the distance from the query to the nearest ground-truth point.
 3. **Training** (:func:`loss`): queries are interpolated points plus N(0, 0.02^2) noise, in the
    patch's unit sphere; L1 loss on the distance to the nearest ground-truth point.
 4. **Test** (:func:`reconstruct`): every interpolated point is moved by 10 steps of gradient
    descent on the predicted distance, x <- x - eta * grad d(x), inside the unit sphere of its patch.
+
+Deviation: the regressor ends in a softplus (beta 20) instead of Grad-PU's ReLU. With the ReLU the
+full-preset run died: after a few hundred steps every output was 0 (the loss stayed at the sum of
+the targets, ~62 per patch, and the descent had no gradient), leaving midpoint interpolation alone.
 
 Replacements for the CUDA parts: k-NN by ``scipy.spatial.cKDTree`` and ``torch.cdist``, farthest
 point sampling by open3d. Deviations: patches of the frame are k-NN neighbourhoods of FPS seeds as
@@ -114,7 +118,7 @@ class P2PNet(nn.Module):
             self.transitions.append(nn.Sequential(nn.Linear(dense, cfg.feat_dim * 2), nn.ReLU()))
             width = cfg.feat_dim * 2
         self.regressor = nn.Sequential(nn.Linear(2 * width + 3, 256), nn.ReLU(), nn.Linear(256, 128), nn.ReLU(),
-                                       nn.Linear(128, 64), nn.ReLU(), nn.Linear(64, 1), nn.ReLU())
+                                       nn.Linear(128, 64), nn.ReLU(), nn.Linear(64, 1), nn.Softplus(beta=20.0))
 
     def encode(self, patch: torch.Tensor) -> torch.Tensor:
         k = min(self.cfg.k, patch.shape[1])
