@@ -43,7 +43,7 @@ SEED: int = 0
 import matplotlib.pyplot as plt
 import numpy as np
 
-from studyutils.recon import methods, train
+from studyutils.recon import methods, metrics, train
 from studyutils.sim import dataset as dsm
 from studyutils.study import config, figures, plots
 
@@ -121,6 +121,30 @@ for ax, fam in zip(axes, FAMILIES):
     ax.set(title=FAMILIES[fam] + "-like", xlabel="frame", ylabel="CD (m)")
 axes[0].legend(fontsize=8)
 figures.save_figure(fig, "tab1_reconstruction_frames", {"summary": summary}, CFG)
+
+# %% [markdown]
+# ## Grad-PU's descent step, on the validation split
+# Table I runs Grad-PU as specified: 10 steps of x <- x - eta grad d(x) with eta = 0.05 (in patch
+# units) after the midpoint interpolation. Here the same URTerrain-like checkpoint runs on every
+# third validation frame with other steps; eta = 0 is the interpolation alone.
+
+# %%
+from studyutils.recon import gate, gradpu, upsamplers
+
+ds_val = dsm.build_dataset(CFG, "ur", progress=False)
+val_idx = ds_val.indices("val")[::3]
+gp_net, _, _ = upsamplers.load(methods.checkpoint_path("gradpu", CFG, "ur"), expect=CFG)
+eta_sweep = {}
+for eta in (0.0, 0.01, 0.05):
+    cds = []
+    for i in val_idx:
+        frame = ds_val.points[i].astype(np.float64)
+        out = gradpu.reconstruct(gp_net, frame[gate.outlier_gate(frame, CFG.model.gate_m)],
+                                 CFG.data.points_per_frame * CFG.data.gt_ratio, eta=eta)
+        cds.append(metrics.evaluate(out, ds_val.gt[i])["cd_m"])
+    eta_sweep[eta] = float(np.mean(cds))
+    print(f"eta = {eta:4.2f}: CD {eta_sweep[eta]:.4f} m on {len(val_idx)} validation frames")
+figures.save_numbers("tab1_reconstruction_gradpu_step", {"eta_cd_m": eta_sweep, "frames": [int(i) for i in val_idx]}, CFG)
 
 # %% [markdown]
 # ## Why the diffusion models fall short here: what one network call can undo

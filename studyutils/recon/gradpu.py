@@ -170,9 +170,13 @@ def loss(net: P2PNet, points: np.ndarray, gt: np.ndarray, ratio: int, rng: np.ra
 
 
 # ----------------------------------------------------------------------------------- test
-def reconstruct(net: P2PNet, points, n_out: int) -> np.ndarray:
-    """Upsample one (gated) frame to ``n_out`` points: interpolate, then descend on d(x); (n_out, 3)."""
+def reconstruct(net: P2PNet, points, n_out: int, eta: float | None = None) -> np.ndarray:
+    """Upsample one (gated) frame to ``n_out`` points: interpolate, then descend on d(x); (n_out, 3).
+
+    ``eta`` overrides the config's descent step (0: midpoint interpolation alone).
+    """
     cfg = net.cfg
+    eta = cfg.eta if eta is None else float(eta)
     p = as_cloud(points, "the frame", min_points=4)
     ratio = max(1, int(np.ceil(n_out / len(p))))
     x = midpoint_interpolation(p, ratio)
@@ -198,6 +202,6 @@ def reconstruct(net: P2PNet, points, n_out: int) -> np.ndarray:
             q.requires_grad_(True)
             d = net(pt, q, feats)
             (grad,) = torch.autograd.grad(d.sum(), q)
-            q = (q - cfg.eta * grad).detach()
+            q = (q - eta * grad).detach()
         out[mine] = q[0].numpy().astype(np.float64) * scale + centre
     return out
