@@ -48,8 +48,8 @@ from studyutils.study import config, figures, render
 CFG = config.preset_for(QUICK, SEED)
 FAMILIES = {"ur": "URTerrain-like", "rm": "RMTerrain-like"}
 ORDER = ["raw", "mid_i", "gp", "gradpu", "pointr", "pudm", "lidiff", "ours"]
-CAMERA = render.Camera(azimuth_deg=-60.0, elevation_deg=40.0, zoom=1.25, z_exaggeration=2.0)
-SIZE = (420, 300)
+CAMERA = render.Camera(azimuth_deg=-15.0, elevation_deg=35.0, zoom=1.9, z_exaggeration=2.0)
+SIZE = (480, 270)
 
 
 def relief(gt):
@@ -122,7 +122,7 @@ figures.save_figure(fig, "fig04_qualitative", {"frames": frames, "scores": score
 # %%
 SHOW = [m for m in ("mid_i", "gp", "ours") if all((fam, i, m) in recons for fam, i in frames)]
 obstacles = {}
-fig, axes = plt.subplots(len(frames), len(SHOW), figsize=(4.2 * len(SHOW), 2.2 * len(frames)),
+fig, axes = plt.subplots(len(frames), len(SHOW), figsize=(4.6 * len(SHOW), 1.35 * len(frames)),
                          layout="constrained", squeeze=False)
 for row, (fam, i) in zip(axes, frames):
     gt = data[fam].gt[i]
