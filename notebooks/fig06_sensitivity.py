@@ -70,9 +70,14 @@ print(f"{len(idx)} test frames; depths {DEPTHS}, voxels {VOXELS} m, guidance {GU
 
 # %%
 settings = [("depth", d, tag(depth=d)) for d in DEPTHS] + [("voxel", v, tag(voxel=v)) for v in VOXELS]
+missing = [t for _, _, t in settings if not methods.available("ours", CFG, "ur", tag=t)]
+for t in missing:
+    print(f"{t}: no checkpoint ur_ours_{CFG.preset}_{t}.pt (scripts/train_checkpoints.sh trains it): left out")
+DEPTHS = [d for d in DEPTHS if tag(depth=d) not in missing]
+VOXELS = [v for v in VOXELS if tag(voxel=v) not in missing]
 runs = {}
 for kind, value, t in settings:
-    if t in runs:
+    if t in runs or t in missing:
         continue
     info = train.checkpoint_meta(train.shipped_checkpoint("ur", "ours", CFG.preset, t))
     r = methods.evaluate("ours", ds, idx, CFG, train_family="ur", seed=SEED, tag=t, progress=True)
@@ -144,21 +149,22 @@ smaller = [v for v in VOXELS if v < REF_VOXEL]
 larger = [v for v in VOXELS if v > REF_VOXEL]
 best_w = min(GUIDANCE, key=lambda w: guid[w]["cd_mean"])
 verdicts = {
-    "deeper attention: no significant improvement": bool(all(intervals[f"depth {d} - depth 1"][2] >= 0 for d in DEPTHS if d != 1)),
-    "larger voxel costs accuracy": bool(all(intervals[f"voxel {v} - voxel {REF_VOXEL}"][0] > 0 for v in larger)),
+    "deeper attention: no significant improvement": bool(all(intervals[f"depth {d} - depth 1"][2] >= 0 for d in DEPTHS if d != 1))
+    if len(DEPTHS) > 1 else "not checked (no deeper model trained)",
+    "larger voxel costs accuracy": bool(all(intervals[f"voxel {v} - voxel {REF_VOXEL}"][0] > 0 for v in larger))
+    if larger else "not checked (no larger voxel trained)",
     "guidance weight has an interior optimum": bool(GUIDANCE[0] < best_w < GUIDANCE[-1]),
 }
-if smaller:
-    verdicts["smaller voxel: no significant improvement"] = bool(
-        all(intervals[f"voxel {v} - voxel {REF_VOXEL}"][2] >= 0 for v in smaller))
+verdicts["smaller voxel: no significant improvement"] = bool(
+    all(intervals[f"voxel {v} - voxel {REF_VOXEL}"][2] >= 0 for v in smaller)) if smaller else "not checked (no smaller voxel trained)"
 verdicts["optimum at w = 6 (paper)"] = bool(best_w == 6.0)
 for k, v in verdicts.items():
-    print(f"{k:50s} {v}{'' if v else '   <- CLAIM NOT REPRODUCED'}")
+    print(f"{k:50s} {v}{'   <- CLAIM NOT REPRODUCED' if v is False else ''}")
 print(f"best guidance weight on these frames: w = {best_w}")
 figures.save_numbers("fig06_sensitivity_claims", {"verdicts": verdicts, "intervals_m": intervals, "best_guidance": best_w,
                                                   "summary": summary}, CFG)
 assert all(len(r["cd_m"]) == len(idx) and np.isfinite(r["cd_m"]).all() for r in [*runs.values(), *guid.values()])
-assert {tag(depth=d) for d in DEPTHS} | {tag(voxel=v) for v in VOXELS} <= set(runs)
+assert {tag(depth=d) for d in DEPTHS} | {tag(voxel=v) for v in VOXELS} <= set(runs) and "" in runs
 
 # %%
 figures.provenance(CFG)["packages"]

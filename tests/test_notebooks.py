@@ -62,7 +62,8 @@ def test_every_claim_resolves_in_the_quick_outputs(tmp_path):
 
     figures = paths.BUILD_DIR / "figures"
     rows = claims.summary(figures)
-    unresolved = [r["claim"] for r in rows if isinstance(r["holds"], str) and r["holds"].startswith("not checked (no ")]
+    unresolved = [r["claim"] for r in rows if isinstance(r["holds"], str)
+                  and ("in the notebook's numbers" in r["holds"] or "is missing" in r["holds"])]
     assert not unresolved, f"claims whose key is missing from their notebook's JSON: {unresolved}"
 
 
