@@ -78,7 +78,7 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
                        cache: bool = True, tag: str = "") -> list[np.ndarray]:
     """Reconstructions of frames ``indices`` of dataset ``ds`` by ``method``: list of (rN, 3).
 
-    ``tag`` picks a diffusion checkpoint trained with overridden settings (e.g. ``depth2_s1500``);
+    ``tag`` picks a diffusion checkpoint trained with overridden settings (e.g. ``sweep_depth2``);
     ``steps`` and ``guidance`` (default: the preset's) apply to the diffusion methods only.
     """
     from tqdm.auto import tqdm
