@@ -131,17 +131,17 @@ figures.save_figure(fig, "tab1_reconstruction_frames", {"summary": summary}, CFG
 # %%
 from studyutils.recon import gate, gradpu, upsamplers
 
-ds_val = dsm.build_dataset(CFG, "ur", progress=False)
-val_idx = ds_val.indices("val")[::3]
+ds_ur = dsm.build_dataset(CFG, "ur", progress=False)
+val_idx = ds_ur.indices("val")[::3]
 gp_net, _, _ = upsamplers.load(methods.checkpoint_path("gradpu", CFG, "ur"), expect=CFG)
 eta_sweep = {}
 for eta in (0.0, 0.01, 0.05):
     cds = []
     for i in val_idx:
-        frame = ds_val.points[i].astype(np.float64)
+        frame = ds_ur.points[i].astype(np.float64)
         out = gradpu.reconstruct(gp_net, frame[gate.outlier_gate(frame, CFG.model.gate_m)],
                                  CFG.data.points_per_frame * CFG.data.gt_ratio, eta=eta)
-        cds.append(metrics.evaluate(out, ds_val.gt[i])["cd_m"])
+        cds.append(metrics.evaluate(out, ds_ur.gt[i])["cd_m"])
     eta_sweep[eta] = float(np.mean(cds))
     print(f"eta = {eta:4.2f}: CD {eta_sweep[eta]:.4f} m on {len(val_idx)} validation frames")
 figures.save_numbers("tab1_reconstruction_gradpu_step", {"eta_cd_m": eta_sweep, "frames": [int(i) for i in val_idx]}, CFG)
@@ -160,7 +160,6 @@ figures.save_numbers("tab1_reconstruction_gradpu_step", {"eta_cd_m": eta_sweep, 
 # %%
 from studyutils.recon import diagnostics
 
-ds_ur = dsm.build_dataset(CFG, "ur", progress=False)
 i0 = int(ds_ur.indices("test")[0])
 TS = [5, 20, 50, 100, 200, 400, 700, 900]
 denoise = {}

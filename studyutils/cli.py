@@ -13,6 +13,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from studyutils.study.config import UPSAMPLERS, VARIANTS
+
 
 def _cmd_notebooks(args) -> int:
     from studyutils.study.notebooks import run_all
@@ -45,7 +47,8 @@ def _cmd_train(args) -> int:
     from studyutils.study.config import get_preset, override
 
     base = get_preset(args.preset, seed=args.seed)
-    cfg = base if args.variant in ("gradpu", "pointr") else with_variant(base, args.variant)
+    upsampler = args.variant in UPSAMPLERS
+    cfg = base if upsampler else with_variant(base, args.variant)
     overrides = {k: v for k, v in (("max_minutes", args.minutes), ("max_steps", args.steps)) if v is not None}
     if overrides:
         cfg = replace(cfg, train=replace(cfg.train, **overrides))
@@ -55,7 +58,7 @@ def _cmd_train(args) -> int:
     print(f"training variant {args.variant} on {args.dataset} ({args.preset} preset, seed {args.seed}); "
           f"at most {cfg.train.max_minutes} min / {cfg.train.max_steps} steps"
           + (f"; overrides {', '.join(args.set)} (tag {args.tag})" if args.set else ""))
-    if args.variant in ("gradpu", "pointr"):
+    if upsampler:
         if args.set:
             raise SystemExit("--set applies to the diffusion model's variants, not to gradpu / pointr")
         from studyutils.recon import upsamplers
@@ -155,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     data.set_defaults(func=_cmd_data)
     tr = sub.add_parser("train", help="train a reconstruction model")
     tr.add_argument("--dataset", choices=("ur", "rm"), required=True)
-    tr.add_argument("--variant", choices=("lidiff", "ours_s", "ours_t", "ours", "pudm", "gradpu", "pointr"),
+    tr.add_argument("--variant", choices=VARIANTS + UPSAMPLERS,
                     required=True, help="a variant of the diffusion model, or the baseline gradpu / pointr")
     tr.add_argument("--preset", default="full", help="quick | full | paper")
     tr.add_argument("--seed", type=int, default=0)

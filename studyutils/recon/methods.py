@@ -30,12 +30,11 @@ import numpy as np
 
 from studyutils.recon import baselines, gate
 from studyutils.study import paths
-from studyutils.study.config import StudyConfig
+from studyutils.study.config import UPSAMPLERS, VARIANTS, StudyConfig
 from studyutils.study.seeding import stream
 
 BASELINES = ("raw", "mid_i_raw", "mid_i", "gp", "x_t")
-DIFFUSION = ("lidiff", "ours_s", "ours_t", "ours", "pudm")
-UPSAMPLERS = ("gradpu", "pointr")
+DIFFUSION = VARIANTS
 LEARNED = DIFFUSION + UPSAMPLERS
 METHODS = BASELINES + LEARNED
 LABELS = {"raw": "raw input", "mid_i_raw": "Mid-I (raw input)", "mid_i": "Mid-I", "gp": "GP", "x_t": "x_T (start)",

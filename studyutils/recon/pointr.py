@@ -8,7 +8,7 @@ farthest input point; the ground truth uses the same transform), following the a
    point sampling shrinks the frame N -> N/4 -> ``proxies`` points; each proxy carries its feature
    plus an MLP embedding of its position.
 2. **Transformer encoder** over the proxies (``enc_depth`` blocks, ``dim`` wide, MLP ratio 2).
-3. **Coarse prediction**: the max-pooled encoder output, lifted to 1,024 channels, regresses
+3. **Coarse prediction**: the max-pooled encoder output, lifted to ``global_dim`` channels, regresses
    ``M = ceil(r N / fold^2)`` coarse centres.
 4. **Transformer decoder**: one query per coarse centre (an MLP of the global feature and the
    centre), self-attention among queries and cross-attention to the proxies.
@@ -18,7 +18,8 @@ farthest input point; the ground truth uses the same transform), following the a
 6. **Loss**: L1 Chamfer, (mean sqrt d1 + mean sqrt d2) / 2, on the coarse centres and the fine
    points (AdamW 5e-4, weight decay 5e-4).
 
-Deviations (compact for 2 CPU cores): ``dim`` 192 instead of 384, 4 + 4 blocks instead of 6 + 8,
+Deviations (compact for 2 CPU cores, and a shipped checkpoint under 8 MiB): ``dim`` 192 instead of
+384, 3 + 3 blocks instead of 6 + 8, a 512- instead of 1,024-channel global feature,
 no k-NN attention in the first encoder blocks, and the Chamfer loss on random subsets of
 ``loss_points`` of prediction and ground truth per step (a full 10,000 x 10,000 distance matrix
 per step would dominate training).
@@ -45,13 +46,14 @@ class PoinTrConfig:
     dim: int = 192
     """Transformer width (PoinTr: 384)."""
     heads: int = 6
-    enc_depth: int = 4
+    enc_depth: int = 3
     """Encoder blocks (PoinTr: 6)."""
-    dec_depth: int = 4
+    dec_depth: int = 3
     """Decoder blocks (PoinTr: 8)."""
     fold: int = 8
     """Each query folds a fold x fold grid (PoinTr: 8 x 8 = 64 points)."""
-    global_dim: int = 1024
+    global_dim: int = 512
+    """Width of the max-pooled global feature (PoinTr: 1024)."""
     loss_points: int = 4096
     """Points of each side in the training Chamfer distance."""
     lr: float = 5e-4

@@ -84,8 +84,8 @@ def train(cfg: StudyConfig, family: str, method: str, out_dir: Path | None = Non
     export_dir = Path(export_dir or paths.CHECKPOINTS_DIR)
     ds = dsm.build_dataset(cfg, family, progress=progress)
     train_idx = ds.indices("train")
-    inputs = {int(i): ds.points[i].astype(np.float64)[gate.outlier_gate(ds.points[i].astype(np.float64), cfg.model.gate_m)]
-              for i in train_idx}
+    frames = {int(i): ds.points[i].astype(np.float64) for i in train_idx}
+    inputs = {i: p[gate.outlier_gate(p, cfg.model.gate_m)] for i, p in frames.items()}
     trees: dict[int, cKDTree] = {}
     net = build(method, net_cfg, cfg)
     optimizer = _optimizer(method, net, net_cfg, cfg)

@@ -49,6 +49,8 @@ class DataConfig:
 
 
 VARIANTS = ("lidiff", "ours_s", "ours_t", "ours", "pudm")
+UPSAMPLERS = ("gradpu", "pointr")
+"""The point-upsampling baselines (Grad-PU, PoinTr) trained by :mod:`studyutils.recon.upsamplers`."""
 
 
 @dataclass(frozen=True)
