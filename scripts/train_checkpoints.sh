@@ -34,8 +34,8 @@ lane_b() {
     run rm lidiff rm_lidiff_full --minutes 25
     run rm pudm rm_pudm_full --minutes 20
     run ur ours_t ur_ours_t_full --steps 3728 --minutes 45
-    run ur pointr ur_pointr_full --minutes 15
-    run rm pointr rm_pointr_full --minutes 15
+    run ur pointr ur_pointr_full --minutes 12
+    run rm pointr rm_pointr_full --minutes 12
     run ur ours ur_ours_full_sweep_depth2 --steps 3728 --minutes 60 --tag sweep_depth2 --set model.attention_depth=2
     run ur ours ur_ours_full_sweep_voxel0.35 --steps 3728 --minutes 60 --tag sweep_voxel0.35 --set model.voxel_m=0.35
 }
