@@ -20,12 +20,15 @@
 # **Claim checked:** the reverse process turns the replicated sparse frame plus unit noise into a
 # reconstruction that is closer to the ground truth than the sparse input (CD, paper eq. 11).
 #
-# **Deviations from the paper:** CPU sizes (full preset: N = 1,000 input points, 10,000 output
-# points, widths 16-128, 2.8 M parameters, voxel 0.5 m, 10 solver steps; the paper: 40,000
-# points, LiDiff's widths, 50 steps); guidance w = 6 as the paper. The sampler runs DPM-Solver on
-# the VP twin of the local process (DESIGN.md sec. 11).
+# **Deviations from the paper:** CPU sizes (full preset: N = 4,000 input points, 20,000 output
+# points, the paper's real-world density; widths 16-128, 2.9 M parameters, voxel 0.5 m, 10 solver
+# steps; the paper: 40,000 points, LiDiff's widths, 50 steps); guidance w = 6 as the paper. The
+# sampler runs DPM-Solver on the VP twin of the local process (DESIGN.md sec. 11). Beyond the
+# paper (issue 13): the whole gated frame conditions the network whatever its size, the start is
+# spread evenly over it, a point branch gives each noisy point sub-voxel features, and the noise
+# regulariser is off (gamma = 0); the last two sections show these.
 #
-# **Outputs:** `fig02_local_diffusion_{forward,trajectory,attention,guidance,training}.png`,
+# **Outputs:** `fig02_local_diffusion_{forward,trajectory,attention,guidance,training,density}.png`,
 # each with its `.json`.
 #
 # **Runtime:** quick about 20 s, full about 2 min (2 cores).
@@ -59,11 +62,9 @@ print(f"{CKPT.name}: variant {ckpt_cfg.model.variant}, {payload['meta']['step']}
 ds = dsm.build_dataset(CFG, "ur", progress=False)
 i = int(ds.indices("val")[len(ds.indices("val")) // 2])
 x_i, x_prev, g_i = ds.points[i].astype(float), ds.previous_in_frame(i).astype(float), ds.gt[i].astype(float)
-rng = seeding.stream(SEED, "fig02/prepare")
-cond, prev = recon.prepare(x_i, rng), recon.prepare(x_prev, rng)
+cond, prev = recon.prepare(x_i), recon.prepare(x_prev)  # every point that passes the outlier gate
 strip = lambda p: p[np.abs(p[:, 1]) < 5.0]  # noqa: E731
-print(f"frame {i}: {len(x_i)} input points, {len(g_i)} GT points; the gate kept "
-      f"{len(np.unique(cond, axis=0))} distinct points")
+print(f"frame {i}: {len(x_i)} input points, {len(g_i)} GT points; the gate kept {len(cond)} of them")
 
 # %% [markdown]
 # ## The local forward process (eq. 2)
@@ -96,7 +97,9 @@ figures.save_figure(fig, "fig02_local_diffusion_forward", {"frame": i, "abar_T_c
 
 # %% [markdown]
 # ## The denoising trajectory (eq. 3)
-# X_i is replicated r times (x_init) and unit noise is added; DPM-Solver++ then removes the noise
+# X_i (every gated point) is replicated to the output size, spread evenly over the frame (each
+# point r times when the frame holds N points; `gate.spread`), and unit noise is added (x_init);
+# DPM-Solver++ then removes the noise
 # step by step, each step one batched forward pass for the conditional and the unconditional
 # branch (eq. 6). The CD to the ground truth after each step:
 
@@ -170,9 +173,54 @@ figures.save_figure(fig, "fig02_local_diffusion_guidance", {str(w): v for w, v i
 log = payload["meta"]["log"]
 fig, ax = plt.subplots(figsize=(7, 3.5), layout="constrained")
 ax.plot([r["step"] for r in log], [r["loss"] for r in log])
-ax.set(xlabel="step", ylabel="loss (MSE + 5 x regulariser)", yscale="log",
+ax.set(xlabel="step", ylabel=f"loss (MSE + {ckpt_cfg.model.reg_weight:g} x regulariser)", yscale="log",
        title=f"{CKPT.name}: {payload['meta']['step']} steps, {payload['meta']['train_s'] / 60:.1f} min on 2 cores")
 figures.save_figure(fig, "fig02_local_diffusion_training", {"log": log, "checkpoint": CKPT.name}, CFG)
+
+# %% [markdown]
+# ## Any density in, and what each point sees below its voxel
+# A sonar frame holds any number of returns: 1,000 after heavy thinning, the dataset's 4,000, or a
+# whole ping of about 16,000. The model is conditioned on every gated point (the voxel features
+# are per-voxel means, so they do not depend on the count) and was trained with the input
+# density drawn per step between 1,000 and 4,000 points (`TrainConfig.min_points_per_frame`).
+# The output size is a parameter (20,000 here); the start is spread evenly over the input:
+# with fewer inputs each point gets more replicas, with more inputs than outputs a farthest-point
+# sample is taken.
+#
+# Below its 0.5 m voxel the U-Net gives every point the same feature. The point branch (an MLP
+# per noisy point, SPVConv's point-voxel idea) adds what the voxel cannot see: the point's offset
+# inside its voxel and the offsets to its 8 nearest input points, with the timestep embedding;
+# its output is added to the voxel feature before the head. And the loss is plain MSE: LiDiff's
+# std regulariser forced the unpredictable tangential noise into the normal component (DESIGN.md
+# sec. 12). The same frame at three densities, against its own gated input:
+
+# %%
+from studyutils.recon import methods
+from studyutils.sim.pings import survey_pings
+
+ping = survey_pings(CFG, "ur")[i]
+thin = x_i[seeding.stream(SEED, "fig02/thin").choice(len(x_i), max(len(x_i) // 4, 50), replace=False)]
+dens = {}
+fig, axes = plt.subplots(1, 3, figsize=(18, 3.6), layout="constrained")
+for ax, (name, frame) in zip(axes, [(f"{len(thin):,} returns", thin), (f"{len(x_i):,} (dataset)", x_i),
+                                    (f"whole ping ({len(ping):,})", ping)]):
+    c = recon.prepare(frame)
+    o = recon.reconstruct(c, prev, generator=seeding.torch_generator(SEED, "fig02/density"))
+    dens[name] = {"n_in": int(len(frame)), "n_gated": int(len(c)), "gated": metrics.evaluate(c, g_i),
+                  "output": metrics.evaluate(o, g_i)}
+    sc, so, sg = strip(c), strip(o), strip(g_i)
+    ax.scatter(sg[:, 0], -sg[:, 2], s=1, c="k", alpha=0.25, label="GT")
+    ax.scatter(so[:, 0], -so[:, 2], s=1, label=f"ours ({len(o):,})")
+    ax.scatter(sc[:, 0], -sc[:, 2], s=3, c="r", label=f"gated input ({len(c):,})")
+    ax.set(title=f"{name}: CD input {dens[name]['gated']['cd_m']:.2f} -> ours {dens[name]['output']['cd_m']:.2f} m",
+           xlabel="x (m)")
+axes[0].set_ylabel("height in sensor frame (m)")
+axes[0].legend(markerscale=6, fontsize=8)
+figures.save_figure(fig, "fig02_local_diffusion_density", dens, CFG)
+for name, d in dens.items():
+    print(f"{name:>22s}: gated input CD {d['gated']['cd_m']:.3f} (acc {d['gated']['accuracy_m']:.3f}, comp "
+          f"{d['gated']['completeness_m']:.3f}) -> ours {d['output']['cd_m']:.3f} (acc {d['output']['accuracy_m']:.3f}, "
+          f"comp {d['output']['completeness_m']:.3f})")
 
 # %% [markdown]
 # ## Check: the reconstruction is closer to the ground truth than the sparse input
@@ -186,11 +234,14 @@ print(f"{'':12s} {'CD (m)':>8s} {'F-0.5':>8s}")
 print(f"{'input':12s} {cd_in['cd_m']:8.3f} {cd_in['fscore']:8.3f}")
 print(f"{'ours':12s} {cd_out['cd_m']:8.3f} {cd_out['fscore']:8.3f}")
 print(f"first and last step of the trajectory: CD {cd_traj[0]:.3f} -> {cd_traj[-1]:.3f} m")
-assert out.shape == (recon.n * recon.r, 3) and np.isfinite(out).all()
+assert out.shape == (recon.m, 3) and np.isfinite(out).all()
+assert all(d["n_gated"] <= d["n_in"] for d in dens.values())
 assert metrics.nearest_distances(out, g_i)[0].max() < 20.0, "reconstructed points far outside the frame"
 if not QUICK:
     assert cd_traj[-1] < cd_traj[0], "the reverse process did not reduce the distance to the ground truth"
     assert cd_out["cd_m"] < cd_in["cd_m"], "the reconstruction is not closer to the GT than the input"
+    for name, d in dens.items():  # (beyond the paper) never worse than its own gated input
+        print(f"{name}: ours beats its gated input: {d['output']['cd_m'] < d['gated']['cd_m']}")
 
 # %%
 figures.provenance(CFG)["packages"]

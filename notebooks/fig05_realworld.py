@@ -246,9 +246,9 @@ def run_method(key, i, c, rng):
     if key == "gp":
         return baselines.gp_reconstruction(kept, M, rng) if i < GP_FRAMES else None
     if key == "ours_unscaled":  # the real frame at its own size (origin 50 m / s above it), for comparison
-        cond, prev = recon.prepare(c["x"] / SCALE, rng), recon.prepare(c["x_prev"] / SCALE, rng)
+        cond, prev = recon.prepare(c["x"] / SCALE), recon.prepare(c["x_prev"] / SCALE)
         return SCALE * recon.reconstruct(cond, prev, None, None, torch_generator(SEED, f"fig05/ours_unscaled/{i}"))
-    cond, prev = recon.prepare(c["x"], rng), recon.prepare(c["x_prev"], rng)
+    cond, prev = recon.prepare(c["x"]), recon.prepare(c["x_prev"])
     return recon.reconstruct(cond, prev, None, None, torch_generator(SEED, f"fig05/ours/{i}"))
 
 

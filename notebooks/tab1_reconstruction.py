@@ -20,15 +20,19 @@
 # **Claim checked:** ours beats LiDiff on both datasets (CD lower, FS higher), and the local
 # diffusion methods beat the normalising ones (PUDM, Grad-PU, PoinTr).
 #
-# **Deviations from the paper:** CPU sizes (N = 1,000 points in, 10,000 out; 15-30 min of training
-# per model on 2 cores; 10 solver steps; guidance w = 6 as the paper). Grad-PU and PoinTr are
-# compact pure-PyTorch versions (`studyutils/recon/gradpu.py`, `pointr.py`: PoinTr at width 192
-# with 4 + 4 transformer blocks instead of 384 with 6 + 8); PUDM is a variant of our network with a
-# global (unit-sphere) diffusion, not the authors' PointNet++ (`studyutils/recon/model.py`). Which
+# **Deviations from the paper:** CPU sizes (N = 4,000 points in, 20,000 out, the paper's real-world
+# density; 25-40 min of training per model on one core; 10 solver steps). Every method is
+# conditioned on the whole gated frame, and the diffusion models start from replicas spread evenly
+# over it (issue 13). Grad-PU and PoinTr are compact pure-PyTorch versions
+# (`studyutils/recon/gradpu.py`, `pointr.py`); PUDM is a variant of our network with a global
+# (unit-sphere) diffusion, not the authors' PointNet++ (`studyutils/recon/model.py`). Which
 # checkpoint produced each number, and its training steps, is listed below the table. A method
-# without a checkpoint in `data/checkpoints/` is listed as "not run". Beyond the paper: "x_T (start)"
-# is the local diffusion's own starting point (the gated input tiled r times plus N(0, 1 m^2)
-# noise, eq. 2 at t = T), the yardstick of how much the reverse process adds.
+# without a checkpoint at this preset in `data/checkpoints/` is listed as "not run". Beyond the
+# paper: "gated input" (what every method starts from, and what a reconstruction must beat), "x_T
+# (start)" (the local diffusion's starting point, eq. 2 at t = T: the yardstick of what the
+# reverse process adds), the two terms of CD (accuracy: output to GT; completeness: GT to output),
+# a floor row (true-surface samples of the same count, scored against the stitched GT: the best
+# any method can do), and a density table (1,000 points, 4,000, the whole ping).
 #
 # **Outputs:** `tab1_reconstruction.png` (the table), `tab1_reconstruction.json` (per-frame numbers).
 #
@@ -49,7 +53,7 @@ from studyutils.study import config, figures, plots
 
 CFG = config.preset_for(QUICK, SEED)
 FAMILIES = {"ur": "URTerrain", "rm": "RMTerrain"}
-ORDER = ["raw", "mid_i_raw", "mid_i", "gp", "x_t", "gradpu", "pointr", "pudm", "lidiff", "ours"]
+ORDER = ["raw", "gated", "mid_i_raw", "mid_i", "gp", "x_t", "gradpu", "pointr", "pudm", "lidiff", "ours", "gt_clean"]
 LABELS = methods.LABELS
 PAPER = {  # Table I: (CD m, FS-0.5) per dataset; Mid-I's FS is blank in the paper
     "mid_i": {"ur": (0.8232, None), "rm": (1.1033, None)},
@@ -92,11 +96,16 @@ for m in ORDER:
         p = PAPER.get(m, {}).get(fam, (None, None))
         r = results[fam].get(m)
         row += [("-" if p[0] is None else f"{p[0]:.4f}"), ("not run" if r is None else f"{r['cd_mean']:.4f}"),
+                ("not run" if r is None else f"{np.mean(r['accuracy_m']):.3f} / {np.mean(r['completeness_m']):.3f}"),
                 ("-" if p[1] is None else f"{p[1]:.4f}"), ("not run" if r is None else f"{r['fscore_mean']:.4f}")]
     rows.append(row)
-header = ["method"] + [f"{FAMILIES[f]} {k}" for f in FAMILIES for k in ("CD paper", "CD ours", "FS paper", "FS ours")]
-fig = plots.table_figure(rows, header, title=f"Table I ({CFG.preset} preset; CD = paper eq. 11, metres)", col_width=1.3)
-summary = {fam: {m: {k: results[fam][m][k] for k in ("cd_mean", "cd_std", "fscore_mean", "fscore_std")}
+header = ["method"] + [f"{FAMILIES[f]} {k}" for f in FAMILIES
+                       for k in ("CD paper", "CD ours", "acc / comp", "FS paper", "FS ours")]
+fig = plots.table_figure(rows, header, title=f"Table I ({CFG.preset} preset; CD = paper eq. 11 = accuracy + "
+                         "completeness, metres)", col_width=1.25)
+summary = {fam: {m: {**{k: results[fam][m][k] for k in ("cd_mean", "cd_std", "fscore_mean", "fscore_std")},
+                     "accuracy_mean": float(np.mean(results[fam][m]["accuracy_m"])),
+                     "completeness_mean": float(np.mean(results[fam][m]["completeness_m"]))}
                  for m in results[fam]} for fam in FAMILIES}
 ckpts = {f"{fam}/{m}": train.checkpoint_meta(methods.checkpoint_path(m, CFG, fam))
          for fam in FAMILIES for m in results[fam] if m in methods.LEARNED}
@@ -105,7 +114,7 @@ figures.save_figure(fig, "tab1_reconstruction", {"summary": summary, "per_frame"
                                                   "checkpoints": ckpts,
                                                   "cd_convention": "sum of both means (paper eq. 11)"}, CFG)
 for r in rows:
-    print(" | ".join(f"{c:>9s}" for c in r))
+    print(" | ".join(f"{c:>11s}" for c in r))
 for k, v in ckpts.items():
     print(f"{k:10s} {v['file']:22s} {v['steps']:5d} steps {v['train_min']:5.1f} min")
 
@@ -123,6 +132,45 @@ axes[0].legend(fontsize=8)
 figures.save_figure(fig, "tab1_reconstruction_frames", {"summary": summary}, CFG)
 
 # %% [markdown]
+# ## Any density in: 1,000 returns, the dataset's 4,000, the whole ping
+# A sonar frame may hold any number of returns. Every third URTerrain-like test frame is given to
+# each method thinned to 1,000 returns, as the dataset holds it (4,000 drawn from the ping), and as
+# the whole ping (every return the simulator gave, about 16,000; `studyutils.sim.pings`). The
+# output size stays r x N = 20,000 and the ground truth the same. The question a user asks: does
+# the reconstruction improve on its own gated input at every density, frame by frame?
+
+# %%
+DENSITIES = [max(CFG.data.points_per_frame // 4, 50), None, "ping"]
+DENSITY_NAMES = {str(DENSITIES[0]): f"{DENSITIES[0]:,} returns", "None": f"{CFG.data.points_per_frame:,} (dataset)",
+                 "ping": "whole ping"}
+den_idx = ds_ur.indices("test")[::3]
+den_methods = [m for m in ("raw", "gated", "mid_i", "gp", "lidiff", "ours") if methods.available(m, CFG, "ur")]
+density = {}
+for d in DENSITIES:
+    density[str(d)] = {m: methods.evaluate(m, ds_ur, den_idx, CFG, train_family="ur", seed=SEED, density=d)
+                       for m in den_methods}
+    n_in = np.mean([len(methods.input_frames(ds_ur, int(i), CFG, d, SEED)[0]) for i in den_idx])
+    density[str(d)]["n_in"] = float(n_in)
+    print(f"{DENSITY_NAMES[str(d)]:>18s} (mean {n_in:,.0f} in): " + "  ".join(
+        f"{LABELS[m]} {density[str(d)][m]['cd_mean']:.3f}/{density[str(d)][m]['fscore_mean']:.3f}" for m in den_methods))
+beats_input = {}
+for d in density:
+    if "ours" in density[d]:
+        diff = np.array(density[d]["ours"]["cd_m"]) - np.array(density[d]["gated"]["cd_m"])
+        beats_input[d] = {"frames_better": int((diff < 0).sum()), "frames": int(len(diff)),
+                          "mean_cd_change_m": float(diff.mean())}
+rows_d = [[DENSITY_NAMES[d] + f" ({density[d]['n_in']:,.0f})"] + [f"{density[d][m]['cd_mean']:.3f} / {density[d][m]['fscore_mean']:.3f}"
+                                                               for m in den_methods] for d in density]
+fig = plots.table_figure(rows_d, ["input (mean points)"] + [LABELS[m] + " CD / FS" for m in den_methods],
+                         title=f"URTerrain-like, {len(den_idx)} test frames: CD (m) / FS-0.5 by input density",
+                         col_width=1.5)
+figures.save_figure(fig, "tab1_reconstruction_density", {"frames": [int(i) for i in den_idx], "methods": den_methods,
+                                                         "density": density, "ours_vs_gated_input": beats_input}, CFG)
+for d, b in beats_input.items():
+    print(f"{DENSITY_NAMES[d]:>18s}: ours beats its gated input on {b['frames_better']} of {b['frames']} frames "
+          f"(mean CD change {b['mean_cd_change_m']:+.3f} m)")
+
+# %% [markdown]
 # ## Grad-PU's descent step, on the validation split
 # Table I runs Grad-PU as specified: 10 steps of x <- x - eta grad d(x) with eta = 0.05 (in patch
 # units) after the midpoint interpolation. Here the same URTerrain-like checkpoint runs on every
@@ -133,9 +181,12 @@ from studyutils.recon import gate, gradpu, upsamplers
 
 ds_ur = dsm.build_dataset(CFG, "ur", progress=False)
 val_idx = ds_ur.indices("val")[::3]
-gp_net, _, _ = upsamplers.load(methods.checkpoint_path("gradpu", CFG, "ur"), expect=CFG)
 eta_sweep = {}
-for eta in (0.0, 0.01, 0.05):
+if methods.available("gradpu", CFG, "ur"):
+    gp_net, _, _ = upsamplers.load(methods.checkpoint_path("gradpu", CFG, "ur"), expect=CFG)
+else:
+    print(f"Grad-PU not run: no checkpoint ur_gradpu_{CFG.preset}.pt")
+for eta in (0.0, 0.01, 0.05) if methods.available("gradpu", CFG, "ur") else ():
     cds = []
     for i in val_idx:
         frame = ds_ur.points[i].astype(np.float64)
@@ -167,8 +218,8 @@ fig, ax = plt.subplots(figsize=(7, 3.8), layout="constrained")
 for m in [m for m in ("lidiff", "ours", "pudm") if m in results["ur"]]:
     recon, _, _ = train.load_checkpoint(methods.checkpoint_path(m, CFG, "ur"))
     rng = np.random.default_rng(SEED)
-    cond = recon.prepare(ds_ur.points[i0].astype(float), rng)
-    prev = recon.prepare(ds_ur.previous_in_frame(i0).astype(float), rng)
+    cond = recon.prepare(ds_ur.points[i0].astype(float))
+    prev = recon.prepare(ds_ur.previous_in_frame(i0).astype(float))
     denoise[m] = diagnostics.denoising_error(recon, cond, prev, ds_ur.gt[i0].astype(float), TS, seed=SEED)
     ax.semilogx(TS, [r["ratio"] for r in denoise[m]], "o-", label=LABELS[m])
     print(LABELS[m], " ".join(f"t={r['t']}: {r['ratio']:.2f}" for r in denoise[m]))
@@ -200,6 +251,15 @@ for fam in FAMILIES:
     if "ours" in res and "x_t" in res:  # not a paper claim: a sanity check of the reverse process
         verdicts[f"{fam}: (sanity, not in the paper) ours beats its start x_T in CD"] = bool(
             res["ours"]["cd_mean"] < res["x_t"]["cd_mean"])
+    if "ours" in res:  # issue 13's target: ours has the lowest CD and the highest FS of every method
+        others = [m for m in res if m not in ("ours", "gt_clean")]
+        best_cd = min(others, key=lambda m: res[m]["cd_mean"])
+        best_fs = max(others, key=lambda m: res[m]["fscore_mean"])
+        verdicts[f"{fam}: ours best of every method run (CD and FS)"] = bool(
+            res["ours"]["cd_mean"] < res[best_cd]["cd_mean"] and res["ours"]["fscore_mean"] > res[best_fs]["fscore_mean"])
+        print(f"{fam}: best other CD {LABELS[best_cd]} {res[best_cd]['cd_mean']:.4f}, best other FS "
+              f"{LABELS[best_fs]} {res[best_fs]['fscore_mean']:.4f}; ours {res['ours']['cd_mean']:.4f} / "
+              f"{res['ours']['fscore_mean']:.4f}; floor {res['gt_clean']['cd_mean']:.4f} / {res['gt_clean']['fscore_mean']:.4f}")
     normalising = [m for m in ("pudm", "gradpu", "pointr") if m in res]
     local = [m for m in ("lidiff", "ours") if m in res]
     if normalising and local:
@@ -207,14 +267,19 @@ for fam in FAMILIES:
             max(res[m]["cd_mean"] for m in local) < min(res[m]["cd_mean"] for m in normalising))
     else:
         verdicts[f"{fam}: local diffusion beats normalising"] = "not checked (normalising methods not run)"
+if beats_input:  # (beyond the paper) a reconstruction must never be worse than its own input
+    verdicts["ur: (beyond the paper) ours beats its gated input on every frame at every density"] = bool(
+        all(b["frames_better"] == b["frames"] for b in beats_input.values()))
 for k, v in verdicts.items():
     print(f"{k:55s} {v}{'' if v is not False else '   <- CLAIM NOT REPRODUCED'}")
-figures.save_numbers("tab1_reconstruction_claims", {"verdicts": verdicts, "summary": summary}, CFG)
+figures.save_numbers("tab1_reconstruction_claims", {"verdicts": verdicts, "summary": summary,
+                                                    "ours_vs_gated_input": beats_input}, CFG)
 for fam in FAMILIES:
     ds_frames = len(dsm.build_dataset(CFG, fam, progress=False).indices("test"))
     for m, r in results[fam].items():
         assert len(r["cd_m"]) == ds_frames and np.isfinite(r["cd_m"]).all() and 0 <= r["fscore_mean"] <= 1
-assert {"raw", "mid_i", "gp"} <= set(results["ur"]) and {"raw", "mid_i", "gp"} <= set(results["rm"])
+assert {"raw", "gated", "mid_i", "gp", "gt_clean"} <= set(results["ur"]) and {"raw", "mid_i", "gp"} <= set(results["rm"])
+assert all(len(density[d][m]["cd_m"]) == len(den_idx) for d in density for m in den_methods)
 
 # %%
 figures.provenance(CFG)["packages"]

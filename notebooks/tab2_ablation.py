@@ -18,12 +18,13 @@
 # **Claim checked:** each attention helps (Ours-S and Ours-T beat LiDiff) and both together help
 # most (Ours beats Ours-S and Ours-T), in CD mean and FS-0.5.
 #
-# **Deviations from the paper:** CPU sizes (N = 1,000 in, 10,000 out; widths 16-128). Ours-S and
-# Ours-T are trained for the same 3,728 steps as the shipped Ours (one thread each); LiDiff's
-# shipped checkpoint had 4,477 steps in the same 30 minutes (it is cheaper per step), so LiDiff
-# has seen ~20 % more frames than the others. Spatial attention is added to LiDiff's fusion rather
-# than replacing it (`studyutils/recon/model.py`). A paired comparison per frame is shown because
-# the four models see the same test frames.
+# **Deviations from the paper:** CPU sizes (N = 4,000 in, 20,000 out; widths 16-128). Ours and
+# LiDiff are trained for the same wall time on one core each (their steps are listed below). At
+# this preset Ours-S and Ours-T have not been retrained yet (issue 13; scripts/train_checkpoints.sh
+# lists their runs at Ours' step count): their rows read "not run" and the claims that need them
+# are "not checked". Spatial attention is added to LiDiff's fusion rather than replacing it
+# (`studyutils/recon/model.py`). A paired comparison per frame is shown because the models see the
+# same test frames.
 #
 # **Outputs:** `tab2_ablation.png` (the table), `tab2_ablation_frames.png` (paired per-frame
 # differences against LiDiff), `tab2_ablation.json`, `tab2_ablation_claims.json`.
@@ -60,7 +61,12 @@ idx = ds.indices("test")
 
 # %%
 ckpts = {}
+RUN = [m for m in ORDER if methods.available(m, CFG, "ur")]
 for m in ORDER:
+    if m not in RUN:
+        print(f"{methods.LABELS[m]:8s} not run: no checkpoint ur_{m}_{CFG.preset}.pt at this preset "
+              "(scripts/train_checkpoints.sh lists the run)")
+        continue
     info = train.checkpoint_meta(train.shipped_checkpoint("ur", m, CFG.preset))
     ckpts[m] = {k: info[k] for k in ("file", "steps", "train_min")}
     print(f"{methods.LABELS[m]:8s} {info['file']:22s} {info['steps']:5d} steps  {info['train_min']:5.1f} min")
@@ -69,16 +75,20 @@ for m in ORDER:
 # ## Evaluate on every URTerrain-like test frame
 
 # %%
-results = {m: methods.evaluate(m, ds, idx, CFG, train_family="ur", seed=SEED, progress=True) for m in ORDER}
+results = {m: methods.evaluate(m, ds, idx, CFG, train_family="ur", seed=SEED, progress=True) for m in RUN}
 rows = []
 for m in ORDER:
-    r, p = results[m], PAPER[m]
+    p = PAPER[m]
+    if m not in RUN:
+        rows.append([methods.LABELS[m], f"{p[0]:.4f}", "not run", f"{p[1]:.4f}", "not run", f"{p[2]:.4f}", "not run", "-"])
+        continue
+    r = results[m]
     rows.append([methods.LABELS[m], f"{p[0]:.4f}", f"{r['cd_mean']:.4f}", f"{p[1]:.4f}", f"{r['cd_std']:.4f}",
                  f"{p[2]:.4f}", f"{r['fscore_mean']:.4f}", str(ckpts[m]["steps"])])
 header = ["method", "CD mean paper", "CD mean ours", "CD std paper", "CD std ours", "FS paper", "FS ours", "train steps"]
 fig = plots.table_figure(rows, header, title=f"Table II, URTerrain-like ({CFG.preset} preset; CD = eq. 11, m)",
                          col_width=1.35)
-summary = {m: {k: results[m][k] for k in ("cd_mean", "cd_std", "fscore_mean", "fscore_std")} for m in ORDER}
+summary = {m: {k: results[m][k] for k in ("cd_mean", "cd_std", "fscore_mean", "fscore_std")} for m in RUN}
 figures.save_figure(fig, "tab2_ablation", {"summary": summary, "per_frame": results, "paper": PAPER,
                                            "checkpoints": ckpts}, CFG)
 for r in rows:
@@ -95,7 +105,7 @@ rng = np.random.default_rng(SEED)
 paired = {}
 fig, ax = plt.subplots(figsize=(9, 3.6), layout="constrained")
 base = np.array(results["lidiff"]["cd_m"])
-for m in ORDER[1:]:
+for m in [m for m in RUN if m != "lidiff"]:
     d = np.array(results[m]["cd_m"]) - base
     boot = np.array([d[rng.integers(0, len(d), len(d))].mean() for _ in range(2000)])
     paired[m] = {"mean_diff_m": float(d.mean()), "ci90_m": [float(np.quantile(boot, 0.05)), float(np.quantile(boot, 0.95))],
@@ -115,23 +125,35 @@ figures.save_figure(fig, "tab2_ablation_frames", {"paired": paired}, CFG)
 # models were evaluated on every test frame with finite scores.
 
 # %%
-cd = {m: results[m]["cd_mean"] for m in ORDER}
-fs = {m: results[m]["fscore_mean"] for m in ORDER}
+cd = {m: results[m]["cd_mean"] for m in RUN}
+fs = {m: results[m]["fscore_mean"] for m in RUN}
+NOT_RUN = "not checked (a variant has no checkpoint at this preset)"
+
+
+def check(needed, holds):
+    return bool(holds()) if set(needed) <= set(RUN) else NOT_RUN
+
+
 verdicts = {
-    "spatial attention helps (Ours-S beats LiDiff, CD and FS)": bool(cd["ours_s"] < cd["lidiff"] and fs["ours_s"] > fs["lidiff"]),
-    "temporal attention helps (Ours-T beats LiDiff, CD and FS)": bool(cd["ours_t"] < cd["lidiff"] and fs["ours_t"] > fs["lidiff"]),
-    "both help most (Ours best in CD and FS)": bool(cd["ours"] == min(cd.values()) and fs["ours"] == max(fs.values())),
+    "spatial attention helps (Ours-S beats LiDiff, CD and FS)":
+        check(("ours_s", "lidiff"), lambda: cd["ours_s"] < cd["lidiff"] and fs["ours_s"] > fs["lidiff"]),
+    "temporal attention helps (Ours-T beats LiDiff, CD and FS)":
+        check(("ours_t", "lidiff"), lambda: cd["ours_t"] < cd["lidiff"] and fs["ours_t"] > fs["lidiff"]),
+    "both help most (Ours best in CD and FS)":
+        check(ORDER, lambda: cd["ours"] == min(cd.values()) and fs["ours"] == max(fs.values())),
     # the same claims in CD alone, with the paired interval: the two metrics can disagree
-    "CD alone: Ours-S below LiDiff (90 % CI below 0)": bool(paired["ours_s"]["ci90_m"][1] < 0),
-    "CD alone: Ours-T below LiDiff (90 % CI below 0)": bool(paired["ours_t"]["ci90_m"][1] < 0),
-    "CD alone: Ours below Ours-S and Ours-T": bool(cd["ours"] < min(cd["ours_s"], cd["ours_t"])),
+    "CD alone: Ours-S below LiDiff (90 % CI below 0)": check(("ours_s", "lidiff"), lambda: paired["ours_s"]["ci90_m"][1] < 0),
+    "CD alone: Ours-T below LiDiff (90 % CI below 0)": check(("ours_t", "lidiff"), lambda: paired["ours_t"]["ci90_m"][1] < 0),
+    "CD alone: Ours below Ours-S and Ours-T": check(ORDER, lambda: cd["ours"] < min(cd["ours_s"], cd["ours_t"])),
+    "CD alone: Ours below LiDiff (90 % CI below 0)": check(("ours", "lidiff"), lambda: paired["ours"]["ci90_m"][1] < 0),
 }
 for k, v in verdicts.items():
-    print(f"{k:60s} {v}{'' if v else '   <- CLAIM NOT REPRODUCED'}")
+    print(f"{k:60s} {v}{'   <- CLAIM NOT REPRODUCED' if v is False else ''}")
 figures.save_numbers("tab2_ablation_claims", {"verdicts": verdicts, "summary": summary, "paired": paired,
                                               "checkpoints": ckpts}, CFG)
-assert all(len(results[m]["cd_m"]) == len(idx) and np.isfinite(results[m]["cd_m"]).all() for m in ORDER)
-assert all(0 <= fs[m] <= 1 for m in ORDER)
+assert {"lidiff", "ours"} <= set(RUN), "Table II needs at least LiDiff and Ours"
+assert all(len(results[m]["cd_m"]) == len(idx) and np.isfinite(results[m]["cd_m"]).all() for m in RUN)
+assert all(0 <= fs[m] <= 1 for m in RUN)
 
 # %%
 figures.provenance(CFG)["packages"]

@@ -80,7 +80,7 @@ for w in (recon.cfg.guidance, 1.0):
         cds, secs = [], []
         for i in frames:
             rng = seeding.stream(SEED, f"tab4/{i}")
-            c, p = recon.prepare(ds.points[i].astype(float), rng), recon.prepare(ds.previous_in_frame(int(i)).astype(float), rng)
+            c, p = recon.prepare(ds.points[i].astype(float)), recon.prepare(ds.previous_in_frame(int(i)).astype(float))
             out, sec = benchmark.timed(recon.reconstruct, c, p, steps, w, seeding.torch_generator(SEED, f"tab4/{i}/noise"))
             secs.append(sec)
             cds.append(metrics.chamfer_distance(out, ds.gt[i]))

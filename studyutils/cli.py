@@ -6,6 +6,7 @@ notebooks    run notebooks through papermill (``--quick`` for the CI budget)
 data         check (and fetch) every file of the data registry
 train        train a reconstruction model on a simulated dataset (resumable)
 reconstruct  densify sonar frames with a checkpoint (npz or PLY in, npz or PLY out)
+validate     choose the guidance weight and solver steps of a checkpoint on the validation split
 """
 
 from __future__ import annotations
@@ -71,6 +72,31 @@ def _cmd_train(args) -> int:
     return 0
 
 
+def _cmd_validate(args) -> int:
+    import time
+
+    from studyutils.recon import validation
+    from studyutils.recon.train import checkpoint_meta, shipped_checkpoint, with_variant
+    from studyutils.study.config import get_preset
+
+    cfg = with_variant(get_preset(args.preset, seed=args.seed), args.variant)
+    ckpt = shipped_checkpoint(args.dataset, args.variant, args.preset)
+    if not ckpt.is_file():
+        raise SystemExit(f"error: no checkpoint {ckpt}; train it first (`python -m studyutils train`)")
+    start = time.perf_counter()
+    sweep = validation.sampling_sweep(cfg, args.dataset, args.variant, args.guidance, args.steps,
+                                      guidance_steps=args.guidance_steps, stride=args.stride, seed=args.seed,
+                                      progress=True)
+    chosen = validation.choose(sweep, args.tolerance)
+    meta = {"preset": args.preset, "dataset": args.dataset, "variant": args.variant, "split": "val",
+            "checkpoint_steps": checkpoint_meta(ckpt)["steps"], "sweep_s": round(time.perf_counter() - start, 1)}
+    path = validation.write(ckpt, sweep, chosen, meta)
+    for key, v in sweep["grid"].items():
+        print(f"{key:18s} CD {v['cd_mean']:.4f} m  FS {v['fscore_mean']:.4f}")
+    print(f"{validation.summary_line(validation.read(ckpt))}; wrote {path}")
+    return 0
+
+
 def _cmd_claims(args) -> int:
     from studyutils.study import claims
 
@@ -124,13 +150,17 @@ def _cmd_reconstruct(args) -> int:
     recon, cfg, payload = load_checkpoint(args.checkpoint)
     frames, poses = _read_frames(args.input)
     device = next(recon.net.parameters()).device
+    if args.points is not None and args.points < 1:
+        raise SystemExit(f"error: --points must be at least 1, got {args.points}")
+    n_out = args.points or recon.m
     print(f"checkpoint {args.checkpoint}: variant {cfg.model.variant}, {cfg.preset} preset, trained "
-          f"{payload['meta'].get('step')} steps; N = {recon.n}, r = {recon.r}; network on {device}")
+          f"{payload['meta'].get('step')} steps; every gated input point conditions its frame; "
+          f"{n_out} points out per frame; network on {device}")
     print(f"reconstructing {len(frames)} frame(s) from {args.input} with {args.steps or cfg.model.sample_steps} "
           f"solver steps, guidance {cfg.model.guidance if args.guidance is None else args.guidance}, seed {args.seed}")
     start = time.perf_counter()
     out = reconstruct_survey(recon, frames, poses, seed=args.seed, steps=args.steps, guidance=args.guidance,
-                             progress=True)
+                             progress=True, points=n_out)
     took = time.perf_counter() - start
     dest = Path(args.output)
     if dest.suffix.lower() in (".ply", ".pcd"):
@@ -174,6 +204,18 @@ def main(argv: list[str] | None = None) -> int:
     cl = sub.add_parser("claims", help="summarise every checked paper claim from the figures' JSON (and the README)")
     cl.add_argument("--figures", default=None, help="figures folder (default: figures/ or STUDYUTILS_FIGURES_DIR)")
     cl.set_defaults(func=_cmd_claims)
+    va = sub.add_parser("validate", help="choose guidance and solver steps on the validation split")
+    va.add_argument("--dataset", choices=("ur", "rm"), required=True)
+    va.add_argument("--variant", choices=VARIANTS, default="ours")
+    va.add_argument("--preset", default="full", help="quick | full | paper")
+    va.add_argument("--seed", type=int, default=0)
+    va.add_argument("--guidance", type=float, nargs="+", default=[1.0, 2.0, 4.0, 6.0])
+    va.add_argument("--guidance-steps", type=int, default=10, help="solver steps of the guidance stage")
+    va.add_argument("--steps", type=int, nargs="+", default=[3, 5, 10, 20], help="the largest is the reference")
+    va.add_argument("--stride", type=int, default=4, help="every k-th validation frame")
+    va.add_argument("--tolerance", type=float, default=0.02, help="CD within this share of the reference")
+    va.set_defaults(func=_cmd_validate)
+
     rc = sub.add_parser("reconstruct", help="densify sonar frames with a checkpoint")
     rc.add_argument("--checkpoint", required=True)
     rc.add_argument("--input", required=True, help="npz with points (M,3), frame (M,), poses (F,4,4), or a PLY/PCD")
@@ -181,6 +223,8 @@ def main(argv: list[str] | None = None) -> int:
     rc.add_argument("--steps", type=int, default=None)
     rc.add_argument("--guidance", type=float, default=None)
     rc.add_argument("--seed", type=int, default=0)
+    rc.add_argument("--points", type=int, default=None,
+                    help="output points per frame (default: the checkpoint preset's r x N)")
     rc.set_defaults(func=_cmd_reconstruct)
     args = parser.parse_args(argv)
     return args.func(args)

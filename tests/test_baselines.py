@@ -56,8 +56,10 @@ def test_bad_frames_fail_clearly():
         baselines.gp_reconstruction(np.full((5, 3), np.nan), 5, np.random.default_rng(0))
 
 
-def test_diffusion_start_is_the_input_tiled_plus_unit_noise():
+def test_diffusion_start_is_the_spread_input_plus_unit_noise():
+    from studyutils.recon.gate import spread
+
     f = _frame(np.random.default_rng(5), 100)
-    out = baselines.diffusion_start(f, 1000, np.random.default_rng(6))
-    d = out - np.tile(f, (10, 1))
-    assert abs(d.std() - 1.0) < 0.05 and abs(d.mean()) < 0.05
+    out = baselines.diffusion_start(f, 1050, np.random.default_rng(6))
+    d = out - spread(f, 1050)                   # 10 replicas of each point + 50 farthest-point picks
+    assert out.shape == (1050, 3) and abs(d.std() - 1.0) < 0.05 and abs(d.mean()) < 0.05

@@ -37,6 +37,14 @@ def test_reconstruct_npz_and_ply(tmp_path, capsys):
     assert "reconstructing 2 frame(s)" in printed and "wrote" in printed
     import open3d as o3d
 
+    sized = tmp_path / "sized.npz"           # the output size is a parameter, whatever the input size
+    assert cli.main(["reconstruct", "--checkpoint", str(CKPT), "--input", str(src), "--output", str(sized),
+                     "--steps", "2", "--points", "777"]) == 0
+    with np.load(sized) as f:
+        assert np.bincount(f["frame"]).tolist() == [777, 777]
+    with pytest.raises(SystemExit, match="--points"):
+        cli.main(["reconstruct", "--checkpoint", str(CKPT), "--input", str(src), "--output", str(sized),
+                  "--points", "0"])
     ply = tmp_path / "one.ply"
     o3d.io.write_point_cloud(str(ply), o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points[frame == 0])))
     assert cli.main(["reconstruct", "--checkpoint", str(CKPT), "--input", str(ply), "--output",

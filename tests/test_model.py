@@ -77,7 +77,7 @@ def _surface(rng, m):
 def test_every_variant_gives_finite_noise_and_points_of_the_right_shape(variant):
     rec, _ = _tiny(variant)
     rng = np.random.default_rng(0)
-    c, p = rec.prepare(_surface(rng, 200), rng), rec.prepare(_surface(rng, 200), rng)
+    c, p = rec.prepare(_surface(rng, 200)), rec.prepare(_surface(rng, 200))
     loss = rec.loss([c, c], [p, p], [_surface(rng, 240), _surface(rng, 240)], torch.Generator().manual_seed(0))
     assert loss.ndim == 0 and torch.isfinite(loss)
     out = rec.reconstruct(c, p, steps=2, generator=torch.Generator().manual_seed(0))
@@ -90,7 +90,7 @@ def test_loss_falls_when_overfitting_one_tiny_frame():
     rec, _ = _tiny("ours")
     rng = np.random.default_rng(0)
     gt = _surface(rng, 240)
-    c, p = rec.prepare(gt[:100], rng), rec.prepare(gt[100:200], rng)
+    c, p = rec.prepare(gt[:100]), rec.prepare(gt[100:200])
     opt = torch.optim.Adam(rec.net.parameters(), 3e-3)
     gen = torch.Generator().manual_seed(0)
     losses = []
@@ -101,13 +101,15 @@ def test_loss_falls_when_overfitting_one_tiny_frame():
             loss.backward()
         opt.step()
         losses.append(loss.item())
-    assert np.mean(losses[-10:]) < 0.7 * np.mean(losses[:10])
+    # eps-prediction MSE: an untrained net scores ~1 (predicting zero scores 1); the tangential
+    # 2/3 of the noise cannot be predicted from a surface sample, so the floor lies near 0.67
+    assert np.mean(losses[:10]) > 0.95 and np.mean(losses[-10:]) < 0.9
 
 
 def test_condition_dropout_happens_at_batch_one_with_the_configured_rate(monkeypatch):
     rec, _ = _tiny("lidiff", n=20, r=2)
     rng = np.random.default_rng(0)
-    c = rec.prepare(_surface(rng, 40), rng)
+    c = rec.prepare(_surface(rng, 40))
     gt = _surface(rng, 40)
     seen = []
     real = rec.net.forward
@@ -130,7 +132,7 @@ def test_checkpoint_round_trip_same_seed_same_reconstruction(tmp_path):
     cfg = dataclasses.replace(cfg, model=rec.cfg, data=dataclasses.replace(cfg.data, points_per_frame=rec.n,
                                                                           gt_ratio=rec.r))
     rng = np.random.default_rng(0)
-    c = rec.prepare(_surface(rng, 200), rng)
+    c = rec.prepare(_surface(rng, 200))
     path = tmp_path / "m.pt"
     save_checkpoint(path, rec, cfg, {"step": 0})
     again, cfg2, _ = load_checkpoint(path, expect=cfg)
@@ -153,13 +155,15 @@ def test_bad_frames_fail_clearly():
     rec, _ = _tiny("lidiff")
     rng = np.random.default_rng(0)
     with pytest.raises(ValueError, match="empty"):
-        rec.prepare(np.zeros((0, 3)), rng)
+        rec.prepare(np.zeros((0, 3)))
     with pytest.raises(ValueError, match="non-finite"):
-        rec.prepare(np.array([[np.nan, 0, 0]] * 5), rng)
+        rec.prepare(np.array([[np.nan, 0, 0]] * 5))
     with pytest.raises(ValueError, match=r"\(N, 3\)"):
-        rec.prepare(np.zeros((5, 2)), rng)
+        rec.prepare(np.zeros((5, 2)))
     with pytest.raises(ValueError, match="prepare"):
-        rec.reconstruct(np.zeros((3, 3)))
+        rec.reconstruct(np.zeros((0, 3)))
+    with pytest.raises(ValueError, match="prepare"):
+        rec.reconstruct(np.zeros((3, 2)))
     with pytest.raises(ValueError, match="unknown variant"):
         config.ModelConfig(variant="nope")
 
@@ -167,7 +171,7 @@ def test_bad_frames_fail_clearly():
 def test_cached_condition_branch_gives_the_same_noise():
     rec, _ = _tiny("ours")
     rng = np.random.default_rng(0)
-    c, p = rec.prepare(_surface(rng, 200), rng), rec.prepare(_surface(rng, 200), rng)
+    c, p = rec.prepare(_surface(rng, 200)), rec.prepare(_surface(rng, 200))
     cond, cb, prev, pb = rec._inputs([c, c], [p, p])
     x = torch.as_tensor(np.repeat(c, rec.r, 0), dtype=torch.float32).repeat(2, 1)
     xb = torch.repeat_interleave(torch.arange(2), len(x) // 2)
@@ -198,3 +202,68 @@ def test_training_exports_and_resumes_with_a_larger_budget(tmp_path):
     other = replace(cfg, model=replace(cfg.model, attention_depth=2))
     with pytest.raises(ValueError, match="another config"):
         train.train(other, "ur", out_dir=tmp_path / "run", export_dir=tmp_path, progress=False, tag="t")
+
+
+def test_any_density_in_the_requested_size_out_and_every_input_point_used():
+    """Issue 13: the whole gated frame conditions the output (no random subset), of any size."""
+    rec, _ = _tiny("ours")
+    rng = np.random.default_rng(0)
+    for n_in, n_out in ((30, 100), (200, 1000), (900, 700)):
+        c = rec.prepare(_surface(rng, n_in))
+        out = rec.reconstruct(c, c, steps=2, generator=torch.Generator().manual_seed(0), points=n_out)
+        assert out.shape == (n_out, 3) and np.isfinite(out).all()
+    # moving one input point far from the others changes the output near it, and only there
+    c = rec.prepare(_surface(np.random.default_rng(1), 200))
+    moved = c.copy()
+    far = np.argmax(c[:, 0])                     # the northernmost point: nothing else near it
+    moved[far, 0] += 10.0                        # 10 m beyond the footprint
+    a = rec.reconstruct(c, c, steps=2, generator=torch.Generator().manual_seed(0), points=1000)
+    b = rec.reconstruct(moved, c, steps=2, generator=torch.Generator().manual_seed(0), points=1000)
+    near_new = np.linalg.norm(b[:, :2] - moved[far, :2], axis=1) < 1.5
+    assert near_new.sum() >= 3 and np.linalg.norm(a[:, :2] - moved[far, :2], axis=1).min() > 1.5
+
+
+def test_spread_covers_the_frame_evenly_and_keeps_every_point():
+    from studyutils.recon.gate import spread
+
+    rng = np.random.default_rng(0)
+    p = _surface(rng, 500)
+    start = spread(p, 1234)                      # 2 replicas of each + 234 farthest-point picks
+    assert start.shape == (1234, 3)
+    uniq, counts = np.unique(start, axis=0, return_counts=True)
+    assert len(uniq) == 500 and set(counts) <= {2, 3} and (counts == 3).sum() == 234
+    fewer = spread(p, 100)                       # farther apart than 100 random picks would be
+    from scipy.spatial import cKDTree
+
+    gap = lambda q: cKDTree(q).query(q, k=2)[0][:, 1].min()  # noqa: E731
+    assert gap(fewer) > gap(p[rng.choice(500, 100, replace=False)])
+    with pytest.raises(ValueError, match="non-empty"):
+        spread(p[:0], 10)
+
+
+def test_the_point_branch_sees_offsets_below_the_voxel_size():
+    """Two noisy points in one voxel get different noise only through the point branch."""
+    rec, _ = _tiny("lidiff")
+    rng = np.random.default_rng(0)
+    c = rec.prepare(_surface(rng, 200))
+    cond, cb, _, _ = rec._inputs([c], None)
+    x = torch.as_tensor(c[:1], dtype=torch.float32).repeat(2, 1)
+    x[1, 2] += 0.3 * rec.cfg.voxel_m             # same voxel (or its neighbour), other height
+    for mod in rec.net.point.modules():          # a branch that is not all-zero
+        if isinstance(mod, torch.nn.Linear):
+            torch.nn.init.normal_(mod.weight, std=0.5)
+    rec.net.eval()
+    with torch.no_grad():
+        eps = rec.net(x, torch.zeros(2, dtype=torch.long), cond, cb, None, None, torch.tensor([20]),
+                      torch.tensor([False]))
+        feats = rec.net._point_features(x, torch.zeros(2, dtype=torch.long),
+                                        sparse.voxelize(x, torch.zeros(2, dtype=torch.long), 1, rec.cfg.voxel_m,
+                                                        sparse.grid_origin([x, cond], rec.cfg.voxel_m)),
+                                        torch.zeros(1, rec.cfg.time_dim), torch.ones(1),
+                                        rec.net.condition(cond, cb, None, None, 1,
+                                                          sparse.grid_origin([x, cond], rec.cfg.voxel_m)),
+                                        rec.cfg.voxel_m)
+    k = rec.cfg.point_knn
+    knn = feats[:, 3:3 + 3 * k].reshape(2, k, 3)
+    assert torch.isclose(knn[0, 0], torch.zeros(3), atol=1e-6).all()  # its own input point first
+    assert not torch.allclose(knn[0], knn[1]) and not torch.allclose(eps[0], eps[1])

@@ -57,14 +57,6 @@ def test_terrains_are_seeded_and_carry_obstacles():
         Terrain("ur").surface((0, 5000), (0, 10))
 
 
-@pytest.fixture(scope="module")
-def quick_ur(tmp_path_factory):
-    if paths.data_mirror() is None:
-        pytest.skip("STUDYUTILS_DATA_MIRROR not set")
-    cfg = config.get_preset("quick")
-    return cfg, dsm.build_dataset(cfg, "ur", progress=False)
-
-
 def test_dataset_shapes_and_frames(quick_ur):
     cfg, ds = quick_ur
     n, r = cfg.data.points_per_frame, cfg.data.gt_ratio
@@ -85,10 +77,16 @@ def test_gt_covers_the_frame_footprint(quick_ur):
     _, ds = quick_ur
     from scipy.spatial import cKDTree
 
+    from scipy.spatial import ConvexHull
+
     for i in (0, len(ds) // 2, len(ds) - 1):
-        # every clean footprint point has a stitched-GT point near it: the GT covers the footprint
+        # every clean footprint point has a stitched-GT point near it: the GT covers the footprint.
+        # The bound is in units of the GT's sample spacing: a uniform sample of density rho has a
+        # 95 % nearest-neighbour distance of sqrt(-ln 0.05 / (pi rho)); holes show as a multiple
+        # of it (2.2 = the former 3 m bound at 3,000 GT points per quick frame).
         d, _ = cKDTree(ds.gt[i]).query(ds.gt_clean[i])
-        assert np.quantile(d, 0.95) < 3.0
+        rho = len(ds.gt[i]) / ConvexHull(ds.gt_clean[i][:, :2]).volume
+        assert np.quantile(d, 0.95) < 2.2 * np.sqrt(-np.log(0.05) / (np.pi * rho))
         # and the stitched GT lies on the true surface up to the sonar noise (median)
         d2, _ = cKDTree(ds.gt_clean[i]).query(ds.gt[i])
         assert np.median(d2) < 1.5

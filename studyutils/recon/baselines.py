@@ -42,9 +42,11 @@ def mid_interpolation(points, n_out: int, rng: np.random.Generator) -> np.ndarra
 
 
 def diffusion_start(points, n_out: int, rng: np.random.Generator, sigma_m: float = 1.0) -> np.ndarray:
-    """x_T of the local diffusion: the input tiled to ``n_out`` points plus N(0, sigma_m^2); (n_out, 3)."""
-    p = _frame(points)
-    return p[np.arange(n_out) % len(p)] + rng.normal(0.0, sigma_m, (n_out, 3))
+    """x_T of the local diffusion: its start spread evenly over the input
+    (:func:`studyutils.recon.gate.spread`) plus N(0, sigma_m^2); (n_out, 3)."""
+    from studyutils.recon.gate import spread
+
+    return spread(_frame(points), n_out) + rng.normal(0.0, sigma_m, (n_out, 3))
 
 
 def footprint_samples(points, n: int, rng: np.random.Generator) -> np.ndarray:

@@ -25,11 +25,38 @@ def outlier_gate(points: np.ndarray, gate_m: float = 1.0, k: int = 16) -> np.nda
     return np.abs(p[:, 2] - med) <= gate_m
 
 
-def gate_and_resample(points: np.ndarray, n: int, rng: np.random.Generator, gate_m: float = 1.0) -> np.ndarray:
-    """Gate a frame, then draw exactly ``n`` of the kept points (with replacement only if fewer)."""
+def gated(points: np.ndarray, gate_m: float = 1.0) -> np.ndarray:
+    """Every point of a frame that passes the gate, (M, 3) -> (K, 3); a clear error if none does."""
     p = np.asarray(points, dtype=np.float64)
     kept = p[outlier_gate(p, gate_m)]
     if len(kept) == 0:
         raise ValueError("the outlier gate removed every point of the frame")
-    idx = rng.choice(len(kept), size=n, replace=len(kept) < n)
-    return kept[idx]
+    return kept
+
+
+def spread(points: np.ndarray, m: int) -> np.ndarray:
+    """``m`` starting points spread evenly over a frame's points (K, 3) -> (m, 3).
+
+    The local diffusion starts from replicas of the input (eq. 3). Each of the K points is
+    replicated ``m // K`` times and the remaining ``m % K`` replicas go to a farthest-point sample
+    (open3d), so the start covers the footprint evenly; for ``m < K`` it is the farthest-point
+    sample of ``m`` points. Deterministic: the same frame gives the same start.
+    """
+    import open3d as o3d
+
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or len(p) == 0:
+        raise ValueError(f"spread needs a non-empty (K, 3) cloud, got shape {p.shape}")
+    if m < 1:
+        raise ValueError(f"the output size must be at least 1, got {m}")
+    k = len(p)
+
+    def fps(n: int) -> np.ndarray:
+        if n == 0:
+            return p[:0]
+        if n >= k:
+            return p
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
+        return np.asarray(pcd.farthest_point_down_sample(n).points)
+
+    return np.concatenate([np.repeat(p, m // k, axis=0), fps(m % k)]) if m >= k else fps(m)

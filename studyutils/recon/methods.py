@@ -4,6 +4,8 @@
 that frame's sensor coordinates. Methods:
 
 * ``raw``        the input frame itself (N points, not gated): the reference "do nothing";
+* ``gated``      the outlier-gated input itself: what every method starts from, and what a
+  reconstruction must beat (DESIGN.md sec. 5);
 * ``mid_i_raw``  Mid-I on the raw (ungated) input;
 * ``mid_i``      Mid-I on the outlier-gated input (the baseline to beat, DESIGN.md sec. 11);
 * ``gp``         the sparse GP on the gated input;
@@ -12,7 +14,13 @@ that frame's sensor coordinates. Methods:
 * ``lidiff``, ``ours``, ``ours_s``, ``ours_t``, ``pudm``: a trained checkpoint
   (``data/checkpoints/<train_family>_<variant>_<preset>[_<tag>].pt``), X_{i-1} from the survey;
 * ``gradpu``, ``pointr``: the trained upsampling baselines (:mod:`studyutils.recon.upsamplers`) on
-  the gated input.
+  the gated input;
+* ``gt_clean``   the floor: r x N samples of the true surface over the frame's footprint (not a
+  method: the score of a perfect reconstruction of that size against the stitched ground truth).
+
+``density`` sets the input of every method (issue 13, "any density in"): ``None`` the dataset's
+frame (N returns), an int n a seeded random thinning of that frame to n returns, ``"ping"`` the
+whole ping (:mod:`studyutils.sim.pings`). X_{i-1} gets the same treatment.
 
 Results are cached in ``<cache>/recon/`` under a key of the method, the dataset key, the frame
 indices, the seed, the sampling settings, the checkpoint file's sha256 and the model code's
@@ -33,13 +41,13 @@ from studyutils.study import paths
 from studyutils.study.config import UPSAMPLERS, VARIANTS, StudyConfig
 from studyutils.study.seeding import stream
 
-BASELINES = ("raw", "mid_i_raw", "mid_i", "gp", "x_t")
+BASELINES = ("raw", "gated", "mid_i_raw", "mid_i", "gp", "x_t", "gt_clean")
 DIFFUSION = VARIANTS
 LEARNED = DIFFUSION + UPSAMPLERS
 METHODS = BASELINES + LEARNED
-LABELS = {"raw": "raw input", "mid_i_raw": "Mid-I (raw input)", "mid_i": "Mid-I", "gp": "GP", "x_t": "x_T (start)",
+LABELS = {"raw": "raw input", "gated": "gated input", "mid_i_raw": "Mid-I (raw input)", "mid_i": "Mid-I", "gp": "GP", "x_t": "x_T (start)",
           "lidiff": "LiDiff", "ours_s": "Ours-S", "ours_t": "Ours-T", "ours": "Ours", "pudm": "PUDM",
-          "gradpu": "Grad-PU", "pointr": "PoinTr"}
+          "gradpu": "Grad-PU", "pointr": "PoinTr", "gt_clean": "true surface (floor)"}
 
 
 def _file_sha(path: Path) -> str:
@@ -55,9 +63,11 @@ def available(method: str, cfg: StudyConfig, train_family: str = "ur", tag: str 
     return method in BASELINES or checkpoint_path(method, cfg, train_family, tag).is_file()
 
 
-def _key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag) -> str:
+def _key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag, density) -> str:
     parts = {"method": method, "dataset": ds.meta["key"], "indices": [int(i) for i in indices], "seed": seed,
              "n": cfg.data.points_per_frame, "r": cfg.data.gt_ratio, "gate": cfg.model.gate_m}
+    if density is not None:
+        parts["density"] = density
     if method in DIFFUSION:
         from studyutils.recon.train import code_version
 
@@ -72,13 +82,38 @@ def _key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag) -> 
     return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:16]
 
 
+def input_frames(ds, i: int, cfg: StudyConfig, density=None, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """X_i and X_{i-1} (in frame i's coordinates) of frame ``i`` at ``density`` (see the module doc)."""
+    j = max(int(i) - 1, 0)
+    if density is None:
+        return ds.points[i].astype(np.float64), ds.previous_in_frame(int(i)).astype(np.float64)
+    if density == "ping":
+        from studyutils.sim.pings import survey_pings
+
+        pings = survey_pings(cfg, ds.meta["family"])
+        cur, prev = pings[i], pings[j]
+    elif isinstance(density, (int, np.integer)) and not isinstance(density, bool) and density > 0:
+        def thin(k):
+            pts = ds.points[k].astype(np.float64)
+            if len(pts) <= density:
+                return pts
+            return pts[stream(seed, f"methods/density/{int(density)}/{k}").choice(len(pts), int(density), replace=False)]
+        cur, prev = thin(i), thin(j)
+    else:
+        raise ValueError(f"density must be None, a positive int or 'ping', got {density!r}")
+    rel = np.linalg.inv(ds.poses[i]) @ ds.poses[j]
+    return cur, prev @ rel[:3, :3].T + rel[:3, 3]
+
+
 def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family: str = "ur", seed: int = 0,
                        steps: int | None = None, guidance: float | None = None, progress: bool = False,
-                       cache: bool = True, tag: str = "") -> list[np.ndarray]:
+                       cache: bool = True, tag: str = "", density=None) -> list[np.ndarray]:
     """Reconstructions of frames ``indices`` of dataset ``ds`` by ``method``: list of (rN, 3).
 
     ``tag`` picks a diffusion checkpoint trained with overridden settings (e.g. ``sweep_depth2``);
-    ``steps`` and ``guidance`` (default: the preset's) apply to the diffusion methods only.
+    ``steps`` and ``guidance`` (default: the preset's) apply to the diffusion methods only;
+    ``density`` picks the input (module doc). The output has r x N points whatever the input
+    size (``raw`` returns the input itself).
     """
     from tqdm.auto import tqdm
 
@@ -95,16 +130,20 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
         from studyutils.recon import train, upsamplers
 
         (upsamplers.load if method in UPSAMPLERS else train.load_checkpoint)(ckpt)  # the clear "no checkpoint" error
-    key = _key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag)
+    if method == "gt_clean":
+        return [ds.gt_clean[i].astype(np.float64) for i in indices]
+    key = _key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag, density)
     path = paths.cache_dir() / "recon" / f"{method}{'_' + tag if tag else ''}_{key}.npz"
     if cache and path.is_file():
-        with np.load(path) as f:
+        with np.load(path, allow_pickle=False) as f:
+            if "offsets" in f.files:
+                return np.split(f["points"].astype(np.float64), f["offsets"][1:-1])
             return list(f["points"].astype(np.float64))
     recon = net = None
     if method in DIFFUSION:  # loaded only when something has to be reconstructed
         from studyutils.recon.train import load_checkpoint
 
-        recon, _, _ = load_checkpoint(ckpt, expect=cfg, fields=("data.points_per_frame", "data.gt_ratio"))
+        recon, _, _ = load_checkpoint(ckpt)  # any density in: the output size is this preset's m
     elif method in UPSAMPLERS:
         from studyutils.recon import upsamplers
 
@@ -112,7 +151,7 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
     out = []
     for i in tqdm(indices, desc=f"{LABELS[method]}", disable=not progress):
         rng = stream(seed, f"methods/{method}/{i}")
-        frame = ds.points[i].astype(np.float64)
+        frame, prev_frame = input_frames(ds, i, cfg, density, seed)
         if method == "raw":
             out.append(frame)
             continue
@@ -126,20 +165,24 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
 
                 out.append(upsamplers.reconstruct(net, kept, m))
                 continue
+            if method == "gated":
+                out.append(kept)
+                continue
             fn = {"mid_i": baselines.mid_interpolation, "gp": baselines.gp_reconstruction,
                   "x_t": baselines.diffusion_start}[method]
             out.append(fn(kept, m, rng))
             continue
         import torch
 
-        cond = recon.prepare(frame, rng)
-        prev = recon.prepare(ds.previous_in_frame(i).astype(np.float64), rng)
+        cond = recon.prepare(frame)
+        prev = recon.prepare(prev_frame)
         gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
-        out.append(recon.reconstruct(cond, prev, steps, guidance, gen))
+        out.append(recon.reconstruct(cond, prev, steps, guidance, gen, points=m))
     if cache:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".tmp.npz")
-        np.savez(tmp, points=np.stack(out).astype(np.float32))
+        offsets = np.concatenate([[0], np.cumsum([len(o) for o in out])])  # raw frames differ in size
+        np.savez(tmp, points=np.concatenate(out).astype(np.float32), offsets=offsets)
         tmp.replace(path)
     return out
 

@@ -23,6 +23,12 @@ pudm     nearest condition voxel   -                     -   (global DDPM, norma
   bottleneck feature: the prototype's main lever (DESIGN.md sec. 11).
 * Spatial attention (eq. 5) after the encoder: Q from the noisy bottleneck F_n, K and V from F_c;
   F_f = F_n + MLP(attn) goes to the decoder.
+* Point branch (beyond the paper, DESIGN.md sec. 5 "point-level precision"; SPVConv's
+  point-voxel design): the voxel U-Net gives every point of a voxel the same feature, which is
+  coarse against the small-t noise. Each noisy point also sees its offset inside its voxel and
+  the offsets to its ``point_knn`` nearest input points (in voxel units, nearest first), with the
+  timestep embedding, through a per-point MLP; its output is added to the point's voxel feature
+  before the head. Every variant has it (one code path); ``point_knn = 0`` gives LiDiff's head.
 
 Deviation, documented: the paper's Ours-S *replaces* LiDiff's nearest-condition fusion by the
 spatial attention; here the attention is *added* to it, because without per-stage conditioning
@@ -51,6 +57,8 @@ from studyutils.study.config import ModelConfig
 
 OFFSET_CLAMP = 8.0
 """Relative offsets to the matched condition voxel are clamped to +-8 voxels of that level."""
+KNN_CLAMP = 4.0
+"""The point branch's offsets to the nearest input points are clamped to +-4 finest voxels."""
 
 
 def timestep_embedding(t: torch.Tensor, dim: int) -> torch.Tensor:
@@ -178,6 +186,10 @@ class DiffusionNet(nn.Module):
         self.temporal = AttentionStack(w[4], cfg.attention_heads, cfg.attention_depth, 8 * coarse) if cfg.temporal else None
         self.spatial = AttentionStack(w[4], cfg.attention_heads, cfg.attention_depth, 8 * coarse) if cfg.spatial else None
         self.head = nn.Sequential(nn.Linear(w[0] + 3, 32), nn.LeakyReLU(0.1), nn.Linear(32, 3))
+        k = cfg.point_knn
+        self.point = nn.Sequential(nn.Linear(3 + 3 * k + 1 + td, 2 * w[0]), nn.LeakyReLU(0.1),
+                                   nn.Linear(2 * w[0], 2 * w[0]), nn.LeakyReLU(0.1),
+                                   nn.Linear(2 * w[0], w[0])) if k > 0 else None
 
     # -------------------------------------------------------------------------------- helpers
     @staticmethod
@@ -277,7 +289,30 @@ class DiffusionNet(nn.Module):
                                   c4.features[pm], pos4[pm], c4.indices[pm, 0] - bsz, bsz)
             cond_levels[4] = cond_levels[4].replace_feature(fused)
         trees = [self._key_trees(c.indices, pos, bsz) for c, pos in zip(cond_levels, cond_pos)]
-        return {"levels": cond_levels, "pos": cond_pos, "trees": trees}
+        cb = cond_batch.cpu().numpy()
+        points = [cond[torch.from_numpy(np.flatnonzero(cb == b))].detach().cpu().numpy() for b in range(bsz)]
+        point_trees = [cKDTree(p) if len(p) else None for p in points] if self.point is not None else None
+        return {"levels": cond_levels, "pos": cond_pos, "trees": trees, "points": points, "point_trees": point_trees}
+
+    def _point_features(self, x_t, x_batch, xv, tau, keep, cond_state, voxel_m) -> torch.Tensor:
+        """The point branch's input (P, 3 + 3k + 1 + td): offset in the voxel, the offsets to the
+        k nearest input points of the same item (voxel units, clamped, nearest first; zero for a
+        dropped condition), a keep flag, and the timestep embedding."""
+        k = self.cfg.point_knn
+        xp, xb = x_t.detach().cpu().numpy(), x_batch.cpu().numpy()
+        knn = np.zeros((len(xp), k, 3), np.float32)
+        for b, tree in enumerate(cond_state["point_trees"]):
+            qi = np.flatnonzero(xb == b)
+            if len(qi) == 0 or tree is None or not keep[b]:
+                continue
+            kk = min(k, tree.n)
+            _, idx = tree.query(xp[qi], k=kk)
+            idx = idx.reshape(len(qi), kk)
+            knn[qi, :kk] = cond_state["points"][b][idx] - xp[qi, None, :]
+        knn = torch.from_numpy(knn).to(x_t.device) / voxel_m
+        knn = knn.clamp(-KNN_CLAMP, KNN_CLAMP).reshape(len(xp), 3 * k) / KNN_CLAMP
+        pb = x_batch.long()
+        return torch.cat([xv.point_offset, knn, keep[pb][:, None], tau[pb]], 1)
 
     def _forward(self, x_t, x_batch, t, drop, voxel_m, scale_m, origin, cond_state):
         bsz = len(t)
@@ -304,8 +339,10 @@ class DiffusionNet(nn.Module):
             x = self.up[k](x)
             x = x.replace_feature(torch.cat([x.features, skips[l - 1].features], 1))
             x = self.dec[k](x)
-        per_point = torch.cat([x.features[xv.point_voxel], xv.point_offset], 1)
-        return self.head(per_point)
+        feat = x.features[xv.point_voxel]
+        if self.point is not None:  # the point branch, fused with the voxel features
+            feat = feat + self.point(self._point_features(x_t, x_batch, xv, tau, keep, cond_state, voxel_m))
+        return self.head(torch.cat([feat, xv.point_offset], 1))
 
     @staticmethod
     def _subset(x, mask):

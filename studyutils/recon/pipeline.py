@@ -5,11 +5,13 @@
 
 * input: frame X_i (any number of points, sensor coordinates, metres) and, for the temporal
   variants, X_{i-1} already moved into frame i's coordinates. Both pass the outlier gate
-  (:mod:`studyutils.recon.gate`) and are resampled to the model's N points.
+  (:mod:`studyutils.recon.gate`); every point that passes conditions the network, whatever the
+  frame's size (1,000 points or a whole 16,000-return ping: any density in, DESIGN.md sec. 5).
 * training loss (:meth:`Reconstructor.loss`): eq. 2 on the ground truth, condition dropped with
   probability ``cond_dropout`` for every item, whatever the batch size.
-* reconstruction (:meth:`Reconstructor.reconstruct`): r x N points, X_i replicated r times plus
-  unit noise, reversed by DPM-Solver with guidance.
+* reconstruction (:meth:`Reconstructor.reconstruct`): ``points`` output points (default r x N),
+  started from replicas spread evenly over the gated X_i (:func:`studyutils.recon.gate.spread`)
+  plus unit noise, reversed by DPM-Solver with guidance.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import numpy as np
 import torch
 
 from studyutils.recon import diffusion, sparse
-from studyutils.recon.gate import gate_and_resample
+from studyutils.recon.gate import gated, spread
 from studyutils.recon.model import DiffusionNet
 from studyutils.study.config import ModelConfig
 
@@ -40,9 +42,14 @@ class Reconstructor:
         self.is_global = cfg.variant == "pudm"
 
     # ------------------------------------------------------------------------------ inputs
-    def prepare(self, points: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """Gate a frame and resample it to N points: (M, 3) -> (N, 3)."""
-        return gate_and_resample(points, self.n, rng, self.cfg.gate_m)
+    @property
+    def m(self) -> int:
+        """The default output size r x N of the preset the model was trained at."""
+        return self.n * self.r
+
+    def prepare(self, points: np.ndarray) -> np.ndarray:
+        """Gate a frame: (M, 3) -> (K, 3), every point that passes (no sub-sampling)."""
+        return gated(points, self.cfg.gate_m)
 
     def _inputs(self, conds, prevs):
         """Concatenate per-item (N, 3) arrays into the network's point sets with batch indices."""
@@ -57,7 +64,7 @@ class Reconstructor:
 
     # ------------------------------------------------------------------------------ training
     def loss(self, conds: list, prevs: list | None, gts: list, generator: torch.Generator) -> torch.Tensor:
-        """Training loss on a batch: ``conds``/``prevs`` prepared (N, 3), ``gts`` (rN, 3) each."""
+        """Training loss on a batch: ``conds``/``prevs`` prepared (K_b, 3) of any size, ``gts`` (M_b, 3)."""
         b = len(conds)
         t = torch.randint(0, self.schedule.T, (b,), generator=generator)
         drop = torch.rand(b, generator=generator) < self.cfg.cond_dropout   # also at batch size 1
@@ -95,17 +102,19 @@ class Reconstructor:
     @torch.no_grad()
     def reconstruct(self, cond: np.ndarray, prev: np.ndarray | None = None, steps: int | None = None,
                     guidance: float | None = None, generator: torch.Generator | None = None,
-                    callback=None) -> np.ndarray:
-        """Dense reconstruction (rN, 3) of one prepared frame ``cond`` (N, 3) (and ``prev``).
+                    callback=None, points: int | None = None) -> np.ndarray:
+        """Dense reconstruction (points, 3) of one prepared frame ``cond`` (K, 3) (and ``prev``).
 
+        ``points``: the output size (default :attr:`m`, r x N of the training preset), whatever K.
         ``callback(k, t, x_t)`` sees the denoising trajectory (local variants only).
         """
         steps = steps or self.cfg.sample_steps
         w = self.cfg.guidance if guidance is None else guidance
+        m = int(points or self.m)
         self.net.eval()
         cond = np.asarray(cond, dtype=np.float64)
-        if cond.shape != (self.n, 3):
-            raise ValueError(f"the prepared frame must be ({self.n}, 3), got {cond.shape}; call prepare() first")
+        if cond.ndim != 2 or cond.shape[1] != 3 or len(cond) == 0:
+            raise ValueError(f"the prepared frame must be (K, 3) with K >= 1, got {cond.shape}; call prepare() first")
         if self.is_global:
             centre, scale = diffusion.normalise(cond)
             cond_in, prev_in, voxel, fscale = (cond - centre) / scale, None, self._global_voxel(scale), 1.0
@@ -114,8 +123,7 @@ class Reconstructor:
         items = [False] if w == 1.0 else [False, True]        # the cond and uncond passes in one batch
         c, cb, p, pb = self._inputs([cond_in] * len(items), None if prev_in is None else [prev_in] * len(items))
         drop = torch.tensor(items)
-        m = self.n * self.r
-        x_init = _tensor(np.repeat(cond_in, self.r, axis=0))
+        x_init = _tensor(spread(cond_in, m))
         # one grid for the whole reverse process: the condition branch is computed once. The
         # origin lies two coarse voxels (16 voxels) below every input point; the noisy points
         # stay within a few sigma (<= 1 m local, ~4 normalised units for PUDM) of it.

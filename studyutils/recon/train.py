@@ -169,6 +169,12 @@ def _frames(ds: dsm.MBESDataset, idx: np.ndarray, cfg: StudyConfig):
     return keep
 
 
+def input_density(cfg: StudyConfig, rng: np.random.Generator) -> int:
+    """The input size n of one training step: log-uniform in [min_points_per_frame, N]."""
+    lo, hi = min(cfg.train.min_points_per_frame, cfg.data.points_per_frame), cfg.data.points_per_frame
+    return int(round(np.exp(rng.uniform(np.log(lo), np.log(hi)))))
+
+
 def train(cfg: StudyConfig, family: str, out_dir: Path | None = None, resume: bool = True,
           progress: bool = True, export_dir: Path | None = None, tag: str = "") -> Path:
     """Train ``cfg.model.variant`` on ``family``'s training split; returns the exported checkpoint.
@@ -239,8 +245,8 @@ def train(cfg: StudyConfig, family: str, out_dir: Path | None = None, resume: bo
         pos += 1
         for group in optimizer.param_groups:
             group["lr"] = lr_at(epoch, cfg)
-        n = cfg.data.points_per_frame
-        draw = lambda p: p[rng.choice(len(p), n, replace=len(p) < n)]  # noqa: E731
+        n = input_density(cfg, rng)
+        draw = lambda p: p if len(p) <= n else p[rng.choice(len(p), n, replace=False)]  # noqa: E731
         recon.net.train()
         loss = recon.loss([draw(inputs[i])], [draw(inputs[-i - 1])], [ds.gt[i]], gen)
         optimizer.zero_grad()
@@ -296,11 +302,12 @@ def checkpoint_meta(path: Path) -> dict:
 
 def reconstruct_survey(recon: pipeline.Reconstructor, frames: list[np.ndarray], poses: np.ndarray,
                        seed: int = 0, steps: int | None = None, guidance: float | None = None,
-                       progress: bool = False) -> list[np.ndarray]:
+                       progress: bool = False, points: int | None = None) -> list[np.ndarray]:
     """Reconstruct every frame of a sequence, each with its predecessor as X_{i-1}.
 
-    ``frames``: list of (M_i, 3) arrays in their sensor coordinates; ``poses`` (F, 4, 4)
-    sensor-to-world. Returns a list of (rN, 3) arrays in the same coordinates.
+    ``frames``: list of (M_i, 3) arrays in their sensor coordinates, of any size; ``poses``
+    (F, 4, 4) sensor-to-world. Every gated point of a frame conditions it. Returns a list of
+    (points, 3) arrays in the same coordinates (default r x N of the checkpoint's preset).
     """
     from tqdm.auto import tqdm
 
@@ -309,13 +316,13 @@ def reconstruct_survey(recon: pipeline.Reconstructor, frames: list[np.ndarray], 
         raise ValueError(f"poses must be ({len(frames)}, 4, 4), got {poses.shape}")
     out = []
     for i in tqdm(range(len(frames)), desc="reconstruct", disable=not progress):
-        rng = stream(seed, f"reconstruct/{i}")
-        cond = recon.prepare(np.asarray(frames[i], np.float64), rng)
+        cond = recon.prepare(np.asarray(frames[i], np.float64))
         j = max(i - 1, 0)
         rel = np.linalg.inv(poses[i]) @ poses[j]
         prev_pts = np.asarray(frames[j], np.float64) @ rel[:3, :3].T + rel[:3, 3]
-        prev = recon.prepare(prev_pts, rng)
-        out.append(recon.reconstruct(cond, prev, steps, guidance, torch_generator(seed, f"reconstruct/{i}/noise")))
+        prev = recon.prepare(prev_pts)
+        out.append(recon.reconstruct(cond, prev, steps, guidance, torch_generator(seed, f"reconstruct/{i}/noise"),
+                                     points=points))
     return out
 
 

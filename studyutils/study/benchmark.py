@@ -99,8 +99,8 @@ def bench_encoder(preset="full", seed=0, repeats=20, variant="ours"):
     cfg, ds, i = _setup_frame(preset, seed)
     recon, mcfg, _ = load_checkpoint(shipped_checkpoint("ur", variant, preset))
     rng = np.random.default_rng(seed)
-    c = torch.as_tensor(recon.prepare(ds.points[i].astype(float), rng), dtype=torch.float32)
-    p = torch.as_tensor(recon.prepare(ds.previous_in_frame(i).astype(float), rng), dtype=torch.float32)
+    c = torch.as_tensor(recon.prepare(ds.points[i].astype(float)), dtype=torch.float32)
+    p = torch.as_tensor(recon.prepare(ds.previous_in_frame(i).astype(float)), dtype=torch.float32)
     net = recon.net
     base = _rss_mb()
 
@@ -129,8 +129,8 @@ def bench_sampler(preset="full", seed=0, repeats=3, variant="ours", steps=None, 
     cfg, ds, i = _setup_frame(preset, seed)
     recon, _, _ = load_checkpoint(shipped_checkpoint("ur", variant, preset, tag))
     rng = np.random.default_rng(seed)
-    c = recon.prepare(ds.points[i].astype(float), rng)
-    p = recon.prepare(ds.previous_in_frame(i).astype(float), rng)
+    c = recon.prepare(ds.points[i].astype(float))
+    p = recon.prepare(ds.previous_in_frame(i).astype(float))
     base = _rss_mb()
     out = time_repeats(lambda: recon.reconstruct(c, p, steps, guidance, torch.Generator().manual_seed(0)),
                        repeats, warmup=1)
@@ -203,8 +203,8 @@ def profile_sampler(preset="full", seed=0, variant="ours", steps=None, guidance=
     cfg, ds, i = _setup_frame(preset, seed)
     recon, _, _ = load_checkpoint(shipped_checkpoint("ur", variant, preset))
     rng = np.random.default_rng(seed)
-    c = recon.prepare(ds.points[i].astype(float), rng)
-    p = recon.prepare(ds.previous_in_frame(i).astype(float), rng)
+    c = recon.prepare(ds.points[i].astype(float))
+    p = recon.prepare(ds.previous_in_frame(i).astype(float))
     recon.reconstruct(c, p, 2, guidance, torch.Generator().manual_seed(0))  # warm-up
     prof = cProfile.Profile()
     prof.enable()

@@ -75,7 +75,13 @@ class ModelConfig:
     """``cosine`` (paper) or ``linear`` (the authors' released config: 3.5e-5 .. 0.007)."""
     timesteps: int = 1000
     reg_weight: float = 5.0
-    """gamma of the noise regulariser (mean^2 + (std - 1)^2)."""
+    """gamma of the noise regulariser (mean^2 + (std - 1)^2 over every predicted scalar; paper and
+    LiDiff: 5). On a seabed the tangential noise cannot be predicted from a surface sample, so the
+    regulariser pushes the normal component to std 1.3-2.0 at every t and the denoiser injects
+    noise at small t (DESIGN.md sec. 12); the CPU presets use 0 (plain eps-prediction MSE)."""
+    point_knn: int = 8
+    """k: every noisy point sees the offsets to its k nearest input points (the point branch,
+    SPVConv-style, fused with the voxel features before the head); 0 = LiDiff's head only."""
     cond_dropout: float = 0.2
     """Probability of dropping the condition in training (also at batch size 1)."""
     guidance: float = 6.0
@@ -121,6 +127,10 @@ class TrainConfig:
     max_steps: int = 100_000
     checkpoint_every_steps: int = 250
     log_every_steps: int = 25
+    min_points_per_frame: int = 1000
+    """Input density varied per step: each training frame keeps n input points, n drawn
+    log-uniformly from [min_points_per_frame, N] (every point of a smaller frame), so that one
+    checkpoint serves sparse and dense frames alike (DESIGN.md sec. 5, "any density in")."""
 
 
 @dataclass(frozen=True)
@@ -137,21 +147,26 @@ class StudyConfig:
 def _quick() -> StudyConfig:
     return StudyConfig(
         preset="quick",
-        data=DataConfig(points_per_frame=300, ur_frames=150, rm_frames=100, beam_resolution_deg=2.0,
+        data=DataConfig(points_per_frame=300, gt_ratio=5, ur_frames=150, rm_frames=100, beam_resolution_deg=2.0,
                         map_voxel_m=0.5),
-        model=ModelConfig(widths=(8, 8, 16, 16, 32), voxel_m=1.0, sample_steps=4, time_dim=16),
-        train=TrainConfig(max_minutes=0.5, max_steps=40, checkpoint_every_steps=20, log_every_steps=5),
+        model=ModelConfig(widths=(8, 8, 16, 16, 32), voxel_m=1.0, sample_steps=4, time_dim=16, reg_weight=0.0),
+        train=TrainConfig(max_minutes=0.5, max_steps=40, checkpoint_every_steps=20, log_every_steps=5,
+                          min_points_per_frame=100),
     )
 
 
 def _full() -> StudyConfig:
-    # 10,000 GT points are ~0.8 m apart: the paper's 0.2 m voxel at 40,000 points scales to ~0.5 m
-    return StudyConfig(preset="full", data=DataConfig(points_per_frame=1000, map_voxel_m=0.5),
-                       model=ModelConfig(widths=(16, 16, 32, 64, 128), voxel_m=0.5))
+    # the paper's real-world density: 4,000 points in, 20,000 out (r = 5). 20,000 GT points are
+    # ~0.55 m apart over a URTerrain-like footprint: the paper's 0.2 m voxel at 40,000 points
+    # scales to ~0.3-0.5 m; 0.5 m keeps a training step near 1 s on one core.
+    return StudyConfig(preset="full", data=DataConfig(points_per_frame=4000, gt_ratio=5, map_voxel_m=0.5),
+                       model=ModelConfig(widths=(16, 16, 32, 64, 128), voxel_m=0.5, reg_weight=0.0))
 
 
 def _paper() -> StudyConfig:
-    return StudyConfig(preset="paper", data=DataConfig(points_per_frame=4000),
+    # the paper's 4,000-8,000 points in and 40,000 GT points, at the full preset's r = 5; the
+    # paper's noise regulariser (gamma = 5) is kept here as the reference
+    return StudyConfig(preset="paper", data=DataConfig(points_per_frame=8000, gt_ratio=5),
                        model=ModelConfig(sample_steps=50), train=TrainConfig(max_minutes=24 * 60))
 
 

@@ -1,0 +1,20 @@
+#!/usr/bin/env bash
+# Every quick-preset checkpoint of data/checkpoints/ (the ones CI's quick notebooks and tests load):
+# 40 steps each, about 10 minutes for all on one core. Rerun after any change to the model code.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export OMP_NUM_THREADS=1 STUDYUTILS_DATA_MIRROR="${STUDYUTILS_DATA_MIRROR:-$(realpath ../shared/data/real)}"
+PY=${PY:-.venv/bin/python}
+mkdir -p build/logs
+for ds in ur rm; do
+    for v in ours lidiff ours_s ours_t pudm gradpu pointr; do
+        [[ $ds == rm && ( $v == ours_s || $v == ours_t ) ]] && continue
+        $PY -m studyutils train --dataset $ds --variant $v --preset quick --no-resume > build/logs/train_${ds}_${v}_quick.log 2>&1
+        echo "trained ${ds}_${v}_quick"
+    done
+done
+$PY -m studyutils train --dataset ur --variant ours --preset quick --no-resume --tag sweep_depth2 \
+    --set model.attention_depth=2 > build/logs/train_ur_ours_quick_sweep_depth2.log 2>&1
+$PY -m studyutils train --dataset ur --variant ours --preset quick --no-resume --tag sweep_voxel2.0 \
+    --set model.voxel_m=2.0 > build/logs/train_ur_ours_quick_sweep_voxel2.0.log 2>&1
+echo "trained the quick sweep checkpoints"

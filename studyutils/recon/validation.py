@@ -1,0 +1,89 @@
+"""Sampling settings chosen on the validation split (DESIGN.md sec. 5: validation chooses, test reports).
+
+The guidance weight w (eq. 6) and the number of solver steps need no retraining, so they are
+picked after training, on validation frames only: :func:`sampling_sweep` scores a grid of (w,
+steps) by mean CD (paper eq. 11) on every ``stride``-th validation frame (the guidance first, at
+a fixed step count; then the steps at the best guidance), and :func:`choose` takes the fewest
+steps whose CD lies within ``tolerance`` of the CD at the most steps. ``python -m studyutils validate`` runs both for a shipped checkpoint and
+writes ``<checkpoint>.sampling.json`` beside it; the preset's ``guidance`` and ``sample_steps``
+(:mod:`studyutils.study.config`) are set from that file, and a test checks they agree.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from studyutils.study.config import StudyConfig
+
+
+def sampling_sweep(cfg: StudyConfig, family: str, variant: str, guidances, steps, guidance_steps: int = 10,
+                   stride: int = 4, seed: int = 0, progress: bool = False) -> dict:
+    """Mean CD / FS-0.5 on every ``stride``-th validation frame, in two stages.
+
+    First every weight of ``guidances`` at ``guidance_steps`` solver steps; then the lowest-CD
+    weight at every count of ``steps``. Returns ``{"frames": [...], "best_guidance": w, "grid":
+    {"w=<w>,steps=<s>": {"guidance", "steps", "cd_mean", "fscore_mean", "cd_m"}}}``.
+    """
+    from studyutils.recon import methods
+    from studyutils.sim import dataset as dsm
+
+    ds = dsm.build_dataset(cfg, family, progress=False)
+    idx = ds.indices("val")[::stride]
+    if len(idx) == 0:
+        raise ValueError(f"{family}: the validation split is empty")
+    grid = {}
+
+    def run(w, s):
+        key = f"w={float(w):g},steps={int(s)}"
+        if key not in grid:
+            r = methods.evaluate(variant, ds, idx, cfg, train_family=family, seed=seed, steps=int(s),
+                                 guidance=float(w), progress=progress)
+            grid[key] = {"guidance": float(w), "steps": int(s), "cd_mean": r["cd_mean"],
+                         "fscore_mean": r["fscore_mean"], "cd_m": r["cd_m"]}
+        return grid[key]
+
+    best = min(guidances, key=lambda w: run(w, guidance_steps)["cd_mean"])
+    for s in steps:
+        run(best, s)
+    return {"frames": [int(i) for i in idx], "best_guidance": float(best), "guidance_steps": int(guidance_steps),
+            "grid": grid}
+
+
+def choose(sweep: dict, tolerance: float = 0.02) -> dict:
+    """At the sweep's best guidance: the fewest solver steps whose CD lies within ``tolerance``
+    (relative) of the CD at the most steps run. Returns ``{"guidance", "steps", "cd_mean",
+    "reference_steps", "reference_cd_mean", "tolerance"}``."""
+    w = sweep["best_guidance"]
+    runs = sorted((v for v in sweep["grid"].values() if v["guidance"] == w), key=lambda v: v["steps"])
+    if not runs:
+        raise ValueError(f"the sweep has no run at its best guidance w = {w:g}")
+    ref = runs[-1]
+    pick = next(v for v in runs if v["cd_mean"] <= ref["cd_mean"] * (1 + tolerance))
+    return {"guidance": w, "steps": pick["steps"], "cd_mean": pick["cd_mean"], "reference_steps": ref["steps"],
+            "reference_cd_mean": ref["cd_mean"], "tolerance": tolerance}
+
+
+def sampling_path(checkpoint: Path) -> Path:
+    return Path(checkpoint).with_suffix(".sampling.json")
+
+
+def write(checkpoint: Path, sweep: dict, chosen: dict, meta: dict) -> Path:
+    """Write the sweep and the choice beside ``checkpoint`` (atomically)."""
+    path = sampling_path(checkpoint)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps({"checkpoint": Path(checkpoint).name, "chosen": chosen, **meta, **sweep}, indent=1) + "\n")
+    tmp.replace(path)
+    return path
+
+
+def read(checkpoint: Path) -> dict | None:
+    """The recorded choice for ``checkpoint`` (None when it was never validated)."""
+    path = sampling_path(checkpoint)
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def summary_line(result: dict) -> str:
+    c = result["chosen"]
+    return (f"chosen on {len(result['frames'])} validation frames: w = {c['guidance']:g}, {c['steps']} steps "
+            f"(CD {c['cd_mean']:.4f} m; {c['reference_steps']} steps: {c['reference_cd_mean']:.4f} m)")

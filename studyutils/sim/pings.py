@@ -1,0 +1,47 @@
+"""The whole pings behind a survey dataset: every return of every frame, not only the N kept.
+
+A dataset frame X_i holds N returns drawn at random from its ping (:mod:`studyutils.sim.dataset`);
+a real MBES ping holds them all (about 16,000 at the paper's 0.5 deg beams). The density study
+of Table I (issue 13: "any density in") needs the whole pings, so :func:`survey_pings` flies the
+same survey with the same seeds again and returns every ping: the N points of frame i are a
+subset of ping i (a test checks it). Cached in ``<cache>/datasets/`` beside the dataset, under
+the dataset's own key, so a change to the simulation rebuilds both.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from studyutils.sim import dataset as dsm
+from studyutils.sim.terrain import Terrain
+from studyutils.study import paths
+from studyutils.study.config import StudyConfig
+
+
+def pings_path(cfg: StudyConfig, family: str):
+    return paths.cache_dir() / "datasets" / f"pings_{family}_{dsm._cache_key(cfg, family, 'survey')}.npz"
+
+
+def survey_pings(cfg: StudyConfig, family: str, progress: bool = False) -> list[np.ndarray]:
+    """Every whole ping of ``family``'s survey, in its frame's sensor coordinates: list of (M_i, 3).
+
+    Frame i of :func:`studyutils.sim.dataset.build_dataset` (same config) holds N of ping i's
+    returns. About as long as building the dataset the first time (seconds afterwards).
+    """
+    path = pings_path(cfg, family)
+    if path.is_file():
+        with np.load(path) as f:
+            return np.split(f["points"].astype(np.float64), f["offsets"][1:-1])
+    n_frames, altitude = dsm._family_params(cfg.data, family)
+    lay = dsm.LAYOUTS[family]
+    surface = Terrain(family, cfg.seed).surface(lay.strip_x, lay.strip_y, dsm.MESH_RESOLUTION_M)
+    waypoints = np.array([[lay.line_x0, lay.line_y], [lay.strip_x[1] - 25.0, lay.line_y]])
+    *_, pings = dsm._fly_and_ping(surface, waypoints, altitude, n_frames, cfg.data, cfg.seed,
+                                  f"{family}-survey", progress)
+    points = [np.asarray(p.points, dtype=np.float64) for p in pings]
+    offsets = np.concatenate([[0], np.cumsum([len(p) for p in points])])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, points=np.concatenate(points).astype(np.float32), offsets=offsets)
+    tmp.replace(path)
+    return points

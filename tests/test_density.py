@@ -1,0 +1,74 @@
+"""Any density in (issue 13): whole pings, thinned inputs, and sampling settings chosen on validation."""
+
+import numpy as np
+import pytest
+
+from studyutils.recon import methods, validation
+from studyutils.recon.train import shipped_checkpoint
+from studyutils.study import config
+
+
+def test_survey_pings_hold_every_dataset_frame(quick_ur):
+    from studyutils.sim.pings import survey_pings
+
+    cfg, ds = quick_ur
+    pings = survey_pings(cfg, "ur")
+    assert len(pings) == len(ds)
+    for i in (0, len(ds) // 2, len(ds) - 1):
+        assert len(pings[i]) == ds.n_returns[i] >= ds.points.shape[1] // 2
+        ping = {tuple(p) for p in pings[i].astype(np.float32)}
+        assert all(tuple(p) in ping for p in ds.points[i])   # the N returns are drawn from the ping
+    again = survey_pings(cfg, "ur")                            # from the cache: the same arrays
+    np.testing.assert_array_equal(again[3], pings[3].astype(np.float32).astype(np.float64))
+
+
+def test_input_frames_at_each_density(quick_ur):
+    cfg, ds = quick_ur
+    cur, prev = methods.input_frames(ds, 5, cfg)
+    np.testing.assert_array_equal(cur, ds.points[5])
+    n = ds.points.shape[1] // 3
+    cur, prev = methods.input_frames(ds, 5, cfg, density=n, seed=0)
+    assert len(cur) == len(prev) == n
+    again, _ = methods.input_frames(ds, 5, cfg, density=n, seed=0)
+    np.testing.assert_array_equal(cur, again)                  # seeded
+    ping, _ = methods.input_frames(ds, 5, cfg, density="ping")
+    assert len(ping) == ds.n_returns[5]
+    for bad in (0, -3, "all", 2.5, True):
+        with pytest.raises(ValueError, match="density"):
+            methods.input_frames(ds, 5, cfg, density=bad)
+
+
+def test_reconstructions_keep_the_output_size_at_every_density(quick_ur):
+    cfg, ds = quick_ur
+    m = cfg.data.points_per_frame * cfg.data.gt_ratio
+    for d in (50, None, "ping"):
+        for method in ("mid_i", "ours"):
+            out = methods.reconstruct_frames(method, ds, [7], cfg, density=d, cache=False)
+            assert out[0].shape == (m, 3) and np.isfinite(out[0]).all()
+    gated = methods.reconstruct_frames("gated", ds, [7], cfg, density="ping", cache=False)[0]
+    assert len(gated) <= ds.n_returns[7]
+
+
+def test_choose_takes_the_fewest_steps_within_tolerance():
+    def run(w, s, cd):
+        return {"guidance": w, "steps": s, "cd_mean": cd}
+
+    sweep = {"best_guidance": 4.0, "grid": {
+        "a": run(4.0, 3, 1.10), "b": run(4.0, 5, 1.015), "c": run(4.0, 10, 1.005), "d": run(4.0, 20, 1.00),
+        "e": run(1.0, 10, 1.20)}}
+    pick = validation.choose(sweep, tolerance=0.02)
+    assert (pick["guidance"], pick["steps"], pick["reference_steps"]) == (4.0, 5, 20)
+    assert validation.choose(sweep, tolerance=0.0)["steps"] == 20
+    with pytest.raises(ValueError, match="no run"):
+        validation.choose({"best_guidance": 9.0, "grid": sweep["grid"]})
+
+
+@pytest.mark.parametrize("family", ["ur", "rm"])
+def test_full_preset_samples_as_its_validation_chose(family):
+    """The full preset's guidance and steps are the ones recorded by `python -m studyutils validate`."""
+    record = validation.read(shipped_checkpoint(family, "ours", "full"))
+    if record is None:
+        pytest.skip(f"{family}_ours_full has not been validated")
+    full = config.get_preset("full").model
+    assert record["split"] == "val" and record["preset"] == "full"
+    assert (full.guidance, full.sample_steps) == (record["chosen"]["guidance"], record["chosen"]["steps"])
