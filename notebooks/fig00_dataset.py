@@ -26,7 +26,8 @@
 # for 420 frames at 1 Hz (0.24 m/s); a REMUS 100 at 1000 rpm cruises at 1.67 m/s, so our lines
 # are 700 m and 367 m long. Our raw pings hold about 16,000 returns (0.5 deg beams, 15 %
 # dropouts), more than the paper's 5,000-8,000, and are sub-sampled to the preset's N (full:
-# 1,000; the paper preset 4,000); ground truth is r x N = 10 N points (paper: 40,000).
+# 4,000, the paper's real-world density; the paper preset 8,000); ground truth is r x N = 5 N
+# points (full: 20,000; paper: 40,000). The whole pings stay available (`studyutils.sim.pings`).
 #
 # **Outputs:** `fig00_dataset.png` (terrains, tracks, split footprints), `fig00_dataset_frames.png`
 # (pyvista: input frames over their ground truth), `fig00_dataset_auv.png` (altitude and pitch),

@@ -19,11 +19,12 @@
 # accuracy; (c) CD has an interior optimum in the guidance weight (paper: at w = 6).
 #
 # **Deviations from the paper:** the paper's text gives no numbers for Fig. 6, only its reading of
-# the curves, so only the claims are compared. CPU sizes: the chosen voxel is 0.5 m at 10,000
-# output points (the paper's 0.2 m at 40,000 scaled, DESIGN.md sec. 5); the swept voxels are 0.35,
-# 0.5 and 1.0 m. Every depth and voxel model changes one setting of the shipped Ours
-# (`ur_ours_full`, depth 1, 0.5 m, 3,728 steps) and is trained from scratch for the same 3,728
-# steps with the same seed (`ur_ours_full_sweep_*`, `scripts/train_checkpoints.sh`); the shipped
+# the curves, so only the claims are compared. CPU sizes: the voxel is 0.5 m at 20,000 output
+# points (the paper's 0.2 m at 40,000 scaled, DESIGN.md sec. 5); the swept voxels are 0.35, 0.5
+# and 1.0 m. Every depth and voxel model changes one setting of the shipped Ours (`ur_ours_full`,
+# depth 1, 0.5 m) and is trained from scratch for the same steps with the same seed
+# (`ur_ours_full_sweep_*`, `scripts/train_checkpoints.sh`). At the 4,000-point preset of issue 13
+# the sweep models are not retrained yet: those settings read "not checked"; the shipped
 # Ours is the reference of both sweeps and the model of the guidance sweep. The evaluation uses every second URTerrain-like test frame (21 frames) to bound the runtime; the
 # statistical claims use a paired bootstrap on those frames. Cost is the measured time per frame
 # (10 steps, one thread, its own process) and the parameter count.

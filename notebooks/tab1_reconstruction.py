@@ -143,6 +143,7 @@ figures.save_figure(fig, "tab1_reconstruction_frames", {"summary": summary}, CFG
 DENSITIES = [max(CFG.data.points_per_frame // 4, 50), None, "ping"]
 DENSITY_NAMES = {str(DENSITIES[0]): f"{DENSITIES[0]:,} returns", "None": f"{CFG.data.points_per_frame:,} (dataset)",
                  "ping": "whole ping"}
+ds_ur = dsm.build_dataset(CFG, "ur", progress=False)
 den_idx = ds_ur.indices("test")[::3]
 den_methods = [m for m in ("raw", "gated", "mid_i", "gp", "lidiff", "ours") if methods.available(m, CFG, "ur")]
 density = {}
@@ -179,7 +180,6 @@ for d, b in beats_input.items():
 # %%
 from studyutils.recon import gate, gradpu, upsamplers
 
-ds_ur = dsm.build_dataset(CFG, "ur", progress=False)
 val_idx = ds_ur.indices("val")[::3]
 eta_sweep = {}
 if methods.available("gradpu", CFG, "ur"):
@@ -198,37 +198,41 @@ for eta in (0.0, 0.01, 0.05) if methods.available("gradpu", CFG, "ur") else ():
 figures.save_numbers("tab1_reconstruction_gradpu_step", {"eta_cd_m": eta_sweep, "frames": [int(i) for i in val_idx]}, CFG)
 
 # %% [markdown]
-# ## Why the diffusion models fall short here: what one network call can undo
-# For the first URTerrain-like test frame, the ground truth is noised to step t with each model's
-# own forward process and denoised by one network call. The plot divides the error of that
-# one-step estimate of the clean points by the error of doing nothing (x0 = x_t): below 1 the
-# network removes noise at step t; at sqrt(2) its output is as good as unit noise independent of
-# the true one (what the loss's std regulariser makes of an output that has learnt nothing). LiDiff's network gives every point of a voxel the same
-# noise (reference/anchors-model.md sec. 2.1); at this CPU scale the finest voxel (0.5 m) is
-# as large as most of the local process's noise (sigma <= 1 m), and PUDM's unit-sphere voxel is
-# 1-2 m at frame scale.
+# ## What one network call can undo, step by step (validation frames)
+# For three URTerrain-like validation frames, the ground truth is noised to step t with each
+# model's own forward process and denoised by one network call. The plot divides the error of
+# that one-step estimate of the clean points by the error of doing nothing (x0 = x_t), averaged
+# over the frames: below 1 the network removes noise at step t; at sqrt(2) its output is as good
+# as unit noise independent of the true one. The first release's networks (voxel-only head,
+# LiDiff's std regulariser) sat at 1.2-1.45 below t of about 100, so the last solver steps added
+# noise (DESIGN.md sec. 12); the point branch and the plain MSE loss are meant to bring every t
+# below 1 (issue 13's target, checked below).
 
 # %%
 from studyutils.recon import diagnostics
 
-i0 = int(ds_ur.indices("test")[0])
+val_all = ds_ur.indices("val")
+diag_frames = [int(i) for i in val_all[:: max(1, len(val_all) // 3)][:3]]
 TS = [5, 20, 50, 100, 200, 400, 700, 900]
 denoise = {}
 fig, ax = plt.subplots(figsize=(7, 3.8), layout="constrained")
 for m in [m for m in ("lidiff", "ours", "pudm") if m in results["ur"]]:
     recon, _, _ = train.load_checkpoint(methods.checkpoint_path(m, CFG, "ur"))
-    rng = np.random.default_rng(SEED)
-    cond = recon.prepare(ds_ur.points[i0].astype(float))
-    prev = recon.prepare(ds_ur.previous_in_frame(i0).astype(float))
-    denoise[m] = diagnostics.denoising_error(recon, cond, prev, ds_ur.gt[i0].astype(float), TS, seed=SEED)
+    per_frame = []
+    for i0 in diag_frames:
+        cond = recon.prepare(ds_ur.points[i0].astype(float))
+        prev = recon.prepare(ds_ur.previous_in_frame(i0).astype(float))
+        per_frame.append(diagnostics.denoising_error(recon, cond, prev, ds_ur.gt[i0].astype(float), TS, seed=SEED))
+    denoise[m] = [{"t": t, "ratio": float(np.mean([f[k]["ratio"] for f in per_frame])),
+                   "ratio_per_frame": [f[k]["ratio"] for f in per_frame]} for k, t in enumerate(TS)]
     ax.semilogx(TS, [r["ratio"] for r in denoise[m]], "o-", label=LABELS[m])
     print(LABELS[m], " ".join(f"t={r['t']}: {r['ratio']:.2f}" for r in denoise[m]))
 ax.axhline(1.0, color="k", lw=0.8)
 ax.axhline(np.sqrt(2), color="0.5", lw=0.8, ls="--")
 ax.set(xlabel="diffusion step t", ylabel="one-step x0 error / error of x0 = x_t",
-       title=f"URTerrain-like frame {i0}: below 1 the network removes noise")
+       title=f"URTerrain-like validation frames {diag_frames}: below 1 the network removes noise")
 ax.legend()
-figures.save_figure(fig, "tab1_reconstruction_denoising", {"frame": i0, "denoising": denoise}, CFG)
+figures.save_figure(fig, "tab1_reconstruction_denoising", {"frames": diag_frames, "denoising": denoise}, CFG)
 
 # %% [markdown]
 # ## Check: the paper's claims
@@ -267,6 +271,9 @@ for fam in FAMILIES:
             max(res[m]["cd_mean"] for m in local) < min(res[m]["cd_mean"] for m in normalising))
     else:
         verdicts[f"{fam}: local diffusion beats normalising"] = "not checked (normalising methods not run)"
+if "ours" in denoise:  # (sanity, issue 13's target) the network removes noise at every step
+    verdicts["ur: (sanity) ours' one-step denoising ratio below 1 at every t (validation)"] = bool(
+        max(r["ratio"] for r in denoise["ours"]) < 1.0)
 if beats_input:  # (beyond the paper) a reconstruction must never be worse than its own input
     verdicts["ur: (beyond the paper) ours beats its gated input on every frame at every density"] = bool(
         all(b["frames_better"] == b["frames"] for b in beats_input.values()))

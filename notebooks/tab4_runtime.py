@@ -21,7 +21,7 @@
 # **Claim checked:** the paper's: the loop runs in real time (sampler + terrain + planning under
 # the 1 s period at 1 Hz), here on a CPU instead of a GPU. The verdict is printed and stored.
 #
-# **Deviations from the paper:** CPU, CPU sizes (N = 1,000, 10,000 output points, widths
+# **Deviations from the paper:** CPU, CPU sizes (N = 4,000, 20,000 output points, widths
 # 16-128); memory is the peak resident memory added by each module in its own process, not GPU
 # memory.
 #
@@ -66,13 +66,14 @@ figures.save_numbers("tab4_runtime_profile", prof, CFG)
 
 # %% [markdown]
 # ## Where the sampler's time goes: steps, guidance and CD
-# A few test frames reconstructed with the shipped `ours` checkpoint at several solver step counts,
+# A few validation frames (validation chooses, the test split only reports) reconstructed with the
+# shipped `ours` checkpoint at several solver step counts,
 # with the preset's guidance w = 6 (two network passes per step, batched) and w = 1 (one pass). CD against the
 # stitched ground truth.
 
 # %%
 ds = dsm.build_dataset(CFG, "ur", progress=False)
-frames = ds.indices("test")[:: max(1, len(ds.indices("test")) // N_FRAMES)][:N_FRAMES]
+frames = ds.indices("val")[:: max(1, len(ds.indices("val")) // N_FRAMES)][:N_FRAMES]
 recon, _, _ = train.load_checkpoint(train.shipped_checkpoint("ur", "ours", CFG.preset))
 sweep = {}
 for w in (recon.cfg.guidance, 1.0):
@@ -117,13 +118,18 @@ rows, bench = [], {}
 bench["encoder"] = benchmark.run_isolated("encoder", preset=CFG.preset, seed=SEED, repeats=REPEATS["encoder"])
 bench["sampler"] = benchmark.run_isolated("sampler", preset=CFG.preset, seed=SEED, repeats=REPEATS["sampler"],
                                           steps=int(chosen[0][1]), guidance=float(chosen[0][0]))
+bench["sampler (whole ping in)"] = benchmark.run_isolated("sampler", preset=CFG.preset, seed=SEED,
+                                                           repeats=REPEATS["sampler"], steps=int(chosen[0][1]),
+                                                           guidance=float(chosen[0][0]), ping=True)
 bench["terrain"] = benchmark.run_isolated("terrain", preset=CFG.preset, seed=SEED, repeats=REPEATS["terrain"])
 bench["terrain (no OctoMap)"] = benchmark.run_isolated("terrain", preset=CFG.preset, seed=SEED,
                                                        repeats=REPEATS["terrain"], occupancy="none")
 for k in (512, 1024):
     bench[f"mppi K={k}"] = benchmark.run_isolated("mppi", preset=CFG.preset, seed=SEED, repeats=REPEATS["mppi"], samples=k)
 for name, b in bench.items():
-    paper = PAPER.get(name.split()[0], (None, None))
+    paper = PAPER.get(name.split()[0], (None, None)) if "ping" not in name else (None, None)
+    if "points_in" in b:
+        name = f"{name} ({b['points_in']:,} pts)"
     rows.append([name, "-" if paper[0] is None else f"{paper[0]:g}", f"{b['median_ms']:.1f}",
                  f"{b['p10_ms']:.1f}-{b['p90_ms']:.1f}", "-" if paper[1] is None else f"{paper[1]:g}", f"{b['peak_mb']:.0f}"])
 fig = plots.table_figure(rows, ["module", "paper ms (4090)", "ours ms (CPU)", "p10-p90 ms", "paper MB", "ours MB"],

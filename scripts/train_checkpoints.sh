@@ -1,12 +1,15 @@
 #!/usr/bin/env bash
-# Every full-preset training run behind the shipped checkpoints of data/checkpoints/, in two
-# lanes of one-thread runs (two one-thread runs use 2 cores better than one two-thread run).
-# Each run resumes from build/train/<name>/last.pt and is skipped when its checkpoint exists, so
-# the script can be stopped and restarted. Usage: scripts/train_checkpoints.sh [A|B] (default: both).
+# Every full-preset training run behind the shipped checkpoints of data/checkpoints/ (issue 13's
+# preset: 4,000 points in, 20,000 out), in two lanes of one-thread runs (two one-thread runs use
+# 2 cores better than one two-thread run). Each run resumes from build/train/<name>/last.pt and
+# is skipped when its checkpoint exists, so the script can be stopped and restarted.
+# Usage: scripts/train_checkpoints.sh [A|B] (default: both).
+# After a diffusion model of Table I is (re)trained, choose its sampling settings on the
+# validation split: .venv/bin/python -m studyutils validate --dataset ur --variant ours
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export OMP_NUM_THREADS=1 STUDYUTILS_DATA_MIRROR="${STUDYUTILS_DATA_MIRROR:-$(realpath ../shared/data/real)}"
-PY=.venv/bin/python
+PY=${PY:-.venv/bin/python}
 mkdir -p build/logs
 
 run() {  # run <dataset> <variant> <checkpoint stem> [train args...]
@@ -17,27 +20,32 @@ run() {  # run <dataset> <variant> <checkpoint stem> [train args...]
     echo "$(date +%T) done  $stem"
 }
 
+ours_steps() {  # the step count of the shipped Ours: Table II and Fig. 6 train to the same
+    $PY -c "import json; print(json.load(open('data/checkpoints/ur_ours_full.json'))['meta']['step'])"
+}
+
 lane_a() {
-    run ur ours ur_ours_full --minutes 30           # shipped in session 1 (3,728 steps; the Fig. 6 reference)
-    run ur lidiff ur_lidiff_full --minutes 30       # (4,477 steps)
-    run ur pudm ur_pudm_full --minutes 20
-    run ur ours_s ur_ours_s_full --steps 3728 --minutes 45   # Table II: the step count of Ours
-    run ur gradpu ur_gradpu_full --minutes 12
-    run rm gradpu rm_gradpu_full --minutes 12
-    # Fig. 6: one setting changed, the same 3,728 steps as Ours
-    run ur ours ur_ours_full_sweep_depth3 --steps 3728 --minutes 60 --tag sweep_depth3 --set model.attention_depth=3
-    run ur ours ur_ours_full_sweep_voxel1.0 --steps 3728 --minutes 60 --tag sweep_voxel1.0 --set model.voxel_m=1.0
+    run ur ours ur_ours_full --minutes 40           # shipped in session 3
+    run rm ours rm_ours_full --minutes 30           # shipped in session 3
+    run ur gradpu ur_gradpu_full --minutes 12       # shipped in session 3
+    local s; s=$(ours_steps)
+    run ur ours_s ur_ours_s_full --steps "$s" --minutes 60      # Table II (not yet at this preset)
+    run ur pudm ur_pudm_full --minutes 30
+    run ur pointr ur_pointr_full --minutes 15
+    run ur ours ur_ours_full_sweep_depth3 --steps "$s" --minutes 60 --tag sweep_depth3 --set model.attention_depth=3
+    run ur ours ur_ours_full_sweep_voxel1.0 --steps "$s" --minutes 60 --tag sweep_voxel1.0 --set model.voxel_m=1.0
 }
 
 lane_b() {
-    run rm ours rm_ours_full --minutes 25
-    run rm lidiff rm_lidiff_full --minutes 25
-    run rm pudm rm_pudm_full --minutes 20
-    run ur ours_t ur_ours_t_full --steps 3728 --minutes 45
-    run ur pointr ur_pointr_full --minutes 12
-    run rm pointr rm_pointr_full --minutes 12
-    run ur ours ur_ours_full_sweep_depth2 --steps 3728 --minutes 60 --tag sweep_depth2 --set model.attention_depth=2
-    run ur ours ur_ours_full_sweep_voxel0.35 --steps 3728 --minutes 60 --tag sweep_voxel0.35 --set model.voxel_m=0.35
+    run ur lidiff ur_lidiff_full --minutes 40       # shipped in session 3
+    run rm lidiff rm_lidiff_full --minutes 30       # shipped in session 3
+    run rm gradpu rm_gradpu_full --minutes 12       # shipped in session 3
+    local s; s=$(ours_steps)
+    run ur ours_t ur_ours_t_full --steps "$s" --minutes 60      # Table II (not yet at this preset)
+    run rm pudm rm_pudm_full --minutes 30
+    run rm pointr rm_pointr_full --minutes 15
+    run ur ours ur_ours_full_sweep_depth2 --steps "$s" --minutes 60 --tag sweep_depth2 --set model.attention_depth=2
+    run ur ours ur_ours_full_sweep_voxel0.35 --steps "$s" --minutes 60 --tag sweep_voxel0.35 --set model.voxel_m=0.35
 }
 
 case "${1:-both}" in

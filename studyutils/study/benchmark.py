@@ -121,20 +121,28 @@ def bench_encoder(preset="full", seed=0, repeats=20, variant="ours"):
     return out
 
 
-def bench_sampler(preset="full", seed=0, repeats=3, variant="ours", steps=None, guidance=None, tag=""):
+def bench_sampler(preset="full", seed=0, repeats=3, variant="ours", steps=None, guidance=None, tag="", ping=False):
+    """One frame's reconstruction; ``ping``: conditioned on the whole ping (~16,000 returns) instead
+    of the dataset's N, with the same output size."""
     import torch
 
     from studyutils.recon.train import load_checkpoint, shipped_checkpoint
 
     cfg, ds, i = _setup_frame(preset, seed)
     recon, _, _ = load_checkpoint(shipped_checkpoint("ur", variant, preset, tag))
-    rng = np.random.default_rng(seed)
-    c = recon.prepare(ds.points[i].astype(float))
+    if ping:
+        from studyutils.sim.pings import survey_pings
+
+        frame = survey_pings(cfg, "ur")[i]
+    else:
+        frame = ds.points[i].astype(float)
+    c = recon.prepare(frame)
     p = recon.prepare(ds.previous_in_frame(i).astype(float))
     base = _rss_mb()
     out = time_repeats(lambda: recon.reconstruct(c, p, steps, guidance, torch.Generator().manual_seed(0)),
                        repeats, warmup=1)
     out["peak_mb"] = max(0.0, _peak_mb() - base)
+    out["points_in"] = int(len(c))
     return out
 
 

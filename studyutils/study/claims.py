@@ -85,6 +85,11 @@ CLAIMS = [
                               for k, v in g("tab1_reconstruction_claims")["ours_vs_gated_input"].items()),
           _v("tab1_reconstruction_claims", "ur: (beyond the paper) ours beats its gated input on every frame at every density"),
           "tab1_reconstruction"),
+    Claim("(sanity, not in the paper)", "URTerrain: ours' one-step denoising beats doing nothing at every t "
+          "(validation frames)", "-",
+          lambda g: "max ratio " + f"{max(r['ratio'] for r in g('tab1_reconstruction_denoising')['denoising']['ours']):.2f}",
+          _v("tab1_reconstruction_claims", "ur: (sanity) ours' one-step denoising ratio below 1 at every t (validation)"),
+          "tab1_reconstruction"),
     Claim("(sanity, not in the paper)", "URTerrain: the reverse process improves on its start x_T (CD)",
           "-", lambda g: _cd(g, "ur", ["ours", "x_t"]),
           _v("tab1_reconstruction_claims", "ur: (sanity, not in the paper) ours beats its start x_T in CD"),
