@@ -93,3 +93,11 @@ def test_override_sets_typed_fields_and_refuses_bad_ones():
                        ("model.attention_depth=two", "takes a int"), ("model.variant=foo", "unknown variant")):
         with pytest.raises(ValueError, match=match):
             override(cfg, [bad])
+
+
+def test_dirty_check_leaves_the_figures_folder_out(monkeypatch, tmp_path):
+    """A run of every notebook rewrites figures/ as it goes: that is not a change of the code."""
+    monkeypatch.delenv("STUDYUTILS_FIGURES_DIR", raising=False)
+    assert figures._outputs_excluded() == [":(exclude)figures"]
+    monkeypatch.setenv("STUDYUTILS_FIGURES_DIR", str(tmp_path))  # outside the repository: nothing to leave out
+    assert figures._outputs_excluded() == []

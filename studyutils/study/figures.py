@@ -37,6 +37,15 @@ def _git(*args: str) -> str | None:
     return out.stdout.strip() if out.returncode == 0 else None
 
 
+def _outputs_excluded() -> list[str]:
+    """git pathspecs that leave the figures folder out, when it lies inside the repository."""
+    try:
+        rel = paths.figures_dir().resolve().relative_to(paths.ROOT.resolve())
+    except ValueError:
+        return []
+    return [f":(exclude){rel.as_posix()}"]
+
+
 def package_versions(names=PACKAGES) -> dict[str, str | None]:
     out = {}
     for name in names:
@@ -48,8 +57,12 @@ def package_versions(names=PACKAGES) -> dict[str, str | None]:
 
 
 def provenance(cfg: StudyConfig | None = None) -> dict:
-    """Where a result came from: code, environment, machine, preset and seed."""
-    status = _git("status", "--porcelain")
+    """Where a result came from: code, environment, machine, preset and seed.
+
+    ``git_dirty`` says whether the code differs from ``git_commit``: the figures folder itself is
+    left out (a run of every notebook rewrites it as it goes, which is not a change of the code).
+    """
+    status = _git("status", "--porcelain", "--", ".", *_outputs_excluded())
     info = {
         "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "git_commit": _git("rev-parse", "HEAD"),
