@@ -22,7 +22,7 @@
 #
 # **Deviations from the paper:** CPU sizes (full preset: N = 4,000 input points, 20,000 output
 # points, the paper's real-world density; widths 16-128, 2.9 M parameters, voxel 0.5 m, 10 solver
-# steps; the paper: 40,000 points, LiDiff's widths, 50 steps); guidance w = 6 as the paper. The
+# steps; the paper: 40,000 points, LiDiff's widths, 50 steps); guidance w = 4, chosen on the validation split (paper: 6). The
 # sampler runs DPM-Solver on the VP twin of the local process (DESIGN.md sec. 11). Beyond the
 # paper (issue 13): the whole gated frame conditions the network whatever its size, the start is
 # spread evenly over it, a point branch gives each noisy point sub-voxel features, and the noise
@@ -152,8 +152,9 @@ attn_numbers
 # %% [markdown]
 # ## The guidance weight (eq. 6)
 # eps = eps_u + w (eps_c - eps_u); w = 1 is the purely conditional model. The paper uses w = 6;
-# the CPU prototype found w = 1-2 best, and 5 validation frames favoured w = 6 for the shipped
-# models (the full preset now samples at w = 6). The same frame, the same noise seed, several w:
+# the CPU prototype found w = 1-2 best. The full preset's w and step count are chosen on the
+# validation split for the shipped Ours (`python -m studyutils validate`, recorded in
+# `data/checkpoints/ur_ours_full.sampling.json`). The same frame, the same noise seed, several w:
 
 # %%
 guid = {}

@@ -444,15 +444,13 @@ figures.save_figure(fig, "fig05_realworld_noise", {"noise": noise, "em302_window
 
 # %% [markdown]
 # ## The paper's number beside ours, and the claim
-# What the full run (`figures/fig05_realworld_claim.json`) found: the rescaled model brings the
-# sparse real input closer to the held-out ground truth (CD 0.28 m against 0.38 m for the raw
-# input and 0.36 m for Mid-I; F-score 0.54 against 0.35 and 0.46), so the ordering the paper
-# claims holds on these frames; but the GP is better still (CD 0.21 m, F 0.66) on this smooth,
-# gently sloping bay floor, and no method reaches the r x N input soundings (0.17 m). Without the
-# rescaling the model fails (CD 0.61 m): it has learnt the training geometry. Our 0.28 m is in
-# real metres at 10 m depth and cannot be set against the paper's 0.8094 m at 100 m altitude
-# with 4,000 -> 20,000 points; at the training scale it is 1.23 m. (The quick preset's tiny model
-# does not beat the raw input: a quick run prints CLAIM NOT REPRODUCED.)
+# The full run's numbers are in `figures/fig05_realworld_claim.json` and printed below: CD and F of
+# the rescaled model against the raw input, Mid-I and the GP (strong on a smooth, gently sloping
+# bay floor), the r x N input soundings as the reference no method should need to beat, and the
+# model without the rescaling (it has learnt the training geometry). Our CD is in real metres at
+# 10 m depth and cannot be set against the paper's 0.8094 m at 100 m altitude with 4,000 -> 20,000
+# points; the number at the training scale is printed too. (The quick preset's tiny model need not
+# beat the raw input: a quick run may print CLAIM NOT REPRODUCED.)
 #
 # The claim is an ordering on the same real frames: CD(ours) < CD(raw input) and
 # CD(ours) < CD(Mid-I), against the held-out ground truth. If it does not hold, the notebook

@@ -271,19 +271,16 @@ print(f"terrain modelling: {timing['octomap_ms_per_frame_mean']:.0f} ms per fram
 print(verdict)
 
 # %% [markdown]
-# ## Check: the paper's claim is NOT reproduced (full mode)
-# With the full-preset checkpoints (`ur_ours_full.pt`, `ur_lidiff_full.pt`, 30 min of CPU
-# training each, guidance w = 6, 10 solver steps) the claim fails: **LiDiff's map has the largest
-# low-error area** (80.2 % of the tile under 0.5 m), Ours 77.2 %, Mid-I 36.3 %. What does hold:
-# Ours' map beats Mid-I's by far, because Mid-I's points cluster around the input points and
-# observe only 36 % of the tile (the paper's point that Ours is "denser and more uniformly
-# distributed"), and at 1 m Ours and LiDiff are level (80.6 % vs 81.1 %). Ours loses to LiDiff
-# by a systematic offset: its map lies 0.22 m shallower than the seabed on average (LiDiff
-# 0.04 m), which pushes 4.5 % of its observed cells over 0.5 m. Terrain modelling costs about
-# 0.36 s per frame with OctoMap at 10,000 points per frame on this CPU (0.0025 s for the
-# elevation layers alone), against the paper's 34 ms.
+# ## Check: the paper's claim
+# The table above gives, for each map, the share of the whole tile observed with a depth error
+# under 0.5 m (the paper's "deep blue regions"), the bias (a map that lies shallower or deeper
+# than the seabed loses cells to the threshold even when its relief is right) and the observed
+# share (Mid-I's points cluster around its input points). The verdict below says which map has
+# the largest low-error area with the shipped full-preset checkpoints (guidance and solver steps
+# of the preset, chosen on the validation split); the terrain-modelling time per frame is in the
+# table's JSON beside the paper's 34 ms.
 #
-# So the cell below does **not** assert the claim. It prints the verdict (also in
+# The cell below does **not** assert the claim. It prints the verdict (also in
 # `fig07_fig08_global_ptm_table.json`: `verdict`, `claim_holds`, `largest_low_error_area`) and asserts
 # what must hold for the comparison to mean something, in both modes: the GT-frames map lies
 # within 0.5 m of the true seabed on average and observes at least 40 % of the tile; every map

@@ -232,14 +232,11 @@ print(verdict)
 # comparison must be meaningful: the footprint holds at least 2,000 cells inside the tile, the
 # GT-frames map observes at least 40 % of it and meets both of the paper's bounds itself.
 #
-# In full mode it holds with room to spare: Ours 99.9 % of cells under 1 m (mean 0.24 m; paper
-# 74.23 %, 1.74 m) and 99.2 % under 0.25 rad of slope error (mean 2.5 deg = 0.044 rad; paper
-# 66 %, 0.31). Our errors are 5-7 times smaller than the paper's, so our simulated seabed and
-# sonar are kinder than the paper's (true slope median about 7 deg, flatness about 1 cm over
-# 2.5 m); every method clears the bound, and Mid-I (on the 37 % of cells it observes) and
-# LiDiff have smaller errors than Ours, whose map lies about 0.2 m shallow (see Fig. 8). Our
-# flatness errors (0.1 m) cannot be set beside the paper's 2.31: its unit is not stated.
-
+# The table above gives each map's mean error and the shares under the paper's bounds. Our
+# simulated seabed is smooth at the scale of a cell (the statistics of `fig00_dataset`), so every
+# map may clear the paper's bounds by far; the comparison that tells is between the maps, and
+# Ours' depth bias is the one of Fig. 8. Our flatness errors cannot be set beside the paper's
+# 2.31: its unit is not stated.
 # %%
 checks = {
     "footprint_cells": region_info["cells"] >= 2000,

@@ -36,9 +36,9 @@
 #   6 m above the true seabed (the planner's target altitude); the AUV starts at 1.67 m/s
 #   heading at the goal.
 # * Map cells: the paper's 0.5 m cells hold about 10 GT points each at its 40,000 points per
-#   frame; at our 10,000 (full) half the bilinear look-ups at 0.5 m fall on an empty cell, so
-#   the maps here use 1.0 m cells (the same points per cell as the paper); quick mode, with
-#   3,000 points per frame, 2.0 m. The valid fraction at 0.5 m is reported for every map.
+#   frame; at our 20,000 (full) they would hold half as many and leave more bilinear look-ups on
+#   an empty cell, so the maps here use 1.0 m cells (more points per cell than the paper); quick
+#   mode, with 3,000 points per frame, 2.0 m. The valid fraction at 0.5 m is reported for every map.
 #   Occupancy (OctoMap) is not needed by the planner and is off (`occupancy_backend="none"`).
 # * The AUV is flown by the full truth model (actuator lags) and every 0.1 s step is checked
 #   against the TRUE seabed; the planner sees only its map. The paper does not say how it

@@ -53,7 +53,7 @@ print(benchmark.machine())
 # %% [markdown]
 # ## Profile first: where one frame's sampling spends its time
 # cProfile's own time per function for one reconstruction at the preset's settings (10 steps,
-# w = 6), in a separate process. The sparse convolutions are `indice_conv`, `gather_cpu`,
+# the preset's w), in a separate process. The sparse convolutions are `indice_conv`, `gather_cpu`,
 # `scatter_add_cpu` and `mm`; `get_indice_pairs` builds spconv's index maps for every step; the
 # condition branch (encoder, temporal attention, KD-trees) is computed once per frame.
 
@@ -68,7 +68,7 @@ figures.save_numbers("tab4_runtime_profile", prof, CFG)
 # ## Where the sampler's time goes: steps, guidance and CD
 # A few validation frames (validation chooses, the test split only reports) reconstructed with the
 # shipped `ours` checkpoint at several solver step counts,
-# with the preset's guidance w = 6 (two network passes per step, batched) and w = 1 (one pass). CD against the
+# with the preset's guidance (two network passes per step, batched) and w = 1 (one pass). CD against the
 # stitched ground truth.
 
 # %%

@@ -4,8 +4,9 @@ The guidance weight w (eq. 6) and the number of solver steps need no retraining,
 picked after training, on validation frames only: :func:`sampling_sweep` scores a grid of (w,
 steps) by mean CD (paper eq. 11) on every ``stride``-th validation frame (the guidance first, at
 a fixed step count; then the steps at the best guidance), and :func:`choose` takes the fewest
-steps whose CD lies within ``tolerance`` of the CD at the most steps. ``python -m studyutils validate`` runs both for a shipped checkpoint and
-writes ``<checkpoint>.sampling.json`` beside it; the preset's ``guidance`` and ``sample_steps``
+steps whose CD lies within ``tolerance`` of the CD at the most steps (0 for the presets: the most
+accurate setting; ``tab4_runtime`` makes its own runtime choice within 2 %). ``python -m
+studyutils validate`` runs both for a shipped checkpoint and writes ``<checkpoint>.sampling.json`` beside it; the preset's ``guidance`` and ``sample_steps``
 (:mod:`studyutils.study.config`) are set from that file, and a test checks they agree.
 """
 
@@ -50,7 +51,7 @@ def sampling_sweep(cfg: StudyConfig, family: str, variant: str, guidances, steps
             "grid": grid}
 
 
-def choose(sweep: dict, tolerance: float = 0.02) -> dict:
+def choose(sweep: dict, tolerance: float = 0.0) -> dict:
     """At the sweep's best guidance: the fewest solver steps whose CD lies within ``tolerance``
     (relative) of the CD at the most steps run. Returns ``{"guidance", "steps", "cd_mean",
     "reference_steps", "reference_cd_mean", "tolerance"}``."""

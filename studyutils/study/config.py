@@ -85,9 +85,8 @@ class ModelConfig:
     cond_dropout: float = 0.2
     """Probability of dropping the condition in training (also at batch size 1)."""
     guidance: float = 6.0
-    """Classifier-free guidance weight w (paper: 6). The guidance sweep of notebook fig02 (a
-    validation frame) finds CD falling from w = 1 to w = 6; the prototype had found 1-2 best
-    before per-level conditioning."""
+    """Classifier-free guidance weight w (paper: 6). The full preset's value is chosen on the
+    validation split (:mod:`studyutils.recon.validation`)."""
     sample_steps: int = 10
     """DPM-Solver++ steps at sampling (paper: 50)."""
     gate_m: float = 1.0
@@ -159,8 +158,11 @@ def _full() -> StudyConfig:
     # the paper's real-world density: 4,000 points in, 20,000 out (r = 5). 20,000 GT points are
     # ~0.55 m apart over a URTerrain-like footprint: the paper's 0.2 m voxel at 40,000 points
     # scales to ~0.3-0.5 m; 0.5 m keeps a training step near 1 s on one core.
+    # guidance and solver steps: chosen for ur_ours_full on 14 URTerrain-like validation frames
+    # (`python -m studyutils validate`, data/checkpoints/ur_ours_full.sampling.json; a test checks)
     return StudyConfig(preset="full", data=DataConfig(points_per_frame=4000, gt_ratio=5, map_voxel_m=0.5),
-                       model=ModelConfig(widths=(16, 16, 32, 64, 128), voxel_m=0.5, reg_weight=0.0))
+                       model=ModelConfig(widths=(16, 16, 32, 64, 128), voxel_m=0.5, reg_weight=0.0,
+                                         guidance=4.0, sample_steps=10))
 
 
 def _paper() -> StudyConfig:
