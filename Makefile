@@ -21,6 +21,9 @@ test: setup
 	$(PY) -m pytest tests -v --durations=15
 
 figures: setup
+	@if [ -z "$(ALLOW_DIRTY)" ] && [ -n "$$(git status --porcelain -- . ':(exclude)figures' 2>/dev/null)" ]; then \
+	  echo "make figures: the tree has uncommitted changes; commit them so every figure names its commit" \
+	       "(or run ALLOW_DIRTY=1 make figures)"; exit 2; fi
 	@echo "make figures: every notebook in full mode, figures and numbers to figures/"
 	$(PY) -m studyutils notebooks
 	$(PY) -m studyutils claims

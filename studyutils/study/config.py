@@ -148,7 +148,8 @@ def _quick() -> StudyConfig:
         preset="quick",
         data=DataConfig(points_per_frame=600, gt_ratio=5, ur_frames=150, rm_frames=100, beam_resolution_deg=2.0,
                         map_voxel_m=0.5),
-        model=ModelConfig(widths=(8, 8, 16, 16, 32), voxel_m=1.0, sample_steps=4, time_dim=16, reg_weight=0.0),
+        model=ModelConfig(widths=(8, 8, 16, 16, 32), voxel_m=1.0, sample_steps=4, time_dim=16, reg_weight=0.0,
+                          guidance=4.0),
         train=TrainConfig(max_minutes=0.5, max_steps=40, checkpoint_every_steps=20, log_every_steps=5,
                           min_points_per_frame=150),
     )
