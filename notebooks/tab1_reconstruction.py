@@ -182,12 +182,13 @@ for d, b in beats_input.items():
 from studyutils.recon import gate, gradpu, upsamplers
 
 val_idx = ds_ur.indices("val")[::3]
-eta_sweep = {}
+eta_sweep, ETAS = {}, (0.0, 0.01, 0.05)
 if methods.available("gradpu", CFG, "ur"):
     gp_net, _, _ = upsamplers.load(methods.checkpoint_path("gradpu", CFG, "ur"), expect=CFG)
 else:
     print(f"Grad-PU not run: no checkpoint ur_gradpu_{CFG.preset}.pt")
-for eta in (0.0, 0.01, 0.05) if methods.available("gradpu", CFG, "ur") else ():
+    ETAS = ()
+for eta in ETAS:
     cds = []
     for i in val_idx:
         frame = ds_ur.points[i].astype(np.float64)

@@ -80,7 +80,6 @@ for w in (recon.cfg.guidance, 1.0):
     for steps in STEP_SWEEP:
         cds, secs = [], []
         for i in frames:
-            rng = seeding.stream(SEED, f"tab4/{i}")
             c, p = recon.prepare(ds.points[i].astype(float)), recon.prepare(ds.previous_in_frame(int(i)).astype(float))
             out, sec = benchmark.timed(recon.reconstruct, c, p, steps, w, seeding.torch_generator(SEED, f"tab4/{i}/noise"))
             secs.append(sec)

@@ -93,7 +93,7 @@ def _cmd_validate(args) -> int:
     path = validation.write(ckpt, sweep, chosen, meta)
     for key, v in sweep["grid"].items():
         print(f"{key:18s} CD {v['cd_mean']:.4f} m  FS {v['fscore_mean']:.4f}")
-    print(f"{validation.summary_line(validation.read(ckpt))}; wrote {path}")
+    print(f"{validation.summary_line({**sweep, 'chosen': chosen})}; wrote {path}")
     return 0
 
 
@@ -147,11 +147,11 @@ def _cmd_reconstruct(args) -> int:
 
     from studyutils.recon.train import load_checkpoint, reconstruct_survey
 
+    if args.points is not None and args.points < 1:
+        raise SystemExit(f"error: --points must be at least 1, got {args.points}")
     recon, cfg, payload = load_checkpoint(args.checkpoint)
     frames, poses = _read_frames(args.input)
     device = next(recon.net.parameters()).device
-    if args.points is not None and args.points < 1:
-        raise SystemExit(f"error: --points must be at least 1, got {args.points}")
     n_out = args.points or recon.m
     print(f"checkpoint {args.checkpoint}: variant {cfg.model.variant}, {cfg.preset} preset, trained "
           f"{payload['meta'].get('step')} steps; every gated input point conditions its frame; "

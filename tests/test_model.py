@@ -242,7 +242,8 @@ def test_spread_covers_the_frame_evenly_and_keeps_every_point():
 
 
 def test_the_point_branch_sees_offsets_below_the_voxel_size():
-    """Two noisy points in one voxel get different noise only through the point branch."""
+    """Two noisy points a fraction of a voxel apart see different nearest-input offsets in the
+    point branch, and get different noise."""
     rec, _ = _tiny("lidiff")
     rng = np.random.default_rng(0)
     c = rec.prepare(_surface(rng, 200))

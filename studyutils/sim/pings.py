@@ -10,6 +10,8 @@ the dataset's own key, so a change to the simulation rebuilds both.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from studyutils.sim import dataset as dsm
@@ -26,8 +28,15 @@ def survey_pings(cfg: StudyConfig, family: str, progress: bool = False) -> list[
     """Every whole ping of ``family``'s survey, in its frame's sensor coordinates: list of (M_i, 3).
 
     Frame i of :func:`studyutils.sim.dataset.build_dataset` (same config) holds N of ping i's
-    returns. About as long as building the dataset the first time (seconds afterwards).
+    returns. About as long as building the dataset the first time (seconds afterwards; the
+    arrays are kept for the process, so treat them as read-only).
     """
+    return _load_or_build(cfg, family, progress)
+
+
+@lru_cache(maxsize=2)
+def _load_or_build(cfg: StudyConfig, family: str, progress: bool) -> list[np.ndarray]:
+    """Once per process and (config, family): every caller of a density study asks per frame."""
     path = pings_path(cfg, family)
     if path.is_file():
         with np.load(path) as f:
@@ -38,7 +47,8 @@ def survey_pings(cfg: StudyConfig, family: str, progress: bool = False) -> list[
     waypoints = np.array([[lay.line_x0, lay.line_y], [lay.strip_x[1] - 25.0, lay.line_y]])
     *_, pings = dsm._fly_and_ping(surface, waypoints, altitude, n_frames, cfg.data, cfg.seed,
                                   f"{family}-survey", progress)
-    points = [np.asarray(p.points, dtype=np.float64) for p in pings]
+    # float32 as stored, so a fresh build and a cached read give the same arrays
+    points = [np.asarray(p.points, dtype=np.float32).astype(np.float64) for p in pings]
     offsets = np.concatenate([[0], np.cumsum([len(p) for p in points])])
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npz")

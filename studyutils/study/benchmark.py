@@ -98,7 +98,6 @@ def bench_encoder(preset="full", seed=0, repeats=20, variant="ours"):
 
     cfg, ds, i = _setup_frame(preset, seed)
     recon, mcfg, _ = load_checkpoint(shipped_checkpoint("ur", variant, preset))
-    rng = np.random.default_rng(seed)
     c = torch.as_tensor(recon.prepare(ds.points[i].astype(float)), dtype=torch.float32)
     p = torch.as_tensor(recon.prepare(ds.previous_in_frame(i).astype(float)), dtype=torch.float32)
     net = recon.net
@@ -210,7 +209,6 @@ def profile_sampler(preset="full", seed=0, variant="ours", steps=None, guidance=
 
     cfg, ds, i = _setup_frame(preset, seed)
     recon, _, _ = load_checkpoint(shipped_checkpoint("ur", variant, preset))
-    rng = np.random.default_rng(seed)
     c = recon.prepare(ds.points[i].astype(float))
     p = recon.prepare(ds.previous_in_frame(i).astype(float))
     recon.reconstruct(c, p, 2, guidance, torch.Generator().manual_seed(0))  # warm-up
