@@ -150,7 +150,9 @@ CLAIMS = [
 ]
 
 
-def _loader(folder: Path):
+def _loader(folder: Path, commits: set | None = None):
+    """``get(stem)``: the numbers of ``folder/<stem>.json``; each file read adds its commit (short
+    hash, ``+dirty`` when the tree was not clean) to ``commits``."""
     cache: dict[str, dict] = {}
 
     def get(stem: str) -> dict:
@@ -158,17 +160,24 @@ def _loader(folder: Path):
             path = folder / f"{stem}.json"
             if not path.is_file():
                 raise FileNotFoundError(f"{path} is missing: run its notebook (`make figures`)")
-            cache[stem] = json.loads(path.read_text())["numbers"]
+            data = json.loads(path.read_text())
+            cache[stem] = data["numbers"]
+            prov = data.get("provenance", {})
+            if commits is not None and prov.get("git_commit"):
+                commits.add(prov["git_commit"][:7] + ("+dirty" if prov.get("git_dirty") else ""))
         return cache[stem]
 
     return get
 
 
 def summary(folder: Path | None = None) -> list[dict]:
-    """One row per claim: source, claim, paper, ours, holds (True / False / why not checked), notebook."""
-    get = _loader(Path(folder or paths.figures_dir()))
+    """One row per claim: source, claim, paper, ours, holds (True / False / why not checked), notebook,
+    and the commit of the figure JSON(s) its numbers come from."""
+    folder = Path(folder or paths.figures_dir())
     rows = []
     for c in CLAIMS:
+        commits: set[str] = set()
+        get = _loader(folder, commits)
         try:
             ours, holds = c.ours(get), c.holds(get)
         except FileNotFoundError as err:
@@ -176,7 +185,7 @@ def summary(folder: Path | None = None) -> list[dict]:
         except KeyError as err:
             ours, holds = "not run", f"not checked (no {err} in the notebook's numbers)"
         rows.append({"source": c.source, "claim": c.claim, "paper": c.paper, "ours": ours, "holds": holds,
-                     "notebook": c.notebook})
+                     "notebook": c.notebook, "commit": ", ".join(sorted(commits)) or "-"})
     return rows
 
 
@@ -185,9 +194,10 @@ def _mark(holds) -> str:
 
 
 def markdown(rows: list[dict]) -> str:
-    lines = ["| paper | claim | paper's numbers | ours | verdict | notebook |", "|---|---|---|---|---|---|"]
-    lines += [f"| {r['source']} | {r['claim']} | {r['paper']} | {r['ours']} | {_mark(r['holds'])} | `{r['notebook']}` |"
-              for r in rows]
+    lines = ["| paper | claim | paper's numbers | ours | verdict | notebook | commit |",
+             "|---|---|---|---|---|---|---|"]
+    lines += [f"| {r['source']} | {r['claim']} | {r['paper']} | {r['ours']} | {_mark(r['holds'])} | `{r['notebook']}` "
+              f"| {r.get('commit', '-')} |" for r in rows]
     held = sum(r["holds"] is True for r in rows)
     failed = sum(r["holds"] is False for r in rows)
     lines.append(f"\n{held} of {len(rows)} claims hold, {failed} are not reproduced, "
