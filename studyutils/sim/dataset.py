@@ -324,10 +324,10 @@ def _frames_with_gt(surface, cfg, true_poses, odo_poses, pings, data: DataConfig
 def code_version() -> str:
     """Hash of the source of every module that shapes a dataset: an edit to any of them rebuilds."""
     from studyutils.io import grids
-    from studyutils.sim import terrain
+    from studyutils.sim import autopilot, terrain, vehicle
 
     digest = hashlib.sha256()
-    for module in (auv, sonar, terrain, grids):
+    for module in (auv, vehicle, autopilot, sonar, terrain, grids):
         digest.update(open(module.__file__, "rb").read())
     digest.update(open(__file__, "rb").read())
     return digest.hexdigest()[:12]
