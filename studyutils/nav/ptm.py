@@ -5,19 +5,23 @@ OctoMap [26] and the probabilistic terrain mapping framework developed by [27]" 
 al. 2018), incrementally from each (reconstructed) sonar frame and the odometry pose, and reads
 a 250 m x 250 m, 0.5 m multilayer map of depth, flatness and slope from it (Sec. V, VII-C).
 
-What this module computes (reference/nav-anchors.md secs. 1, 2, 6a):
+What the map computes (reference/nav-anchors.md secs. 1, 2, 6a):
 
 * **Occupancy** (Hornung et al. 2013): per-voxel log-odds ``L <- clamp(L + l_hit | l_miss)``
   along each ray, one update per voxel and scan, occupied wins over free. Two backends with the
   same two methods: :class:`OctoMapOccupancy` (the real OctoMap, ``octomap-python``) and
-  :class:`NumpyOccupancy` (a dense log-odds grid over a bounded z band; the test oracle).
+  :class:`NumpyOccupancy` (a dense log-odds grid over a bounded z band; the test oracle), in
+  :mod:`studyutils.nav.occupancy`.
 * **Elevation** (Fankhauser et al. 2018, their ``ElevationMap::add``): per cell a depth mean
   ``h`` and variance ``s2``, fused point by point in arrival order with the static 1-D Kalman
   rule ``h+ = (s2 z + s2_p h) / (s2 + s2_p)``, ``s2+ = s2 s2_p / (s2 + s2_p)``, a Mahalanobis
   gate and variance clamps (see :func:`fuse_scan`), vectorised and exactly equal to the scalar
   rule applied point by point.
 * **Slope and flatness** from a least-squares plane fit over a k x k window of observed cells
-  (box filters of the plane-fit moments, :func:`plane_fit`).
+  (box filters of the plane-fit moments, :func:`plane_fit`). Both in :mod:`studyutils.nav.elevation`.
+
+This module holds the config (:class:`PTMConfig`) and the multilayer map that puts the layers
+together (:class:`TerrainMap`, :func:`build_map`); the layers' names are re-exported from it.
 
 Conventions: world NED (x north, y east, z down), depth positive down; sensor frame x forward,
 y starboard, z down; a pose is the 4 x 4 sensor-to-world matrix. Layer arrays are (nx, ny) with
@@ -31,15 +35,15 @@ import math
 from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
-from scipy.ndimage import correlate1d
 
-from studyutils.sim.sonar import SonarConfig, check_pose, range_sigma
+from studyutils.nav.elevation import UpdateStats, fuse_scan, plane_fit, point_variance
+from studyutils.nav.occupancy import NumpyOccupancy, OctoMapOccupancy, ray_keys
+from studyutils.sim.sonar import SonarConfig, check_pose
+
+__all__ = ["LAYERS", "NumpyOccupancy", "OctoMapOccupancy", "PTMConfig", "TerrainMap", "UpdateStats",
+           "build_map", "fuse_scan", "plane_fit", "point_variance", "ray_keys"]
 
 LAYERS = ("depth", "variance", "slope", "flatness", "valid")
-
-
-def _logit(p: float) -> float:
-    return math.log(p / (1.0 - p))
 
 
 @dataclass(frozen=True)
@@ -154,330 +158,6 @@ class PTMConfig:
     def n_cells(self) -> int:
         """Cells per side (500 at the defaults)."""
         return int(round(self.size_m / self.resolution_m))
-
-
-# ---------------------------------------------------------------------------------------------
-# Occupancy (Hornung et al. 2013)
-
-class _Occupancy:
-    """Shared interface: ``insert(points_world, origin)``, ``occupancy(points)``, ``labels``."""
-
-    def __init__(self, config: PTMConfig) -> None:
-        self.resolution_m = config.occupancy_resolution_m
-        self.l_hit, self.l_miss = _logit(config.prob_hit), _logit(config.prob_miss)
-        self.l_min, self.l_max = _logit(config.clamp_min), _logit(config.clamp_max)
-        self.l_thres = _logit(config.occupancy_threshold)
-        self.max_range_m = config.occupancy_max_range_m
-
-    def insert(self, points_world: np.ndarray, origin: np.ndarray) -> None:
-        """Insert one scan: rays from ``origin`` (3,) to the hits ``points_world`` (M, 3), m."""
-        raise NotImplementedError
-
-    def logodds(self, points: np.ndarray) -> np.ndarray:
-        """(K,) log-odds of the voxels holding ``points`` (K, 3); NaN where unknown."""
-        raise NotImplementedError
-
-    def nbytes(self) -> int:
-        raise NotImplementedError
-
-    def labels(self, points: np.ndarray) -> np.ndarray:
-        """(K,) int8: 1 occupied, 0 free, -1 unknown (OctoMap's ``getLabels`` convention)."""
-        logodds = self.logodds(points)
-        out = np.full(len(logodds), -1, np.int8)
-        known = np.isfinite(logodds)
-        out[known] = (logodds[known] >= self.l_thres).astype(np.int8)
-        return out
-
-    def occupancy(self, points: np.ndarray) -> np.ndarray:
-        """(K,) occupancy probability of the voxels holding ``points`` (K, 3); NaN if unknown."""
-        return 1.0 / (1.0 + np.exp(-self.logodds(points)))
-
-
-class OctoMapOccupancy(_Occupancy):
-    """The real OctoMap (``octomap-python``) with the config's hit, miss and clamp values."""
-
-    def __init__(self, config: PTMConfig) -> None:
-        super().__init__(config)
-        import octomap  # optional dependency, imported only when this backend is used
-
-        self._octomap = octomap
-        self.tree = octomap.OcTree(self.resolution_m)
-        self.tree.setProbHit(config.prob_hit)
-        self.tree.setProbMiss(config.prob_miss)
-        self.tree.setClampingThresMin(config.clamp_min)
-        self.tree.setClampingThresMax(config.clamp_max)
-        self.tree.setOccupancyThres(config.occupancy_threshold)
-
-    def insert(self, points_world: np.ndarray, origin: np.ndarray) -> None:
-        """One scan: rays from ``origin`` (3,) to ``points_world`` (M, 3), metres, NED."""
-        self.tree.insertPointCloud(np.ascontiguousarray(points_world, np.float64),
-                                   np.ascontiguousarray(origin, np.float64), maxrange=float(self.max_range_m))
-
-    def logodds(self, points: np.ndarray) -> np.ndarray:
-        """(K,) log-odds of the leaves holding ``points``; NaN where unknown. One ``search`` per
-        known point (a Python loop): query few points, never the whole tree in a loop."""
-        pts = np.ascontiguousarray(points, np.float64).reshape(-1, 3)
-        out = np.full(len(pts), np.nan)
-        for k in np.flatnonzero(self.tree.getLabels(pts) != -1):
-            out[k] = self.tree.search(pts[k]).getLogOdds()
-        return out
-
-    def nbytes(self) -> int:
-        return int(self.tree.memoryUsage())
-
-
-def ray_keys(origin: np.ndarray, ends: np.ndarray, resolution_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """Voxel keys (integer ``floor(coord / res)``) that rays from ``origin`` to ``ends`` cross.
-
-    Exact traversal (Amanatides and Woo): every crossing of a voxel plane by a ray closes one
-    segment, whose midpoint names the voxel traversed; the segment after the last crossing is
-    the end voxel, excluded from the free set as in OctoMap's ``computeRayKeys``. Degenerate
-    rays through a voxel edge or corner may name a different (adjacent) voxel than OctoMap.
-
-    Returns
-    -------
-    free : (F, 3) int64, free keys (with repeats); end : (M, 3) int64, the end voxels.
-    """
-    o = np.asarray(origin, np.float64) / resolution_m  # (3,) in voxel units
-    e = np.asarray(ends, np.float64) / resolution_m  # (M, 3)
-    d = e - o
-    ko, ke = np.floor(o), np.floor(e)
-    ray_ids, ts = [], []
-    for a in range(3):
-        lo = np.where(d[:, a] > 0, ko[a] + 1, ke[:, a] + 1)  # first plane index crossed
-        n = np.abs(ke[:, a] - ko[a]).astype(np.int64)  # planes crossed along axis a
-        rid = np.repeat(np.arange(len(e)), n)
-        first = np.repeat(np.cumsum(n) - n, n)
-        plane = lo[rid] + (np.arange(n.sum()) - first)
-        ray_ids.append(rid)
-        ts.append((plane - o[a]) / d[rid, a])
-    rid, t = np.concatenate(ray_ids), np.concatenate(ts)
-    order = np.lexsort((t, rid))
-    rid, t = rid[order], t[order]
-    t_prev = np.concatenate([[0.0], t[:-1]])
-    t_prev[np.r_[True, rid[1:] != rid[:-1]]] = 0.0  # each ray starts at its origin
-    mid = 0.5 * (t_prev + t)
-    free = np.floor(o + d[rid] * mid[:, None]).astype(np.int64)
-    return free, ke.astype(np.int64)
-
-
-class NumpyOccupancy(_Occupancy):
-    """Dense log-odds voxel grid over the tile and a bounded z band (the test oracle).
-
-    Voxels are aligned with OctoMap's keys (``floor(coord / res)``); rays and endpoints outside
-    the band are dropped. NaN marks unknown voxels. float32 like OctoMap's nodes.
-    """
-
-    def __init__(self, config: PTMConfig, bounds: tuple[float, float, float, float, float, float] | None = None):
-        super().__init__(config)
-        if bounds is None:
-            if config.occupancy_band_z_m is None:
-                raise ValueError("NumpyOccupancy needs config.occupancy_band_z_m (z_min, z_max) or bounds")
-            z0, z1 = config.occupancy_band_z_m
-            bounds = (config.x0_m, config.x0_m + config.size_m, config.y0_m, config.y0_m + config.size_m, z0, z1)
-        lo = np.floor(np.asarray(bounds[0::2], np.float64) / self.resolution_m).astype(np.int64)
-        hi = np.ceil(np.asarray(bounds[1::2], np.float64) / self.resolution_m).astype(np.int64)
-        if np.any(hi <= lo):
-            raise ValueError(f"empty occupancy bounds {bounds}")
-        self.key_lo, self.shape = lo, tuple(int(v) for v in hi - lo)
-        self.grid = np.full(self.shape, np.nan, np.float32)
-
-    def _flat(self, keys: np.ndarray) -> np.ndarray:
-        k = keys - self.key_lo
-        inside = np.all((k >= 0) & (k < np.asarray(self.shape)), axis=1)
-        return np.ravel_multi_index(tuple(k[inside].T), self.shape)
-
-    def insert(self, points_world: np.ndarray, origin: np.ndarray) -> None:
-        """One scan, OctoMap's rules: each voxel updated once, occupied wins, then clamped."""
-        pts = np.asarray(points_world, np.float64).reshape(-1, 3)
-        org = np.asarray(origin, np.float64)
-        hit = np.ones(len(pts), bool)
-        if self.max_range_m >= 0:  # a longer ray marks free space up to max range, no hit
-            dist = np.linalg.norm(pts - org, axis=1)
-            hit = dist <= self.max_range_m
-            scale = np.minimum(1.0, self.max_range_m / np.maximum(dist, 1e-300))
-            pts = org + (pts - org) * scale[:, None]
-        free_keys, end_keys = ray_keys(org, pts, self.resolution_m)
-        occ = np.unique(self._flat(end_keys[hit]))
-        free = np.setdiff1d(self._flat(free_keys), occ)
-        flat = self.grid.reshape(-1)
-        for idx, dl in ((free, self.l_miss), (occ, self.l_hit)):
-            flat[idx] = np.clip(np.nan_to_num(flat[idx], nan=0.0) + np.float32(dl), self.l_min, self.l_max)
-
-    def logodds(self, points: np.ndarray) -> np.ndarray:
-        keys = np.floor(np.asarray(points, np.float64).reshape(-1, 3) / self.resolution_m).astype(np.int64)
-        k = keys - self.key_lo
-        inside = np.all((k >= 0) & (k < np.asarray(self.shape)), axis=1)
-        out = np.full(len(keys), np.nan)
-        out[inside] = self.grid[tuple(k[inside].T)]
-        return out
-
-    def nbytes(self) -> int:
-        return int(self.grid.nbytes)
-
-
-# ---------------------------------------------------------------------------------------------
-# Elevation layer (Fankhauser et al. 2018)
-
-@dataclass(frozen=True)
-class UpdateStats:
-    """What one frame did: point counts per branch of the fusion rule (:func:`fuse_scan`)."""
-
-    n_points: int = 0  # points given
-    n_outside: int = 0  # outside the tile, ignored
-    n_new: int = 0  # first observation of a cell
-    n_fused: int = 0  # Kalman update
-    n_ignored: int = 0  # gated, same scan, deeper than the cell: dropped
-    n_replaced: int = 0  # gated, same scan, shallower: replaces the cell
-    n_inflated: int = 0  # gated against an earlier scan: variance += multi_height_noise
-    n_invalidated: int = 0  # cells whose variance passed max_variance_m2
-
-
-def point_variance(points_sensor: np.ndarray, rotation: np.ndarray, config: PTMConfig) -> np.ndarray:
-    """Vertical variance (M,) in m^2 of sonar points (M, 3) in the sensor frame.
-
-    ``s2_p = (cos(phi) sigma_R(R))^2 + (R sin(phi) sigma_theta)^2 + floor``: the sonar model's
-    total propagated uncertainty (sim.sonar docstring) with R the slant range and phi the beam's
-    angle from the world vertical (``rotation`` (3, 3) sensor-to-world), i.e. the incidence on
-    a flat seabed (the map does not know the true normal), plus ``variance_floor_m2``.
-    """
-    r = np.linalg.norm(points_sensor, axis=1)
-    vert = np.abs(points_sensor @ np.asarray(rotation)[2])  # world-z component, (M,)
-    cos_phi = np.divide(vert, r, out=np.ones_like(r), where=r > 0)
-    sin_phi = np.sqrt(np.clip(1.0 - cos_phi ** 2, 0.0, None))
-    sig_theta = math.radians(config.sonar.angle_sigma_deg)
-    return ((cos_phi * range_sigma(config.sonar, r)) ** 2 + (r * sin_phi * sig_theta) ** 2
-            + config.variance_floor_m2)
-
-
-def fuse_scan(height: np.ndarray, variance: np.ndarray, cell: np.ndarray, z: np.ndarray,
-              var_z: np.ndarray, config: PTMConfig) -> tuple[np.ndarray, dict]:
-    """Fuse one scan into flat cell arrays in place, exactly as the scalar rule point by point.
-
-    The scalar rule (Fankhauser et al. 2018, ``ElevationMap::add``; NED, so "higher" = smaller
-    depth), for each point (cell c, depth z, variance s2_p) in order, with cell state (h, s2):
-
-    1. c unobserved (NaN): h = z, s2 = s2_p.
-    2. d = |z - h| / sqrt(s2 + s2_p) (``gate_variance="cell"``: sqrt(s2)); if d > threshold:
-       c already changed in this scan and z > h (deeper): drop the point; c changed in this scan
-       and z < h: h = a h + (1 - a) z, s2 = a s2 + (1 - a) s2_p (a = ``replace_alpha``: the top
-       surface wins, the conservative one for an AUV); otherwise s2 += multi_height_noise.
-    3. else Kalman: h = (s2 z + s2_p h) / (s2 + s2_p), s2 = s2 s2_p / (s2 + s2_p).
-
-    After the scan (Fankhauser's ``clean``): s2 < min_variance -> min_variance; s2 >
-    max_variance -> the cell is unobserved again. "Changed in this scan" = cases 1, 2-replace, 3
-    (Fankhauser stamps time only in case 3; we count every change, so one scan = one call).
-
-    Vectorisation: points are grouped by cell (stable sort keeps their order) and the loop runs
-    over the rank within the cell, all cells at once; each cell sees the same float operations
-    in the same order as the scalar loop, so the result is bit-for-bit equal. Cost: one pass of
-    a few array operations per rank (the most points any cell receives in this scan).
-
-    Parameters
-    ----------
-    height, variance : (C,) float64, modified in place; NaN = unobserved.
-    cell : (M,) int, flat cell index of each point. z, var_z : (M,) depth (m) and variance (m^2).
-
-    Returns
-    -------
-    touched : (T,) unique cells touched. counts : dict of the branch counts (UpdateStats names).
-    """
-    order = np.argsort(cell, kind="stable")
-    cs, zs, ss = cell[order], z[order], var_z[order]
-    ucell, start, count = np.unique(cs, return_index=True, return_counts=True)
-    g = np.argsort(-count, kind="stable")  # groups by decreasing count: active ones are a prefix
-    ucell, start, count = ucell[g], start[g], count[g]
-    h, s2, in_scan = height[ucell].copy(), variance[ucell].copy(), np.zeros(len(ucell), bool)
-    max_count = int(count[0]) if len(count) else 0
-    n_active = np.searchsorted(-count, -np.arange(1, max_count + 1), side="right")  # #(count > r)
-    stats = dict(n_new=0, n_fused=0, n_ignored=0, n_replaced=0, n_inflated=0)
-    thr, a, q = config.mahalanobis_threshold, config.replace_alpha, config.multi_height_noise_m2
-    with np.errstate(invalid="ignore", divide="ignore"):
-        for r, n in enumerate(n_active):  # n cells hold a point of rank r
-            zz, sp = zs[start[:n] + r], ss[start[:n] + r]
-            hh, vv, ins = h[:n], s2[:n], in_scan[:n]
-            empty = np.isnan(hh)
-            gvar = vv + sp if config.gate_variance == "innovation" else vv
-            gated = ~empty & (np.abs(zz - hh) / np.sqrt(gvar) > thr)
-            deeper = zz > hh  # NED: the point lies below the cell's surface
-            ignore = gated & ins & deeper
-            replace = gated & ins & ~deeper
-            inflate = gated & ~ins
-            fuse = ~empty & ~gated
-            new_h = np.where(empty, zz, np.where(replace, a * hh + (1.0 - a) * zz,
-                                                 np.where(fuse, (vv * zz + sp * hh) / (vv + sp), hh)))
-            new_v = np.where(empty, sp, np.where(replace, a * vv + (1.0 - a) * sp,
-                                                 np.where(fuse, (sp * vv) / (sp + vv),
-                                                          np.where(inflate, vv + q, vv))))
-            h[:n], s2[:n], in_scan[:n] = new_h, new_v, ins | empty | replace | fuse
-            for key, m in (("n_new", empty), ("n_fused", fuse), ("n_ignored", ignore),
-                           ("n_replaced", replace), ("n_inflated", inflate)):
-                stats[key] += int(m.sum())
-    s2 = np.where(s2 < config.min_variance_m2, config.min_variance_m2, s2)
-    drop = s2 > config.max_variance_m2
-    h[drop], s2[drop] = np.nan, np.nan
-    stats["n_invalidated"] = int(drop.sum())
-    height[ucell], variance[ucell] = h, s2
-    return ucell, stats
-
-
-# ---------------------------------------------------------------------------------------------
-# Slope and flatness from a local plane fit
-
-def plane_fit(depth: np.ndarray, valid: np.ndarray, window_cells: int, resolution_m: float,
-              min_cells: int = 6, z_ref: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Slope (rad) and flatness (m) of the least-squares plane over a k x k window of cells.
-
-    For each observed cell p, fit ``z = a + b dx + c dy`` to the observed cells q of its window
-    (dx, dy the offsets in cells); the moments ``sum_q dx^i dy^j z^l`` are box filters
-    (separable ``correlate1d``, zero outside the map). Then
-
-    * slope = arctan |grad h| = acos(n_z), with the normal n ~ (-b/res, -c/res, 1) (grid_map's
-      ``NormalVectorsFilter`` + ``slope = acos(n_z)``, nav-anchors 1.6);
-    * flatness = sqrt(RSS / (n - 3)), the unbiased RMS of the vertical plane-fit residuals in
-      metres (0 on a plane, the noise std on a noisy plane). The perpendicular RMS is this times
-      cos(slope). The paper gives no formula for its flatness layer (its Fig. 9 errors, mean
-      2.31, are unitless); ours is the roughness of the traversability filters: large = rough,
-      "non-flat", where terrain-matching navigation has features to match.
-
-    Parameters
-    ----------
-    depth : (nx, ny) float64, m (NaN where unobserved). valid : (nx, ny) bool.
-    window_cells : odd k >= 3. min_cells : fewest observed cells in a window for a fit (>= 4).
-    z_ref : depth subtracted before the moments (conditioning); default the mean depth.
-
-    Returns
-    -------
-    slope, flatness : (nx, ny) float64, NaN where the cell is unobserved or the fit is
-    under-determined (fewer than ``min_cells`` cells, or collinear ones).
-    """
-    k = int(window_cells)
-    w = valid.astype(np.float64)
-    if z_ref is None:
-        z_ref = float(np.mean(depth[valid])) if valid.any() else 0.0
-    z = np.where(valid, depth - z_ref, 0.0)
-    one, off = np.ones(k), np.arange(k, dtype=np.float64) - k // 2
-
-    def box(arr, kx, ky):  # sum over the window of arr * kx[dx] * ky[dy]
-        return correlate1d(correlate1d(arr, kx, axis=0, mode="constant"), ky, axis=1, mode="constant")
-
-    n = box(w, one, one)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mx, my, mz = box(w, off, one) / n, box(w, one, off) / n, box(z, one, one) / n
-        cxx = box(w, off ** 2, one) / n - mx * mx
-        cyy = box(w, one, off ** 2) / n - my * my
-        cxy = box(w, off, off) / n - mx * my
-        cxz = box(z, off, one) / n - mx * mz
-        cyz = box(z, one, off) / n - my * mz
-        czz = box(z * z, one, one) / n - mz * mz
-        det = cxx * cyy - cxy * cxy
-        ok = valid & (n >= max(min_cells, 4) - 0.5) & (det > 1e-9)
-        b = (cyy * cxz - cxy * cyz) / det  # dz per cell north
-        c = (cxx * cyz - cxy * cxz) / det  # dz per cell east
-        rss = n * np.clip(czz - b * cxz - c * cyz, 0.0, None)
-        slope = np.where(ok, np.arctan(np.hypot(b, c) / resolution_m), np.nan)
-        flat = np.where(ok, np.sqrt(rss / (n - 3.0)), np.nan)
-    return slope, flat
 
 
 # ---------------------------------------------------------------------------------------------
