@@ -10,6 +10,7 @@ import pytest
 
 from studyutils.io import readers
 from studyutils.io.readers import Swath
+from studyutils.io.readers.common import _level, _resample
 from studyutils.study import paths
 
 needs_data = pytest.mark.skipif(
@@ -115,14 +116,14 @@ def test_swath_blanks_invalid_beams_without_touching_input():
 
 def test_resample_interpolates_extrapolates_and_wraps_heading():
     t_src = np.array([0.0, 1.0, 2.0])
-    out, extra = readers._resample(t_src, 2.0 * t_src, np.array([0.5, 2.5, 5.0]), max_gap_s=0.6)
+    out, extra = _resample(t_src, 2.0 * t_src, np.array([0.5, 2.5, 5.0]), max_gap_s=0.6)
     np.testing.assert_allclose(out[:2, 0], [1.0, 5.0])  # linear inside and 0.5 s beyond
     assert np.isnan(out[2, 0]) and extra.tolist() == [False, True, False]
-    out, _ = readers._resample(np.array([0.0, 10.0, 20.0]), np.array([0.0, 10.0, 15.0]), np.array([5.0]),
-                               max_gap_s=1.0)
+    out, _ = _resample(np.array([0.0, 10.0, 20.0]), np.array([0.0, 10.0, 15.0]), np.array([5.0]),
+                       max_gap_s=1.0)
     assert np.isnan(out[0, 0])  # 5 s from the nearest sample
     heading = np.deg2rad([[359.0], [1.0]])
-    out, _ = readers._resample(np.array([0.0, 1.0]), heading, np.array([0.5]), max_gap_s=1.0, angle=True)
+    out, _ = _resample(np.array([0.0, 1.0]), heading, np.array([0.5]), max_gap_s=1.0, angle=True)
     assert abs(np.rad2deg(out[0, 0]) % 360.0) < 1e-9 or abs(np.rad2deg(out[0, 0]) - 360.0) < 1e-9
 
 
@@ -131,7 +132,7 @@ def test_level_rotation_matches_matrix_product():
     rx = np.array([[1, 0, 0], [0, np.cos(roll), -np.sin(roll)], [0, np.sin(roll), np.cos(roll)]])
     ry = np.array([[np.cos(pitch), 0, np.sin(pitch)], [0, 1, 0], [-np.sin(pitch), 0, np.cos(pitch)]])
     v = np.array([0.0, 3.0, 10.0])
-    np.testing.assert_allclose(readers._level(v[1], v[2], roll, pitch), ry @ rx @ v, atol=1e-12)
+    np.testing.assert_allclose(_level(v[1], v[2], roll, pitch), ry @ rx @ v, atol=1e-12)
 
 
 # ------------------------------------------------------------------------------------------
@@ -188,7 +189,9 @@ def test_xtf_counts_and_timing_match_readme(xtf):
     assert xtf.meta["frequency_hz"] == 400e3 and xtf.meta["model"] == "2026"
     lat, lon = np.nanmean(xtf.position[:, 0]), np.nanmean(xtf.position[:, 1])
     assert 37.4 < lat < 38.2 and -122.6 < lon < -122.1  # San Francisco Bay
-    assert xtf.valid.all()  # every beam has a detection that passed both R2Sonic filters
+    # every beam has a Q0 detection that passed both R2Sonic filters: only the residual gate rejects
+    assert set(np.unique(xtf.meta["reject_rule"]).tolist()) == {0, readers.xtf.R2S_REJECT_RESIDUAL}
+    assert np.array_equal(xtf.valid, xtf.meta["reject_rule"] == 0) and xtf.valid_fraction > 0.99
 
 
 @needs_data
@@ -234,7 +237,7 @@ def test_xtf_roll_makes_across_track_profiles_consistent(xtf):
     assert applied * 5 < slope_jitter(np.zeros_like(roll))
     assert applied * 5 < slope_jitter(-roll)
     y_read = xtf.points[..., 1]
-    np.testing.assert_allclose(y_read, r * np.sin(a - roll[:, None]), atol=0.2)  # pitch is small
+    np.testing.assert_allclose(y_read[xtf.valid], (r * np.sin(a - roll[:, None]))[xtf.valid], atol=0.2)  # small pitch
 
 
 @needs_data
