@@ -4,7 +4,8 @@
 on the same gated training frames as the diffusion models, with the same wall-time / step budget,
 lr schedule (:func:`studyutils.recon.train.lr_at`), resumable ``last.pt`` every few hundred steps,
 CSV log, and an exported ``data/checkpoints/<family>_<method>_<preset>.pt`` holding the network's
-config, the study config, the dataset key and the loss log.
+config, the study config, the dataset key and the loss log: the loop of
+:mod:`studyutils.recon.loop`, shared with the diffusion model.
 """
 
 from __future__ import annotations
@@ -12,14 +13,13 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import time
 from pathlib import Path
 
 import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from studyutils.recon import gate, gradpu, pointr
+from studyutils.recon import gate, gradpu, loop, pointr
 from studyutils.sim import dataset as dsm
 from studyutils.study import paths
 from studyutils.study.config import StudyConfig, from_dict, to_dict
@@ -62,26 +62,24 @@ def _optimizer(method, net, net_cfg, cfg):
     return torch.optim.Adam(net.parameters(), lr=cfg.train.lr)
 
 
-def _save(path: Path, method, net, net_cfg, cfg, meta, optimizer=None, half: bool = False):
-    from studyutils.recon.train import write_checkpoint
-
-    payload = {"format": FORMAT, "method": method, "net_config": dataclasses.asdict(net_cfg), "config": to_dict(cfg),
-               "meta": meta, "code_version": code_version()}
-    write_checkpoint(path, net, payload, optimizer, half)
+def _payload(method: str, net_cfg, cfg: StudyConfig, meta: dict) -> dict:
+    return {"format": FORMAT, "method": method, "net_config": dataclasses.asdict(net_cfg), "config": to_dict(cfg),
+            "meta": meta, "code_version": code_version()}
 
 
 def train(cfg: StudyConfig, family: str, method: str, out_dir: Path | None = None, resume: bool = True,
           progress: bool = True, export_dir: Path | None = None) -> Path:
-    """Train ``method`` (``gradpu`` | ``pointr``) on ``family``'s training split; returns the checkpoint."""
-    from tqdm.auto import tqdm
+    """Train ``method`` (``gradpu`` | ``pointr``) on ``family``'s training split; returns the checkpoint.
 
-    from studyutils.recon.train import lr_at, without_budget, write_log
+    One step: ``N`` points drawn from a gated training frame (with replacement when it holds
+    fewer) and the method's loss against the frame's ground truth; the loop, budget and resume
+    are :func:`studyutils.recon.loop.run`'s.
+    """
+    from studyutils.recon.train import lr_at
 
     module = _module(method)
     net_cfg = module.config_for(cfg.preset)
     name = f"{family}_{method}_{cfg.preset}"
-    out_dir = Path(out_dir or paths.BUILD_DIR / "train" / name)
-    export_dir = Path(export_dir or paths.CHECKPOINTS_DIR)
     ds = dsm.build_dataset(cfg, family, progress=progress)
     train_idx = ds.indices("train")
     frames = {int(i): ds.points[i].astype(np.float64) for i in train_idx}
@@ -92,68 +90,31 @@ def train(cfg: StudyConfig, family: str, method: str, out_dir: Path | None = Non
     base_lr = optimizer.param_groups[0]["lr"]
     rng = stream(cfg.seed, f"train/{name}")
     torch.manual_seed(int(stream(cfg.seed, f"train/{name}/init").integers(2**31)))
-    step, epoch, spent_s, log_rows = 0, 0, 0.0, []
-    last = out_dir / "last.pt"
-    if resume and last.is_file():
-        payload = torch.load(last, map_location="cpu", weights_only=False)
-        if without_budget(payload["config"]) != without_budget(to_dict(cfg)) \
-                or payload["net_config"] != json.loads(json.dumps(dataclasses.asdict(net_cfg))):
-            raise ValueError(f"{last} was trained with another config; delete it or pass --no-resume")
-        net.load_state_dict(payload["model"])
-        optimizer.load_state_dict(payload["optimizer"])
-        m = payload["meta"]
-        step, epoch, spent_s, log_rows = m["step"], m["epoch"], m["train_s"], m["log"]
-        rng.bit_generator.state = m["rng_state"]
-        print(f"resuming {name} at step {step} (epoch {epoch}, {spent_s / 60:.1f} min trained)")
-    meta_base = {"family": family, "dataset_key": ds.meta["key"], "train_frames": int(len(train_idx)),
-                 "threads": torch.get_num_threads()}
-
-    def snapshot() -> dict:
-        return {**meta_base, "step": step, "epoch": epoch, "train_s": spent_s, "log": log_rows,
-                "rng_state": rng.bit_generator.state}
-
-    order, pos, recent = rng.permutation(train_idx), 0, []
-    start = time.perf_counter() - spent_s
-    bar = tqdm(total=cfg.train.max_steps, initial=step, desc=f"train {name}", disable=not progress)
     n = cfg.data.points_per_frame
-    while step < cfg.train.max_steps and spent_s < cfg.train.max_minutes * 60:
-        if pos >= len(order):
-            order, pos, epoch = rng.permutation(train_idx), 0, epoch + 1
-        i = int(order[pos])
-        pos += 1
-        lr = base_lr * lr_at(epoch, cfg) / cfg.train.lr
-        for group in optimizer.param_groups:
-            group["lr"] = lr
+
+    def loss(i: int) -> torch.Tensor:
         pts = inputs[i][rng.choice(len(inputs[i]), n, replace=len(inputs[i]) < n)]
         if i not in trees:
             trees[i] = cKDTree(ds.gt[i])
         net.train()
-        loss = _loss(method, net, pts, ds.gt[i].astype(np.float64), trees[i], cfg, rng)
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-        step += 1
-        spent_s = time.perf_counter() - start
-        recent.append(loss.item())
-        bar.update(1)
-        if step % cfg.train.log_every_steps == 0:
-            log_rows.append({"step": step, "epoch": epoch, "lr": lr, "loss": float(np.mean(recent)),
-                             "elapsed_s": round(spent_s, 1)})
-            bar.set_postfix(loss=f"{np.mean(recent):.4f}")
-            recent = []
-        if step % cfg.train.checkpoint_every_steps == 0:
-            _save(last, method, net, net_cfg, cfg, snapshot(), optimizer)
-    bar.close()
-    _save(last, method, net, net_cfg, cfg, snapshot(), optimizer)
-    write_log(out_dir / "log.csv", log_rows)
-    final = export_dir / f"{name}.pt"
-    meta = {k: v for k, v in snapshot().items() if k != "rng_state"}
-    _save(final, method, net, net_cfg, cfg, meta, half=True)
-    (export_dir / f"{name}.json").write_text(json.dumps(
-        {"method": method, "net_config": dataclasses.asdict(net_cfg), "config": to_dict(cfg), "meta": meta,
-         "code_version": code_version(), "parameters": sum(p.numel() for p in net.parameters())}, indent=1) + "\n")
-    print(f"trained {name}: {step} steps, {epoch + 1} epochs, {spent_s / 60:.1f} min; exported {final}")
-    return final
+        return _loss(method, net, pts, ds.gt[i].astype(np.float64), trees[i], cfg, rng)
+
+    def resume_diff(payload: dict) -> list[str]:
+        return loop.config_diff(payload["net_config"], json.loads(json.dumps(dataclasses.asdict(net_cfg))),
+                                "net_config.")
+
+    recipe = loop.Recipe(
+        name, cfg, net, optimizer, train_idx, rng, loss=loss,
+        lr=lambda epoch: base_lr * lr_at(epoch, cfg) / cfg.train.lr,  # the method's own lr on the study's schedule
+        meta={"family": family, "dataset_key": ds.meta["key"], "train_frames": int(len(train_idx)),
+              "threads": torch.get_num_threads()},
+        payload=lambda meta: _payload(method, net_cfg, cfg, meta),
+        sidecar=lambda meta: {"method": method, "net_config": dataclasses.asdict(net_cfg), "config": to_dict(cfg),
+                              "meta": meta, "code_version": code_version(),
+                              "parameters": sum(p.numel() for p in net.parameters())},
+        resume_diff=resume_diff, postfix=lambda loss, lr: {"loss": f"{loss:.4f}"})
+    return loop.run(recipe, Path(out_dir or paths.BUILD_DIR / "train" / name),
+                    Path(export_dir or paths.CHECKPOINTS_DIR), resume=resume, progress=progress)
 
 
 def load(path: Path, expect: StudyConfig | None = None) -> tuple[torch.nn.Module, StudyConfig, dict]:
