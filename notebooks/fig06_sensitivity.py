@@ -43,9 +43,10 @@ SEED: int = 0
 import matplotlib.pyplot as plt
 import numpy as np
 
+from studyutils import bench
 from studyutils.recon import methods, train
 from studyutils.sim import dataset as dsm
-from studyutils.study import benchmark, config, figures
+from studyutils.study import config, figures, stats
 
 CFG = config.preset_for(QUICK, SEED)
 REF_VOXEL = CFG.model.voxel_m
@@ -82,11 +83,11 @@ for kind, value, t in settings:
         continue
     info = train.checkpoint_meta(train.shipped_checkpoint("ur", "ours", CFG.preset, t))
     r = methods.evaluate("ours", ds, idx, CFG, train_family="ur", seed=SEED, tag=t, progress=True)
-    bench = benchmark.run_isolated("sampler", preset=CFG.preset, seed=SEED, repeats=2, tag=t)
+    timing = bench.run_isolated("sampler", preset=CFG.preset, seed=SEED, repeats=2, tag=t)
     runs[t] = {**r, "checkpoint": info["file"], "steps": info["steps"], "train_min": info["train_min"],
-               "parameters": info["parameters"], "ms_per_frame": bench["median_ms"]}
+               "parameters": info["parameters"], "ms_per_frame": timing["median_ms"]}
     print(f"{t or 'reference':16s} CD {r['cd_mean']:.4f} +- {r['cd_std']:.4f} m  FS {r['fscore_mean']:.4f}  "
-          f"{info['steps']} steps  {info['parameters'] / 1e6:.2f} M params  {bench['median_ms']:.0f} ms/frame")
+          f"{info['steps']} steps  {info['parameters'] / 1e6:.2f} M params  {timing['median_ms']:.0f} ms/frame")
 
 # %% [markdown]
 # ## Guidance weight: the shipped Ours, sampled at each w
@@ -126,24 +127,18 @@ figures.save_figure(fig, "fig06_sensitivity", {"summary": summary, "frames": [in
 # %% [markdown]
 # ## Check: the paper's claims
 # "Significant" is read as: the paired bootstrap 90 % interval of the per-frame CD difference lies
-# wholly below zero. Verdicts are printed and stored (CLAIM NOT REPRODUCED where one fails); in
-# quick mode the models are 40-step toys and only the asserts matter. The asserts check that every
-# setting covered every chosen frame with finite scores.
+# wholly below zero (`stats.paired_bootstrap`: 2,000 resamples of the frames, one generator seeded
+# with `SEED` for all the intervals, in the order below). Verdicts are printed and stored (CLAIM
+# NOT REPRODUCED where one fails); in quick mode the models are 40-step toys and only the asserts
+# matter. The asserts check that every setting covered every chosen frame with finite scores.
 
 # %%
 rng = np.random.default_rng(SEED)
-
-
-def paired_ci(a, b):
-    """90 % bootstrap interval of mean(a - b) over the shared frames."""
-    d = np.asarray(a) - np.asarray(b)
-    boot = [d[rng.integers(0, len(d), len(d))].mean() for _ in range(2000)]
-    return float(d.mean()), float(np.quantile(boot, 0.05)), float(np.quantile(boot, 0.95))
-
-
 ref = runs[""]["cd_m"]
-intervals = {f"depth {d} - depth 1": paired_ci(runs[tag(depth=d)]["cd_m"], ref) for d in DEPTHS if d != 1}
-intervals |= {f"voxel {v} - voxel {REF_VOXEL}": paired_ci(runs[tag(voxel=v)]["cd_m"], ref) for v in VOXELS if v != REF_VOXEL}
+intervals = {f"depth {d} - depth 1": stats.paired_bootstrap(runs[tag(depth=d)]["cd_m"], ref, rng)
+             for d in DEPTHS if d != 1}
+intervals |= {f"voxel {v} - voxel {REF_VOXEL}": stats.paired_bootstrap(runs[tag(voxel=v)]["cd_m"], ref, rng)
+              for v in VOXELS if v != REF_VOXEL}
 for k, (m, lo, hi) in intervals.items():
     print(f"{k:22s} {m:+.4f} m  (90 % CI {lo:+.4f} .. {hi:+.4f})")
 smaller = [v for v in VOXELS if v < REF_VOXEL]

@@ -51,10 +51,11 @@ SEED: int = 0
 import matplotlib.pyplot as plt
 import numpy as np
 
-from studyutils.nav import ptm
+from studyutils import bench
+from studyutils.nav import mapstats, ptm
 from studyutils.recon import methods
 from studyutils.sim import dataset as dsm
-from studyutils.study import benchmark, config, figures, plots, render
+from studyutils.study import config, figures, plots, render
 from studyutils.study.seeding import stream
 
 CFG = config.preset_for(QUICK, SEED)
@@ -92,19 +93,14 @@ assert not missing, f"no {CFG.preset} checkpoint for {missing}: train them first
 frames = {"gt": [nav.frames.gt[i].astype(np.float64) for i in idx]}
 recon_s = {}
 for m in METHODS[1:]:
-    frames[m], recon_s[m] = benchmark.timed(methods.reconstruct_frames, m, nav.frames, idx, CFG, train_family="ur",
-                                            seed=SEED, progress=True)
+    frames[m], recon_s[m] = bench.timed(methods.reconstruct_frames, m, nav.frames, idx, CFG, train_family="ur",
+                                        seed=SEED, progress=True)
 print({m: f"{s:.1f} s" for m, s in recon_s.items()}, {m: frames[m][0].shape for m in METHODS})
 
-
-def to_world(points_sensor, pose):
-    """(N, 3) sensor-frame points -> (N, 3) world NED with the 4 x 4 sensor-to-world pose."""
-    return points_sensor @ pose[:3, :3].T + pose[:3, 3]
-
-
-world = {m: np.concatenate([to_world(p, T) for p, T in zip(frames[m], poses)]) for m in METHODS}
+# every frame placed in the world with its odometry pose (sensor -> world NED), in survey order
+world = {m: mapstats.stitch(frames[m], poses) for m in METHODS}
 x0, x1, y0, y1 = nav.tile
-inside = {m: (w[:, 0] >= x0) & (w[:, 0] < x1) & (w[:, 1] >= y0) & (w[:, 1] < y1) for m, w in world.items()}
+inside = {m: mapstats.in_tile(w, nav.tile) for m, w in world.items()}
 in_tile = {m: float(k.mean()) for m, k in inside.items()}
 print({m: f"{len(w)} points, {100 * in_tile[m]:.1f} % in the tile" for m, w in world.items()})
 
@@ -145,26 +141,16 @@ figures.save_image(image, "fig07_fig08_global_ptm_points",
 ptm_none = ptm.PTMConfig.from_tile(nav.tile, occupancy_backend="none")
 ptm_octo = ptm.PTMConfig.from_tile(nav.tile, occupancy_backend="octomap")
 truth = ptm.TerrainMap.from_surface(nav.surface, ptm_none).layers()
-
-
-def build_timed(frame_list, pose_list, cfg):
-    """Fuse the frames in order; returns the map and the wall time of each update (s)."""
-    tmap, took = ptm.TerrainMap(cfg), []
-    for p, T in zip(frame_list, pose_list):
-        took.append(benchmark.timed(tmap.update, p, T)[1])
-    return tmap, np.array(took)
-
-
 maps, update_ms = {}, {}
 for m in METHODS:
-    maps[m], took = build_timed(frames[m], poses, ptm_none)
+    maps[m], took = bench.build_map_timed(frames[m], poses, ptm_none)  # the map, and each update's wall time (s)
     update_ms[m] = 1e3 * float(np.mean(took))
 layers = {m: maps[m].layers() for m in METHODS}
 print("elevation-only update (ms per frame):", {m: round(v, 2) for m, v in update_ms.items()})
 
 n_octo = 12 if QUICK else len(idx)  # quick: time the first frames only
-octo_map, octo_took = build_timed(frames[OCTOMAP_METHOD][:n_octo], poses[:n_octo], ptm_octo)
-same_map, _ = build_timed(frames[OCTOMAP_METHOD][:n_octo], poses[:n_octo], ptm_none)
+octo_map, octo_took = bench.build_map_timed(frames[OCTOMAP_METHOD][:n_octo], poses[:n_octo], ptm_octo)
+same_map, _ = bench.build_map_timed(frames[OCTOMAP_METHOD][:n_octo], poses[:n_octo], ptm_none)
 octo_layers, same_layers = octo_map.layers(), same_map.layers()
 layers_identical = all(np.array_equal(octo_layers[k], same_layers[k], equal_nan=True) for k in ptm.LAYERS)
 
@@ -199,28 +185,14 @@ print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in timing.items(
 # observed cells under 0.5 m and 1 m, the bias (mean signed error, > 0: the map lies deeper than
 # the seabed), the observed share of the tile, and the low-error area:
 # the share of the *whole tile* that is observed with an error under the threshold (the paper's
-# "deep blue regions"; an unobserved cell is not low-error).
+# "deep blue regions"; an unobserved cell is not low-error). The shares of the tile count the
+# cells of the true map (`mapstats.depth_stats`).
 
 # %%
 n_tile = truth["valid"].sum()
-
-
-def depth_stats(est, ref):
-    """Error statistics of depth layer ``est`` against ``ref`` (dicts of ptm layers)."""
-    both = est["valid"] & ref["valid"]
-    signed = (est["depth"] - ref["depth"])[both]  # > 0: the map lies deeper than the reference
-    err = np.abs(signed)
-    out = {"observed_share": float(both.sum() / n_tile), "mean_abs_m": float(err.mean()), "bias_m": float(signed.mean()),
-           "median_abs_m": float(np.median(err)), "p95_abs_m": float(np.percentile(err, 95))}
-    for t in THRESHOLDS_M:
-        out[f"share_observed_under_{t:g}m"] = float(np.mean(err < t))
-        out[f"low_error_area_under_{t:g}m"] = float((err < t).sum() / n_tile)
-        out[f"low_error_area_under_{t:g}m_m2"] = float((err < t).sum() * ptm_none.resolution_m ** 2)
-    return out
-
-
-stats = {m: depth_stats(layers[m], truth) for m in METHODS}
-stats_vs_gt_map = {m: depth_stats(layers[m], layers["gt"]) for m in COMPARED}
+stats = {m: mapstats.depth_stats(layers[m], truth, n_tile, ptm_none.resolution_m, THRESHOLDS_M) for m in METHODS}
+stats_vs_gt_map = {m: mapstats.depth_stats(layers[m], layers["gt"], n_tile, ptm_none.resolution_m, THRESHOLDS_M)
+                   for m in COMPARED}
 errors = {m: np.where(layers[m]["valid"], np.abs(layers[m]["depth"] - truth["depth"]), np.nan) for m in METHODS}
 
 cmap = plt.get_cmap("jet").copy(); cmap.set_bad("white")

@@ -50,7 +50,7 @@ SEED: int = 0
 import matplotlib.pyplot as plt
 import numpy as np
 
-from studyutils.nav import ptm
+from studyutils.nav import mapstats, ptm
 from studyutils.recon import methods
 from studyutils.sim import dataset as dsm
 from studyutils.study import config, figures, plots
@@ -59,7 +59,7 @@ CFG = config.preset_for(QUICK, SEED)
 METHODS = ("gt", "mid_i", "lidiff", "ours")
 LABELS = {"gt": "GT (stitched frames)", **{m: methods.LABELS[m] for m in METHODS[1:]}}
 FOOTPRINT_BIN_CELLS = 6 if QUICK else 4  # footprint raster: 3 m / 2 m bins of 0.5 m cells
-SLOPE_TOL_RAD, SLOPE_TOL_DEG, FLAT_TOL_M, DEPTH_TOL_M = 0.25, 5.0, 0.25, 1.0
+TOLERANCES = {"depth_tol_m": 1.0, "flat_tol_m": 0.25, "slope_tol_rad": 0.25, "slope_tol_deg": 5.0}  # shares under these
 PAPER = {"depth_mean_m": 1.74, "depth_share_under_1m": 0.7423, "flatness_mean": 2.31,
          "flatness_share_under_5": 0.90, "slope_mean": 0.31, "slope_share_under_0.25": 0.66}
 print(CFG.preset)
@@ -87,22 +87,16 @@ print({m: f"{100 * l['valid'].mean():.1f} % of the tile observed" for m, l in la
 # %% [markdown]
 # ## The region: the footprint of one frame
 # The mapped frame whose sensor is nearest the tile's centre; its footprint is the set of map
-# cells whose bin holds a point of the frame's noise-free ground truth.
+# cells whose bin holds a point of the frame's noise-free ground truth (`mapstats.footprint_cells`).
 
 # %%
 x0, x1, y0, y1 = nav.tile
-res, n = ptm_cfg.resolution_m, ptm_cfg.n_cells
+res = ptm_cfg.resolution_m
 centre = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
 k = int(np.argmin(np.linalg.norm(poses[:, :2, 3] - centre, axis=1)))
 frame = int(idx[k])
 w = nav.frames.to_world(frame, "gt_clean")  # (rN, 3) NED
-b = FOOTPRINT_BIN_CELLS
-ci = np.floor((w[:, 0] - x0) / res).astype(int)
-cj = np.floor((w[:, 1] - y0) / res).astype(int)
-ok = (ci >= 0) & (ci < n) & (cj >= 0) & (cj < n)
-bins = np.zeros((-(-n // b), -(-n // b)), bool)
-bins[ci[ok] // b, cj[ok] // b] = True
-region = bins[np.arange(n)[:, None] // b, np.arange(n)[None, :] // b]  # (n, n) cells of the footprint
+region, ok = mapstats.footprint_cells(w, ptm_cfg, FOOTPRINT_BIN_CELLS)  # (n, n) cells of the footprint
 rows_i, cols_j = np.flatnonzero(region.any(axis=1)), np.flatnonzero(region.any(axis=0))
 box = (rows_i[0], rows_i[-1] + 1, cols_j[0], cols_j[-1] + 1)
 region_info = {"frame": frame, "sensor_north_east_m": poses[k, :2, 3].tolist(), "cells": int(region.sum()),
@@ -115,33 +109,13 @@ print(region_info)
 # ## Layer errors over the footprint
 # Per cell of the footprint that both maps hold: |depth error| (m), |flatness error| (m) and
 # |slope error| (deg). Slope and flatness need 6 observed cells in their 5 x 5 window, so they
-# cover slightly fewer cells than depth.
+# cover slightly fewer cells than depth (`mapstats.layer_errors`, `mapstats.region_stats`).
 
 # %%
-def layer_errors(est, ref):
-    """(n, n) absolute errors of the depth (m), flatness (m) and slope (deg) layers; NaN where undefined."""
-    return {"depth": np.abs(est["depth"] - ref["depth"]), "flatness": np.abs(est["flatness"] - ref["flatness"]),
-            "slope": np.degrees(np.abs(est["slope"] - ref["slope"]))}
-
-
-def region_stats(est, ref, mask):
-    err = layer_errors(est, ref)
-    d, f, s = (err[key][mask & np.isfinite(err[key])] for key in ("depth", "flatness", "slope"))
-    return {"observed_share": float(np.mean(est["valid"][mask])), "cells_depth": len(d), "cells_slope": len(s),
-            "depth_mean_m": float(d.mean()), "depth_share_under_1m": float(np.mean(d < DEPTH_TOL_M)),
-            "flatness_mean_m": float(f.mean()), "flatness_share_under_0.25m": float(np.mean(f < FLAT_TOL_M)),
-            "flatness_share_under_5m": float(np.mean(f < 5.0)),
-            "slope_mean_deg": float(s.mean()), "slope_mean_rad": float(np.radians(s.mean())),
-            "slope_share_under_0.25rad": float(np.mean(s < np.degrees(SLOPE_TOL_RAD))),
-            "slope_share_under_5deg": float(np.mean(s < SLOPE_TOL_DEG)),
-            "true_flatness_median_m": float(np.nanmedian(ref["flatness"][mask])),
-            "true_slope_median_deg": float(np.degrees(np.nanmedian(ref["slope"][mask])))}
-
-
 whole_tile = truth["valid"]
-stats = {m: region_stats(layers[m], truth, region) for m in METHODS}
-stats_vs_gt_map = {m: region_stats(layers[m], layers["gt"], region) for m in METHODS[1:]}
-stats_tile = {m: region_stats(layers[m], truth, whole_tile) for m in METHODS}
+stats = {m: mapstats.region_stats(layers[m], truth, region, **TOLERANCES) for m in METHODS}
+stats_vs_gt_map = {m: mapstats.region_stats(layers[m], layers["gt"], region, **TOLERANCES) for m in METHODS[1:]}
+stats_tile = {m: mapstats.region_stats(layers[m], truth, whole_tile, **TOLERANCES) for m in METHODS}
 for m in METHODS:
     print(LABELS[m], {key: round(v, 3) for key, v in stats[m].items()})
 
@@ -158,7 +132,7 @@ extent = (region_info["bbox_east_m"][0], region_info["bbox_east_m"][1],
           region_info["bbox_north_m"][0], region_info["bbox_north_m"][1])
 fig, axes = plt.subplots(len(SHOW), 3, figsize=(18, 2.0 * len(SHOW) + 1.6), layout="constrained", squeeze=False)
 for r, m in enumerate(SHOW):
-    err = layer_errors(layers[m], truth)
+    err = mapstats.layer_errors(layers[m], truth)
     s = stats[m]
     notes = {"depth": f"mean {s['depth_mean_m']:.2f} m, {100 * s['depth_share_under_1m']:.1f} % < 1 m",
              "flatness": f"mean {s['flatness_mean_m']:.3f} m, {100 * s['flatness_share_under_0.25m']:.1f} % < 0.25 m",

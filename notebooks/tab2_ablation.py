@@ -42,7 +42,7 @@ import numpy as np
 
 from studyutils.recon import methods, train
 from studyutils.sim import dataset as dsm
-from studyutils.study import config, figures, plots
+from studyutils.study import config, figures, plots, stats
 
 CFG = config.preset_for(QUICK, SEED)
 ORDER = ["lidiff", "ours_s", "ours_t", "ours"]
@@ -98,7 +98,8 @@ for r in rows:
 # ## Paired differences against LiDiff, frame by frame
 # A mean difference of a few centimetres means little if it flips sign from frame to frame: the
 # share of frames where each variant beats LiDiff, and a paired bootstrap 90 % interval of the
-# mean CD difference, say how firm each ordering is.
+# mean CD difference (`stats.paired_bootstrap`, 2,000 resamples, one generator seeded with `SEED`
+# for the variants in turn), say how firm each ordering is.
 
 # %%
 rng = np.random.default_rng(SEED)
@@ -107,9 +108,8 @@ fig, ax = plt.subplots(figsize=(9, 3.6), layout="constrained")
 base = np.array(results["lidiff"]["cd_m"])
 for m in [m for m in RUN if m != "lidiff"]:
     d = np.array(results[m]["cd_m"]) - base
-    boot = np.array([d[rng.integers(0, len(d), len(d))].mean() for _ in range(2000)])
-    paired[m] = {"mean_diff_m": float(d.mean()), "ci90_m": [float(np.quantile(boot, 0.05)), float(np.quantile(boot, 0.95))],
-                 "share_better": float((d < 0).mean())}
+    mean_diff, lo, hi = stats.paired_bootstrap(results[m]["cd_m"], base, rng)
+    paired[m] = {"mean_diff_m": mean_diff, "ci90_m": [lo, hi], "share_better": float((d < 0).mean())}
     ax.plot(results[m]["frames"], d, ".-", label=f"{methods.LABELS[m]} - LiDiff: mean {d.mean():+.3f} m")
     print(f"{methods.LABELS[m]:7s} - LiDiff: {d.mean():+.4f} m (90 % CI {paired[m]['ci90_m'][0]:+.4f} .. "
           f"{paired[m]['ci90_m'][1]:+.4f}), better on {100 * paired[m]['share_better']:.0f} % of frames")

@@ -72,6 +72,7 @@ SEED: int = 0
 import matplotlib.pyplot as plt
 import numpy as np
 
+from studyutils.nav import mapstats
 from studyutils.nav import path_metrics as pm
 from studyutils.nav import planner as mppi
 from studyutils.nav import ptm
@@ -140,7 +141,8 @@ print("start state", np.round(state0, 3), "goal", np.round(goal, 2))
 # ground truth of each frame (GT), or that frame's reconstruction by Mid-I, LiDiff or Ours
 # (r x N points each, shared with the terrain-map notebooks through the reconstruction cache).
 # Table: the share of observed cells, at our cell size and at the paper's 0.5 m, and the depth
-# error against the true seabed in a 40 m corridor around the route.
+# error of the map's look-up against the true seabed at 20,000 points drawn uniformly from a 40 m
+# corridor around the route (`mapstats.corridor_points`, `mapstats.lookup_depth_errors`).
 
 # %%
 frames = {"gt": [nav.frames.gt[i] for i in idx]}
@@ -151,24 +153,16 @@ map_cfg = ptm.PTMConfig.from_tile(nav.tile, occupancy_backend="none", resolution
 maps = {m: ptm.build_map(frames[m], poses, map_cfg) for m in METHODS}
 maps[ORACLE] = ptm.TerrainMap.from_surface(surface, map_cfg)
 
-rng = np.random.default_rng(SEED)
-u, v = rng.uniform(0.0, 1.0, 20000), rng.uniform(-20.0, 20.0, 20000)
-normal = np.array([-(GOAL_XY - START_XY)[1], (GOAL_XY - START_XY)[0]]) / route["straight_length_m"]
-corridor = START_XY + u[:, None] * (GOAL_XY - START_XY) + v[:, None] * normal     # (20000, 2)
+corridor = mapstats.corridor_points(START_XY, GOAL_XY, 20.0, 20000, np.random.default_rng(SEED))  # (20000, 2)
 corridor_true = surface.depth_at(corridor[:, 0], corridor[:, 1])
 paper_res_cfg = ptm.PTMConfig.from_tile(nav.tile, occupancy_backend="none", resolution_m=0.5)
 map_stats = {}
 for m in METHODS:
-    L = maps[m].lookup(corridor[:, 0], corridor[:, 1])
-    err = L["depth"][L["valid"]] - corridor_true[L["valid"]]
     map_stats[m] = {
         "points_per_frame": float(np.mean([len(f) for f in frames[m]])),
         "cells_valid": float(maps[m].layers()["valid"].mean()),
         "cells_valid_at_0.5m": float(ptm.build_map(frames[m], poses, paper_res_cfg).layers()["valid"].mean()),
-        "corridor_lookup_valid": float(L["valid"].mean()),
-        "corridor_depth_error_mean_m": float(err.mean()),
-        "corridor_depth_error_abs_mean_m": float(np.abs(err).mean()),
-        "corridor_depth_error_abs_p99_m": float(np.percentile(np.abs(err), 99)),
+        **{f"corridor_{k}": v for k, v in mapstats.lookup_depth_errors(maps[m], corridor, corridor_true).items()},
     }
 for m, s in map_stats.items():
     print(f"{LABELS[m]:8s} " + "  ".join(f"{k} {val:.3g}" for k, val in s.items()))

@@ -38,9 +38,10 @@ SEED: int = 0
 import matplotlib.pyplot as plt
 import numpy as np
 
+from studyutils import bench
 from studyutils.recon import metrics, train
 from studyutils.sim import dataset as dsm
-from studyutils.study import benchmark, config, figures, plots, seeding
+from studyutils.study import config, figures, plots, seeding
 
 CFG = config.preset_for(QUICK, SEED)
 PAPER = {"encoder": (5.31, 12), "sampler": (847, 840), "terrain": (34, 124), "mppi": (42, 431)}
@@ -48,7 +49,7 @@ STEP_SWEEP = [2, 4, 8] if QUICK else [3, 5, 10, 20, 50]
 N_FRAMES = 2 if QUICK else 6
 REPEATS = {"encoder": 5 if QUICK else 20, "sampler": 1 if QUICK else 3, "terrain": 3 if QUICK else 10,
            "mppi": 5 if QUICK else 20}
-print(benchmark.machine())
+print(bench.machine())
 
 # %% [markdown]
 # ## Profile first: where one frame's sampling spends its time
@@ -58,7 +59,7 @@ print(benchmark.machine())
 # condition branch (encoder, temporal attention, KD-trees) is computed once per frame.
 
 # %%
-prof = benchmark.run_isolated("profile", preset=CFG.preset, seed=SEED)
+prof = bench.run_isolated("profile", preset=CFG.preset, seed=SEED)
 for name, share in prof["top"]:
     print(f"{100 * share:5.1f} %  {name}")
 print(f"total {prof['total_s']:.2f} s")
@@ -81,7 +82,7 @@ for w in (recon.cfg.guidance, 1.0):
         cds, secs = [], []
         for i in frames:
             c, p = recon.prepare(ds.points[i].astype(float)), recon.prepare(ds.previous_in_frame(int(i)).astype(float))
-            out, sec = benchmark.timed(recon.reconstruct, c, p, steps, w, seeding.torch_generator(SEED, f"tab4/{i}/noise"))
+            out, sec = bench.timed(recon.reconstruct, c, p, steps, w, seeding.torch_generator(SEED, f"tab4/{i}/noise"))
             secs.append(sec)
             cds.append(metrics.chamfer_distance(out, ds.gt[i]))
         sweep[(w, steps)] = {"cd_m": float(np.mean(cds)), "s_per_frame": float(np.median(secs))}
@@ -113,29 +114,29 @@ figures.save_figure(fig, "tab4_runtime_steps", {"sweep": {f"w={w:g},steps={s}": 
 # memory the module adds. The sampler runs at the chosen step count and guidance.
 
 # %%
-rows, bench = [], {}
-bench["encoder"] = benchmark.run_isolated("encoder", preset=CFG.preset, seed=SEED, repeats=REPEATS["encoder"])
-bench["sampler"] = benchmark.run_isolated("sampler", preset=CFG.preset, seed=SEED, repeats=REPEATS["sampler"],
-                                          steps=int(chosen[0][1]), guidance=float(chosen[0][0]))
-bench["sampler (whole ping in)"] = benchmark.run_isolated("sampler", preset=CFG.preset, seed=SEED,
-                                                           repeats=REPEATS["sampler"], steps=int(chosen[0][1]),
-                                                           guidance=float(chosen[0][0]), ping=True)
-bench["terrain"] = benchmark.run_isolated("terrain", preset=CFG.preset, seed=SEED, repeats=REPEATS["terrain"])
-bench["terrain (no OctoMap)"] = benchmark.run_isolated("terrain", preset=CFG.preset, seed=SEED,
-                                                       repeats=REPEATS["terrain"], occupancy="none")
+rows, measured = [], {}
+measured["encoder"] = bench.run_isolated("encoder", preset=CFG.preset, seed=SEED, repeats=REPEATS["encoder"])
+measured["sampler"] = bench.run_isolated("sampler", preset=CFG.preset, seed=SEED, repeats=REPEATS["sampler"],
+                                         steps=int(chosen[0][1]), guidance=float(chosen[0][0]))
+measured["sampler (whole ping in)"] = bench.run_isolated("sampler", preset=CFG.preset, seed=SEED,
+                                                         repeats=REPEATS["sampler"], steps=int(chosen[0][1]),
+                                                         guidance=float(chosen[0][0]), ping=True)
+measured["terrain"] = bench.run_isolated("terrain", preset=CFG.preset, seed=SEED, repeats=REPEATS["terrain"])
+measured["terrain (no OctoMap)"] = bench.run_isolated("terrain", preset=CFG.preset, seed=SEED,
+                                                      repeats=REPEATS["terrain"], occupancy="none")
 for k in (512, 1024):
-    bench[f"mppi K={k}"] = benchmark.run_isolated("mppi", preset=CFG.preset, seed=SEED, repeats=REPEATS["mppi"], samples=k)
-for name, b in bench.items():
+    measured[f"mppi K={k}"] = bench.run_isolated("mppi", preset=CFG.preset, seed=SEED, repeats=REPEATS["mppi"], samples=k)
+for name, b in measured.items():
     paper = PAPER.get(name.split()[0], (None, None)) if "ping" not in name else (None, None)
     if "points_in" in b:
         name = f"{name} ({b['points_in']:,} pts)"
     rows.append([name, "-" if paper[0] is None else f"{paper[0]:g}", f"{b['median_ms']:.1f}",
                  f"{b['p10_ms']:.1f}-{b['p90_ms']:.1f}", "-" if paper[1] is None else f"{paper[1]:g}", f"{b['peak_mb']:.0f}"])
 fig = plots.table_figure(rows, ["module", "paper ms (4090)", "ours ms (CPU)", "p10-p90 ms", "paper MB", "ours MB"],
-                         title=f"Table IV ({CFG.preset} preset, {benchmark.machine()['cpus']} CPU cores, "
-                               f"OMP_NUM_THREADS={benchmark.machine()['omp_threads']})", col_width=1.5)
-loop_ms = bench["sampler"]["median_ms"] + bench["terrain"]["median_ms"] + bench["mppi K=512"]["median_ms"]
-figures.save_figure(fig, "tab4_runtime", {"bench": bench, "paper": PAPER, "loop_ms": loop_ms}, CFG)
+                         title=f"Table IV ({CFG.preset} preset, {bench.machine()['cpus']} CPU cores, "
+                               f"OMP_NUM_THREADS={bench.machine()['omp_threads']})", col_width=1.5)
+loop_ms = measured["sampler"]["median_ms"] + measured["terrain"]["median_ms"] + measured["mppi K=512"]["median_ms"]
+figures.save_figure(fig, "tab4_runtime", {"bench": measured, "paper": PAPER, "loop_ms": loop_ms}, CFG)
 for r in rows:
     print(" | ".join(f"{c:>18s}" for c in r))
 
@@ -147,14 +148,14 @@ for r in rows:
 
 # %%
 fits = bool(loop_ms <= 1000.0)
-print(f"sampler {bench['sampler']['median_ms']:.0f} ms + terrain {bench['terrain']['median_ms']:.0f} ms + "
-      f"planning {bench['mppi K=512']['median_ms']:.0f} ms = {loop_ms:.0f} ms per 1 s sonar frame: "
+print(f"sampler {measured['sampler']['median_ms']:.0f} ms + terrain {measured['terrain']['median_ms']:.0f} ms + "
+      f"planning {measured['mppi K=512']['median_ms']:.0f} ms = {loop_ms:.0f} ms per 1 s sonar frame: "
       f"{'fits' if fits else 'does NOT fit (CLAIM NOT REPRODUCED on this CPU)'}")
 print(f"paper (RTX 4090): {sum(v[0] for k, v in PAPER.items() if k != 'encoder'):.0f} ms")
 figures.save_numbers("tab4_runtime_claims", {"loop_ms": loop_ms, "fits_1s": fits,
                                              "chosen_sampling": {"guidance": chosen[0][0], "steps": chosen[0][1]},
                                              "cd_cost_vs_reference": chosen[1]["cd_m"] / sweep[ref_key]["cd_m"] - 1}, CFG)
-assert all(np.isfinite(b["median_ms"]) and b["median_ms"] > 0 for b in bench.values())
+assert all(np.isfinite(b["median_ms"]) and b["median_ms"] > 0 for b in measured.values())
 assert chosen[1]["cd_m"] <= 1.02 * sweep[ref_key]["cd_m"]
 
 # %%

@@ -101,3 +101,60 @@ def test_dirty_check_leaves_the_figures_folder_out(monkeypatch, tmp_path):
     assert figures._outputs_excluded() == [":(exclude)figures"]
     monkeypatch.setenv("STUDYUTILS_FIGURES_DIR", str(tmp_path))  # outside the repository: nothing to leave out
     assert figures._outputs_excluded() == []
+
+
+# ------------------------------------------------------------------ the ground floor imports nothing above it
+def _upper_imports(source: str, package: str = "studyutils.study") -> list[str]:
+    """Imports of any studyutils module outside studyutils.study (sim, recon, nav, io, bench, cli)
+    anywhere in ``source`` (module level or in a function), absolute or relative, including
+    ``importlib.import_module`` / ``__import__`` on a literal name."""
+    import ast
+
+    def upward(name: str) -> bool:
+        parts = name.split(".")
+        return len(parts) >= 2 and parts[0] == "studyutils" and parts[1] != "study" and not parts[1].startswith("__")
+
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        names = []
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:  # relative: resolve against the package
+                parts = package.split(".")
+                base = ".".join(parts[:len(parts) - node.level + 1] + ([base] if base else []))
+            names = [base] + [f"{base}.{a.name}" for a in node.names]
+        elif isinstance(node, ast.Call) and node.args and isinstance(node.args[0], ast.Constant):
+            func = node.func
+            fname = func.attr if isinstance(func, ast.Attribute) else getattr(func, "id", "")
+            if fname in ("import_module", "__import__") and isinstance(node.args[0].value, str):
+                names = [node.args[0].value]
+        hits = [name for name in names if upward(name)]
+        if hits:
+            found.append(f"line {node.lineno}: {hits[0]}")
+    return found
+
+
+def test_the_import_checker_catches_every_form():
+    # the checker itself: each form of an upward import is caught, the allowed ones are not
+    assert _upper_imports("from studyutils.sim import dataset")
+    assert _upper_imports("def f():\n    from studyutils.nav.ptm import TerrainMap\n")
+    assert _upper_imports("import studyutils.recon.train as t")
+    assert _upper_imports("from studyutils import io")
+    assert _upper_imports("from studyutils import bench")
+    assert _upper_imports("from ..nav import ptm")
+    assert _upper_imports("import importlib\nimportlib.import_module('studyutils.sim.sonar')")
+    assert not _upper_imports("from studyutils.study import paths\nfrom . import config\nimport numpy as np\n"
+                              "from studyutils import __version__\nimport studyutils.study.figures")
+
+
+def test_study_imports_nothing_from_the_layers_above():
+    """study/ is the ground floor (paths, config, seeding, figures, stats): io -> sim -> recon -> nav
+    and the benchmarks build on it, so none of its modules may import them, not even inside a function."""
+    from studyutils.study import paths
+
+    sources = sorted((paths.ROOT / "studyutils" / "study").glob("*.py"))
+    assert len(sources) >= 5, sources
+    offenders = {p.name: hits for p in sources if (hits := _upper_imports(p.read_text()))}
+    assert not offenders, f"studyutils/study imports from the layers above it: {offenders}"

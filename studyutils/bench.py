@@ -1,9 +1,14 @@
 """Runtime and memory of the system's modules (paper Table IV): timed in isolated processes.
 
-Each benchmark runs in its own fresh Python process (``python -m studyutils.study.benchmark
+This module measures the others (``sim``, ``recon``, ``nav``), so it sits above them, beside the
+notebooks; the modules it measures are imported inside each benchmark, so that importing it stays
+cheap and a benchmark's process loads only what it times.
+
+Each benchmark runs in its own fresh Python process (``python -m studyutils.bench
 <name> <json-args>``), so its peak memory is its own: the peak resident set size during the work
-(the kernel's VmHWM, reset once the inputs are set up) minus the resident set size at that point. Times are wall-clock medians over repeats after warm-up, with the
-10th and 90th percentiles, on the thread count of the process (``OMP_NUM_THREADS``).
+(the kernel's VmHWM, reset once the inputs are set up) minus the resident set size at that point.
+Times are wall-clock medians over repeats after warm-up, with the 10th and 90th percentiles, on the
+thread count of the process (``OMP_NUM_THREADS``).
 
 Benchmarks:
 
@@ -13,6 +18,9 @@ Benchmarks:
 * ``terrain``  one terrain-map update with a reconstructed frame (r x N points), with or without
   the OctoMap insert;
 * ``mppi``     one MPPI command with K samples on a terrain map.
+
+In-process timings (:func:`timed`, :func:`time_repeats`, :func:`build_map_timed`) serve the
+notebooks that time a step as they compute it (Figs. 7-8: the terrain modelling per frame).
 """
 
 from __future__ import annotations
@@ -74,7 +82,26 @@ def timed(fn, *args, **kwargs):
     return out, time.perf_counter() - start
 
 
+def build_map_timed(frames_points, poses, config):
+    """Fuse the frames into a fresh :class:`~studyutils.nav.ptm.TerrainMap` in order, timing each update.
+
+    ``frames_points``: F sensor-frame clouds (N_i, 3); ``poses``: (F, 4, 4) sensor-to-world;
+    ``config``: the map's :class:`~studyutils.nav.ptm.PTMConfig`. Returns the map and the (F,)
+    wall time of each :meth:`~studyutils.nav.ptm.TerrainMap.update` (s), one scan per frame
+    (paper Sec. V; the "terrain modelling" row of Table IV).
+    """
+    from studyutils.nav import ptm
+
+    if len(frames_points) != len(poses):
+        raise ValueError(f"need one pose per frame: {len(frames_points)} frames, {len(poses)} poses")
+    tmap, took = ptm.TerrainMap(config), []
+    for p, T in zip(frames_points, poses):
+        took.append(timed(tmap.update, p, T)[1])
+    return tmap, np.array(took)
+
+
 def machine() -> dict:
+    """The machine a timing ran on: architecture, CPU count, Python, ``OMP_NUM_THREADS``, processor."""
     return {"machine": platform.machine(), "cpus": os.cpu_count(), "python": platform.python_version(),
             "omp_threads": os.environ.get("OMP_NUM_THREADS"), "processor": platform.processor() or None}
 
@@ -231,7 +258,7 @@ def run_isolated(name: str, timeout_s: float = 900, **kwargs) -> dict:
     """Run benchmark ``name`` in a fresh process and return its numbers (plus the machine)."""
     if name not in BENCHMARKS:
         raise ValueError(f"unknown benchmark {name!r}; choose one of {', '.join(BENCHMARKS)}")
-    cmd = [sys.executable, "-m", "studyutils.study.benchmark", name, json.dumps(kwargs)]
+    cmd = [sys.executable, "-m", "studyutils.bench", name, json.dumps(kwargs)]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
     if done.returncode != 0:
         raise RuntimeError(f"benchmark {name} failed:\n{done.stderr[-3000:]}")
