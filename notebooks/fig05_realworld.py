@@ -70,7 +70,10 @@ print(CFG.preset, CFG.data.points_per_frame, CFG.data.gt_ratio)
 # %% [markdown]
 # ## The real swath: read and georeference the R2Sonic pings
 # Ranges from the two-way travel times, roll and pitch applied by the reader, heading and the
-# positions (local north-east-down, metres) by `Swath.georeference()`.
+# positions (local north-east-down, metres) by `Swath.georeference()`. The reader marks a beam
+# invalid when its depth lies more than 5 robust std from the median of its neighbours
+# (`readers.xtf.median_residual_gate`: the file's Q0 quality nibble rejects no beam); `valid_fraction`
+# below is the share it keeps.
 
 # %%
 swath = readers.read_r2sonic_xtf(registry.fetch("r2sonic_xtf"))
@@ -348,8 +351,10 @@ figures.save_figure(fig, "fig05_realworld_metrics", {"results": results, "summar
 # Per |beam angle| bin: the depth residual against a local plane (fitted to the neighbouring
 # beams of the ping and its neighbours, the beam itself left out, standardised for the fit's own
 # error) as a robust std in % of depth, and the rate of rejected beams. Real: the EM302 GSF
-# (accept/reject flags of the processing) and the R2Sonic XTF used above (its quality flags
-# reject nothing; "gross" counts residuals beyond 5 robust std). Simulated: pings of our sonar
+# (accept/reject flags of the processing) and the R2Sonic XTF used above, read once more without
+# the reader's gate (its Q0 quality nibble only names the detector and rejects nothing; "gross"
+# counts residuals beyond 5 robust std; the reader's median-residual gate, which the rest of this
+# notebook uses, is shown beside it as "gated"). Simulated: pings of our sonar
 # (the training datasets' configuration) over a flat seabed 50 m below, where the local plane is
 # exact and the residual is the noise model alone. The residual of a real survey also holds
 # seabed roughness and ping-to-ping motion error, which depend on the fit window: the error bar
@@ -368,8 +373,13 @@ def swath_stats(sw, pts, depth, half_window=(1, 2)):
 
 em302 = readers.read_gsf(registry.fetch("noaa_em302_gsf"))
 em_ned = em302.georeference()
+r2_raw = readers.read_r2sonic_xtf(registry.fetch("r2sonic_xtf"), gate_sd=None)  # Q0 only, no residual gate
 noise = {"em302": swath_stats(em302, em_ned, em_ned[..., 2]),
-         "r2sonic": swath_stats(swath, ned, swath.points[..., 2])}
+         "r2sonic": swath_stats(r2_raw, r2_raw.georeference(), r2_raw.points[..., 2]),
+         "r2sonic_gated": swath_stats(swath, ned, swath.points[..., 2])}
+print(f"R2Sonic reader gate: {100 * (1 - swath.valid_fraction / r2_raw.valid_fraction):.2f} % of the beams rejected; "
+      f"gross % per bin without / with it: {np.round(noise['r2sonic']['gross_pct'], 2)} / "
+      f"{np.round(noise['r2sonic_gated']['gross_pct'], 2)}")
 em_windows = [swath_stats(em302, em_ned, em_ned[..., 2], hw)["residual_std_pct"] for hw in ((1, 1), (2, 2))]
 
 flat = Surface(-250.0, -250.0, 10.0, np.full((51, 51), ALTITUDE_M))

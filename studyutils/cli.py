@@ -5,8 +5,14 @@ Commands
 notebooks    run notebooks through papermill (``--quick`` for the CI budget)
 data         check (and fetch) every file of the data registry
 train        train a reconstruction model on a simulated dataset (resumable)
-reconstruct  densify sonar frames with a checkpoint (npz or PLY in, npz or PLY out)
+reconstruct  densify sonar frames with a checkpoint (npz, PLY/PCD, XTF, GSF, Kongsberg .all in;
+             npz or PLY/PCD out)
 validate     choose the guidance weight and solver steps of a checkpoint on the validation split
+claims       summarise every checked paper claim from the figures' JSON
+
+An error the user can cause (a missing or unreadable file, a wrong shape, NaN, a checkpoint of
+the wrong kind, an output that cannot be written) is printed as one line, ``error: ...``, and the
+command exits with status 2, leaving no partial output; ``--debug`` shows the traceback.
 """
 
 from __future__ import annotations
@@ -15,6 +21,26 @@ import argparse
 import sys
 
 from studyutils.study.config import UPSAMPLERS, VARIANTS
+
+
+class UserError(Exception):
+    """An error of the command's input or options: one line on stderr, exit status 2."""
+
+
+# what a user can cause: bad or missing files, wrong shapes or values, unwritable outputs
+USER_ERRORS = (UserError, ValueError, OSError, EOFError)
+
+
+def _one_line(err: BaseException) -> str:
+    text = " ".join(str(err).split()) or type(err).__name__
+    return text if isinstance(err, (UserError, ValueError)) else f"{text} ({type(err).__name__})"
+
+
+def _load_diffusion(path):
+    """A diffusion-model checkpoint for ``reconstruct``; any other file is a UserError."""
+    from studyutils.recon.train import load_checkpoint
+
+    return load_checkpoint(path, device="cpu")
 
 
 def _cmd_notebooks(args) -> int:
@@ -54,14 +80,14 @@ def _cmd_train(args) -> int:
     if overrides:
         cfg = replace(cfg, train=replace(cfg.train, **overrides))
     if args.set and not args.tag:
-        raise SystemExit("--set changes the model: give the run a --tag so it does not overwrite the preset's checkpoint")
+        raise UserError("--set changes the model: give the run a --tag so it does not overwrite the preset's checkpoint")
     cfg = override(cfg, args.set or [])
     print(f"training variant {args.variant} on {args.dataset} ({args.preset} preset, seed {args.seed}); "
           f"at most {cfg.train.max_minutes} min / {cfg.train.max_steps} steps"
           + (f"; overrides {', '.join(args.set)} (tag {args.tag})" if args.set else ""))
     if upsampler:
         if args.set:
-            raise SystemExit("--set applies to the diffusion model's variants, not to gradpu / pointr")
+            raise UserError("--set applies to the diffusion model's variants, not to gradpu / pointr")
         from studyutils.recon import upsamplers
 
         upsamplers.train(cfg, args.dataset, args.variant, out_dir=args.out, resume=not args.no_resume,
@@ -82,7 +108,7 @@ def _cmd_validate(args) -> int:
     cfg = with_variant(get_preset(args.preset, seed=args.seed), args.variant)
     ckpt = shipped_checkpoint(args.dataset, args.variant, args.preset)
     if not ckpt.is_file():
-        raise SystemExit(f"error: no checkpoint {ckpt}; train it first (`python -m studyutils train`)")
+        raise UserError(f"no checkpoint {ckpt}; train it first (`python -m studyutils train`)")
     start = time.perf_counter()
     sweep = validation.sampling_sweep(cfg, args.dataset, args.variant, args.guidance, args.steps,
                                       guidance_steps=args.guidance_steps, stride=args.stride, seed=args.seed,
@@ -98,86 +124,77 @@ def _cmd_validate(args) -> int:
 
 
 def _cmd_claims(args) -> int:
+    from pathlib import Path
+
     from studyutils.study import claims
 
+    if args.figures is not None and not Path(args.figures).is_dir():
+        raise UserError(f"figures folder {args.figures} does not exist (run `make figures` first)")
     rows = claims.write(args.figures)
     print(claims.markdown(rows))
     return 0
 
 
-def _read_frames(path):
-    """Frames and poses from an npz (points, frame, poses) or a single-frame PLY/PCD."""
-    import numpy as np
-
-    from pathlib import Path
-
-    path = Path(path)
-    if not path.is_file():
-        raise SystemExit(f"error: input {path} does not exist")
-    if path.suffix.lower() in (".ply", ".pcd"):
-        import open3d as o3d
-
-        pts = np.asarray(o3d.io.read_point_cloud(str(path)).points, dtype=np.float64)
-        return [pts], np.eye(4)[None]
-    with np.load(path) as f:
-        missing = [k for k in ("points", "frame", "poses") if k not in f.files]
-        if missing:
-            raise SystemExit(f"error: {path} lacks {missing}; it needs points (M, 3), frame (M,), poses (F, 4, 4)")
-        points, frame, poses = f["points"], f["frame"], f["poses"]
-    if points.ndim != 2 or points.shape[1] != 3 or frame.shape != (len(points),):
-        raise SystemExit(f"error: points must be (M, 3) and frame (M,), got {points.shape} and {frame.shape}")
-    if poses.ndim != 3 or poses.shape[1:] != (4, 4):
-        raise SystemExit(f"error: poses must be (F, 4, 4), got {poses.shape}")
-    if not np.isfinite(points).all():
-        raise SystemExit(f"error: {int((~np.isfinite(points)).any(1).sum())} points are NaN or inf")
-    frames = [points[frame == i] for i in range(len(poses))]
-    empty = [i for i, f in enumerate(frames) if len(f) == 0]
-    if empty:
-        raise SystemExit(f"error: frame(s) {empty[:10]} hold no point")
-    if frame.min() < 0 or frame.max() >= len(poses):
-        raise SystemExit(f"error: frame ids must lie in 0..{len(poses) - 1}")
-    return frames, poses
-
-
 def _cmd_reconstruct(args) -> int:
+    import itertools
     import time
-    from pathlib import Path
 
     import numpy as np
 
-    from studyutils.recon.train import load_checkpoint, reconstruct_survey
+    from studyutils.io import frames as fio
+    from studyutils.recon.survey import iter_survey
 
     if args.points is not None and args.points < 1:
-        raise SystemExit(f"error: --points must be at least 1, got {args.points}")
-    recon, cfg, payload = load_checkpoint(args.checkpoint)
-    frames, poses = _read_frames(args.input)
-    device = next(recon.net.parameters()).device
+        raise UserError(f"--points must be at least 1, got {args.points}")
+    if args.workers < 1:
+        raise UserError(f"--workers must be at least 1, got {args.workers}")
+    dest = fio.check_output(args.output)
+    source = fio.open_frames(args.input, pings_per_frame=args.pings_per_frame, scale=args.scale,
+                             max_frames=args.max_frames)
+    recon, cfg, payload = _load_diffusion(args.checkpoint)
     n_out = args.points or recon.m
     print(f"checkpoint {args.checkpoint}: variant {cfg.model.variant}, {cfg.preset} preset, trained "
           f"{payload['meta'].get('step')} steps; every gated input point conditions its frame; "
-          f"{n_out} points out per frame; network on {device}")
-    print(f"reconstructing {len(frames)} frame(s) from {args.input} with {args.steps or cfg.model.sample_steps} "
-          f"solver steps, guidance {cfg.model.guidance if args.guidance is None else args.guidance}, seed {args.seed}")
+          f"{n_out} points out per frame")
+    print(f"input {args.input}: {source.describe}")
+    for note in source.notes:
+        print(f"note: {note}")
+    print(f"reconstructing {source.n_frames} frame(s) with {args.steps or cfg.model.sample_steps} solver steps, "
+          f"guidance {cfg.model.guidance if args.guidance is None else args.guidance}, seed {args.seed}"
+          + (f", {args.workers} worker processes" if args.workers > 1 else ""))
     start = time.perf_counter()
-    out = reconstruct_survey(recon, frames, poses, seed=args.seed, steps=args.steps, guidance=args.guidance,
-                             progress=True, points=n_out)
-    took = time.perf_counter() - start
-    dest = Path(args.output)
-    if dest.suffix.lower() in (".ply", ".pcd"):
-        import open3d as o3d
+    poses, times, n_in = [], [], 0
 
-        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.concatenate(out)))
-        o3d.io.write_point_cloud(str(dest), pcd)
+    def frames():
+        nonlocal n_in
+        for pts, pose, t in source.frames():
+            poses.append(pose)
+            times.append(t)
+            n_in += len(pts)
+            yield pts, pose
+
+    if args.workers > 1:
+        from studyutils.recon.survey import reconstruct_parallel
+
+        items = list(frames())
+        out = reconstruct_parallel(args.checkpoint, [f for f, _ in items], np.stack([p for _, p in items]),
+                                   workers=args.workers, seed=args.seed, steps=args.steps,
+                                   guidance=args.guidance, points=n_out, progress=True)
     else:
-        np.savez(dest, points=np.concatenate(out).astype(np.float32),
-                 frame=np.repeat(np.arange(len(out)), [len(o) for o in out]))
-    print(f"wrote {sum(len(o) for o in out)} points to {dest} ({took / len(out):.2f} s per frame)")
+        a, b = itertools.tee(frames())  # zip() inside iter_survey advances both in step: no buffering
+        out = list(iter_survey(recon, (f for f, _ in a), (p for _, p in b), seed=args.seed, steps=args.steps,
+                               guidance=args.guidance, points=n_out, progress=True, total=source.n_frames))
+    took = time.perf_counter() - start
+    fio.write_frames(dest, out, np.stack(poses), np.array(times), to_world=source.kind in fio.SONAR_KINDS)
+    print(f"wrote {sum(len(o) for o in out)} points in {len(out)} frame(s) to {dest} "
+          f"({took / len(out):.2f} s per frame, {n_in / took:.0f} input points per second)")
     return 0
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m studyutils", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
     sub = parser.add_subparsers(dest="command", required=True)
     nb = sub.add_parser("notebooks", help="run notebooks headless through papermill")
     nb.add_argument("names", nargs="*", help="notebook stems (default: all)")
@@ -220,16 +237,36 @@ def main(argv: list[str] | None = None) -> int:
 
     rc = sub.add_parser("reconstruct", help="densify sonar frames with a checkpoint")
     rc.add_argument("--checkpoint", required=True)
-    rc.add_argument("--input", required=True, help="npz with points (M,3), frame (M,), poses (F,4,4), or a PLY/PCD")
-    rc.add_argument("--output", required=True, help="npz (points, frame) or PLY/PCD")
+    rc.add_argument("--input", required=True,
+                    help="npz with points (M,3), frame (M,), poses (F,4,4); a PLY/PCD cloud; or a sonar file "
+                         "(R2Sonic XTF, GSF, Kongsberg .all), recognised by content")
+    rc.add_argument("--output", required=True,
+                    help="npz (points, frame, poses, time_s) or PLY/PCD; written only when every frame is done")
     rc.add_argument("--steps", type=int, default=None)
     rc.add_argument("--guidance", type=float, default=None)
     rc.add_argument("--seed", type=int, default=0)
     rc.add_argument("--points", type=int, default=None,
                     help="output points per frame (default: the checkpoint preset's r x N)")
+    rc.add_argument("--pings-per-frame", type=int, default=10,
+                    help="sonar files: consecutive pings grouped into one frame (default 10)")
+    rc.add_argument("--scale", type=float, default=1.0,
+                    help="sonar files: model units per real metre, to bring a frame to the training footprint "
+                         "(default 1; fig05_realworld shows the effect)")
+    rc.add_argument("--max-frames", type=int, default=None, help="reconstruct the first frames only")
+    rc.add_argument("--workers", type=int, default=1,
+                    help="processes for a long survey (one torch thread each; the output equals one worker's)")
     rc.set_defaults(func=_cmd_reconstruct)
+    for sp in (nb, data, tr, cl, va, rc):
+        sp.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                        help="show the Python traceback of an error")
     args = parser.parse_args(argv)
-    return args.func(args)
+    try:
+        return args.func(args)
+    except USER_ERRORS as err:
+        if args.debug:
+            raise
+        print(f"error: {_one_line(err)}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

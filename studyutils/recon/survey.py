@@ -25,7 +25,8 @@ from studyutils.study.seeding import torch_generator
 
 def iter_survey(recon: pipeline.Reconstructor, frames: Iterable[np.ndarray], poses: Iterable[np.ndarray],
                 seed: int = 0, steps: int | None = None, guidance: float | None = None,
-                points: int | None = None, *, progress: bool = False, total: int | None = None
+                points: int | None = None, *, progress: bool = False, total: int | None = None,
+                first: int = 0, previous: tuple[np.ndarray, np.ndarray] | None = None
                 ) -> Iterator[np.ndarray]:
     """Reconstruct the frames of a sequence one by one, each with its predecessor as X_{i-1}.
 
@@ -39,6 +40,9 @@ def iter_survey(recon: pipeline.Reconstructor, frames: Iterable[np.ndarray], pos
     steps, guidance : solver steps and guidance weight (default: the checkpoint's).
     points : output points per frame (default r x N of the checkpoint's preset).
     progress, total : a progress bar, of ``total`` frames when known.
+    first, previous : the index in the survey of the first frame given, and (frame, pose) of the
+        frame before it (a part of a longer survey, as :func:`reconstruct_parallel` hands out):
+        the outputs equal those of the whole survey.
 
     Yields
     ------
@@ -50,7 +54,9 @@ def iter_survey(recon: pipeline.Reconstructor, frames: Iterable[np.ndarray], pos
     bar = tqdm(total=total, desc="reconstruct", disable=not progress)
     frames, poses = iter(frames), iter(poses)
     prev_frame = prev_pose = None  # (M_{i-1}, 3) and (4, 4) of frame i - 1
-    i = 0
+    if previous is not None:
+        prev_frame, prev_pose = np.asarray(previous[0], np.float64), np.asarray(previous[1], np.float64)
+    i = int(first)
     try:
         while True:
             frame = next(frames, None)
@@ -58,7 +64,7 @@ def iter_survey(recon: pipeline.Reconstructor, frames: Iterable[np.ndarray], pos
             if frame is None or pose is None:
                 if frame is not None or pose is not None:
                     short = "poses" if frame is not None else "frames"
-                    raise ValueError(f"frames and poses differ in number: the {short} end after {i}")
+                    raise ValueError(f"frames and poses differ in number: the {short} end after {i - first}")
                 return
             pose = np.asarray(pose, dtype=np.float64)
             if pose.shape != (4, 4):
@@ -94,3 +100,46 @@ def reconstruct_survey(recon: pipeline.Reconstructor, frames: list[np.ndarray], 
         raise ValueError(f"poses must be ({len(frames)}, 4, 4), got {poses.shape}")
     return list(iter_survey(recon, frames, poses, seed, steps, guidance, points, progress=progress,
                             total=len(frames)))
+
+
+def _worker(job: dict) -> list[np.ndarray]:
+    """One process of :func:`reconstruct_parallel`: load the checkpoint, reconstruct its frames."""
+    import torch
+
+    from studyutils.recon.train import load_checkpoint
+
+    torch.set_num_threads(1)
+    recon, _, _ = load_checkpoint(job["checkpoint"], device="cpu")
+    return list(iter_survey(recon, job["frames"], job["poses"], job["seed"], job["steps"], job["guidance"],
+                            job["points"], first=job["first"], previous=job["previous"]))
+
+
+def reconstruct_parallel(checkpoint, frames: list[np.ndarray], poses: np.ndarray, workers: int = 2,
+                         seed: int = 0, steps: int | None = None, guidance: float | None = None,
+                         points: int | None = None, progress: bool = False) -> list[np.ndarray]:
+    """:func:`reconstruct_survey` in ``workers`` processes (one torch thread each).
+
+    The survey is cut into ``workers`` runs of consecutive frames; each process loads the
+    checkpoint and reconstructs its run, given the frame before it as X_{i-1} and its index
+    offset, so the output equals the one-process output exactly (frame i's noise is the stream
+    ``reconstruct/<i>/noise`` of ``seed``).
+    """
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    from tqdm.auto import tqdm
+
+    poses = np.asarray(poses, dtype=np.float64)
+    if poses.shape != (len(frames), 4, 4):
+        raise ValueError(f"poses must be ({len(frames)}, 4, 4), got {poses.shape}")
+    if workers < 1:
+        raise ValueError(f"workers must be at least 1, got {workers}")
+    cuts = np.linspace(0, len(frames), min(workers, len(frames)) + 1).round().astype(int)
+    jobs = [{"checkpoint": str(checkpoint), "frames": frames[a:b], "poses": poses[a:b], "seed": seed,
+             "steps": steps, "guidance": guidance, "points": points, "first": int(a),
+             "previous": (frames[a - 1], poses[a - 1]) if a > 0 else None} for a, b in zip(cuts[:-1], cuts[1:])]
+    out: list[np.ndarray] = []
+    with ProcessPoolExecutor(len(jobs), mp_context=mp.get_context("spawn")) as pool:
+        for part in tqdm(pool.map(_worker, jobs), total=len(jobs), desc="reconstruct (runs)", disable=not progress):
+            out += part
+    return out

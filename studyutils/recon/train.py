@@ -96,6 +96,11 @@ def load_checkpoint(path, expect: StudyConfig | None = None, fields: tuple = ("m
         raise ValueError(f"{path} is not a readable checkpoint: {err}") from err
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path} is not a checkpoint of format {CHECKPOINT_FORMAT}")
+    if "method" in payload:
+        raise ValueError(f"{path} is a {payload['method']} checkpoint (an upsampling baseline, loaded by "
+                         f"studyutils.recon.upsamplers.load); this needs a diffusion model's checkpoint")
+    if not {"config", "model"} <= payload.keys():
+        raise ValueError(f"{path} lacks its config or weights: not a diffusion model's checkpoint")
     cfg = from_dict(StudyConfig, payload["config"])
     if cfg.preset in ("quick", "full", "paper"):
         # sampling settings need no retraining: they come from the code's preset, not the file
@@ -116,7 +121,13 @@ def load_checkpoint(path, expect: StudyConfig | None = None, fields: tuple = ("m
             raise ValueError(f"checkpoint {path} does not match the requested config:\n  " + "\n  ".join(diffs))
     recon = pipeline.Reconstructor(cfg.model, cfg.data.points_per_frame, cfg.data.gt_ratio)
     state = {k: v.float() if v.is_floating_point() else v for k, v in payload["model"].items()}
-    recon.net.load_state_dict(state)
+    try:
+        recon.net.load_state_dict(state)
+    except RuntimeError as err:  # weights of another architecture than the config describes
+        first = str(err).splitlines()[0]
+        raise ValueError(f"{path}: the weights do not fit the model its config describes ({first}); it was "
+                         f"written by another version of the code (checkpoint code {payload.get('code_version')}, "
+                         f"this code {code_version()})") from None
     recon.net.to(device or default_device())
     recon.net.eval()
     return recon, cfg, payload
@@ -156,6 +167,7 @@ def train(cfg: StudyConfig, family: str, out_dir: Path | None = None, resume: bo
     ds = dsm.build_dataset(cfg, family, progress=progress and rank == 0)
     train_idx = ds.indices("train")[rank::world]
     inputs = _frames(ds, train_idx, cfg)
+    torch.manual_seed(int(stream(cfg.seed, f"train/{name}/init").integers(2**31)))  # the initial weights
     recon = pipeline.Reconstructor(cfg.model, cfg.data.points_per_frame, cfg.data.gt_ratio)
     recon.net.to(device)
     optimizer = torch.optim.Adam(recon.net.parameters(), lr=cfg.train.lr, betas=(0.9, 0.999))

@@ -85,11 +85,11 @@ def train(cfg: StudyConfig, family: str, method: str, out_dir: Path | None = Non
     frames = {int(i): ds.points[i].astype(np.float64) for i in train_idx}
     inputs = {i: p[gate.outlier_gate(p, cfg.model.gate_m)] for i, p in frames.items()}
     trees: dict[int, cKDTree] = {}
+    torch.manual_seed(int(stream(cfg.seed, f"train/{name}/init").integers(2**31)))  # the initial weights too
     net = build(method, net_cfg, cfg)
     optimizer = _optimizer(method, net, net_cfg, cfg)
     base_lr = optimizer.param_groups[0]["lr"]
     rng = stream(cfg.seed, f"train/{name}")
-    torch.manual_seed(int(stream(cfg.seed, f"train/{name}/init").integers(2**31)))
     n = cfg.data.points_per_frame
 
     def loss(i: int) -> torch.Tensor:

@@ -1,0 +1,248 @@
+"""Sonar frames in and reconstructed frames out, for the ``reconstruct`` command.
+
+A *frame* is what the model densifies: the soundings of one or more consecutive pings in a
+sensor-like frame (x forward along the heading, y starboard, z down, the sensor at the origin),
+with its pose, the 4 x 4 map from frame to world coordinates. :func:`open_frames` takes every
+input the command accepts, recognised by content (:func:`studyutils.io.readers.sniff`), not by
+suffix:
+
+- **npz** with ``points`` (M, 3), ``frame`` (M,) and ``poses`` (F, 4, 4): frames already in their
+  sensor coordinates (the format ``reconstruct`` writes, and the simulator's).
+- **PLY / PCD**: one frame, identity pose.
+- **XTF (R2Sonic), GSF, Kongsberg .all**: the swath is georeferenced
+  (:meth:`~studyutils.io.readers.Swath.georeference`, north-east-down metres from the first
+  position), its accepted beams (the reader's quality flags) grouped into frames of
+  ``pings_per_frame`` consecutive pings, each placed with
+  :func:`studyutils.io.realworld.place_frame`: heading = the pings' circular mean, origin above
+  the frame's centroid at the median beam depth below the transducer, and an optional isotropic
+  ``scale`` (model units per real metre) so a frame can be brought to the training footprint
+  (``fig05_realworld`` measures what that changes). The pose is then a similarity transform.
+
+Frames are produced one at a time (a generator), so the reconstruction streams; the XTF and
+.all readers memory-map the file (libgsf reads a GSF itself), and the swath's beam arrays are held
+in memory. :func:`write_frames` writes npz or PLY/PCD to a temporary
+name beside the destination and renames it at the end: an error never leaves a partial file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterator
+
+import numpy as np
+
+SONAR_KINDS = ("xtf", "gsf", "all")
+CLOUD_KINDS = ("ply", "pcd")
+OUTPUT_SUFFIXES = (".npz", ".ply", ".pcd")
+
+
+@dataclass
+class FrameSource:
+    """The frames of one input file, read lazily.
+
+    ``frames()`` yields ``(points (M_i, 3) float64 in frame coordinates, pose (4, 4), time_s)``
+    in order; ``time_s`` is the frame's mean ping time (POSIX s), NaN where the input has none.
+    """
+
+    path: Path
+    kind: str
+    n_frames: int
+    describe: str
+    frames: Callable[[], Iterator[tuple[np.ndarray, np.ndarray, float]]]
+    notes: list[str] = field(default_factory=list)
+
+
+def _check_points(path: Path, points: np.ndarray, what: str = "points") -> np.ndarray:
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"{path}: {what} must be (M, 3), got {points.shape}")
+    if len(points) == 0:
+        raise ValueError(f"{path}: {what} is empty (no point to reconstruct)")
+    bad = ~np.isfinite(points).all(axis=1)
+    if bad.any():
+        raise ValueError(f"{path}: {int(bad.sum())} {what} are NaN or inf")
+    return points.astype(np.float64)
+
+
+def _npz_source(path: Path) -> FrameSource:
+    try:
+        f = np.load(path, allow_pickle=False)
+    except Exception as err:  # a corrupt zip or a member numpy cannot read
+        raise ValueError(f"{path}: not a readable npz ({type(err).__name__}: {err})") from None
+    with f:
+        missing = [k for k in ("points", "frame", "poses") if k not in f.files]
+        if missing:
+            raise ValueError(f"{path} lacks {missing}; it needs points (M, 3), frame (M,), poses (F, 4, 4)")
+        try:
+            points, frame, poses = f["points"], f["frame"], f["poses"]
+        except ValueError as err:
+            raise ValueError(f"{path}: an array cannot be read without pickle ({err})") from None
+    points = _check_points(path, np.asarray(points))
+    if frame.shape != (len(points),):
+        raise ValueError(f"{path}: points must be (M, 3) and frame (M,), got {points.shape} and {frame.shape}")
+    if poses.ndim != 3 or poses.shape[1:] != (4, 4):
+        raise ValueError(f"{path}: poses must be (F, 4, 4), got {poses.shape}")
+    if not np.isfinite(poses).all():
+        raise ValueError(f"{path}: poses hold NaN or inf")
+    if not np.issubdtype(frame.dtype, np.integer):
+        raise ValueError(f"{path}: frame must hold integer frame ids, got {frame.dtype}")
+    if len(poses) == 0 or frame.min() < 0 or frame.max() >= len(poses):
+        raise ValueError(f"{path}: frame ids must lie in 0..{len(poses) - 1}")
+    counts = np.bincount(frame, minlength=len(poses))
+    empty = np.flatnonzero(counts == 0)
+    if len(empty):
+        raise ValueError(f"{path}: frame(s) {empty[:10].tolist()} hold no point")
+    poses = poses.astype(np.float64)
+
+    def frames():
+        for i in range(len(poses)):
+            yield points[frame == i], poses[i], float("nan")
+
+    return FrameSource(path, "npz", len(poses), f"npz, {len(poses)} frame(s), {len(points)} points", frames)
+
+
+def _cloud_source(path: Path, kind: str) -> FrameSource:
+    from studyutils.io import readers
+
+    points = _check_points(path, np.asarray(readers.read(path), dtype=np.float64))
+
+    def frames():
+        yield points, np.eye(4), float("nan")
+
+    return FrameSource(path, kind, 1, f"{kind.upper()}, one frame of {len(points)} points", frames)
+
+
+def _swath_source(path: Path, kind: str, pings_per_frame: int, scale: float, min_points: int) -> FrameSource:
+    from studyutils.io import readers, realworld
+
+    swath = readers.read(path)
+    ned = swath.georeference()  # (P, B, 3)
+    ok = swath.valid & np.isfinite(ned).all(axis=2) & np.isfinite(swath.attitude[:, 2])[:, None]
+    n_p = swath.n_pings
+    if not ok.any():
+        raise ValueError(f"{path}: no accepted beam with a position and heading ({swath.source})")
+    starts = np.arange(0, n_p, pings_per_frame)
+    windows = [(int(a), int(min(a + pings_per_frame, n_p))) for a in starts]
+    kept = [(a, b) for a, b in windows if ok[a:b].sum() >= min_points]
+    notes = []
+    if len(kept) < len(windows):
+        notes.append(f"{len(windows) - len(kept)} of {len(windows)} ping windows hold fewer than {min_points} "
+                     f"accepted beams and are skipped")
+    if not kept:
+        raise ValueError(f"{path}: no window of {pings_per_frame} pings holds {min_points} accepted beams")
+    depth_below = swath.points[..., 2]  # (P, B) beam depth below the transducer, levelled frame
+
+    def frames():
+        for a, b in kept:
+            sel = ok[a:b]
+            inp = ned[a:b][sel]
+            alt = float(np.median(depth_below[a:b][sel]))
+            place = realworld.place_frame(inp, swath.attitude[a:b, 2], scale, max(alt, 1e-3) * scale)
+            pose = np.eye(4)
+            pose[:3, :3] = place.rotation / place.scale
+            pose[:3, 3] = place.origin_ned
+            yield place.to_frame(inp), pose, float(np.mean(swath.time_s[a:b]))
+
+    desc = (f"{kind} swath ({swath.source}): {n_p} pings x {swath.n_beams} beams, "
+            f"{100 * swath.valid_fraction:.1f} % accepted; {len(kept)} frame(s) of {pings_per_frame} pings, "
+            f"scale {scale:g}")
+    return FrameSource(path, kind, len(kept), desc, frames, notes)
+
+
+def open_frames(path, pings_per_frame: int = 10, scale: float = 1.0, min_points: int = 16,
+                max_frames: int | None = None) -> FrameSource:
+    """The frames of ``path`` (npz, PLY/PCD, XTF, GSF or Kongsberg .all, by content).
+
+    ``pings_per_frame`` and ``scale`` apply to sonar files (see the module doc); a ping window
+    with fewer than ``min_points`` accepted beams is skipped (and said so in ``notes``);
+    ``max_frames`` keeps the first frames only. Raises FileNotFoundError or ValueError naming
+    the file.
+    """
+    source = _open(path, pings_per_frame, scale, min_points)
+    if max_frames is not None:
+        if max_frames < 1:
+            raise ValueError(f"max frames must be at least 1, got {max_frames}")
+        if max_frames < source.n_frames:
+            whole = source.frames
+            source.frames = lambda: itertools.islice(whole(), max_frames)
+            source.notes.append(f"the first {max_frames} of {source.n_frames} frames only (--max-frames)")
+            source.n_frames = max_frames
+    return source
+
+
+def _open(path, pings_per_frame: int, scale: float, min_points: int) -> FrameSource:
+    from studyutils.io import readers
+
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"input {path} is a folder, not a file")
+    if not path.is_file():
+        raise FileNotFoundError(f"input {path} does not exist")
+    if pings_per_frame < 1:
+        raise ValueError(f"pings per frame must be at least 1, got {pings_per_frame}")
+    if not (np.isfinite(scale) and scale > 0):
+        raise ValueError(f"scale must be a positive number, got {scale}")
+    kind = readers.sniff(path)
+    if kind == "npz":
+        return _npz_source(path)
+    if kind in CLOUD_KINDS:
+        return _cloud_source(path, kind)
+    return _swath_source(path, kind, pings_per_frame, scale, min_points)
+
+
+def check_output(dest) -> Path:
+    """Refuse, before any work, an output whose suffix is not written or whose folder is missing."""
+    dest = Path(dest)
+    if dest.suffix.lower() not in OUTPUT_SUFFIXES:
+        raise ValueError(f"output {dest}: the suffix must be one of {', '.join(OUTPUT_SUFFIXES)}")
+    if dest.is_dir():
+        raise ValueError(f"output {dest} is a folder")
+    folder = dest.parent if str(dest.parent) else Path(".")
+    if not folder.is_dir():
+        raise FileNotFoundError(f"output folder {folder} does not exist")
+    if not os.access(folder, os.W_OK):
+        raise PermissionError(f"output folder {folder} is not writable")
+    return dest
+
+
+@contextlib.contextmanager
+def atomic_path(dest):
+    """A temporary path beside ``dest`` (same suffix) that is renamed to ``dest`` on success and
+    removed on any error."""
+    dest = Path(dest)
+    tmp = dest.with_name(f".{dest.stem}.partial-{os.getpid()}{dest.suffix}")
+    try:
+        yield tmp
+        os.replace(tmp, dest)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_frames(dest, outputs: list[np.ndarray], poses: np.ndarray, times_s: np.ndarray,
+                 to_world: bool) -> Path:
+    """Write reconstructed frames to ``dest`` (npz or PLY/PCD), atomically.
+
+    npz: ``points`` (sum M_i, 3) float32, ``frame`` (sum M_i,), ``poses`` (F, 4, 4), ``time_s``
+    (F,), and ``coordinates`` ("frame" or "world"). With ``to_world`` the points are mapped by
+    their poses (sonar files: north-east-down metres); otherwise they stay in each frame's
+    coordinates (npz and cloud inputs, as before). PLY/PCD hold the points only (world for sonar
+    files).
+    """
+    dest = check_output(dest)
+    pts = [(o @ p[:3, :3].T + p[:3, 3]) if to_world else o for o, p in zip(outputs, poses)]
+    cloud = np.concatenate(pts) if pts else np.zeros((0, 3))
+    with atomic_path(dest) as tmp:
+        if dest.suffix.lower() == ".npz":
+            with open(tmp, "wb") as f:
+                np.savez(f, points=cloud.astype(np.float32),
+                         frame=np.repeat(np.arange(len(outputs)), [len(o) for o in outputs]),
+                         poses=np.asarray(poses, np.float64), time_s=np.asarray(times_s, np.float64),
+                         coordinates=np.array("world" if to_world else "frame"))
+        else:
+            from studyutils.io import readers
+
+            readers.write_point_cloud(tmp, cloud)
+    return dest
