@@ -21,7 +21,9 @@
 # diffusion methods beat the normalising ones (PUDM, Grad-PU, PoinTr).
 #
 # **Deviations from the paper:** CPU sizes (N = 4,000 points in, 20,000 out, the paper's real-world
-# density; 25-40 min of training per model on one core; 10 solver steps and guidance w = 4,
+# density; 25-40 min of training per model on one core for ours, LiDiff, Grad-PU, and a shorter
+# budget on a shared core for PUDM and PoinTr, so fewer steps (listed below the table); 10 solver
+# steps and guidance w = 4,
 # chosen on the validation split). Every method is
 # conditioned on the whole gated frame, and the diffusion models start from replicas spread evenly
 # over it (issue 13). Grad-PU and PoinTr are compact pure-PyTorch versions

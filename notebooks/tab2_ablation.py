@@ -19,10 +19,10 @@
 # most (Ours beats Ours-S and Ours-T), in CD mean and FS-0.5.
 #
 # **Deviations from the paper:** CPU sizes (N = 4,000 in, 20,000 out; widths 16-128). Ours and
-# LiDiff are trained for the same wall time on one core each (their steps are listed below). At
-# this preset Ours-S and Ours-T have not been retrained yet (issue 13; scripts/train_checkpoints.sh
-# lists their runs at Ours' step count): their rows read "not run" and the claims that need them
-# are "not checked". Spatial attention is added to LiDiff's fusion rather than replacing it
+# LiDiff are trained for the same wall time on one core each; Ours-S and Ours-T for the same
+# number of steps as Ours (every model's steps are listed below; `scripts/train_checkpoints.sh`
+# holds the runs). A model without a checkpoint at this preset reads "not run" and the claims that
+# need it "not checked". Spatial attention is added to LiDiff's fusion rather than replacing it
 # (`studyutils/recon/model.py`). A paired comparison per frame is shown because the models see the
 # same test frames.
 #
