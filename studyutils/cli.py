@@ -64,7 +64,10 @@ def _cmd_data(args) -> int:
         except registry.DataError as err:
             failed += 1
             print(f"MISSING  {name:22s} {err}")
-    return 1 if failed else 0
+    if failed:
+        print(f"error: {failed} data file(s) missing or corrupt (see above); set STUDYUTILS_DATA_MIRROR to a "
+              f"local copy or let the command download them", file=sys.stderr)
+    return 2 if failed else 0
 
 
 def _cmd_train(args) -> int:
