@@ -80,9 +80,12 @@ swath = readers.read_r2sonic_xtf(registry.fetch("r2sonic_xtf"))
 ned = swath.georeference()  # (P, B, 3)
 valid = swath.valid & np.isfinite(ned).all(axis=2)
 n_pings, n_beams = valid.shape
-centre = np.nanmean(ned, axis=1)  # (P, 3) mean sounding per ping
+# the swath's geometry (ping spacing, width) from every detection, before the gate: a per-ping
+# mean over the accepted beams only would move with each rejected beam
+r2_raw = readers.read_r2sonic_xtf(registry.fetch("r2sonic_xtf"), gate_sd=None)  # Q0 only, no residual gate
+centre = np.nanmean(r2_raw.georeference(), axis=1)  # (P, 3) mean sounding per ping
 ping_step_m = float(np.nanmedian(np.linalg.norm(np.diff(centre[:, :2], axis=0), axis=1)))
-width_m = float(np.nanmedian(np.nanmax(swath.points[..., 1], axis=1) - np.nanmin(swath.points[..., 1], axis=1)))
+width_m = float(np.nanmedian(np.nanmax(r2_raw.points[..., 1], axis=1) - np.nanmin(r2_raw.points[..., 1], axis=1)))
 heading_deg = np.rad2deg(swath.attitude[:, 2])
 real = {
     "pings": n_pings, "beams": n_beams, "valid_fraction": swath.valid_fraction,
@@ -373,7 +376,6 @@ def swath_stats(sw, pts, depth, half_window=(1, 2)):
 
 em302 = readers.read_gsf(registry.fetch("noaa_em302_gsf"))
 em_ned = em302.georeference()
-r2_raw = readers.read_r2sonic_xtf(registry.fetch("r2sonic_xtf"), gate_sd=None)  # Q0 only, no residual gate
 noise = {"em302": swath_stats(em302, em_ned, em_ned[..., 2]),
          "r2sonic": swath_stats(r2_raw, r2_raw.georeference(), r2_raw.points[..., 2]),
          "r2sonic_gated": swath_stats(swath, ned, swath.points[..., 2])}
