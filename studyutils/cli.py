@@ -6,7 +6,9 @@ notebooks    run notebooks through papermill (``--quick`` for the CI budget)
 data         check (and fetch) every file of the data registry
 train        train a reconstruction model on a simulated dataset (resumable)
 reconstruct  densify sonar frames with a checkpoint (npz, PLY/PCD, XTF, GSF, Kongsberg .all in;
-             npz or PLY/PCD out)
+             npz or PLY/PCD out; ``--samples S`` adds each point's depth variance over S runs)
+map          the survey's terrain map (depth, its std, slope, roughness, hits) as a CF netCDF
+             grid, optionally the dense cloud as PLY/PCD (studyutils.nav.mapfile)
 validate     choose the guidance weight and solver steps of a checkpoint on the validation split
 claims       summarise every checked paper claim from the figures' JSON
 
@@ -151,6 +153,8 @@ def _cmd_reconstruct(args) -> int:
         raise UserError(f"--points must be at least 1, got {args.points}")
     if args.workers < 1:
         raise UserError(f"--workers must be at least 1, got {args.workers}")
+    if args.samples < 1:
+        raise UserError(f"--samples must be at least 1, got {args.samples}")
     dest = fio.check_output(args.output)
     source = fio.open_frames(args.input, pings_per_frame=args.pings_per_frame, scale=args.scale,
                              max_frames=args.max_frames)
@@ -164,6 +168,7 @@ def _cmd_reconstruct(args) -> int:
         print(f"note: {note}")
     print(f"reconstructing {source.n_frames} frame(s) with {args.steps or cfg.model.sample_steps} solver steps, "
           f"guidance {cfg.model.guidance if args.guidance is None else args.guidance}, seed {args.seed}"
+          + (f", {args.samples} runs per frame (variance)" if args.samples > 1 else "")
           + (f", {args.workers} worker processes" if args.workers > 1 else ""))
     start = time.perf_counter()
     poses, times, n_in = [], [], 0
@@ -182,15 +187,70 @@ def _cmd_reconstruct(args) -> int:
         items = list(frames())
         out = reconstruct_parallel(args.checkpoint, [f for f, _ in items], np.stack([p for _, p in items]),
                                    workers=args.workers, seed=args.seed, steps=args.steps,
-                                   guidance=args.guidance, points=n_out, progress=True)
+                                   guidance=args.guidance, points=n_out, progress=True, samples=args.samples)
     else:
         a, b = itertools.tee(frames())  # zip() inside iter_survey advances both in step: no buffering
         out = list(iter_survey(recon, (f for f, _ in a), (p for _, p in b), seed=args.seed, steps=args.steps,
-                               guidance=args.guidance, points=n_out, progress=True, total=source.n_frames))
+                               guidance=args.guidance, points=n_out, progress=True, total=source.n_frames,
+                               samples=args.samples))
     took = time.perf_counter() - start
-    fio.write_frames(dest, out, np.stack(poses), np.array(times), to_world=source.kind in fio.SONAR_KINDS)
+    variances = None
+    if args.samples > 1:
+        out, variances = [o for o, _ in out], [v for _, v in out]
+    fio.write_frames(dest, out, np.stack(poses), np.array(times), to_world=source.kind in fio.SONAR_KINDS,
+                     variances=variances)
     print(f"wrote {sum(len(o) for o in out)} points in {len(out)} frame(s) to {dest} "
           f"({took / len(out):.2f} s per frame, {n_in / took:.0f} input points per second)")
+    return 0
+
+
+def _cmd_map(args) -> int:
+    import shlex
+    import time
+    from datetime import datetime, timezone
+
+    from studyutils.io import frames as fio
+    from studyutils.nav import mapfile
+
+    raw = args.method == "raw" or str(args.checkpoint).lower() == "none"
+    if args.method == "diffusion" and args.checkpoint is None:
+        raise UserError("map needs --checkpoint CKPT (or --checkpoint none / --method raw for the input points)")
+    for flag, value in (("--samples", args.samples), ("--workers", args.workers), ("--points", args.points)):
+        if value is not None and value < 1:
+            raise UserError(f"{flag} must be at least 1, got {value}")
+    if raw and args.samples > 1:
+        raise UserError("--samples needs a diffusion checkpoint (a raw map has no reverse runs)")
+    if not (args.resolution > 0 and args.resolution < float("inf")):
+        raise UserError(f"--resolution must be a positive number of metres, got {args.resolution}")
+    if not (0 <= args.margin < float("inf")):
+        raise UserError(f"--margin must be a non-negative number of metres, got {args.margin}")
+    dest = fio.check_output(args.output, suffixes=(".nc",))
+    cloud = fio.check_output(args.cloud, suffixes=(".ply", ".pcd")) if args.cloud else None
+    source = fio.open_frames(args.input, pings_per_frame=args.pings_per_frame, scale=args.scale,
+                             max_frames=args.max_frames)
+    recon = None
+    if raw and args.checkpoint is not None and str(args.checkpoint).lower() != "none":
+        print(f"note: --method raw maps the input points; the checkpoint {args.checkpoint} is not used")
+    if not raw:
+        recon, cfg, payload = _load_diffusion(args.checkpoint)
+        print(f"checkpoint {args.checkpoint}: variant {cfg.model.variant}, {cfg.preset} preset, trained "
+              f"{payload['meta'].get('step')} steps; {args.points or recon.m} points out per frame"
+              + (f", {args.samples} runs per frame (variance)" if args.samples > 1 else ""))
+    print(f"input {args.input}: {source.describe}")
+    for note in source.notes:
+        print(f"note: {note}")
+    start = time.perf_counter()
+    smap = mapfile.survey_map(source, recon, checkpoint=None if raw else args.checkpoint, seed=args.seed,
+                              steps=args.steps, guidance=args.guidance, points=args.points, samples=args.samples,
+                              workers=args.workers, resolution_m=args.resolution, margin_m=args.margin,
+                              occupancy=args.occupancy, progress=True)
+    stamp = datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+    history = f"{stamp}: python -m studyutils {shlex.join(args.argv)}"
+    mapfile.write_map(smap, dest, attrs={"history": history}, cloud=cloud)
+    cfg = smap.tmap.config
+    print(f"wrote {dest}: {smap.n_frames} frame(s), {len(smap.cloud)} points on a {cfg.size_m:g} m tile at "
+          f"{cfg.resolution_m:g} m, {int((smap.hits > 0).sum())} cells hit ({time.perf_counter() - start:.1f} s)"
+          + (f"; cloud {cloud}" if cloud else ""))
     return 0
 
 
@@ -258,11 +318,39 @@ def main(argv: list[str] | None = None) -> int:
     rc.add_argument("--max-frames", type=int, default=None, help="reconstruct the first frames only")
     rc.add_argument("--workers", type=int, default=1,
                     help="processes for a long survey (one torch thread each; the output equals one worker's)")
+    rc.add_argument("--samples", type=int, default=1,
+                    help="reverse runs per frame (default 1); S > 1 keeps run 0's points and adds 'variance', each "
+                         "point's world-depth variance over the S runs (m^2; npz array, PLY/PCD vertex property)")
     rc.set_defaults(func=_cmd_reconstruct)
-    for sp in (nb, data, tr, cl, va, rc):
+
+    mp = sub.add_parser("map", help="the survey's terrain map as a CF netCDF grid (and the dense cloud)")
+    mp.add_argument("--input", required=True, help="any input of reconstruct (npz frames, PLY/PCD, XTF, GSF, .all)")
+    mp.add_argument("--checkpoint", default=None,
+                    help="a diffusion checkpoint; 'none' maps the input points without reconstruction")
+    mp.add_argument("--method", choices=("diffusion", "raw"), default="diffusion",
+                    help="diffusion (densify every frame, the default) or raw (the input points)")
+    mp.add_argument("--output", required=True, help="the netCDF grid (.nc, CF-1.8, netCDF-3)")
+    mp.add_argument("--cloud", default=None, help="also write the mapped cloud (.ply or .pcd, world metres)")
+    mp.add_argument("--resolution", type=float, default=0.5, help="cell size, m (default 0.5, the paper's)")
+    mp.add_argument("--margin", type=float, default=2.0, help="free border around the data, m (default 2)")
+    mp.add_argument("--occupancy", choices=("none", "octomap"), default="none",
+                    help="octomap adds the occupancy layer (slow: ~0.5 s per 20,000-point frame)")
+    mp.add_argument("--samples", type=int, default=1,
+                    help="reverse runs per frame; S > 1 fuses each point with its spread over the runs as variance")
+    mp.add_argument("--steps", type=int, default=None)
+    mp.add_argument("--guidance", type=float, default=None)
+    mp.add_argument("--seed", type=int, default=0)
+    mp.add_argument("--points", type=int, default=None, help="output points per frame (default the checkpoint's)")
+    mp.add_argument("--pings-per-frame", type=int, default=10, help="sonar files: pings per frame (default 10)")
+    mp.add_argument("--scale", type=float, default=1.0, help="sonar files: model units per metre (default 1)")
+    mp.add_argument("--max-frames", type=int, default=None, help="map the first frames only")
+    mp.add_argument("--workers", type=int, default=1, help="reconstruction processes (one torch thread each)")
+    mp.set_defaults(func=_cmd_map)
+    for sp in (nb, data, tr, cl, va, rc, mp):
         sp.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                         help="show the Python traceback of an error")
     args = parser.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)
     try:
         return args.func(args)
     except USER_ERRORS as err:

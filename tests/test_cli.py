@@ -166,6 +166,7 @@ BAD_RECONSTRUCT = [  # (case, input key, checkpoint: "ours" | "gradpu" | file ke
     ("--pings-per-frame 0", "good", "ours", "x.npz", ["--pings-per-frame", "0"], "pings per frame"),
     ("--scale -1", "good", "ours", "x.npz", ["--scale", "-1"], "scale"),
     ("--max-frames 0", "good", "ours", "x.npz", ["--max-frames", "0"], "max frames"),
+    ("--samples 0", "good", "ours", "x.npz", ["--samples", "0"], "--samples"),
 ]
 
 
@@ -178,6 +179,74 @@ def test_reconstruct_refuses_bad_input(case, inp, ckpt, out, extra, match, bad_f
     src = bad_files[inp] if inp else tmp_path / "nope.npz"
     _refused(capsys, ["reconstruct", "--checkpoint", str(ckpt_path), "--input", str(src),
                       "--output", str(tmp_path / out), "--steps", "2", *extra], match, folder=tmp_path)
+
+
+BAD_MAP = [  # (case, input key, checkpoint: "ours" | "gradpu" | file key | "none" | "missing" | None (not given),
+    #          output, extra, message)
+    ("no checkpoint given", "good", None, "m.nc", [], "needs --checkpoint"),
+    ("checkpoint does not exist", "good", "missing", "m.nc", [], "no checkpoint"),
+    ("truncated checkpoint", "good", "truncated", "m.nc", [], "not a readable checkpoint"),
+    ("Grad-PU checkpoint", "good", "gradpu", "m.nc", [], "gradpu"),
+    ("NaN points", "nan", "ours", "m.nc", [], "NaN"),
+    ("no points", "empty", "none", "m.nc", [], "empty"),
+    ("not a point file", "text", "none", "m.nc", [], "notes.npz"),
+    ("input does not exist", None, "none", "m.nc", [], "does not exist"),
+    ("input is a folder", "folder", "ours", "m.nc", [], "folder"),
+    ("output suffix", "good", "ours", "m.npz", [], "suffix"),
+    ("output folder missing", "good", "ours", "no/such/dir/m.nc", [], "does not exist"),
+    ("cloud suffix", "good", "ours", "m.nc", ["--cloud", "c.txt"], "suffix"),
+    ("cloud folder missing", "good", "ours", "m.nc", ["--cloud", "no/such/c.ply"], "does not exist"),
+    ("--samples with a raw map", "good", "none", "m.nc", ["--samples", "2"], "diffusion checkpoint"),
+    ("--samples 0", "good", "ours", "m.nc", ["--samples", "0"], "--samples"),
+    ("--points 0", "good", "ours", "m.nc", ["--points", "0"], "--points"),
+    ("--workers 0", "good", "ours", "m.nc", ["--workers", "0"], "--workers"),
+    ("--resolution 0", "good", "none", "m.nc", ["--resolution", "0"], "--resolution"),
+    ("--resolution nan", "good", "none", "m.nc", ["--resolution", "nan"], "--resolution"),
+    ("--margin -1", "good", "none", "m.nc", ["--margin", "-1"], "--margin"),
+    ("--max-frames 0", "good", "none", "m.nc", ["--max-frames", "0"], "max frames"),
+    ("--pings-per-frame 0", "good", "none", "m.nc", ["--pings-per-frame", "0"], "pings per frame"),
+    ("a tile too large", "good", "none", "m.nc", ["--resolution", "0.001"], "coarser --resolution"),
+]
+
+
+@needs_ckpt
+@pytest.mark.parametrize("case,inp,ckpt,out,extra,match", BAD_MAP, ids=[c[0] for c in BAD_MAP])
+def test_map_refuses_bad_input(case, inp, ckpt, out, extra, match, bad_files, tmp_path, capsys):
+    if ckpt == "gradpu" and not GRADPU.is_file():
+        pytest.skip("no quick Grad-PU checkpoint")
+    ckpt_path = {"ours": CKPT, "gradpu": GRADPU, "none": "none", "missing": tmp_path / "none.pt"}.get(ckpt)
+    if ckpt_path is None and ckpt is not None:
+        ckpt_path = bad_files[ckpt]
+    src = bad_files[inp] if inp else tmp_path / "nope.npz"
+    extra = [str(tmp_path / e) if e.startswith(("c.", "no/")) else e for e in extra]
+    argv = ["map", "--input", str(src), "--output", str(tmp_path / out), "--steps", "2", *extra]
+    _refused(capsys, argv + (["--checkpoint", str(ckpt_path)] if ckpt is not None else []), match, folder=tmp_path)
+
+
+@needs_ckpt
+def test_reconstruct_samples_keep_the_points_and_write_the_variance(tmp_path):
+    rng = np.random.default_rng(4)
+    points, frame, poses = _frames(rng, f=3)
+    src = tmp_path / "in.npz"
+    np.savez(src, points=points, frame=frame, poses=poses)
+    base = ["reconstruct", "--checkpoint", str(CKPT), "--input", str(src), "--steps", "2", "--points", "300"]
+    assert cli.main([*base, "--output", str(tmp_path / "one.npz")]) == 0
+    assert cli.main([*base, "--output", str(tmp_path / "three.npz"), "--samples", "3"]) == 0
+    assert cli.main([*base, "--output", str(tmp_path / "three_w2.npz"), "--samples", "3", "--workers", "2"]) == 0
+    with np.load(tmp_path / "one.npz") as one, np.load(tmp_path / "three.npz") as three:
+        assert "variance" not in one.files  # the default output is unchanged
+        np.testing.assert_array_equal(one["points"], three["points"])
+        np.testing.assert_array_equal(one["frame"], three["frame"])
+        var = three["variance"]
+        assert var.shape == (900,) and np.isfinite(var).all() and (var > 0).all()
+        with np.load(tmp_path / "three_w2.npz") as w2:
+            np.testing.assert_array_equal(var, w2["variance"])
+    ply = tmp_path / "three.ply"
+    assert cli.main([*base, "--output", str(ply), "--samples", "3"]) == 0
+    import open3d as o3d
+
+    cloud = o3d.t.io.read_point_cloud(str(ply))
+    np.testing.assert_allclose(cloud.point["variance"].numpy()[:, 0], var, rtol=1e-6)
 
 
 @needs_ckpt

@@ -22,6 +22,9 @@ Frames are produced one at a time (a generator), so the reconstruction streams; 
 .all readers memory-map the file (libgsf reads a GSF itself), and the swath's beam arrays are held
 in memory. :func:`write_frames` writes npz or PLY/PCD to a temporary
 name beside the destination and renames it at the end: an error never leaves a partial file.
+With per-point variances (``reconstruct --samples S``) the npz gains ``variance`` (sum M_i,)
+and a PLY/PCD a scalar property ``variance`` per vertex (:func:`write_cloud`; CloudCompare and
+open3d's tensor reader show it as a scalar field).
 """
 
 from __future__ import annotations
@@ -46,6 +49,8 @@ class FrameSource:
 
     ``frames()`` yields ``(points (M_i, 3) float64 in frame coordinates, pose (4, 4), time_s)``
     in order; ``time_s`` is the frame's mean ping time (POSIX s), NaN where the input has none.
+    ``attrs``: what is known of the world frame, e.g. ``origin_latitude_deg`` and
+    ``origin_longitude_deg`` of a sonar file's local north-east-down origin.
     """
 
     path: Path
@@ -54,6 +59,7 @@ class FrameSource:
     describe: str
     frames: Callable[[], Iterator[tuple[np.ndarray, np.ndarray, float]]]
     notes: list[str] = field(default_factory=list)
+    attrs: dict = field(default_factory=dict)
 
 
 def _check_points(path: Path, points: np.ndarray, what: str = "points") -> np.ndarray:
@@ -149,7 +155,11 @@ def _swath_source(path: Path, kind: str, pings_per_frame: int, scale: float, min
     desc = (f"{kind} swath ({swath.source}): {n_p} pings x {swath.n_beams} beams, "
             f"{100 * swath.valid_fraction:.1f} % accepted; {len(kept)} frame(s) of {pings_per_frame} pings, "
             f"scale {scale:g}")
-    return FrameSource(path, kind, len(kept), desc, frames, notes)
+    known = np.isfinite(swath.position[:, :2]).all(axis=1)  # the origin georeference() takes
+    ref = swath.position[int(np.argmax(known))]
+    attrs = ({"origin_latitude_deg": float(ref[0]), "origin_longitude_deg": float(ref[1])}
+             if swath.position_crs == "latlon" else {"origin_north_m": float(ref[0]), "origin_east_m": float(ref[1])})
+    return FrameSource(path, kind, len(kept), desc, frames, notes, attrs)
 
 
 def open_frames(path, pings_per_frame: int = 10, scale: float = 1.0, min_points: int = 16,
@@ -193,11 +203,12 @@ def _open(path, pings_per_frame: int, scale: float, min_points: int) -> FrameSou
     return _swath_source(path, kind, pings_per_frame, scale, min_points)
 
 
-def check_output(dest) -> Path:
-    """Refuse, before any work, an output whose suffix is not written or whose folder is missing."""
+def check_output(dest, suffixes: tuple[str, ...] = OUTPUT_SUFFIXES) -> Path:
+    """Refuse, before any work, an output whose suffix is not one of ``suffixes`` or whose folder
+    is missing or not writable."""
     dest = Path(dest)
-    if dest.suffix.lower() not in OUTPUT_SUFFIXES:
-        raise ValueError(f"output {dest}: the suffix must be one of {', '.join(OUTPUT_SUFFIXES)}")
+    if dest.suffix.lower() not in suffixes:
+        raise ValueError(f"output {dest}: the suffix must be one of {', '.join(suffixes)}")
     if dest.is_dir():
         raise ValueError(f"output {dest} is a folder")
     folder = dest.parent if str(dest.parent) else Path(".")
@@ -221,28 +232,57 @@ def atomic_path(dest):
         tmp.unlink(missing_ok=True)
 
 
+def write_cloud(path, points: np.ndarray, variance: np.ndarray | None = None) -> Path:
+    """Write an (N, 3) cloud as PLY/PCD (binary, float64) at ``path`` (not atomic: see
+    :func:`atomic_path`); with ``variance`` (N,) m^2 each vertex carries a float32 scalar
+    property ``variance``."""
+    from studyutils.io import readers
+
+    if variance is None:
+        return readers.write_point_cloud(path, points)
+    import open3d as o3d
+
+    pts = np.asarray(points, dtype=np.float64)
+    var = np.asarray(variance, dtype=np.float32)
+    if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0 or var.shape != (len(pts),):
+        raise ValueError(f"{path}: need a non-empty (N, 3) cloud and (N,) variances, got {pts.shape} and {var.shape}")
+    if not (np.isfinite(pts).all() and np.isfinite(var).all()):
+        raise ValueError(f"{path}: the cloud or its variances hold NaN or inf")
+    cloud = o3d.t.geometry.PointCloud(o3d.core.Tensor(np.ascontiguousarray(pts)))
+    cloud.point["variance"] = o3d.core.Tensor(np.ascontiguousarray(var[:, None]))
+    if not o3d.t.io.write_point_cloud(str(path), cloud, write_ascii=False):
+        raise OSError(f"{path}: open3d could not write the point cloud")
+    return Path(path)
+
+
 def write_frames(dest, outputs: list[np.ndarray], poses: np.ndarray, times_s: np.ndarray,
-                 to_world: bool) -> Path:
+                 to_world: bool, variances: list[np.ndarray] | None = None) -> Path:
     """Write reconstructed frames to ``dest`` (npz or PLY/PCD), atomically.
 
     npz: ``points`` (sum M_i, 3) float32, ``frame`` (sum M_i,), ``poses`` (F, 4, 4), ``time_s``
     (F,), and ``coordinates`` ("frame" or "world"). With ``to_world`` the points are mapped by
     their poses (sonar files: north-east-down metres); otherwise they stay in each frame's
     coordinates (npz and cloud inputs, as before). PLY/PCD hold the points only (world for sonar
-    files).
+    files). ``variances``: one (M_i,) array per frame, the world-depth variance of each point
+    (m^2, ``reconstruct --samples``), written as ``variance`` (sum M_i,) float32 in the npz and as
+    a per-vertex scalar property in PLY/PCD; without it the files are as before.
     """
     dest = check_output(dest)
     pts = [(o @ p[:3, :3].T + p[:3, 3]) if to_world else o for o, p in zip(outputs, poses)]
     cloud = np.concatenate(pts) if pts else np.zeros((0, 3))
+    var = None
+    if variances is not None:
+        if len(variances) != len(outputs) or any(np.shape(v) != (len(o),) for v, o in zip(variances, outputs)):
+            raise ValueError("variances must hold one (M_i,) array per frame")
+        var = np.concatenate(variances) if len(variances) else np.zeros(0)
     with atomic_path(dest) as tmp:
         if dest.suffix.lower() == ".npz":
+            extra = {} if var is None else {"variance": var.astype(np.float32)}
             with open(tmp, "wb") as f:
                 np.savez(f, points=cloud.astype(np.float32),
                          frame=np.repeat(np.arange(len(outputs)), [len(o) for o in outputs]),
                          poses=np.asarray(poses, np.float64), time_s=np.asarray(times_s, np.float64),
-                         coordinates=np.array("world" if to_world else "frame"))
+                         coordinates=np.array("world" if to_world else "frame"), **extra)
         else:
-            from studyutils.io import readers
-
-            readers.write_point_cloud(tmp, cloud)
+            write_cloud(tmp, cloud, var)
     return dest

@@ -11,6 +11,12 @@ predecessor), the predecessor moved into frame i's sensor coordinates by the two
 long survey streams from disk; frame i's noise is the stream ``reconstruct/<i>/noise`` of
 ``seed`` whatever the frames around it, so a frame's output does not depend on how the survey is
 consumed.
+
+With ``samples=S > 1`` each frame is reconstructed S times (runs of
+:func:`studyutils.recon.uncertainty.sample_runs`; run 0 is the stream above, so the points are
+the single-sample output bit for bit) and each output is ``(points, variance)``: the points of
+run 0 and the variance (M,) of their world depth across the runs (m^2, see
+:meth:`~studyutils.recon.uncertainty.PointUncertainty.vertical_variance`).
 """
 
 from __future__ import annotations
@@ -20,14 +26,15 @@ from collections.abc import Iterable, Iterator
 import numpy as np
 
 from studyutils.recon import pipeline
+from studyutils.recon.uncertainty import check_samples, run_generators, sample_runs
 from studyutils.study.seeding import torch_generator
 
 
 def iter_survey(recon: pipeline.Reconstructor, frames: Iterable[np.ndarray], poses: Iterable[np.ndarray],
                 seed: int = 0, steps: int | None = None, guidance: float | None = None,
                 points: int | None = None, *, progress: bool = False, total: int | None = None,
-                first: int = 0, previous: tuple[np.ndarray, np.ndarray] | None = None
-                ) -> Iterator[np.ndarray]:
+                first: int = 0, previous: tuple[np.ndarray, np.ndarray] | None = None,
+                samples: int = 1) -> Iterator[np.ndarray | tuple[np.ndarray, np.ndarray]]:
     """Reconstruct the frames of a sequence one by one, each with its predecessor as X_{i-1}.
 
     Parameters
@@ -43,12 +50,17 @@ def iter_survey(recon: pipeline.Reconstructor, frames: Iterable[np.ndarray], pos
     first, previous : the index in the survey of the first frame given, and (frame, pose) of the
         frame before it (a part of a longer survey, as :func:`reconstruct_parallel` hands out):
         the outputs equal those of the whole survey.
+    samples : reverse runs per frame (S); for S > 1 run s > 0 draws from the stream
+        ``reconstruct/<i>/noise/run<s>``.
 
     Yields
     ------
-    (points, 3) array per frame, in that frame's sensor coordinates, as soon as it is ready.
-    Raises ValueError for a pose that is not 4 x 4 or when frames and poses differ in number.
+    (points, 3) array per frame, in that frame's sensor coordinates, as soon as it is ready;
+    for ``samples > 1`` a tuple of that array and its (points,) world-depth variance (m^2).
+    Raises ValueError for a pose that is not 4 x 4, when frames and poses differ in number, or
+    for ``samples < 1``.
     """
+    samples = check_samples(samples)  # refused before any frame is read
     from tqdm.auto import tqdm
 
     bar = tqdm(total=total, desc="reconstruct", disable=not progress)
@@ -75,8 +87,12 @@ def iter_survey(recon: pipeline.Reconstructor, frames: Iterable[np.ndarray], pos
             cond = recon.prepare(frame)
             rel = np.linalg.inv(pose) @ prev_pose  # frame i-1's sensor coordinates -> frame i's
             prev = recon.prepare(prev_frame @ rel[:3, :3].T + rel[:3, 3])
-            out = recon.reconstruct(cond, prev, steps, guidance, torch_generator(seed, f"reconstruct/{i}/noise"),
-                                    points=points)
+            name = f"reconstruct/{i}/noise"
+            if samples == 1:
+                out = recon.reconstruct(cond, prev, steps, guidance, torch_generator(seed, name), points=points)
+            else:
+                unc = sample_runs(recon, cond, prev, run_generators(seed, name, samples), steps, guidance, points)
+                out = (unc.first, unc.vertical_variance(pose[:3, :3]))
             prev_frame, prev_pose = frame, pose
             bar.update(1)
             i += 1
@@ -111,18 +127,18 @@ def _worker(job: dict) -> list[np.ndarray]:
     torch.set_num_threads(1)
     recon, _, _ = load_checkpoint(job["checkpoint"], device="cpu")
     return list(iter_survey(recon, job["frames"], job["poses"], job["seed"], job["steps"], job["guidance"],
-                            job["points"], first=job["first"], previous=job["previous"]))
+                            job["points"], first=job["first"], previous=job["previous"], samples=job["samples"]))
 
 
 def reconstruct_parallel(checkpoint, frames: list[np.ndarray], poses: np.ndarray, workers: int = 2,
                          seed: int = 0, steps: int | None = None, guidance: float | None = None,
-                         points: int | None = None, progress: bool = False) -> list[np.ndarray]:
+                         points: int | None = None, progress: bool = False, samples: int = 1) -> list:
     """:func:`reconstruct_survey` in ``workers`` processes (one torch thread each).
 
     The survey is cut into ``workers`` runs of consecutive frames; each process loads the
     checkpoint and reconstructs its run, given the frame before it as X_{i-1} and its index
     offset, so the output equals the one-process output exactly (frame i's noise is the stream
-    ``reconstruct/<i>/noise`` of ``seed``).
+    ``reconstruct/<i>/noise`` of ``seed``); ``samples`` as for :func:`iter_survey`.
     """
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
@@ -134,9 +150,10 @@ def reconstruct_parallel(checkpoint, frames: list[np.ndarray], poses: np.ndarray
         raise ValueError(f"poses must be ({len(frames)}, 4, 4), got {poses.shape}")
     if workers < 1:
         raise ValueError(f"workers must be at least 1, got {workers}")
+    samples = check_samples(samples)
     cuts = np.linspace(0, len(frames), min(workers, len(frames)) + 1).round().astype(int)
     jobs = [{"checkpoint": str(checkpoint), "frames": frames[a:b], "poses": poses[a:b], "seed": seed,
-             "steps": steps, "guidance": guidance, "points": points, "first": int(a),
+             "steps": steps, "guidance": guidance, "points": points, "first": int(a), "samples": samples,
              "previous": (frames[a - 1], poses[a - 1]) if a > 0 else None} for a, b in zip(cuts[:-1], cuts[1:])]
     out: list[np.ndarray] = []
     with ProcessPoolExecutor(len(jobs), mp_context=mp.get_context("spawn")) as pool:
