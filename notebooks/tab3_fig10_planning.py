@@ -53,6 +53,13 @@
 #   sum |d2p/dt2|^2 over the path sampled at the 0.5 s replanning instants (m^2/s^4; the last,
 #   shorter interval at the goal enters with its true dt); the paper gives no units or dt.
 # * Timing is on 2 CPU cores (numpy), not a GPU.
+# * Beyond the paper (issue 14): the runs on the LiDiff and Ours maps are repeated with the
+#   clearance cost on the map's lower confidence bound, depth - k std with k = 2
+#   (`CostWeights.depth_sigma_k`; the paper's runs are k = 0). The std is that of the map's
+#   Kalman fusion (each point's variance from the sonar noise model); the per-point diffusion
+#   uncertainty of `studyutils.recon.uncertainty` is not yet fed into these maps. Table III gains
+#   the minimum true clearance of each map's runs and the share of the path's length flown over
+#   cells whose true depth is shallower than the bound the run planned with.
 #
 # **Outputs:** `tab3_fig10_planning_table.png` / `.json` (Table III beside the paper's),
 # `tab3_fig10_planning_2d.png` / `.json` (paths over the true depth, altitude profiles),
@@ -60,8 +67,8 @@
 # (every run, map statistics, ms per MPPI cycle at K = 512 and 1024, the claim's outcome).
 #
 # **Runtime:** quick about 1 min (K = 128 in the runs, 1 seed, 10 s timing runs; plus about
-# 90 s once to reconstruct the quick frames); full about 2 min with cached reconstructions
-# (17 closed-loop runs of about 150 cycles), plus about 4 min the first time to reconstruct the
+# 90 s once to reconstruct the quick frames); full about 2.5 min with cached reconstructions
+# (23 closed-loop runs of about 150 cycles), plus about 4 min the first time to reconstruct the
 # 70 map frames with LiDiff and Ours (2 cores).
 
 # %% tags=["parameters"]
@@ -97,7 +104,9 @@ PAPER = {  # Table III: length (m), smoothness, depth variation (m), min / mean 
 }
 START_XY = np.array([310.0, 520.0])               # north, east (m), inside the navigation tile
 GOAL_XY = np.array([385.0, 650.0])                # 150 m away, across the ridges
-WEIGHTS = mppi.CostWeights()                      # target altitude 6 m, hard clearance 1 m
+WEIGHTS = mppi.CostWeights()                      # target altitude 6 m, hard clearance 1 m; k = 0
+LCB_SIGMAS = 2.0                                  # k of the lower-confidence-bound runs (beyond the paper)
+LCB_METHODS = ("lidiff", "ours")                  # the learned maps, planned on again at k = LCB_SIGMAS
 ALTITUDE_M = WEIGHTS.target_altitude_m
 SPEED_MPS = 1000.0 * auv.RPM_TO_SPEED             # trim: 1000 rpm
 MAP_RES_M = 2.0 if QUICK else 1.0                 # budget: the points per frame set the cell size
@@ -185,12 +194,45 @@ for m in (*METHODS, ORACLE):
         met = pm.path_metrics(res.t, res.states[:, :3], surface=surface, terrain_map=maps[m])
         met.update(stop_reason=res.stop_reason, reached=res.reached, collided=res.collided,
                    truth_min_clearance_m=res.min_clearance_m, plan_ms_median=float(np.median(res.plan_ms)),
-                   pitch_abs_max_deg=float(np.degrees(np.abs(res.states[:, 4]).max())))
+                   pitch_abs_max_deg=float(np.degrees(np.abs(res.states[:, 4]).max())),
+                   **pm.bound_violation(res.states[:, :3], maps[m], surface, WEIGHTS.depth_sigma_k))
         runs[m].append({"result": res, "metrics": met})
         print(f"{LABELS[m]:22s} seed {k}: {res.stop_reason:9s} L {met['length_m']:6.1f} m  J {met['smoothness']:6.3f}  "
               f"dz {met['depth_variation_m']:5.1f} m  true clearance min {met['true_clearance_min_m']:5.2f} "
               f"mean {met['true_clearance_mean_m']:5.2f} m  map clearance min {met['map_clearance_min_m']:6.2f} m  "
               f"{met['plan_ms_median']:.0f} ms/cycle")
+
+# %% [markdown]
+# ## Beyond the paper: planning on the lower confidence bound of the seabed
+# The clearance terms (target altitude, soft margin, hard clearance) above are measured to the
+# map's mean depth. Here the learned maps are planned on again with the clearance measured to
+# depth - k std (depths positive down: the seabed assumed closer to the vehicle), std the square
+# root of the map's Kalman variance. That variance comes from the sonar noise model of each
+# fused point, not from the diffusion model's own spread (`studyutils.recon.uncertainty` is not
+# yet fed into these maps). Unknown cells keep their handling (the shallowest seabed in view, now
+# of the lowered one). For every run, "below bound" is the share of the path's length flown over
+# cells whose true depth is shallower than the bound that run planned with (at k = 0: the mean).
+
+# %%
+lcb_weights = mppi.CostWeights(depth_sigma_k=LCB_SIGMAS)
+lcb_cfg = mppi.MPPIConfig(num_samples=K_RUNS, weights=lcb_weights)
+lcb_key = lambda m: f"{m}_k{LCB_SIGMAS:g}"                            # noqa: E731
+LABELS.update({lcb_key(m): f"{LABELS[m]}, k = {LCB_SIGMAS:g}" for m in LCB_METHODS})
+for m in LCB_METHODS:
+    runs[lcb_key(m)] = []
+    for k in range(N_SEEDS):
+        res = mppi.run_closed_loop(mppi.MPPI(lcb_cfg, seed=1000 * SEED + k), state0, maps[m], goal, surface,
+                                   duration_s=DURATION_S)
+        met = pm.path_metrics(res.t, res.states[:, :3], surface=surface, terrain_map=maps[m])
+        met.update(stop_reason=res.stop_reason, reached=res.reached, collided=res.collided,
+                   truth_min_clearance_m=res.min_clearance_m, plan_ms_median=float(np.median(res.plan_ms)),
+                   pitch_abs_max_deg=float(np.degrees(np.abs(res.states[:, 4]).max())),
+                   **pm.bound_violation(res.states[:, :3], maps[m], surface, LCB_SIGMAS))
+        runs[lcb_key(m)].append({"result": res, "metrics": met})
+        print(f"{LABELS[lcb_key(m)]:22s} seed {k}: {res.stop_reason:9s} L {met['length_m']:6.1f} m  "
+              f"J {met['smoothness']:6.3f}  true clearance min {met['truth_min_clearance_m']:5.2f} m  "
+              f"below bound {100 * met['share_below_bound']:5.1f} % (k = 0 run: "
+              f"{100 * runs[m][k]['metrics']['share_below_bound']:5.1f} %)")
 
 # %% [markdown]
 # ## Time per MPPI cycle at K = 512 and K = 1024
@@ -215,7 +257,10 @@ for K in (512, 1024):
 # over the runs that did follows in brackets. "min/mean dist (true)" is the 3-D distance to the true
 # seabed, "clearance (map)" the vertical clearance above the run's own planning map (the
 # paper's reading, probably); "runs reached" counts runs that got to the goal without a
-# collision.
+# collision. Beyond the paper: "true clear. min" is the smallest vertical clearance above the true
+# seabed at any 0.1 s step of the map's runs, "below bound" the mean share of the path's length
+# over cells whose true depth is shallower than the bound planned with (k = 0: the map's mean
+# depth), and the rows with k are the lower-confidence-bound runs of the section above.
 
 # %%
 def summary(m):
@@ -228,6 +273,8 @@ def summary(m):
             "true_clearance_min_m": float(min(r["true_clearance_min_m"] for r in rs)),
             "map_clearance_min_m": float(min(r["map_clearance_min_m"] for r in rs)),
             "map_clearance_mean_m": mean("map_clearance_mean_m"),
+            "truth_min_clearance_m": float(min(r["truth_min_clearance_m"] for r in rs)),
+            "share_below_bound": mean("share_below_bound"),
             "n_reached": sum(r["reached"] for r in rs), "n_collided": sum(r["collided"] for r in rs),
             "n_runs": len(rs), "length_std_m": float(np.std([r["length_m"] for r in rs])),
             "smoothness_std": float(np.std([r["smoothness"] for r in rs])),
@@ -236,15 +283,17 @@ def summary(m):
 
 
 table = {m: summary(m) for m in (*METHODS, ORACLE)}
+table_lcb = {m: summary(lcb_key(m)) for m in LCB_METHODS}
 header = ["map", "length (m)", "smoothness", "depth var. (m)", "min dist (m)", "mean dist (m)",
-          "map clear. min/mean (m)", "runs reached"]
+          "map clear. min/mean (m)", "true clear. min (m)", "below bound", "runs reached"]
 rows = []
-for m in (*METHODS, ORACLE):
+for m in (*METHODS, *(lcb_key(b) for b in LCB_METHODS), ORACLE):
     if m in PAPER:
         p = PAPER[m]
         rows.append([f"{LABELS[m]} (paper)", *(f"{p[k]:.2f}" for k in ("length_m", "smoothness", "depth_variation_m",
-                                                                        "min_distance_m", "mean_distance_m")), "-", "-"])
-    s = table[m]
+                                                                        "min_distance_m", "mean_distance_m")),
+                     "-", "-", "-", "-"])
+    s = {**table, **{lcb_key(b): table_lcb[b] for b in LCB_METHODS}}[m]
     reached_only = s["n_reached"] < s["n_runs"] and s["n_reached"] > 0
     rows.append([f"{LABELS[m]} (ours)", f"{s['length_m']:.2f} +- {s['length_std_m']:.2f}"
                  + (f" [{s['length_reached_m']:.1f}]" if reached_only else ""),
@@ -252,12 +301,14 @@ for m in (*METHODS, ORACLE):
                  + (f" [{s['smoothness_reached']:.2f}]" if reached_only else ""), f"{s['depth_variation_m']:.2f}",
                  f"{s['true_distance_min_m']:.2f}", f"{s['true_distance_mean_m']:.2f}",
                  f"{s['map_clearance_min_m']:.2f} / {s['map_clearance_mean_m']:.2f}",
+                 f"{s['truth_min_clearance_m']:.2f}", f"{100 * s['share_below_bound']:.1f} %",
                  f"{s['n_reached']}/{s['n_runs']}"])
 fig = plots.table_figure(rows, header, title=f"Table III: path planner performance ({CFG.preset} preset, "
                          f"K = {K_RUNS}, {N_SEEDS} seed(s); ours: mean +- std over all runs, [mean over the runs that reached the "
                          "goal]; smoothness in m^2/s^4 at 0.5 s)",
                          col_width=2.1)
-figures.save_figure(fig, "tab3_fig10_planning_table", {"rows": rows, "table": table, "paper": PAPER}, CFG)
+figures.save_figure(fig, "tab3_fig10_planning_table", {"rows": rows, "table": table, "table_lcb": table_lcb,
+                                                      "lcb_sigmas": LCB_SIGMAS, "paper": PAPER}, CFG)
 for r in rows:
     print(" | ".join(f"{c:.2f}" if isinstance(c, float) else str(c) for c in r))
 
@@ -372,6 +423,7 @@ else:
 figures.save_numbers("tab3_fig10_planning", {
     "claim_holds": claim_holds, "claim_not_reproduced": not claim_holds, "beats": beats, "ours_safe": safe("ours"),
     "meaningful": meaningful, "collisions": collisions, "table": table, "paper": PAPER, "timing_ms": timing,
+    "table_lcb": table_lcb, "lcb_sigmas": LCB_SIGMAS,
     "map_stats": map_stats, "route": route, "map_resolution_m": MAP_RES_M, "k_runs": K_RUNS, "n_seeds": N_SEEDS,
     "runs": {m: [r["metrics"] for r in runs[m]] for m in runs},
     "smoothness_convention": "sum over interior samples of |second divided difference of p in t|^2, path sampled "

@@ -114,6 +114,33 @@ def test_points_outside_the_true_surface_are_counted():
     assert m["true_clearance_mean_m"] == pytest.approx(5.0)
 
 
+class StepMap:
+    """Depth 30.5 m for x < 25, 29.0 m beyond, std 0.2 m everywhere; unknown for x > 70."""
+
+    def lookup(self, x, y):
+        x = np.asarray(x, dtype=float)
+        return {"depth": np.where(x < 25.0, 30.5, 29.0), "variance": np.full(x.shape, 0.04),
+                "valid": x <= 70.0}
+
+
+@pytest.mark.parametrize("k, below, outside", [
+    (0.0, 0.25, 1.0),      # the mean: truth (30 m) shallower on x < 25, off it everywhere
+    (2.0, 0.25, 1.0),      # bounds 30.1 / 28.6 m: still below on x < 25; |30 - 29| > 0.4 beyond
+    (3.0, 0.0, 0.75),      # bounds 29.9 / 28.4 m: never below; |30 - 30.5| = 0.5 < 0.6 inside
+])
+def test_bound_violation_hand_case(k, below, outside):
+    surf = _surface(lambda gx, gy: np.full_like(gx, 30.0))
+    # segments of 10, 10, 20, 40, 20 m with midpoints x = 5, 15 | 30, 60 | 90 (unknown)
+    p = np.column_stack([[0.0, 10.0, 20.0, 40.0, 80.0, 100.0], np.zeros(6), np.full(6, 24.0)])
+    r = pm.bound_violation(p, StepMap(), surf, k)
+    assert r["share_below_bound"] == pytest.approx(below)
+    assert r["share_outside_interval"] == pytest.approx(outside)
+    assert r["share_unknown"] == pytest.approx(0.2)
+    assert r["true_clearance_min_m"] == pytest.approx(6.0)
+    with pytest.raises(ValueError):
+        pm.bound_violation(p, StepMap(), surf, -1.0)
+
+
 @pytest.mark.parametrize("t, p", [
     (np.arange(3.0), np.zeros((3, 2))),                             # not 3-D
     (np.arange(3.0), np.array([[0, 0, 0], [1, 1, np.nan], [2, 2, 2.0]])),

@@ -158,6 +158,34 @@ def test_depth_lower_confidence_bound():
         assert terms["altitude"][0] == pytest.approx(w.altitude * 2 * alt**2)
 
 
+def test_depth_sigma_k_zero_ignores_the_variance_and_k_prices_it():
+    # 30 m flat seabed; variance 1e-4 m^2 for y < 0 and 4 m^2 (std 2 m) for y >= 0
+    surf = _flat(30.0)
+    lo, hi = GridMap(surf, variance=1e-4), GridMap(surf, variance=1e-4)
+    hi.layers["variance"] = np.where(surf.y[None, :] >= 0.0, 4.0, 1e-4) + 0 * surf.depth
+    X = np.zeros((2, 4, 12))
+    X[..., 0] = np.array([0.0, 5.0, 10.0, 15.0])
+    X[0, :, 1], X[1, :, 1] = -20.0, 20.0                            # low- and high-variance lane
+    X[..., 2], X[..., 6] = 27.0, 1.5                                # 3 m above the mean seabed
+    goal, V = np.array([100.0, 0.0, 27.0]), np.zeros((2, 3, 3))
+    base = TerrainCost(CostWeights()).terms(X, V, lo, goal)
+    w0 = dataclasses.replace(CostWeights(), depth_sigma_k=0.0)
+    for m in (lo, hi):                                              # k = 0: the variance is unused
+        t0 = TerrainCost(w0).terms(X, V, m, goal)
+        assert all(np.array_equal(t0[n], base[n]) for n in base)
+    assert base["altitude"][0] == base["altitude"][1] and not base["collision"].any()
+    w2 = dataclasses.replace(CostWeights(), depth_sigma_k=2.0)
+    t2 = TerrainCost(w2).terms(X, V, hi, goal)
+    # low lane: bound 30 - 2 * 0.01 m, alt 2.98 m; high lane: bound 26 m, alt -1 m (a crash)
+    assert t2["altitude"][0] == pytest.approx(w2.altitude * 3 * (2.98 - 6.0) ** 2)
+    assert t2["altitude"][1] == pytest.approx(w2.altitude * 3 * (-1.0 - 6.0) ** 2)
+    assert t2["clearance"][1] == pytest.approx(w2.clearance * 3 * 4.0**2)
+    assert t2["collision"].tolist() == [0.0, w2.collision]
+    S = TerrainCost(w2)(X, V, hi, goal)
+    assert S[1] > S[0] + w2.collision                               # flying low costs more there
+    assert TerrainCost(w2)(X, V, lo, goal)[1] == pytest.approx(S[0])   # same lane, low variance
+
+
 # ---------------------------------------------------------------------------- MPPI behaviour
 def test_same_seed_gives_same_control():
     m, goal = GridMap(_flat()), np.array([100.0, 0.0, 34.0])

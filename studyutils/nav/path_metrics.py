@@ -17,6 +17,10 @@ For a path p_i (T, 3) in NED (z positive down, metres) sampled at times t_i (T,)
       res / sqrt(2) on a flat seabed);
   (b) against a planning map (``lookup(x, y)['depth']``): the vertical clearance, with points on
       invalid cells left out and counted.
+* share below the bound (beyond the paper, issue 14): the share of the path's length flown over
+  cells whose true depth is shallower than the map's lower confidence bound depth - k std, the
+  bound the planner's clearance cost uses (``CostWeights.depth_sigma_k``); the two-sided share
+  outside [depth - k std, depth + k std] is given beside it.
 
 The paper's "distance to the terrain map" is not defined more closely; both readings are given.
 """
@@ -112,6 +116,52 @@ def map_clearance(path, terrain_map) -> np.ndarray:
     L = terrain_map.lookup(p[:, 0], p[:, 1])
     valid = np.asarray(L["valid"], dtype=bool)
     return np.where(valid, np.asarray(L["depth"], dtype=np.float64) - p[:, 2], np.nan)
+
+
+def bound_violation(path, terrain_map, surface, k: float) -> dict:
+    """Share of the path's length over cells whose true depth lies outside the map's bound.
+
+    Each segment p_i -> p_{i+1} is weighted by its 3-D length and judged at its midpoint:
+    d_map, s2 = ``lookup`` 'depth' and 'variance' (std s = sqrt(s2)) and d_true =
+    ``surface.depth_at``, depths positive down. The planner's clearance is taken to
+    d_map - k s (seabed assumed shallower), so the unsafe side is
+
+        below bound:       d_true < d_map - k s     (the seabed closer than the planner assumed)
+        outside interval:  |d_true - d_map| > k s   (two-sided, for calibration)
+
+    Segments over invalid (unknown) map cells or off the true window have no bound and are left
+    out of both shares; their share of the length is returned.
+
+    Parameters
+    ----------
+    path : (T >= 2, 3) NED positions (m); terrain_map : ``lookup(x, y)`` with 'depth',
+    'variance', 'valid'; surface : the true seabed (``Surface``); k : std multiplier, >= 0.
+
+    Returns
+    -------
+    dict: share_below_bound, share_outside_interval (of the length over known cells; NaN if
+    none), share_unknown (of the whole length), true_clearance_min_m (``vertical_clearance``).
+    """
+    _, p = _path(None, path)
+    if not (np.isfinite(k) and k >= 0):
+        raise ValueError(f"k must be finite and >= 0, got {k!r}")
+    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)                # (T - 1,) m
+    mid = 0.5 * (p[1:] + p[:-1])                                    # (T - 1, 3)
+    L = terrain_map.lookup(mid[:, 0], mid[:, 1])
+    d_map = np.asarray(L["depth"], dtype=np.float64)
+    s = np.sqrt(np.maximum(np.asarray(L["variance"], dtype=np.float64), 0.0))
+    known = (np.asarray(L["valid"], dtype=bool) & np.isfinite(d_map) & np.isfinite(s)
+             & np.asarray(surface.contains(mid[:, 0], mid[:, 1]), dtype=bool))
+    d_true = np.full(len(mid), np.nan)
+    d_true[known] = surface.depth_at(mid[known, 0], mid[known, 1])
+    below = known & (d_true < d_map - k * s)
+    outside = known & (np.abs(d_true - d_map) > k * s)
+    total, n_known = seg.sum(), seg[known].sum()
+    share = (lambda m: float(seg[m].sum() / n_known)) if n_known > 0 else (lambda m: float("nan"))
+    clear = vertical_clearance(p, surface)
+    return {"share_below_bound": share(below), "share_outside_interval": share(outside),
+            "share_unknown": float(1.0 - n_known / total) if total > 0 else float("nan"),
+            "true_clearance_min_m": _min_mean(clear)[0]}
 
 
 def _min_mean(d: np.ndarray) -> tuple[float, float]:
