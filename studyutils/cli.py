@@ -189,7 +189,7 @@ def _cmd_reconstruct(args) -> int:
                                    workers=args.workers, seed=args.seed, steps=args.steps,
                                    guidance=args.guidance, points=n_out, progress=True, samples=args.samples)
     else:
-        a, b = itertools.tee(frames())  # zip() inside iter_survey advances both in step: no buffering
+        a, b = itertools.tee(frames())  # iter_survey takes a frame, then its pose: tee holds at most one
         out = list(iter_survey(recon, (f for f, _ in a), (p for _, p in b), seed=args.seed, steps=args.steps,
                                guidance=args.guidance, points=n_out, progress=True, total=source.n_frames,
                                samples=args.samples))
