@@ -29,9 +29,9 @@ lane_a() {
     run rm ours rm_ours_full --minutes 30           # shipped in session 3
     run ur gradpu ur_gradpu_full --minutes 12       # shipped in session 3
     local s; s=$(ours_steps)
-    run ur ours_s ur_ours_s_full --steps "$s" --minutes 60      # Table II (not yet at this preset)
-    run ur pudm ur_pudm_full --minutes 30
-    run ur pointr ur_pointr_full --minutes 15
+    run ur ours_s ur_ours_s_full --steps "$s" --minutes 60      # Table II: shipped in session 4 (41 min)
+    run ur pudm ur_pudm_full --minutes 30                       # shipped in session 4 (shared core)
+    run ur pointr ur_pointr_full --minutes 15                   # shipped in session 4 (shared core)
     run ur ours ur_ours_full_sweep_depth3 --steps "$s" --minutes 60 --tag sweep_depth3 --set model.attention_depth=3
     run ur ours ur_ours_full_sweep_voxel1.0 --steps "$s" --minutes 60 --tag sweep_voxel1.0 --set model.voxel_m=1.0
 }
@@ -41,9 +41,9 @@ lane_b() {
     run rm lidiff rm_lidiff_full --minutes 30       # shipped in session 3
     run rm gradpu rm_gradpu_full --minutes 12       # shipped in session 3
     local s; s=$(ours_steps)
-    run ur ours_t ur_ours_t_full --steps "$s" --minutes 60      # Table II (not yet at this preset)
-    run rm pudm rm_pudm_full --minutes 30
-    run rm pointr rm_pointr_full --minutes 15
+    run ur ours_t ur_ours_t_full --steps "$s" --minutes 60      # Table II: shipped in session 4
+    run rm pudm rm_pudm_full --minutes 30                       # not yet at this preset
+    run rm pointr rm_pointr_full --minutes 12                   # shipped in session 4 (shared core)
     run ur ours ur_ours_full_sweep_depth2 --steps "$s" --minutes 60 --tag sweep_depth2 --set model.attention_depth=2
     run ur ours ur_ours_full_sweep_voxel0.35 --steps "$s" --minutes 60 --tag sweep_voxel0.35 --set model.voxel_m=0.35
 }
