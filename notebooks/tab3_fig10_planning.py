@@ -184,19 +184,24 @@ for m, s in map_stats.items():
 # 200 s. Same start, goal, weights and seeds for every map.
 
 # %%
-mppi_cfg = mppi.MPPIConfig(num_samples=K_RUNS, weights=WEIGHTS)
+def fly(m, weights, k):
+    """One closed-loop run of seed ``k`` on map ``m`` with cost ``weights``: the result and its metrics."""
+    res = mppi.run_closed_loop(mppi.MPPI(mppi.MPPIConfig(num_samples=K_RUNS, weights=weights), seed=1000 * SEED + k),
+                               state0, maps[m], goal, surface, duration_s=DURATION_S)
+    met = pm.path_metrics(res.t, res.states[:, :3], surface=surface, terrain_map=maps[m])
+    met.update(stop_reason=res.stop_reason, reached=res.reached, collided=res.collided,
+               truth_min_clearance_m=res.min_clearance_m, plan_ms_median=float(np.median(res.plan_ms)),
+               pitch_abs_max_deg=float(np.degrees(np.abs(res.states[:, 4]).max())),
+               **pm.bound_violation(res.states[:, :3], maps[m], surface, weights.depth_sigma_k))
+    return {"result": res, "metrics": met}
+
+
 runs = {}
 for m in (*METHODS, ORACLE):
     runs[m] = []
     for k in range(N_SEEDS):
-        res = mppi.run_closed_loop(mppi.MPPI(mppi_cfg, seed=1000 * SEED + k), state0, maps[m], goal, surface,
-                                   duration_s=DURATION_S)
-        met = pm.path_metrics(res.t, res.states[:, :3], surface=surface, terrain_map=maps[m])
-        met.update(stop_reason=res.stop_reason, reached=res.reached, collided=res.collided,
-                   truth_min_clearance_m=res.min_clearance_m, plan_ms_median=float(np.median(res.plan_ms)),
-                   pitch_abs_max_deg=float(np.degrees(np.abs(res.states[:, 4]).max())),
-                   **pm.bound_violation(res.states[:, :3], maps[m], surface, WEIGHTS.depth_sigma_k))
-        runs[m].append({"result": res, "metrics": met})
+        runs[m].append(fly(m, WEIGHTS, k))
+        res, met = runs[m][-1]["result"], runs[m][-1]["metrics"]
         print(f"{LABELS[m]:22s} seed {k}: {res.stop_reason:9s} L {met['length_m']:6.1f} m  J {met['smoothness']:6.3f}  "
               f"dz {met['depth_variation_m']:5.1f} m  true clearance min {met['true_clearance_min_m']:5.2f} "
               f"mean {met['true_clearance_mean_m']:5.2f} m  map clearance min {met['map_clearance_min_m']:6.2f} m  "
@@ -215,20 +220,13 @@ for m in (*METHODS, ORACLE):
 
 # %%
 lcb_weights = mppi.CostWeights(depth_sigma_k=LCB_SIGMAS)
-lcb_cfg = mppi.MPPIConfig(num_samples=K_RUNS, weights=lcb_weights)
 lcb_key = lambda m: f"{m}_k{LCB_SIGMAS:g}"                            # noqa: E731
 LABELS.update({lcb_key(m): f"{LABELS[m]}, k = {LCB_SIGMAS:g}" for m in LCB_METHODS})
 for m in LCB_METHODS:
     runs[lcb_key(m)] = []
     for k in range(N_SEEDS):
-        res = mppi.run_closed_loop(mppi.MPPI(lcb_cfg, seed=1000 * SEED + k), state0, maps[m], goal, surface,
-                                   duration_s=DURATION_S)
-        met = pm.path_metrics(res.t, res.states[:, :3], surface=surface, terrain_map=maps[m])
-        met.update(stop_reason=res.stop_reason, reached=res.reached, collided=res.collided,
-                   truth_min_clearance_m=res.min_clearance_m, plan_ms_median=float(np.median(res.plan_ms)),
-                   pitch_abs_max_deg=float(np.degrees(np.abs(res.states[:, 4]).max())),
-                   **pm.bound_violation(res.states[:, :3], maps[m], surface, LCB_SIGMAS))
-        runs[lcb_key(m)].append({"result": res, "metrics": met})
+        runs[lcb_key(m)].append(fly(m, lcb_weights, k))
+        res, met = runs[lcb_key(m)][-1]["result"], runs[lcb_key(m)][-1]["metrics"]
         print(f"{LABELS[lcb_key(m)]:22s} seed {k}: {res.stop_reason:9s} L {met['length_m']:6.1f} m  "
               f"J {met['smoothness']:6.3f}  true clearance min {met['truth_min_clearance_m']:5.2f} m  "
               f"below bound {100 * met['share_below_bound']:5.1f} % (k = 0 run: "

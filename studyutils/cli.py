@@ -39,10 +39,10 @@ def _one_line(err: BaseException) -> str:
 
 
 def _load_diffusion(path):
-    """A diffusion-model checkpoint for ``reconstruct``; any other file is a UserError."""
+    """A diffusion-model checkpoint (on the GPU when torch sees one); any other file is a ValueError."""
     from studyutils.recon.train import load_checkpoint
 
-    return load_checkpoint(path, device="cpu")
+    return load_checkpoint(path)
 
 
 def _cmd_notebooks(args) -> int:
@@ -140,21 +140,22 @@ def _cmd_claims(args) -> int:
     return 0
 
 
+def _at_least_one(args) -> None:
+    """Refuse a count option (--points, --workers, --samples) below 1, before anything is read."""
+    for flag, value in (("--points", args.points), ("--workers", args.workers), ("--samples", args.samples)):
+        if value is not None and value < 1:
+            raise UserError(f"{flag} must be at least 1, got {value}")
+
+
 def _cmd_reconstruct(args) -> int:
-    import itertools
     import time
 
     import numpy as np
 
     from studyutils.io import frames as fio
-    from studyutils.recon.survey import iter_survey
+    from studyutils.recon.survey import reconstruct_stream
 
-    if args.points is not None and args.points < 1:
-        raise UserError(f"--points must be at least 1, got {args.points}")
-    if args.workers < 1:
-        raise UserError(f"--workers must be at least 1, got {args.workers}")
-    if args.samples < 1:
-        raise UserError(f"--samples must be at least 1, got {args.samples}")
+    _at_least_one(args)
     dest = fio.check_output(args.output)
     source = fio.open_frames(args.input, pings_per_frame=args.pings_per_frame, scale=args.scale,
                              max_frames=args.max_frames)
@@ -171,34 +172,13 @@ def _cmd_reconstruct(args) -> int:
           + (f", {args.samples} runs per frame (variance)" if args.samples > 1 else "")
           + (f", {args.workers} worker processes" if args.workers > 1 else ""))
     start = time.perf_counter()
-    poses, times, n_in = [], [], 0
-
-    def frames():
-        nonlocal n_in
-        for pts, pose, t in source.frames():
-            poses.append(pose)
-            times.append(t)
-            n_in += len(pts)
-            yield pts, pose
-
-    if args.workers > 1:
-        from studyutils.recon.survey import reconstruct_parallel
-
-        items = list(frames())
-        out = reconstruct_parallel(args.checkpoint, [f for f, _ in items], np.stack([p for _, p in items]),
-                                   workers=args.workers, seed=args.seed, steps=args.steps,
-                                   guidance=args.guidance, points=n_out, progress=True, samples=args.samples)
-    else:
-        a, b = itertools.tee(frames())  # iter_survey takes a frame, then its pose: tee holds at most one
-        out = list(iter_survey(recon, (f for f, _ in a), (p for _, p in b), seed=args.seed, steps=args.steps,
-                               guidance=args.guidance, points=n_out, progress=True, total=source.n_frames,
-                               samples=args.samples))
+    res = reconstruct_stream(recon, source.frames(), checkpoint=args.checkpoint, workers=args.workers,
+                             total=source.n_frames, seed=args.seed, steps=args.steps, guidance=args.guidance,
+                             points=n_out, samples=args.samples, progress=True)
     took = time.perf_counter() - start
-    variances = None
-    if args.samples > 1:
-        out, variances = [o for o, _ in out], [v for _, v in out]
-    fio.write_frames(dest, out, np.stack(poses), np.array(times), to_world=source.kind in fio.SONAR_KINDS,
-                     variances=variances)
+    out, n_in = res.points, res.points_in
+    fio.write_frames(dest, out, res.poses, res.times_s, to_world=source.kind in fio.SONAR_KINDS,
+                     variances=res.variances)
     print(f"wrote {sum(len(o) for o in out)} points in {len(out)} frame(s) to {dest} "
           f"({took / len(out):.2f} s per frame, {n_in / took:.0f} input points per second)")
     return 0
@@ -215,9 +195,7 @@ def _cmd_map(args) -> int:
     raw = args.method == "raw" or str(args.checkpoint).lower() == "none"
     if args.method == "diffusion" and args.checkpoint is None:
         raise UserError("map needs --checkpoint CKPT (or --checkpoint none / --method raw for the input points)")
-    for flag, value in (("--samples", args.samples), ("--workers", args.workers), ("--points", args.points)):
-        if value is not None and value < 1:
-            raise UserError(f"{flag} must be at least 1, got {value}")
+    _at_least_one(args)
     if raw and args.samples > 1:
         raise UserError("--samples needs a diffusion checkpoint (a raw map has no reverse runs)")
     if not (args.resolution > 0 and args.resolution < float("inf")):

@@ -15,7 +15,7 @@ from studyutils.study.notebooks import notebook_paths, run_notebook
 from studyutils.recon.train import shipped_checkpoint
 
 NOTEBOOK = "fig02_local_diffusion"
-TIMING = re.compile(r"(^|_)(s|ms|sec|seconds|time|took|elapsed|wall)(_|$)|_s$|_ms$")
+TIMING = re.compile(r"(^|_)(s|ms|sec|seconds|time|took|elapsed|wall)(_|$)")
 
 
 def _numbers(value, path=""):

@@ -211,7 +211,7 @@ def check_output(dest, suffixes: tuple[str, ...] = OUTPUT_SUFFIXES) -> Path:
         raise ValueError(f"output {dest}: the suffix must be one of {', '.join(suffixes)}")
     if dest.is_dir():
         raise ValueError(f"output {dest} is a folder")
-    folder = dest.parent if str(dest.parent) else Path(".")
+    folder = dest.parent
     if not folder.is_dir():
         raise FileNotFoundError(f"output folder {folder} does not exist")
     if not os.access(folder, os.W_OK):

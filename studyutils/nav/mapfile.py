@@ -96,30 +96,12 @@ def hit_counts(tmap: TerrainMap, points_world: np.ndarray) -> np.ndarray:
 
 def _reconstructed(source, recon, checkpoint, seed, steps, guidance, points, samples, workers, progress):
     """(frames, poses, variances or None) of the densified survey, each frame in its coordinates."""
-    import itertools
+    from studyutils.recon.survey import reconstruct_stream
 
-    from studyutils.recon.survey import iter_survey, reconstruct_parallel
-
-    poses: list[np.ndarray] = []
-
-    def frames():
-        for pts, pose, _ in source.frames():
-            poses.append(pose)
-            yield pts, pose
-
-    if workers > 1:
-        items = list(frames())
-        out = reconstruct_parallel(checkpoint, [f for f, _ in items], np.stack([p for _, p in items]),
-                                   workers=workers, seed=seed, steps=steps, guidance=guidance, points=points,
-                                   progress=progress, samples=samples)
-    else:
-        a, b = itertools.tee(frames())
-        out = list(iter_survey(recon, (f for f, _ in a), (p for _, p in b), seed=seed, steps=steps,
-                               guidance=guidance, points=points, progress=progress, total=source.n_frames,
-                               samples=samples))
-    if samples > 1:
-        return [o for o, _ in out], np.stack(poses), [v for _, v in out]
-    return out, np.stack(poses), None
+    res = reconstruct_stream(recon, source.frames(), checkpoint=checkpoint, workers=workers, total=source.n_frames,
+                             seed=seed, steps=steps, guidance=guidance, points=points, samples=samples,
+                             progress=progress)
+    return res.points, res.poses, res.variances
 
 
 def survey_map(source, recon=None, *, checkpoint=None, seed: int = 0, steps: int | None = None,
@@ -154,8 +136,6 @@ def survey_map(source, recon=None, *, checkpoint=None, seed: int = 0, steps: int
         raise ValueError(f"occupancy must be 'none' or 'octomap', got {occupancy!r}")
     if workers < 1:
         raise ValueError(f"workers must be at least 1, got {workers}")
-    if workers > 1 and recon is not None and checkpoint is None:
-        raise ValueError("workers > 1 needs the checkpoint's path (each process loads it)")
     if recon is None:
         if samples > 1:
             raise ValueError("samples > 1 needs a diffusion checkpoint (a raw map has no reverse runs)")

@@ -21,7 +21,9 @@ run 0 and the variance (M,) of their world depth across the runs (m^2, see
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -160,3 +162,55 @@ def reconstruct_parallel(checkpoint, frames: list[np.ndarray], poses: np.ndarray
         for part in tqdm(pool.map(_worker, jobs), total=len(jobs), desc="reconstruct (runs)", disable=not progress):
             out += part
     return out
+
+
+@dataclass
+class SurveyOutput:
+    """What :func:`reconstruct_stream` returns: one entry per frame, in order."""
+
+    points: list[np.ndarray]
+    """(points, 3) per frame, in that frame's coordinates."""
+    poses: np.ndarray
+    """(F, 4, 4) frame-to-world."""
+    times_s: np.ndarray
+    """(F,) the frames' times as the source gave them (NaN where none)."""
+    variances: list[np.ndarray] | None
+    """(points,) world-depth variance per frame for ``samples > 1``, else None."""
+    points_in: int
+    """Input points over all frames."""
+
+
+def reconstruct_stream(recon: pipeline.Reconstructor, items: Iterable[tuple[np.ndarray, np.ndarray, float]],
+                       *, checkpoint=None, workers: int = 1, total: int | None = None, seed: int = 0,
+                       steps: int | None = None, guidance: float | None = None, points: int | None = None,
+                       samples: int = 1, progress: bool = False) -> SurveyOutput:
+    """Reconstruct the ``(points, pose, time_s)`` frames of a source (e.g.
+    :meth:`studyutils.io.frames.FrameSource.frames`) in one process, streamed through
+    :func:`iter_survey`, or in ``workers`` processes (:func:`reconstruct_parallel`, which loads
+    ``checkpoint`` in each; the frames are then read first). The outputs are the same either way.
+    """
+    poses, times, n_in = [], [], 0
+
+    def frames():
+        nonlocal n_in
+        for pts, pose, t in items:
+            poses.append(pose)
+            times.append(t)
+            n_in += len(pts)
+            yield pts, pose
+
+    if workers > 1:
+        if checkpoint is None:
+            raise ValueError("workers > 1 needs the checkpoint's path (each process loads it)")
+        listed = list(frames())
+        out = reconstruct_parallel(checkpoint, [f for f, _ in listed], np.stack([p for _, p in listed]),
+                                   workers=workers, seed=seed, steps=steps, guidance=guidance, points=points,
+                                   progress=progress, samples=samples)
+    else:
+        a, b = itertools.tee(frames())  # iter_survey takes a frame, then its pose: tee holds at most one
+        out = list(iter_survey(recon, (f for f, _ in a), (p for _, p in b), seed=seed, steps=steps,
+                               guidance=guidance, points=points, progress=progress, total=total, samples=samples))
+    variances = None
+    if samples > 1:
+        out, variances = [o for o, _ in out], [v for _, v in out]
+    return SurveyOutput(out, np.stack(poses), np.array(times, dtype=np.float64), variances, n_in)
