@@ -203,3 +203,81 @@ def test_lookup_depth_errors_hand_case():
     assert s["depth_error_abs_p99_m"] == pytest.approx(0.2 + 0.98 * 0.3)  # linear between 0.2 and 0.5
     with pytest.raises(ValueError, match="valid at none"):
         mapstats.lookup_depth_errors(_PlaneMap(), xy[3:], np.array([0.0]))
+
+
+# ---------------------------------------------------- calibration and weighted fusion (issue 14)
+def _unc_layers(depth, variance):
+    return {"depth": depth, "variance": variance, "valid": np.isfinite(depth)}
+
+
+def test_calibration_hand_case_and_brute_force():
+    truth = np.zeros((2, 2))
+    depth = np.array([[0.5, -1.5], [2.5, np.nan]])   # errors 0.5, 1.5, 2.5 over std 1; one cell unobserved
+    c = mapstats.calibration(_unc_layers(depth, np.ones((2, 2))), truth, ks=(1.0, 2.0, 3.0))
+    assert c["cells"] == 3
+    assert c["within_1sigma"] == pytest.approx(1 / 3) and c["within_2sigma"] == pytest.approx(2 / 3)
+    np.testing.assert_allclose(c["observed"], [1 / 3, 2 / 3, 1.0])
+    np.testing.assert_allclose(c["expected"], [math.erf(k / math.sqrt(2)) for k in (1, 2, 3)], rtol=1e-12)
+    # brute force on random maps, with a mask and invalid cells
+    rng = np.random.default_rng(3)
+    depth, var, truth = rng.normal(size=(30, 30)), rng.uniform(0.1, 2.0, (30, 30)), rng.normal(size=(30, 30))
+    depth[rng.random((30, 30)) < 0.2] = np.nan
+    mask = rng.random((30, 30)) < 0.7
+    c = mapstats.calibration(_unc_layers(depth, var), truth, ks=(0.5, 1.0), mask=mask)
+    use = [(i, j) for i in range(30) for j in range(30) if mask[i, j] and np.isfinite(depth[i, j])]
+    z = [abs(depth[i, j] - truth[i, j]) / math.sqrt(var[i, j]) for i, j in use]
+    assert c["cells"] == len(use)
+    assert c["observed"] == pytest.approx([np.mean([v <= 0.5 for v in z]), np.mean([v <= 1.0 for v in z])])
+
+
+def test_calibration_of_a_gaussian_map_is_near_the_diagonal_and_overconfidence_shows():
+    rng = np.random.default_rng(0)
+    std = rng.uniform(0.1, 1.0, (200, 200))
+    truth = rng.normal(size=(200, 200)) * 5
+    depth = truth + std * rng.normal(size=std.shape)      # errors drawn with the map's own std
+    c = mapstats.calibration(_unc_layers(depth, std ** 2), truth)
+    assert abs(c["within_1sigma"] - 0.6827) < 0.01 and abs(c["within_2sigma"] - 0.9545) < 0.01
+    assert c["reliability_gap"] < 0.01
+    over = mapstats.calibration(_unc_layers(depth, (std / 3) ** 2), truth)   # the map claims 3x too little spread
+    assert over["within_1sigma"] < 0.3 and over["reliability_gap"] > 0.2
+
+
+def test_calibration_refuses_bad_input():
+    with pytest.raises(ValueError, match="nothing to calibrate"):
+        mapstats.calibration(_unc_layers(np.full((2, 2), np.nan), np.ones((2, 2))), np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="variance"):
+        mapstats.calibration({"depth": np.zeros((2, 2)), "valid": np.ones((2, 2), bool)}, np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="ks"):
+        mapstats.calibration(_unc_layers(np.zeros((2, 2)), np.ones((2, 2))), np.zeros((2, 2)), ks=(0.0, 1.0))
+
+
+def test_uncertainty_weighting_lowers_the_map_error_when_the_variances_are_informative():
+    # (the cell-level rule, a low-variance point pulls harder, is tests/test_mapfile.py's
+    # test_fusion_weights_the_low_variance_measurement_more; here the map-level effect)
+    cfg = PTMConfig(x0_m=0, y0_m=0, size_m=20, resolution_m=1, occupancy_backend="none", mahalanobis_threshold=np.inf)
+    rng = np.random.default_rng(1)
+    truth = np.full((20, 20), 30.0)
+    frames, variances = [], []
+    for f in range(6):                                    # each frame: half precise, half noisy points
+        xy = rng.uniform(0, 20, (2000, 2))
+        std = np.where(rng.random(2000) < 0.5, 0.05, 1.0)
+        frames.append(np.column_stack([xy, 30.0 + std * rng.normal(size=2000)]))
+        variances.append(std ** 2)
+    out = mapstats.fusion_comparison(frames, np.tile(np.eye(4), (6, 1, 1)), variances, cfg, truth)
+    w, u = out["weighted"], out["unweighted"]
+    assert out["common_cells"] == 400
+    assert w["depth"]["mean_abs_m"] < 0.5 * u["depth"]["mean_abs_m"]
+    # the weighted map's std is the Kalman std of its inputs: calibrated within a few points
+    assert abs(w["calibration"]["within_1sigma"] - 0.683) < 0.08 and abs(w["calibration"]["within_2sigma"] - 0.954) < 0.05
+    with pytest.raises(ValueError, match="one variance array per frame"):
+        mapstats.fusion_comparison(frames, np.tile(np.eye(4), (6, 1, 1)), variances[:2], cfg, truth)
+    with pytest.raises(ValueError, match="finite and > 0"):
+        mapstats.fusion_comparison(frames[:1], np.eye(4)[None], [np.zeros(2000)], cfg, truth)
+
+
+def test_depth_error_on_hand_case():
+    est = {"depth": np.array([[1.0, 2.0], [3.0, np.nan]])}
+    s = mapstats.depth_error_on(est, np.array([[0.0, 2.5], [3.0, 0.0]]), np.array([[True, True], [True, False]]))
+    assert s == pytest.approx({"cells": 3, "mean_abs_m": 0.5, "median_abs_m": 0.5, "p95_abs_m": 0.95, "bias_m": 1 / 6})
+    with pytest.raises(ValueError, match="undefined"):
+        mapstats.depth_error_on(est, np.zeros((2, 2)), np.ones((2, 2), bool))

@@ -248,3 +248,178 @@ def lookup_depth_errors(tmap: TerrainMap, xy: np.ndarray, true_depth: np.ndarray
     return {"lookup_valid": float(L["valid"].mean()), "depth_error_mean_m": float(err.mean()),
             "depth_error_abs_mean_m": float(np.abs(err).mean()),
             "depth_error_abs_p99_m": float(np.percentile(np.abs(err), 99))}
+
+
+# ------------------------------------------ uncertainty: calibration and weighted fusion (issue 14)
+def _gaussian_coverage(k: np.ndarray) -> np.ndarray:
+    """P(|Z| <= k) for a standard normal Z: erf(k / sqrt 2)."""
+    from scipy.special import erf
+
+    return erf(np.asarray(k, dtype=np.float64) / np.sqrt(2.0))
+
+
+def calibration(est: dict, truth_depth: np.ndarray, ks=(0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0),
+                mask: np.ndarray | None = None) -> dict:
+    """How well a map's standard deviation covers its depth error against the true seabed.
+
+    Over the cells where the map is valid with a finite positive variance, the truth is finite
+    and ``mask`` holds: ``z = |depth - truth| / sqrt(variance)``. A calibrated Gaussian map has
+    ``P(z <= k) = erf(k / sqrt 2)`` (68.3 % at k = 1, 95.4 % at k = 2).
+
+    Parameters
+    ----------
+    est : layer dict of :meth:`TerrainMap.layers` (``depth``, ``variance``, ``valid``), (nx, ny).
+    truth_depth : (nx, ny) true depth at the cell centres (m), NaN where unknown.
+    ks : the multiples of the standard deviation for the reliability diagram.
+    mask : optional (nx, ny) bool, the cells to use.
+
+    Returns
+    -------
+    dict: ``cells``; ``within_1sigma``, ``within_2sigma`` (observed shares); ``expected_1sigma``,
+    ``expected_2sigma``; ``std_median_m``; ``abs_error_median_m``; ``z_median``; and the
+    reliability diagram ``ks``, ``expected`` (erf(k / sqrt 2)), ``observed`` (lists), with
+    ``reliability_gap`` = mean |observed - expected| over the ks (0: calibrated).
+    """
+    _check_layers(est, {"depth": truth_depth}, ("depth",))
+    for key in ("variance", "valid"):
+        if key not in est:
+            raise ValueError(f"est lacks the layer {key!r} (pass TerrainMap.layers())")
+    var = np.asarray(est["variance"], dtype=np.float64)
+    use = est["valid"] & np.isfinite(var) & (var > 0) & np.isfinite(truth_depth) & np.isfinite(est["depth"])
+    if mask is not None:
+        mask = np.asarray(mask)
+        if mask.dtype != bool or mask.shape != use.shape:
+            raise ValueError(f"mask must be a bool array of shape {use.shape}, got {mask.dtype} {mask.shape}")
+        use &= mask
+    if not use.any():
+        raise ValueError("no cell holds a valid depth, a positive variance and a true depth: nothing to calibrate")
+    err = np.abs(est["depth"][use] - truth_depth[use])  # (C,) m
+    std = np.sqrt(var[use])
+    z = err / std
+    ks = np.asarray(ks, dtype=np.float64)
+    if ks.ndim != 1 or len(ks) == 0 or not (np.isfinite(ks).all() and (ks > 0).all()):
+        raise ValueError(f"ks must be a non-empty 1-D array of positive numbers, got {ks!r}")
+    observed = (z[:, None] <= ks[None, :]).mean(axis=0)
+    expected = _gaussian_coverage(ks)
+    return {"cells": int(use.sum()), "within_1sigma": float(np.mean(z <= 1.0)), "within_2sigma": float(np.mean(z <= 2.0)),
+            "expected_1sigma": float(_gaussian_coverage(1.0)), "expected_2sigma": float(_gaussian_coverage(2.0)),
+            "std_median_m": float(np.median(std)), "abs_error_median_m": float(np.median(err)),
+            "z_median": float(np.median(z)), "ks": ks.tolist(), "expected": expected.tolist(),
+            "observed": observed.tolist(), "reliability_gap": float(np.mean(np.abs(observed - expected)))}
+
+
+def depth_error_on(est: dict, truth_depth: np.ndarray, cells: np.ndarray) -> dict[str, float]:
+    """|depth - truth| statistics (m) over the bool (nx, ny) ``cells``: mean, median, p95, bias."""
+    cells = np.asarray(cells)
+    if cells.dtype != bool or cells.shape != np.shape(est["depth"]) or not cells.any():
+        raise ValueError("cells must be a non-empty bool mask of the layers' shape")
+    e = (est["depth"] - truth_depth)[cells]
+    if not np.isfinite(e).all():
+        raise ValueError("the map or the truth is undefined on some of the given cells")
+    a = np.abs(e)
+    return {"cells": int(cells.sum()), "mean_abs_m": float(a.mean()), "median_abs_m": float(np.median(a)),
+            "p95_abs_m": float(np.percentile(a, 95)), "bias_m": float(e.mean())}
+
+
+def fusion_comparison(frames_points, poses, variances, config: PTMConfig, truth_depth: np.ndarray,
+                      ks=(0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0)) -> dict:
+    """The same frames fused with and without their per-point variances, against the truth.
+
+    * ``weighted``: each point enters the Kalman fusion with its own variance (``variances``:
+      per frame an (N_i,) array, m^2; from the diffusion model's spread or the sonar model);
+    * ``unweighted``: every point with one variance, the mean of all of them (the same overall
+      confidence, so the gate and the clamps see the same scale, but no weighting).
+
+    Depth errors are compared on the cells valid in both maps (and in the truth), so the two
+    rows count the same cells; calibration (:func:`calibration`) is over each map's own cells.
+
+    Parameters
+    ----------
+    frames_points : F sensor-frame clouds (N_i, 3); poses : (F, 4, 4); variances : F arrays (N_i,).
+    config : the maps' :class:`PTMConfig`. truth_depth : (n, n) true depth at the cell centres.
+
+    Returns
+    -------
+    {"weighted": {"depth": ..., "calibration": ...}, "unweighted": {...}, "common_cells": int,
+    "mean_variance_m2": float}
+    """
+    from studyutils.nav.ptm import build_map
+
+    if len(variances) != len(frames_points):
+        raise ValueError(f"need one variance array per frame: {len(variances)} for {len(frames_points)} frames")
+    flat = np.concatenate([np.asarray(v, dtype=np.float64).ravel() for v in variances])
+    if not (np.isfinite(flat).all() and (flat > 0).all()):
+        raise ValueError("variances must be finite and > 0")
+    mean_var = float(flat.mean())
+    maps = {"weighted": build_map(frames_points, poses, config, variances=list(variances)).layers(),
+            "unweighted": build_map(frames_points, poses, config,
+                                    variances=[np.full(len(p), mean_var) for p in frames_points]).layers()}
+    common = maps["weighted"]["valid"] & maps["unweighted"]["valid"] & np.isfinite(truth_depth)
+    if not common.any():
+        raise ValueError("the weighted and unweighted maps share no cell with the truth")
+    out = {name: {"depth": depth_error_on(lay, truth_depth, common), "calibration": calibration(lay, truth_depth, ks)}
+           for name, lay in maps.items()}
+    out.update(common_cells=int(common.sum()), mean_variance_m2=mean_var)
+    return out
+
+
+def spread_frames(method: str, ds, indices, cfg, samples: int, train_family: str = "ur", seed: int = 0,
+                  steps: int | None = None, guidance: float | None = None, cache: bool = True,
+                  progress: bool = False) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """S reverse runs per frame of a diffusion method: run 0's points and their world-depth variance.
+
+    For each frame index i of ``ds`` (an :class:`~studyutils.sim.dataset.MBESDataset`):
+    :func:`studyutils.recon.uncertainty.sample_runs` with ``samples`` generators of stream
+    ``f"mapstats/spread/{method}/{i}"``, then ``points`` = run 0 (sensor frame, (M, 3)) and
+    ``variance`` = the spread of each point's world depth over the runs,
+    :meth:`~studyutils.recon.uncertainty.PointUncertainty.vertical_variance` with the frame's
+    odometry rotation (m^2, ddof = 1; without any floor). Cached on disk beside the
+    reconstructions of :func:`studyutils.recon.methods.reconstruct_frames`, keyed as they are
+    plus the sample count.
+
+    Returns
+    -------
+    points : list of (M, 3); variance : list of (M,).
+    """
+    import hashlib
+    import json
+
+    from tqdm.auto import tqdm
+
+    from studyutils.recon import methods
+    from studyutils.recon.uncertainty import check_samples, run_generators, sample_runs
+    from studyutils.study import paths
+
+    samples = check_samples(samples)
+    if samples < 2:
+        raise ValueError("a spread needs samples >= 2")
+    if method not in methods.DIFFUSION:
+        raise ValueError(f"spread_frames needs a diffusion method ({', '.join(methods.DIFFUSION)}), got {method!r}")
+    indices = [int(i) for i in indices]
+    steps = cfg.model.sample_steps if steps is None else steps
+    guidance = cfg.model.guidance if guidance is None else guidance
+    key = methods._key(method, ds, indices, cfg, train_family, seed, steps, guidance, "", None)
+    key = hashlib.sha256(json.dumps([key, "spread", samples]).encode()).hexdigest()[:16]
+    path = paths.cache_dir() / "recon" / f"{method}_spread{samples}_{key}.npz"
+    if cache and path.is_file():
+        with np.load(path, allow_pickle=False) as f:
+            cuts = f["offsets"][1:-1]
+            return (np.split(f["points"].astype(np.float64), cuts), np.split(f["variance"].astype(np.float64), cuts))
+    from studyutils.recon.train import load_checkpoint
+
+    recon, _, _ = load_checkpoint(methods.checkpoint_path(method, cfg, train_family))
+    m = cfg.data.points_per_frame * cfg.data.gt_ratio
+    pts, var = [], []
+    for i in tqdm(indices, desc=f"{methods.LABELS[method]} x {samples} runs", disable=not progress):
+        frame, prev = methods.input_frames(ds, i, cfg)
+        unc = sample_runs(recon, recon.prepare(frame), recon.prepare(prev),
+                          run_generators(seed, f"mapstats/spread/{method}/{i}", samples), steps, guidance, points=m)
+        pts.append(unc.first)
+        var.append(unc.vertical_variance(ds.poses[i][:3, :3]))
+    if cache:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp.npz")
+        offsets = np.concatenate([[0], np.cumsum([len(p) for p in pts])])
+        np.savez(tmp, points=np.concatenate(pts), variance=np.concatenate(var), offsets=offsets)
+        tmp.replace(path)
+    return pts, var

@@ -1,0 +1,388 @@
+"""The closed loop: sonar -> reconstruction -> terrain map -> MPPI while the AUV flies (issue 14).
+
+Beyond the paper, which maps and plans offline (Sec. V-VI, VII-D). The REMUS 100 model
+(:class:`studyutils.sim.auv.TorpedoAUV`, actuator lags on) flies from a start to a goal over a
+tile it has never mapped. One simulated run (:func:`run`):
+
+* every ``ping_period_s`` (1 s, the sonar's 1 Hz) the sonar simulator
+  (:class:`studyutils.sim.sonar.MBESSonar`) pings at the vehicle's TRUE pose; ``N`` returns are
+  drawn from the ping (as the dataset's frames), the frame is reconstructed by a
+  ``reconstruct(frame, prev, i)`` callable (:func:`frame_reconstructor`: raw, gated Mid-I or a
+  diffusion checkpoint, X_{i-1} moved into frame i by the odometry), and fused into a
+  :class:`~studyutils.nav.ptm.TerrainMap` with the ODOMETRY pose (an INS random walk, the
+  error model of :class:`studyutils.sim.auv.INSNoise`, drawn step by step);
+* every ``replan_dt_s`` (0.5 s, 2 Hz) MPPI (:class:`~studyutils.nav.planner.MPPI`) plans from
+  the odometry state on the map built so far and the truth model flies the command for 0.5 s in
+  0.1 s steps, each checked against the TRUE seabed (a collision stops the run);
+* the run ends at the goal (horizontal distance under ``goal_tol_m``), a collision, leaving the
+  seabed window, the time limit, or when the map says the goal cannot be reached
+  (``stop_reason = "unreachable"`` with :attr:`ClosedLoopRun.message`): the mapped seabed lies
+  less than the hard clearance below the goal, or every sampled rollout has crashed into the
+  mapped seabed for ``stuck_cycles`` cycles in a row.
+
+The compute of one sonar period (reconstruction + map update + the period's MPPI cycles) is
+timed against the 1 s budget; the simulation does not wait for it (the time is simulated), so
+the table says whether the loop *would* keep up, not what happens when it does not.
+
+Geometry: the paper's sonar looks straight down from 50 m; a vehicle that follows the seabed at
+``altitude_m`` (15 m: the 10 m range gate cuts everything nearer) needs to see ahead, so the
+fan is tilted forward by ``sonar_tilt_deg`` (20 deg: the 40 deg along-track aperture then spans
+0-40 deg forward, 0-12.6 m ahead at 15 m). The checkpoints were trained on 50 m frames looking
+down; these frames lie outside that distribution (say so in the results).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from studyutils.nav import path_metrics as pm
+from studyutils.nav.planner import MPPI, CostWeights, MPPIConfig
+from studyutils.nav.ptm import PTMConfig, TerrainMap
+from studyutils.sim import sonar as sonar_mod
+from studyutils.sim.auv import RPM_TO_SPEED, INSNoise, TorpedoAUV, pose_matrix
+from studyutils.study.seeding import stream
+
+STOP_REASONS = ("goal", "collision", "left_map", "unreachable", "time")
+
+
+@dataclass(frozen=True)
+class ClosedLoopConfig:
+    """Settings of one closed-loop run (defaults: the notebook's full mode)."""
+
+    altitude_m: float = 15.0
+    """Planner's target altitude (m); start and goal lie this far above the true seabed."""
+    sonar_tilt_deg: float = 20.0
+    """Forward tilt of the fan (deg); 0 = the paper's boresight down."""
+    beam_resolution_deg: float = 0.5
+    """Beam spacing (the preset's ``data.beam_resolution_deg``)."""
+    points_per_frame: int = 4000
+    """Returns drawn from each ping (the preset's N)."""
+    ping_period_s: float = 1.0
+    replan_dt_s: float = 0.5
+    duration_s: float = 200.0
+    goal_tol_m: float = 5.0
+    map_resolution_m: float = 1.0
+    num_samples: int = 512
+    """MPPI's K."""
+    speed_mps: float = 1000.0 * RPM_TO_SPEED
+    """Initial surge speed (trim: 1000 rpm)."""
+    budget_s: float = 1.0
+    """Compute budget of one sonar period (s)."""
+    ins_noise: INSNoise | None = field(default_factory=INSNoise)
+    """Odometry error; None: the odometry is the truth."""
+    snapshot_every_s: float = 5.0
+    """Period of the map snapshots kept for the animation (s)."""
+    stuck_cycles: int = 6
+    """Consecutive cycles with every rollout crashing that end a run as unreachable."""
+    h_s: float = 0.1
+    weights: CostWeights | None = None
+    """Planner weights; None: ``CostWeights(target_altitude_m=altitude_m)``."""
+
+    def __post_init__(self):
+        for name in ("altitude_m", "ping_period_s", "replan_dt_s", "duration_s", "goal_tol_m", "map_resolution_m",
+                     "budget_s", "snapshot_every_s", "h_s", "speed_mps", "beam_resolution_deg"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"ClosedLoopConfig.{name} must be positive and finite, got {v!r}")
+        per = self.ping_period_s / self.replan_dt_s
+        if abs(per - round(per)) > 1e-9:
+            raise ValueError(f"ping_period_s ({self.ping_period_s}) must be a multiple of replan_dt_s ({self.replan_dt_s})")
+        for name in ("points_per_frame", "num_samples", "stuck_cycles"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"ClosedLoopConfig.{name} must be a positive integer, got {v!r}")
+
+    @property
+    def cost_weights(self) -> CostWeights:
+        return self.weights if self.weights is not None else CostWeights(target_altitude_m=self.altitude_m)
+
+
+@dataclass
+class ClosedLoopRun:
+    """One flown run.
+
+    t (N,) s and states (N, 12) true states at every replanning instant (and at the stop);
+    estimates (N, 12) the odometry the planner saw; plan_ms (N - 1,) per MPPI command;
+    clearance_t, clearance (M,) the true vertical clearance at every 0.1 s step; per sonar
+    period (P,): ping_t, n_returns (points drawn from the ping), n_points (reconstructed points),
+    recon_ms, map_ms, period_ms (reconstruction + map update + that period's MPPI commands);
+    snapshots: list of (t, depth (nx, ny) float32 copy of the map's depth layer, true (x, y));
+    tmap: the final map.
+    """
+
+    t: np.ndarray
+    states: np.ndarray
+    estimates: np.ndarray
+    plan_ms: np.ndarray
+    clearance_t: np.ndarray
+    clearance: np.ndarray
+    ping_t: np.ndarray
+    n_returns: np.ndarray
+    n_points: np.ndarray
+    recon_ms: np.ndarray
+    map_ms: np.ndarray
+    period_ms: np.ndarray
+    snapshots: list
+    tmap: TerrainMap
+    goal: np.ndarray
+    reached: bool
+    collided: bool
+    stop_reason: str
+    message: str
+
+    @property
+    def min_clearance_m(self) -> float:
+        return float(self.clearance.min()) if len(self.clearance) else float("nan")
+
+    def metrics(self, budget_s: float = 1.0) -> dict:
+        """The table's row: goal, time, path length, clearance, collisions, compute per period."""
+        p = self.period_ms
+        return {"stop_reason": self.stop_reason, "reached": self.reached, "collided": self.collided,
+                "time_s": float(self.t[-1]), "length_m": pm.path_length(self.states[:, :3]),
+                "min_clearance_m": self.min_clearance_m, "mean_clearance_m": float(self.clearance.mean()),
+                "goal_distance_m": float(np.hypot(*(self.states[-1, :2] - self.goal[:2]))),
+                "pings": int(len(p)), "period_ms_median": float(np.median(p)), "period_ms_p95": float(np.percentile(p, 95)),
+                "period_ms_max": float(p.max()), "share_over_budget": float(np.mean(p > 1e3 * budget_s)),
+                "recon_ms_median": float(np.median(self.recon_ms)), "map_ms_median": float(np.median(self.map_ms)),
+                "plan_ms_median": float(np.median(self.plan_ms)), "points_median": float(np.median(self.n_points)),
+                "map_cells_valid": float(np.isfinite(self.tmap.height).mean()),
+                "odometry_error_end_m": float(np.hypot(*(self.estimates[-1, :2] - self.states[-1, :2]))),
+                "message": self.message}
+
+
+# ------------------------------------------------------------------------------ pieces
+def make_sonar(surface, config: ClosedLoopConfig) -> sonar_mod.MBESSonar:
+    """The MBES over ``surface``'s mesh with the run's beam spacing and forward tilt."""
+    cfg = sonar_mod.SonarConfig(resolution_deg=config.beam_resolution_deg, tilt_deg=config.sonar_tilt_deg)
+    return sonar_mod.MBESSonar(cfg, *surface.mesh())
+
+
+def route_state(surface, start_xy, goal_xy, altitude_m: float, speed_mps: float) -> tuple[np.ndarray, np.ndarray]:
+    """Start state (12,) ``altitude_m`` above the true seabed at ``start_xy``, heading at the goal at
+    ``speed_mps``, and the goal (3,) NED ``altitude_m`` above the seabed at ``goal_xy`` (as Table III)."""
+    start_xy, goal_xy = np.asarray(start_xy, dtype=float), np.asarray(goal_xy, dtype=float)
+    if start_xy.shape != (2,) or goal_xy.shape != (2,) or np.allclose(start_xy, goal_xy):
+        raise ValueError(f"start_xy and goal_xy must be two different (2,) points, got {start_xy}, {goal_xy}")
+    x0 = np.zeros(12)
+    x0[[0, 1, 2, 5, 6]] = (*start_xy, float(surface.depth_at(*start_xy)) - altitude_m,
+                           math.atan2(*(goal_xy - start_xy)[::-1]), speed_mps)
+    goal = np.array([*goal_xy, float(surface.depth_at(*goal_xy)) - altitude_m])
+    return x0, goal
+
+
+class _Odometry:
+    """The INS error of :class:`INSNoise` drawn step by step: a random walk on x, y, z, psi and
+    white noise on roll and pitch (``sim.autopilot._add_ins_noise`` draws it for a whole trajectory)."""
+
+    def __init__(self, noise: INSNoise | None, rng: np.random.Generator):
+        self.noise, self.rng, self.walk = noise, rng, np.zeros(4)
+
+    def estimate(self, state: np.ndarray, dt: float) -> np.ndarray:
+        if self.noise is None:
+            return state.copy()
+        n = self.noise
+        sig = np.array([n.xy_rw_m_per_sqrt_s, n.xy_rw_m_per_sqrt_s, n.z_rw_m_per_sqrt_s, n.psi_rw_rad_per_sqrt_s])
+        self.walk = self.walk + sig * math.sqrt(dt) * self.rng.standard_normal(4)
+        odo = state.copy()
+        odo[[0, 1, 2, 5]] += self.walk
+        odo[3:5] += n.roll_pitch_std_rad * self.rng.standard_normal(2)
+        return odo
+
+
+def frame_reconstructor(method: str, cfg, steps: int | None = None, guidance: float | None = None,
+                        seed: int = 0, train_family: str = "ur") -> Callable:
+    """``f(frame (N, 3), prev (N', 3) or None, i) -> (M, 3)``, sensor frame, for one method.
+
+    ``raw``: the frame itself; ``mid_i``: Mid-I on the outlier-gated frame (r x N points);
+    a diffusion variant (``ours``, ``lidiff``, ...): its shipped checkpoint for ``cfg``'s preset,
+    conditioned on the gated frame and the gated X_{i-1}, ``steps`` solver steps at guidance
+    ``guidance`` (default the checkpoint's), the noise of frame i from stream
+    ``closed_loop/<method>/<seed>/<i>``. ``cfg`` is the preset's :class:`StudyConfig`.
+    """
+    from studyutils.recon import baselines, gate, methods
+
+    if method not in ("raw", "mid_i", *methods.DIFFUSION):
+        raise ValueError(f"unknown method {method!r}: choose raw, mid_i or one of {', '.join(methods.DIFFUSION)}")
+    m = cfg.data.points_per_frame * cfg.data.gt_ratio
+    if method == "raw":
+        return lambda frame, prev, i: frame
+    if method == "mid_i":
+        def mid_i(frame, prev, i):
+            kept = frame[gate.outlier_gate(frame, cfg.model.gate_m)]
+            return baselines.mid_interpolation(kept, m, stream(seed, f"closed_loop/mid_i/{i}"))
+        return mid_i
+    from studyutils.recon.train import load_checkpoint
+    from studyutils.study.seeding import torch_generator
+
+    recon, _, _ = load_checkpoint(methods.checkpoint_path(method, cfg, train_family))
+
+    def diffusion(frame, prev, i):
+        cond = recon.prepare(frame)
+        p = recon.prepare(prev) if prev is not None and len(prev) > 2 else cond
+        return recon.reconstruct(cond, p, steps, guidance, torch_generator(seed, f"closed_loop/{method}/{i}"), points=m)
+    return diffusion
+
+
+# ------------------------------------------------------------------------------ the loop
+def run(reconstruct: Callable, surface, tile, start_xy, goal_xy, config: ClosedLoopConfig = ClosedLoopConfig(),
+        seed: int = 0, *, mbes: sonar_mod.MBESSonar | None = None, goal=None, progress: bool = False) -> ClosedLoopRun:
+    """Fly one closed-loop run (module docstring) and return it.
+
+    Parameters
+    ----------
+    reconstruct : ``f(frame, prev, i) -> (M, 3)`` (:func:`frame_reconstructor`).
+    surface : the true seabed (:class:`~studyutils.sim.terrain.Surface`), for the sonar, the
+        start and goal depths and the collision checks.
+    tile : (x0, x1, y0, y1) square tile of the map (m); start and goal must lie inside it.
+    start_xy, goal_xy : (2,) north, east (m). goal : optional (3,) NED goal overriding the one
+        ``altitude_m`` above the seabed at ``goal_xy``.
+    config : :class:`ClosedLoopConfig`. seed : seeds MPPI, the sonar noise, the frame sampling
+        and the odometry error (streams ``closed_loop/<name>/<seed>``).
+    mbes : a prebuilt sonar (:func:`make_sonar`; building the ray-casting scene takes a second).
+    """
+    c = config
+    x0_t, x1_t, y0_t, y1_t = map(float, tile)
+    for name, p in (("start", start_xy), ("goal", goal_xy)):
+        if not (x0_t <= p[0] <= x1_t and y0_t <= p[1] <= y1_t):
+            raise ValueError(f"the {name} {tuple(p)} lies outside the map's tile {tuple(tile)}")
+    x, goal_auto = route_state(surface, start_xy, goal_xy, c.altitude_m, c.speed_mps)
+    goal = goal_auto if goal is None else np.asarray(goal, dtype=np.float64)
+    if goal.shape != (3,) or not np.isfinite(goal).all():
+        raise ValueError(f"goal must be 3 finite numbers (NED, m), got {goal!r}")
+    weights = c.cost_weights
+    planner = MPPI(MPPIConfig(num_samples=c.num_samples, weights=weights), seed=seed)
+    mbes = mbes if mbes is not None else make_sonar(surface, c)
+    tmap = TerrainMap(PTMConfig.from_tile(tile, occupancy_backend="none", resolution_m=c.map_resolution_m))
+    vehicle = TorpedoAUV(planner.params)
+    act = vehicle.saturate([0.0, 0.0, min(c.speed_mps / RPM_TO_SPEED, planner.params.n_max_rpm)])
+    rng_sonar, rng_pick = stream(seed, "closed_loop/sonar"), stream(seed, "closed_loop/frame")
+    odo = _Odometry(c.ins_noise, stream(seed, "closed_loop/odometry"))
+    n_sub = int(round(c.replan_dt_s / c.h_s))
+    per_ping = int(round(c.ping_period_s / c.replan_dt_s))
+    snap_every = max(1, int(round(c.snapshot_every_s / c.ping_period_s)))
+    n_cycles = int(math.ceil(c.duration_s / c.replan_dt_s - 1e-9))
+    est = odo.estimate(x, 0.0)
+    ts, xs, es, plan_ms, clear_t, clear = [0.0], [x], [est], [], [], []
+    ping_t, n_ret, n_pts, rec_ms, map_ms, period_ms, snaps = [], [], [], [], [], [], []
+    prev = None                                                       # (points, odometry pose) of the last frame
+    reached = collided = False
+    reason, message, crashed_cycles, k = "time", "", 0, 0
+    cycles = range(n_cycles)
+    if progress:
+        from tqdm.auto import tqdm
+        cycles = tqdm(cycles, desc="closed loop", unit="cycle")
+    for cyc in cycles:
+        t_now = k * c.h_s
+        if cyc % per_ping == 0:                                       # the sonar's period: ping, rebuild, fuse
+            i = len(ping_t)
+            true_pose = sonar_mod.sensor_pose(pose_matrix(x), mbes.config)
+            odo_pose = sonar_mod.sensor_pose(pose_matrix(est), mbes.config)
+            ping = mbes.ping(true_pose, rng_sonar)
+            pts = ping.points
+            if len(pts) > c.points_per_frame:
+                pts = pts[rng_pick.choice(len(pts), c.points_per_frame, replace=False)]
+            r_ms = m_ms = 0.0
+            n_out = 0
+            if len(pts) >= 3:
+                prev_in = None
+                if prev is not None:
+                    rel = np.linalg.inv(odo_pose) @ prev[1]
+                    prev_in = prev[0] @ rel[:3, :3].T + rel[:3, 3]
+                t0 = time.perf_counter()
+                rec = np.asarray(reconstruct(pts, prev_in, i), dtype=np.float64)
+                r_ms = 1e3 * (time.perf_counter() - t0)
+                rec = rec[np.isfinite(rec).all(axis=1)]
+                n_out = len(rec)
+                if n_out:
+                    t0 = time.perf_counter()
+                    tmap.update(rec, odo_pose)
+                    m_ms = 1e3 * (time.perf_counter() - t0)
+                prev = (pts, odo_pose)
+            ping_t.append(t_now)
+            n_ret.append(len(pts))
+            n_pts.append(n_out)
+            rec_ms.append(r_ms)
+            map_ms.append(m_ms)
+            period_ms.append(r_ms + m_ms)
+            if i % snap_every == 0:
+                snaps.append((t_now, tmap.height.reshape(tmap.shape).astype(np.float32), x[:2].copy()))
+        t0 = time.perf_counter()
+        u = planner.command(est, tmap, goal)
+        plan_ms.append(1e3 * (time.perf_counter() - t0))
+        period_ms[-1] += plan_ms[-1]
+        g = tmap.lookup(goal[0], goal[1])
+        if bool(g["valid"]) and float(g["depth"]) - goal[2] < weights.hard_clearance_m:
+            reason = "unreachable"
+            gap = float(g["depth"]) - goal[2]
+            where = f"{-gap:.2f} m below" if gap < 0 else f"only {gap:.2f} m above"
+            message = (f"the goal cannot be reached: the map puts it {where} the mapped seabed ({float(g['depth']):.2f} m "
+                       f"deep at the goal, goal depth {goal[2]:.2f} m; hard clearance {weights.hard_clearance_m:g} m)")
+            break
+        crashed_cycles = crashed_cycles + 1 if planner.last_costs.min() >= weights.collision else 0
+        if crashed_cycles >= c.stuck_cycles:
+            reason = "unreachable"
+            message = (f"every sampled path has crashed into the mapped seabed for {crashed_cycles} cycles in a row "
+                       f"(t = {t_now:.1f} s): the map leaves no way to the goal")
+            break
+        for _ in range(n_sub):
+            x, act = vehicle.step(x, act, u, c.h_s)
+            k += 1
+            if not np.isfinite(x).all():
+                raise FloatingPointError(f"the truth simulation diverged at t = {k * c.h_s:.1f} s")
+            if not bool(surface.contains(x[0], x[1])):
+                reason, message = "left_map", "the vehicle left the seabed window"
+                break
+            cl = float(surface.depth_at(x[0], x[1])) - x[2]
+            clear_t.append(k * c.h_s)
+            clear.append(cl)
+            if cl < 0.0:
+                collided, reason, message = True, "collision", f"hit the true seabed at t = {k * c.h_s:.1f} s"
+                break
+            if math.hypot(x[0] - goal[0], x[1] - goal[1]) < c.goal_tol_m:
+                reached, reason, message = True, "goal", f"goal reached at t = {k * c.h_s:.1f} s"
+                break
+        est = odo.estimate(x, c.replan_dt_s)
+        ts.append(k * c.h_s)
+        xs.append(x)
+        es.append(est)
+        if reason != "time":
+            break
+    if reason == "time":
+        message = f"time limit {c.duration_s:g} s reached {np.hypot(*(x[:2] - goal[:2])):.1f} m from the goal"
+    snaps.append((k * c.h_s, tmap.height.reshape(tmap.shape).astype(np.float32), x[:2].copy()))
+    return ClosedLoopRun(t=np.array(ts), states=np.array(xs), estimates=np.array(es), plan_ms=np.array(plan_ms),
+                         clearance_t=np.array(clear_t), clearance=np.array(clear), ping_t=np.array(ping_t),
+                         n_returns=np.array(n_ret), n_points=np.array(n_pts), recon_ms=np.array(rec_ms),
+                         map_ms=np.array(map_ms), period_ms=np.array(period_ms), snapshots=snaps, tmap=tmap,
+                         goal=goal, reached=reached, collided=collided, stop_reason=reason, message=message)
+
+
+def summarise(runs: list[ClosedLoopRun], budget_s: float = 1.0) -> dict:
+    """One method's row over its seeds: reached / collided counts, means of time and length over
+    the runs that reached the goal, the smallest true clearance, and the compute per sonar period
+    (median and p95 over every period of every run, the share over the budget)."""
+    if not runs:
+        raise ValueError("no runs to summarise")
+    rs = [r.metrics(budget_s) for r in runs]
+    ok = [r for r in rs if r["reached"]]
+    periods = np.concatenate([r.period_ms for r in runs])
+    return {"n_runs": len(rs), "n_reached": len(ok), "n_collided": sum(r["collided"] for r in rs),
+            "time_s": float(np.mean([r["time_s"] for r in ok])) if ok else float("nan"),
+            "length_m": float(np.mean([r["length_m"] for r in ok])) if ok else float("nan"),
+            "min_clearance_m": float(min(r["min_clearance_m"] for r in rs)),
+            "mean_clearance_m": float(np.mean([r["mean_clearance_m"] for r in rs])),
+            "period_ms_median": float(np.median(periods)), "period_ms_p95": float(np.percentile(periods, 95)),
+            "share_over_budget": float(np.mean(periods > 1e3 * budget_s)),
+            "recon_ms_median": float(np.median(np.concatenate([r.recon_ms for r in runs]))),
+            "map_ms_median": float(np.median(np.concatenate([r.map_ms for r in runs]))),
+            "plan_ms_median": float(np.median(np.concatenate([r.plan_ms for r in runs]))),
+            "stop_reasons": [r["stop_reason"] for r in rs]}
+
+
+__all__ = ["ClosedLoopConfig", "ClosedLoopRun", "STOP_REASONS", "frame_reconstructor", "make_sonar", "route_state",
+           "run", "summarise"]
