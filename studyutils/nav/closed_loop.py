@@ -41,7 +41,7 @@ from typing import Callable
 import numpy as np
 
 from studyutils.nav import path_metrics as pm
-from studyutils.nav.planner import MPPI, CostWeights, MPPIConfig
+from studyutils.nav.planner import MPPI, CostWeights, MPPIConfig, TerrainCost
 from studyutils.nav.ptm import PTMConfig, TerrainMap
 from studyutils.sim import sonar as sonar_mod
 from studyutils.sim.auv import RPM_TO_SPEED, INSNoise, TorpedoAUV, pose_matrix
@@ -80,8 +80,12 @@ class ClosedLoopConfig:
     stuck_cycles: int = 6
     """Consecutive cycles with every rollout crashing that end a run as unreachable."""
     h_s: float = 0.1
+    unknown_weight: float = 0.5
+    """Cost per rollout step over an unknown cell (Table III's maps: 20). Ahead of the sonar's
+    reach every cell is unknown; at 20 the planner slows down and turns into the swath it has
+    already mapped. The unknown seabed is still assumed as shallow as the shallowest in view."""
     weights: CostWeights | None = None
-    """Planner weights; None: ``CostWeights(target_altitude_m=altitude_m)``."""
+    """Planner weights; None: ``CostWeights(target_altitude_m=altitude_m, unknown=unknown_weight)``."""
 
     def __post_init__(self):
         for name in ("altitude_m", "ping_period_s", "replan_dt_s", "duration_s", "goal_tol_m", "map_resolution_m",
@@ -99,7 +103,9 @@ class ClosedLoopConfig:
 
     @property
     def cost_weights(self) -> CostWeights:
-        return self.weights if self.weights is not None else CostWeights(target_altitude_m=self.altitude_m)
+        if self.weights is not None:
+            return self.weights
+        return CostWeights(target_altitude_m=self.altitude_m, unknown=self.unknown_weight)
 
 
 @dataclass
@@ -194,6 +200,17 @@ class _Odometry:
         return odo
 
 
+class _CrashCountingCost(TerrainCost):
+    """The planner's :class:`TerrainCost`, remembering whether every rollout of the last call crashed."""
+
+    all_crashed = False
+
+    def __call__(self, states, controls, terrain_map, goal):
+        terms = self.terms(states, controls, terrain_map, goal)
+        self.all_crashed = bool((terms["collision"] > 0).all())
+        return sum(terms.values())
+
+
 def frame_reconstructor(method: str, cfg, steps: int | None = None, guidance: float | None = None,
                         seed: int = 0, train_family: str = "ur") -> Callable:
     """``f(frame (N, 3), prev (N', 3) or None, i) -> (M, 3)``, sensor frame, for one method.
@@ -255,7 +272,8 @@ def run(reconstruct: Callable, surface, tile, start_xy, goal_xy, config: ClosedL
     if goal.shape != (3,) or not np.isfinite(goal).all():
         raise ValueError(f"goal must be 3 finite numbers (NED, m), got {goal!r}")
     weights = c.cost_weights
-    planner = MPPI(MPPIConfig(num_samples=c.num_samples, weights=weights), seed=seed)
+    cost = _CrashCountingCost(weights)
+    planner = MPPI(MPPIConfig(num_samples=c.num_samples, weights=weights), seed=seed, cost=cost)
     mbes = mbes if mbes is not None else make_sonar(surface, c)
     tmap = TerrainMap(PTMConfig.from_tile(tile, occupancy_backend="none", resolution_m=c.map_resolution_m))
     vehicle = TorpedoAUV(planner.params)
@@ -323,7 +341,7 @@ def run(reconstruct: Callable, surface, tile, start_xy, goal_xy, config: ClosedL
             message = (f"the goal cannot be reached: the map puts it {where} the mapped seabed ({float(g['depth']):.2f} m "
                        f"deep at the goal, goal depth {goal[2]:.2f} m; hard clearance {weights.hard_clearance_m:g} m)")
             break
-        crashed_cycles = crashed_cycles + 1 if planner.last_costs.min() >= weights.collision else 0
+        crashed_cycles = crashed_cycles + 1 if cost.all_crashed else 0
         if crashed_cycles >= c.stuck_cycles:
             reason = "unreachable"
             message = (f"every sampled path has crashed into the mapped seabed for {crashed_cycles} cycles in a row "

@@ -135,3 +135,19 @@ def load_numbers(stem: str, folder: Path | None = None) -> dict:
     if not path.is_file():
         raise FileNotFoundError(f"{path} does not exist; run the notebook that writes {stem!r} first")
     return json.loads(path.read_text())["numbers"]
+
+
+def save_animation(animation, stem: str, fps: float = 4.0, dpi: int = 80, folder: Path | None = None) -> Path:
+    """Write a ``matplotlib.animation.Animation`` as ``<stem>.gif`` (Pillow) beside the figures.
+
+    The GIF has no JSON of its own: save its numbers with the figure it animates. Returns the path.
+    """
+    from matplotlib.animation import PillowWriter
+
+    if not stem or "/" in stem:
+        raise ValueError(f"a figure stem is a plain file name without extension, got {stem!r}")
+    if not fps > 0:
+        raise ValueError(f"fps must be positive, got {fps!r}")
+    path = Path(folder or paths.figures_dir()) / f"{stem}.gif"
+    animation.save(path, writer=PillowWriter(fps=fps), dpi=dpi)
+    return path
