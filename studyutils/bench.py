@@ -15,8 +15,9 @@ Benchmarks:
 * ``encoder``  the condition encoder (eps_c) on one frame and its predecessor (and the temporal
   attention, for the temporal variants);
 * ``sampler``  one frame's reverse diffusion (``steps`` solver steps, guidance ``w``);
-* ``terrain``  one terrain-map update with a reconstructed frame (r x N points), with or without
-  the OctoMap insert;
+* ``terrain``  one terrain-map update with a reconstructed frame (r x N points), with any
+  occupancy backend (or none) and ray truncation;
+* ``occupancy`` not a timing: the labels of truncated rays against OctoMap's full rays;
 * ``mppi``     one MPPI command with K samples on a terrain map.
 
 In-process timings (:func:`timed`, :func:`time_repeats`, :func:`build_map_timed`) serve the
@@ -172,14 +173,17 @@ def bench_sampler(preset="full", seed=0, repeats=3, variant="ours", steps=None, 
     return out
 
 
-def bench_terrain(preset="full", seed=0, repeats=10, occupancy="octomap"):
+def bench_terrain(preset="full", seed=0, repeats=10, occupancy="octomap", **map_config):
+    """One map update and layer read per call; ``map_config``: further
+    :class:`~studyutils.nav.ptm.PTMConfig` fields (e.g. ``occupancy_free_depth_m=None`` for
+    full rays)."""
     from studyutils.nav import ptm
     from studyutils.sim import dataset as dsm
     from studyutils.study.config import get_preset
 
     cfg = get_preset(preset, seed)
     nav = dsm.build_nav_survey(cfg, "ur", progress=False)
-    pcfg = ptm.PTMConfig.from_tile(nav.tile, occupancy_backend=occupancy)
+    pcfg = ptm.PTMConfig.from_tile(nav.tile, occupancy_backend=occupancy, **map_config)
     tmap = ptm.TerrainMap(pcfg)
     frames = nav.frames
     base = _rss_mb()
@@ -195,6 +199,54 @@ def bench_terrain(preset="full", seed=0, repeats=10, occupancy="octomap"):
     out["peak_mb"] = max(0.0, _peak_mb() - base)
     out["map_mb"] = tmap.nbytes() / 2**20
     out["points_per_frame"] = int(frames.gt.shape[1])
+    out["occupancy_backend"], out["occupancy_free_depth_m"] = occupancy, pcfg.occupancy_free_depth_m
+    return out
+
+
+def occupancy_agreement(preset="full", seed=0, frames=6, free_depth_m=5.0, bands=(1.0, 2.0, 5.0)):
+    """Labels of truncated rays (``free_depth_m``, :class:`~studyutils.nav.occupancy.BlockOccupancy`)
+    against OctoMap's full rays, after ``frames`` consecutive survey frames (stitched GT).
+
+    Probes every voxel of the columns the frames hit, from 1 m below the true seabed up to the
+    highest band; per band (height above the seabed <= b m) over the voxels full rays know: the
+    share with the same label, unknown with truncated rays, and with the other label."""
+    from dataclasses import replace
+
+    from studyutils.nav import ptm
+    from studyutils.nav.occupancy import BlockOccupancy, OctoMapOccupancy
+    from studyutils.sim import dataset as dsm
+    from studyutils.study.config import get_preset
+
+    cfg = get_preset(preset, seed)
+    nav = dsm.build_nav_survey(cfg, "ur", progress=False)
+    pcfg = ptm.PTMConfig.from_tile(nav.tile, occupancy_free_depth_m=None)
+    full, trunc = OctoMapOccupancy(pcfg), BlockOccupancy(replace(pcfg, occupancy_free_depth_m=free_depth_m))
+    first = len(nav.frames.poses) // 3
+    hits = []
+    for i in range(first, first + frames):
+        T = nav.frames.poses[i]
+        world = nav.frames.gt[i].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
+        full.insert(world, T[:3, 3])
+        trunc.insert(world, T[:3, 3])
+        hits.append(world)
+    res = pcfg.occupancy_resolution_m
+    cols = np.unique(np.floor(np.concatenate(hits)[:, :2] / res).astype(np.int64), axis=0)
+    cx, cy = (cols[:, 0] + 0.5) * res, (cols[:, 1] + 0.5) * res
+    on = nav.surface.contains(cx, cy)
+    cx, cy = cx[on], cy[on]
+    heights = np.arange(-1.0, max(bands) + 1e-9, res)  # above the true seabed, m
+    probe = np.c_[np.repeat(cx, len(heights)), np.repeat(cy, len(heights)),
+                  (nav.surface.depth_at(cx, cy)[:, None] - heights).ravel()]
+    h = np.tile(heights, len(cx))
+    ref, lab = full.labels(probe), trunc.labels(probe)
+    out = {"frames": frames, "free_depth_m": free_depth_m, "bands": {}}
+    for b in bands:
+        m = (h <= b) & (ref != -1)
+        out["bands"][f"{b:g}"] = {"same": float(np.mean(lab[m] == ref[m])), "unknown": float(np.mean(lab[m] == -1)),
+                                  "other_label": float(np.mean((lab[m] != -1) & (lab[m] != ref[m]))),
+                                  "voxels": int(m.sum())}
+    seabed = np.abs(h) < 1e-9
+    out["seabed_voxel_occupied"] = {"full": float(np.mean(ref[seabed] == 1)), "truncated": float(np.mean(lab[seabed] == 1))}
     return out
 
 
@@ -251,7 +303,7 @@ def profile_sampler(preset="full", seed=0, variant="ours", steps=None, guidance=
 
 
 BENCHMARKS = {"encoder": bench_encoder, "sampler": bench_sampler, "terrain": bench_terrain, "mppi": bench_mppi,
-              "profile": profile_sampler}
+              "profile": profile_sampler, "occupancy": occupancy_agreement}
 
 
 def run_isolated(name: str, timeout_s: float = 900, **kwargs) -> dict:

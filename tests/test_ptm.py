@@ -5,11 +5,13 @@ log-odds formula, analytic planes and a bilinear function."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from studyutils.nav.ptm import (
+    BlockOccupancy,
     NumpyOccupancy,
     OctoMapOccupancy,
     PTMConfig,
@@ -17,6 +19,7 @@ from studyutils.nav.ptm import (
     build_map,
     plane_fit,
     point_variance,
+    scan_rays,
 )
 from studyutils.sim.sonar import SonarConfig, range_sigma
 from studyutils.sim.terrain import Surface
@@ -205,9 +208,10 @@ def test_point_variance_matches_sonar_model():
     assert point_variance(pts[1:], rot, cfg)[0] == pytest.approx(sr[1] ** 2 + 2.5e-3, rel=1e-12)
 
 
-@pytest.mark.parametrize("backend", [OctoMapOccupancy, NumpyOccupancy])
-def test_occupancy_logodds_formula(backend):
-    cfg = PTMConfig(**SMALL, occupancy_band_z_m=(-5.0, 20.0))
+@pytest.mark.parametrize("free_depth", [None, 12.0])
+@pytest.mark.parametrize("backend", [OctoMapOccupancy, BlockOccupancy, NumpyOccupancy])
+def test_occupancy_logodds_formula(backend, free_depth):
+    cfg = PTMConfig(**SMALL, occupancy_band_z_m=(-5.0, 20.0), occupancy_free_depth_m=free_depth)
     occ = backend(cfg)
     origin = np.array([0.1, 0.1, 0.1])
     target = np.array([[0.1, 0.1, 5.1]])
@@ -225,22 +229,73 @@ def test_occupancy_logodds_formula(backend):
     assert np.isnan(occ.occupancy(np.array([[0.1, 0.1, 19.0]])))[0]  # behind the hits: unknown
 
 
-def test_numpy_occupancy_agrees_with_octomap():
+@pytest.mark.parametrize("free_depth", [None, 3.0])
+def test_backends_agree_with_octomap(free_depth):
+    """Full rays: OctoMap's own insertPointCloud against our traversal (ray_keys); truncated
+    rays: the same keys through OctoMap's tree (updateNodes) and through the two grids."""
     rng = np.random.default_rng(2)
-    cfg = PTMConfig(x0_m=-6.0, y0_m=-6.0, size_m=12.0, occupancy_band_z_m=(-1.0, 14.0))
-    octo, dense = OctoMapOccupancy(cfg), NumpyOccupancy(cfg)
+    cfg = PTMConfig(x0_m=-6.0, y0_m=-6.0, size_m=12.0, occupancy_band_z_m=(-1.0, 14.0),
+                    occupancy_free_depth_m=free_depth)
+    octo, dense, blocks = OctoMapOccupancy(cfg), NumpyOccupancy(cfg), BlockOccupancy(cfg)
     for k in range(3):
         origin = np.array([0.13 + k, 0.27 - k, 1.11])
         xy = rng.uniform(-4.5, 4.5, (150, 2))
         pts = np.c_[xy, 9.0 + 0.3 * xy[:, 0] + rng.normal(0, 0.2, 150)]
-        octo.insert(pts, origin)
-        dense.insert(pts, origin)
+        for occ in (octo, dense, blocks):
+            occ.insert(pts, origin)
     probe = np.c_[rng.uniform(-6, 6, (4000, 2)), rng.uniform(-1, 14, 4000)]
-    lo, ld = octo.labels(probe), dense.labels(probe)
+    lo = octo.labels(probe)
     assert set(np.unique(lo)) == {-1, 0, 1}
-    np.testing.assert_array_equal(ld, lo)
-    known = lo != -1
-    np.testing.assert_allclose(dense.occupancy(probe[known]), octo.occupancy(probe[known]), atol=1e-6)
+    for occ in (dense, blocks):
+        np.testing.assert_array_equal(occ.labels(probe), lo)
+        np.testing.assert_allclose(occ.logodds(probe), octo.logodds(probe), atol=1e-6, equal_nan=True)
+    near_sensor = np.array([[0.13, 0.27, 2.0]])  # 7 m above the returns: carved by full rays only
+    assert np.isnan(blocks.logodds(near_sensor)[0]) == (free_depth is not None)
+
+
+def test_truncated_rays_equal_full_rays_near_the_seabed():
+    """Truncated rays (L = 3 m) give OctoMap's full-ray log-odds on every voxel that lies within
+    L cos(theta_max) of a tilted seabed (every ray crosses it within its last L metres), and
+    leave the water column above unknown."""
+    rng = np.random.default_rng(7)
+    L, res = 3.0, 0.5
+    full_cfg = PTMConfig(x0_m=-20.0, y0_m=-20.0, size_m=40.0, occupancy_free_depth_m=None)
+    full, trunc = OctoMapOccupancy(full_cfg), BlockOccupancy(replace(full_cfg, occupancy_free_depth_m=L))
+    normal = np.array([-0.2, 0.1, 1.0]) / np.linalg.norm([-0.2, 0.1, 1.0])  # seabed z = 12 + 0.2 x - 0.1 y
+    cos_min = 1.0
+    for k in range(3):  # three scans, sensor about 11 m above the seabed
+        origin = np.array([0.37 * k - 0.41, 0.53 - 0.29 * k, 1.07])
+        xy = origin[:2] + rng.uniform(-8, 8, (600, 2))
+        pts = np.c_[xy, 12.0 + 0.2 * xy[:, 0] - 0.1 * xy[:, 1]]
+        u = (pts - origin) / np.linalg.norm(pts - origin, axis=1, keepdims=True)
+        cos_min = min(cos_min, float(np.min(u @ normal)))
+        full.insert(pts, origin)
+        trunc.insert(pts, origin)
+    keys = np.stack(np.meshgrid(*[np.arange(-40, 40)] * 2, np.arange(0, 60), indexing="ij"), -1).reshape(-1, 3)
+    centres = (keys + 0.5) * res
+    above = -(centres - [0.0, 0.0, 12.0]) @ normal  # distance of a voxel centre above the seabed plane
+    top = above + 0.5 * res * np.abs(normal).sum()  # of its highest corner
+    band = (top <= L * cos_min) & (above > -res)
+    lf, lt = full.logodds(centres), trunc.logodds(centres)
+    known = np.isfinite(lf)
+    assert (band & known).sum() > 2000 and cos_min > 0.5
+    np.testing.assert_allclose(lt[band], lf[band], atol=1e-6, equal_nan=True)
+    high = known & (above > L + 2 * res)  # carved by the full rays only
+    assert high.sum() > 2000 and np.isnan(lt[high]).all()
+    assert np.all(np.isfinite(lt) <= known)  # truncation only forgets
+
+
+def test_scan_rays_truncates_along_each_ray():
+    origin = np.array([1.0, 2.0, 3.0])
+    ends = np.array([[1.0, 2.0, 13.0], [1.0, 4.0, 3.0], [7.0, 2.0, 11.0]])  # 10, 2 and 10 m long
+    starts, out, hit = scan_rays(ends, origin, free_depth_m=4.0)
+    np.testing.assert_allclose(np.linalg.norm(out - starts, axis=1), [4.0, 2.0, 4.0])
+    np.testing.assert_allclose(starts[2], origin + 0.6 * (ends[2] - origin))  # on the ray
+    np.testing.assert_array_equal(starts[1], origin)  # shorter than L: unchanged
+    starts, out, hit = scan_rays(ends, origin, max_range_m=5.0, free_depth_m=4.0)
+    assert hit.tolist() == [False, True, False]
+    np.testing.assert_allclose(out[0], [1.0, 2.0, 8.0])
+    np.testing.assert_allclose(starts[0], [1.0, 2.0, 4.0])
 
 
 def tilted_surface(cfg, gx, gy, d0=40.0, bilinear=0.0):
@@ -310,9 +365,10 @@ def test_lookup_is_bilinear_and_invalid_outside_or_near_holes():
     assert np.isnan(near["slope"][:3]).all() and np.isfinite(near["slope"][3])
 
 
-def test_octomap_backend_in_the_map_and_build_map():
+@pytest.mark.parametrize("backend", ["octomap", "blocks"])
+def test_octomap_backend_in_the_map_and_build_map(backend):
     rng = np.random.default_rng(6)
-    cfg = PTMConfig(size_m=40.0)
+    cfg = PTMConfig(size_m=40.0, occupancy_backend=backend)
     pose = np.eye(4)
     pose[:3, 3] = [20.1, 20.1, 1.1]
     frames = [np.r_[[[0.2, 0.2, 10.0]],  # the probe point, hit by every frame
@@ -348,7 +404,8 @@ def test_bad_input_raises():
     s = tmap.update(np.r_[pts, [[50.0, 0.0, 30.0]]], np.eye(4))  # outside the tile: counted, ignored
     assert s.n_outside == 1 and s.n_new == 1 and tmap.stats["n_outside"] == 1
     for bad in (dict(slope_window_cells=4), dict(occupancy_backend="voxblox"), dict(resolution_m=0.3),
-                dict(gate_variance="both"), dict(min_variance_m2=1.0, max_variance_m2=0.5)):
+                dict(gate_variance="both"), dict(min_variance_m2=1.0, max_variance_m2=0.5),
+                dict(occupancy_free_depth_m=0.0), dict(occupancy_free_depth_m=float("inf"))):
         with pytest.raises(ValueError):
             PTMConfig(**{**SMALL, **bad})
     with pytest.raises(ValueError, match="square"):

@@ -8,9 +8,11 @@ a 250 m x 250 m, 0.5 m multilayer map of depth, flatness and slope from it (Sec.
 What the map computes (reference/nav-anchors.md secs. 1, 2, 6a):
 
 * **Occupancy** (Hornung et al. 2013): per-voxel log-odds ``L <- clamp(L + l_hit | l_miss)``
-  along each ray, one update per voxel and scan, occupied wins over free. Two backends with the
-  same two methods: :class:`OctoMapOccupancy` (the real OctoMap, ``octomap-python``) and
-  :class:`NumpyOccupancy` (a dense log-odds grid over a bounded z band; the test oracle), in
+  along each ray (by default only its last ``occupancy_free_depth_m`` metres), one update per
+  voxel and scan, occupied wins over free. Three backends with the same methods:
+  :class:`OctoMapOccupancy` (the real OctoMap, ``octomap-python``; the reference),
+  :class:`BlockOccupancy` (the same voxels in a vectorised block grid; the fast one) and
+  :class:`NumpyOccupancy` (a dense grid over a bounded z band; the test oracle), in
   :mod:`studyutils.nav.occupancy`.
 * **Elevation** (Fankhauser et al. 2018, their ``ElevationMap::add``): per cell a depth mean
   ``h`` and variance ``s2``, fused point by point in arrival order with the static 1-D Kalman
@@ -37,11 +39,11 @@ from dataclasses import dataclass, field, fields, replace
 import numpy as np
 
 from studyutils.nav.elevation import UpdateStats, fuse_scan, plane_fit, point_variance
-from studyutils.nav.occupancy import NumpyOccupancy, OctoMapOccupancy, ray_keys
+from studyutils.nav.occupancy import BlockOccupancy, NumpyOccupancy, OctoMapOccupancy, ray_keys, scan_rays
 from studyutils.sim.sonar import SonarConfig, check_pose
 
-__all__ = ["LAYERS", "NumpyOccupancy", "OctoMapOccupancy", "PTMConfig", "TerrainMap", "UpdateStats",
-           "build_map", "fuse_scan", "plane_fit", "point_variance", "ray_keys"]
+__all__ = ["LAYERS", "BlockOccupancy", "NumpyOccupancy", "OctoMapOccupancy", "PTMConfig", "TerrainMap",
+           "UpdateStats", "build_map", "fuse_scan", "plane_fit", "point_variance", "ray_keys", "scan_rays"]
 
 LAYERS = ("depth", "variance", "slope", "flatness", "valid")
 
@@ -60,8 +62,9 @@ class PTMConfig:
     """Cell size of the 2-D layers (paper: 0.5 m), giving 500 x 500 cells."""
 
     occupancy_backend: str = "octomap"
-    """``"octomap"`` (the real OctoMap), ``"numpy"`` (dense band, needs ``occupancy_band_z_m``)
-    or ``"none"`` (elevation layers only)."""
+    """``"octomap"`` (the real OctoMap), ``"blocks"`` (the same log-odds voxels in a block grid,
+    vectorised: the fast backend), ``"numpy"`` (dense band, needs ``occupancy_band_z_m``; the
+    test oracle) or ``"none"`` (elevation layers only)."""
     occupancy_resolution_m: float = 0.5
     """Voxel size of the occupancy tree (paper: 0.5 m)."""
     prob_hit: float = 0.7
@@ -76,6 +79,15 @@ class PTMConfig:
     """A voxel is occupied when its probability is >= this (OctoMap default)."""
     occupancy_max_range_m: float = -1.0
     """OctoMap's ``maxrange``: longer rays mark free space only up to it; negative = unlimited."""
+    occupancy_free_depth_m: float | None = 5.0
+    """L: each ray carves free space over its last L metres (along the ray) before the return
+    only (:func:`studyutils.nav.occupancy.scan_rays`); ``None`` = full rays from the sensor
+    (OctoMap's own ``insertPointCloud``). Deviation from OctoMap, for speed. 5 m: on six frames
+    of the full preset, the voxels from 1 m below to 2 m above the seabed (the band the map
+    reads) keep 99.86 % of the full rays' labels (0.14 % become unknown, 0.003 % change label),
+    and a 20,000-point frame visits 0.31 million voxels instead of 4.1 million; 21 % of the
+    voxels up to 5 m above the seabed become unknown (a ray at incidence theta reaches only
+    L cos(theta) above the seabed within its last L m). ``bench.occupancy_agreement``."""
     occupancy_band_z_m: tuple[float, float] | None = None
     """(z_min, z_max) NED band of the numpy backend (it is dense: 500 x 500 x band / res)."""
 
@@ -124,8 +136,11 @@ class PTMConfig:
             raise ValueError(f"size_m / resolution_m must be an integer, got {n}")
         if not all(math.isfinite(getattr(self, k)) for k in ("x0_m", "y0_m")):
             raise ValueError("x0_m and y0_m must be finite")
-        if self.occupancy_backend not in ("octomap", "numpy", "none"):
-            raise ValueError(f"occupancy_backend must be octomap, numpy or none, got {self.occupancy_backend!r}")
+        if self.occupancy_backend not in ("octomap", "blocks", "numpy", "none"):
+            raise ValueError(f"occupancy_backend must be octomap, blocks, numpy or none, got {self.occupancy_backend!r}")
+        L = self.occupancy_free_depth_m
+        if L is not None and not (L > 0 and math.isfinite(L)):
+            raise ValueError(f"occupancy_free_depth_m must be positive and finite or None, got {L}")
         for name in ("prob_hit", "prob_miss", "clamp_min", "clamp_max", "occupancy_threshold"):
             if not 0.0 < getattr(self, name) < 1.0:
                 raise ValueError(f"{name} must be in (0, 1), got {getattr(self, name)}")
@@ -180,7 +195,7 @@ class TerrainMap:
         self._flat = np.full((self.nx, self.ny), np.nan)
         self._dirty: list[int] | None = None  # [i0, i1, j0, j1) of cells changed since the fit
         self._z_ref: float | None = None
-        self.occ = {"octomap": OctoMapOccupancy, "numpy": NumpyOccupancy,
+        self.occ = {"octomap": OctoMapOccupancy, "blocks": BlockOccupancy, "numpy": NumpyOccupancy,
                     "none": lambda _: None}[config.occupancy_backend](config)
         self.n_frames = 0
         self.stats = {f.name: 0 for f in fields(UpdateStats)}
