@@ -23,12 +23,16 @@
 #
 # **Deviations from the paper:** CPU, CPU sizes (N = 4,000, 20,000 output points, widths
 # 16-128); memory is the peak resident memory added by each module in its own process, not GPU
-# memory.
+# memory. The terrain map's occupancy carves free space over the last
+# `PTMConfig.occupancy_free_depth_m` = 5 m of each ray only (the labels near the seabed are
+# compared with full rays below), and the "terrain" row uses the `blocks` backend: OctoMap's
+# log-odds update on the same voxels (equal to OctoMap's values in `tests/test_ptm.py`), in a
+# vectorised block grid instead of the octree; OctoMap's own rows stand beside it.
 #
 # **Outputs:** `tab4_runtime.png` (the table), `tab4_runtime_steps.png` (CD and time against the
 # solver steps), with their `.json`; `tab4_runtime_profile.json` (where the sampler's time goes).
 #
-# **Runtime:** quick about 1.5 min, full about 8 min (2 cores, idle machine).
+# **Runtime:** quick about 2 min, full about 9 min (2 cores, idle machine).
 
 # %% tags=["parameters"]
 QUICK: bool = False
@@ -45,6 +49,8 @@ from studyutils.study import config, figures, plots, seeding
 
 CFG = config.preset_for(QUICK, SEED)
 PAPER = {"encoder": (5.31, 12), "sampler": (847, 840), "terrain": (34, 124), "mppi": (42, 431)}
+TARGET_MS = {"encoder": 5.0, "sampler": 1000.0, "terrain": 34.0, "mppi": 42.0, "loop": 1000.0}  # issue 15
+FREE_DEPTH_M = 5.0  # PTMConfig.occupancy_free_depth_m, the map's default
 STEP_SWEEP = [2, 4, 8] if QUICK else [3, 5, 10, 20, 50]
 N_FRAMES = 2 if QUICK else 6
 REPEATS = {"encoder": 5 if QUICK else 20, "sampler": 1 if QUICK else 3, "terrain": 3 if QUICK else 10,
@@ -109,9 +115,28 @@ figures.save_figure(fig, "tab4_runtime_steps", {"sweep": {f"w={w:g},steps={s}": 
                                                 "chosen": list(chosen[0])}, CFG)
 
 # %% [markdown]
+# ## The terrain map's occupancy: truncated rays against full rays
+# OctoMap with full rays (sensor to return, 49-100 m through 0.5 m voxels) against rays that
+# carve free space over their last 5 m only, after a few consecutive frames of the survey: the
+# labels (occupied, free, unknown) of every voxel from 1 m below the true seabed up to 5 m above
+# it, over the voxels the full rays know. A ray at incidence theta reaches only 5 cos(theta) m
+# above the seabed within its last 5 m, so the upper part of the band becomes unknown; the
+# question is whether any known voxel changes its label.
+
+# %%
+agree = bench.run_isolated("occupancy", preset=CFG.preset, seed=SEED, frames=2 if QUICK else 6,
+                           free_depth_m=FREE_DEPTH_M)
+for band, a in agree["bands"].items():
+    print(f"up to {band} m above the seabed: same label {100 * a['same']:.2f} %, unknown {100 * a['unknown']:.2f} %, "
+          f"other label {100 * a['other_label']:.3f} % of {a['voxels']:,} voxels")
+print("seabed voxel occupied:", agree["seabed_voxel_occupied"])
+
+# %% [markdown]
 # ## Table IV: each module in its own process
 # Wall time per call (median, with the 10th-90th percentile) after warm-up, and the peak resident
-# memory the module adds. The sampler runs at the chosen step count and guidance.
+# memory the module adds, against the paper (RTX 4090) and the targets of issue 15 (this CPU).
+# The sampler runs at the chosen step count and guidance; the terrain update includes reading
+# the layers.
 
 # %%
 rows, measured = [], {}
@@ -121,22 +146,39 @@ measured["sampler"] = bench.run_isolated("sampler", preset=CFG.preset, seed=SEED
 measured["sampler (whole ping in)"] = bench.run_isolated("sampler", preset=CFG.preset, seed=SEED,
                                                          repeats=REPEATS["sampler"], steps=int(chosen[0][1]),
                                                          guidance=float(chosen[0][0]), ping=True)
-measured["terrain"] = bench.run_isolated("terrain", preset=CFG.preset, seed=SEED, repeats=REPEATS["terrain"])
-measured["terrain (no OctoMap)"] = bench.run_isolated("terrain", preset=CFG.preset, seed=SEED,
-                                                      repeats=REPEATS["terrain"], occupancy="none")
-for k in (512, 1024):
+terrain_runs = {"terrain": ("blocks", FREE_DEPTH_M), "terrain (OctoMap)": ("octomap", FREE_DEPTH_M),
+                "terrain (OctoMap, full rays)": ("octomap", None), "terrain (no occupancy)": ("none", None)}
+for name, (backend, free_depth) in terrain_runs.items():
+    measured[name] = bench.run_isolated("terrain", preset=CFG.preset, seed=SEED, repeats=REPEATS["terrain"],
+                                        occupancy=backend, occupancy_free_depth_m=free_depth)
+for k in (512, 1024, 2048):
     measured[f"mppi K={k}"] = bench.run_isolated("mppi", preset=CFG.preset, seed=SEED, repeats=REPEATS["mppi"], samples=k)
 for name, b in measured.items():
-    paper = PAPER.get(name.split()[0], (None, None)) if "ping" not in name else (None, None)
+    module = name.split()[0]
+    paper = PAPER[module] if "ping" not in name else (None, None)
+    target = TARGET_MS[module] if "ping" not in name and not (module == "mppi" and b["samples"] < 2048) else None
+    label = name
     if "points_in" in b:
-        name = f"{name} ({b['points_in']:,} pts)"
-    rows.append([name, "-" if paper[0] is None else f"{paper[0]:g}", f"{b['median_ms']:.1f}",
-                 f"{b['p10_ms']:.1f}-{b['p90_ms']:.1f}", "-" if paper[1] is None else f"{paper[1]:g}", f"{b['peak_mb']:.0f}"])
-fig = plots.table_figure(rows, ["module", "paper ms (4090)", "ours ms (CPU)", "p10-p90 ms", "paper MB", "ours MB"],
+        label = f"{name} ({b['points_in']:,} pts)"
+    if module == "terrain":
+        ray = ("" if b["occupancy_backend"] == "none" else f", L = {b['occupancy_free_depth_m']:g} m"
+               if b["occupancy_free_depth_m"] else ", full rays")
+        label = f"{name.split(' (')[0]} ({b['occupancy_backend']}, {b['points_per_frame']:,} pts{ray})"
+    b["target_ms"], b["meets_target"] = target, None if target is None else bool(b["median_ms"] <= target)
+    rows.append([label, "-" if paper[0] is None else f"{paper[0]:g}", "-" if target is None else f"<= {target:g}",
+                 f"{b['median_ms']:.1f}", f"{b['p10_ms']:.1f}-{b['p90_ms']:.1f}",
+                 "-" if target is None else ("yes" if b["meets_target"] else "NO"),
+                 "-" if paper[1] is None else f"{paper[1]:g}", f"{b['peak_mb']:.0f}"])
+loop_ms = measured["sampler"]["median_ms"] + measured["terrain"]["median_ms"] + measured["mppi K=512"]["median_ms"]
+loop_octomap_ms = loop_ms - measured["terrain"]["median_ms"] + measured["terrain (OctoMap)"]["median_ms"]
+rows.append(["loop: sampler + terrain + mppi K=512", "-", f"<= {TARGET_MS['loop']:g}", f"{loop_ms:.0f}", "-",
+             "yes" if loop_ms <= TARGET_MS["loop"] else "NO", "-", "-"])
+fig = plots.table_figure(rows, ["module", "paper ms (4090)", "target ms (CPU)", "ours ms (CPU)", "p10-p90 ms",
+                                "meets target", "paper MB", "ours MB"],
                          title=f"Table IV ({CFG.preset} preset, {bench.machine()['cpus']} CPU cores, "
                                f"OMP_NUM_THREADS={bench.machine()['omp_threads']})", col_width=1.5)
-loop_ms = measured["sampler"]["median_ms"] + measured["terrain"]["median_ms"] + measured["mppi K=512"]["median_ms"]
-figures.save_figure(fig, "tab4_runtime", {"bench": measured, "paper": PAPER, "loop_ms": loop_ms}, CFG)
+figures.save_figure(fig, "tab4_runtime", {"bench": measured, "paper": PAPER, "target_ms": TARGET_MS, "loop_ms": loop_ms,
+                                          "loop_with_octomap_ms": loop_octomap_ms, "occupancy_agreement": agree}, CFG)
 for r in rows:
     print(" | ".join(f"{c:>18s}" for c in r))
 
@@ -152,10 +194,13 @@ print(f"sampler {measured['sampler']['median_ms']:.0f} ms + terrain {measured['t
       f"planning {measured['mppi K=512']['median_ms']:.0f} ms = {loop_ms:.0f} ms per 1 s sonar frame: "
       f"{'fits' if fits else 'does NOT fit (CLAIM NOT REPRODUCED on this CPU)'}")
 print(f"paper (RTX 4090): {sum(v[0] for k, v in PAPER.items() if k != 'encoder'):.0f} ms")
-figures.save_numbers("tab4_runtime_claims", {"loop_ms": loop_ms, "fits_1s": fits,
+print(f"with OctoMap's tree instead of the block grid: {loop_octomap_ms:.0f} ms")
+figures.save_numbers("tab4_runtime_claims", {"loop_ms": loop_ms, "fits_1s": fits, "loop_with_octomap_ms": loop_octomap_ms,
+                                             "meets_target": {k: b["meets_target"] for k, b in measured.items()},
                                              "chosen_sampling": {"guidance": chosen[0][0], "steps": chosen[0][1]},
                                              "cd_cost_vs_reference": chosen[1]["cd_m"] / sweep[ref_key]["cd_m"] - 1}, CFG)
 assert all(np.isfinite(b["median_ms"]) and b["median_ms"] > 0 for b in measured.values())
+assert agree["bands"]["2"]["other_label"] < 1e-3  # truncated rays change no known label near the seabed
 assert chosen[1]["cd_m"] <= 1.02 * sweep[ref_key]["cd_m"]
 
 # %%
