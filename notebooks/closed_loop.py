@@ -42,7 +42,7 @@
 # with their `.json`, `closed_loop.json` (every run, the verdict), and `closed_loop_map.gif`
 # beside the PNGs (Ours' map growing under the vehicle, seed 0).
 #
-# **Runtime:** quick about 1 min; full about 8 min (9 runs of about 90 sonar periods; Ours'
+# **Runtime:** quick about 30 s; full about 7 min (9 runs of about 75 sonar periods; Ours'
 # reconstruction is about 1 s of each). 2 cores, one thread.
 
 # %% tags=["parameters"]

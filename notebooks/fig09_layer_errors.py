@@ -22,6 +22,10 @@
 # share of cells has a depth error under 1 m (74.23 %) and a slope error under 0.25 rad (66 %).
 # The verdict is measured and printed in the last cells (asserted in full mode); note that the
 # bound does not single out Ours: the table shows Mid-I's and LiDiff's maps against it too.
+# Beyond the paper (issue 14, printed and stored, not asserted): Ours' map, its points fused
+# with their diffusion spread as variance, is calibrated (the true depth within 1 map std in
+# 68.3 % +- 10 points of the cells, within 2 std in 95.4 % +- 5) and has a lower depth error
+# than the same points fused with one common variance.
 #
 # **Deviations from the paper:** the seabed, survey and models are ours (`fig00_dataset`). "One
 # frame" is the footprint of the mapped frame nearest the tile's centre (the 2 m bins its
@@ -37,10 +41,14 @@
 # so we give the share under 0.25 m instead of under 5 and compare only its shape.
 #
 # **Outputs:** `fig09_layer_errors.png` (error maps, rows Ours, LiDiff, Mid-I),
-# `fig09_layer_errors_table.png`, each with its `.json` (statistics, region, verdict).
+# `fig09_layer_errors_table.png`, `fig09_layer_errors_calibration.png` (beyond the paper: the
+# reliability diagram and the depth error with and without uncertainty weighting for Ours,
+# LiDiff, Mid-I and raw), each with its `.json` (statistics, region, verdicts).
 #
-# **Runtime:** quick about 15 s and full about 15 s with the reconstructions cached by
-# `fig07_fig08_global_ptm` (else add that notebook's first-run reconstruction time). 2 cores.
+# **Runtime:** quick about 40 s and full about 20 s with the reconstructions cached by
+# `fig07_fig08_global_ptm` (else add that notebook's first-run reconstruction time) and the
+# S = 4 runs of LiDiff and Ours on 6 (quick) / 12 (full) frames cached; the first full run adds
+# about 5 min for those runs. 2 cores.
 
 # %% tags=["parameters"]
 QUICK: bool = False
@@ -197,6 +205,87 @@ figures.save_figure(fig, "fig09_layer_errors_table", numbers, CFG)
 for r in rows:
     print(" | ".join(str(v) for v in r))
 print(verdict)
+
+# %% [markdown]
+# ## Beyond the paper (issue 14): where can the map be trusted?
+# Each map cell carries the standard deviation of its Kalman fusion. Here every point enters
+# the fusion with a variance of its own: for LiDiff and Ours the spread of its world depth over
+# S reverse runs of the diffusion model (`recon.uncertainty`, run 0's points are mapped; plus the
+# map's variance floor), for Mid-I and the raw input the sonar noise model (`ptm.point_variance`);
+# "Ours, sonar var." maps Ours' points with the sonar model's variance instead. Against the true
+# seabed at each cell centre: the depth error of the map fused with these variances and of the
+# same points fused with one common variance (their mean: no weighting), and calibration, the
+# share of cells whose true depth lies within 1 and 2 map standard deviations (68.3 % and 95.4 %
+# for a calibrated Gaussian map) and the reliability diagram over k. The maps fuse the
+# `N_UNC_FRAMES` mapped frames nearest the footprint's frame (several survey lines overlap
+# there), so the S-run reconstructions stay affordable (`mapstats.spread_frames`, cached).
+
+# %%
+N_UNC_FRAMES = 6 if QUICK else 12
+N_RUNS = 4  # S reverse runs per frame
+near = np.sort(np.argsort(np.linalg.norm(poses[:, :2, 3] - poses[k, :2, 3], axis=1))[:N_UNC_FRAMES])
+unc_idx, unc_poses = idx[near], poses[near]
+truth_depth = truth["depth"]
+sonar_var = lambda pts_list: [ptm.point_variance(p, T[:3, :3], ptm_cfg) for p, T in zip(pts_list, unc_poses)]  # noqa: E731
+unc_inputs = {"raw": [nav.frames.points[i].astype(np.float64) for i in unc_idx]}
+unc_inputs["mid_i"] = [frames["mid_i"][j] for j in near]
+unc_vars = {m: sonar_var(unc_inputs[m]) for m in ("raw", "mid_i")}
+for m in ("lidiff", "ours"):
+    unc_inputs[m], spread = mapstats.spread_frames(m, nav.frames, unc_idx, CFG, N_RUNS, seed=SEED, progress=True)
+    unc_vars[m] = [v + ptm_cfg.variance_floor_m2 for v in spread]
+unc_inputs["ours_sonar"], unc_vars["ours_sonar"] = unc_inputs["ours"], sonar_var(unc_inputs["ours"])
+UNC_LABELS = {"ours": "Ours (diffusion spread)", "lidiff": "LiDiff (diffusion spread)", "mid_i": "Mid-I (sonar var.)",
+              "raw": "raw input (sonar var.)", "ours_sonar": "Ours, sonar var."}
+fusion = {m: mapstats.fusion_comparison(unc_inputs[m], unc_poses, unc_vars[m], ptm_cfg, truth_depth)
+          for m in UNC_LABELS}
+unc_rows = []
+for m, f in fusion.items():
+    w, u = f["weighted"], f["unweighted"]
+    unc_rows.append([UNC_LABELS[m], f"{np.sqrt(f['mean_variance_m2']):.3f}", f"{w['depth']['mean_abs_m']:.3f}",
+                     f"{u['depth']['mean_abs_m']:.3f}", f"{100 * w['calibration']['within_1sigma']:.1f} %",
+                     f"{100 * w['calibration']['within_2sigma']:.1f} %", f"{w['calibration']['std_median_m']:.3f}",
+                     f"{100 * u['calibration']['within_1sigma']:.1f} %", f"{100 * u['calibration']['within_2sigma']:.1f} %"])
+    print(" | ".join(unc_rows[-1]))
+
+# %%
+fig, (ax, axb) = plt.subplots(1, 2, figsize=(14, 5.2), layout="constrained")
+UNC_COLOURS = {"ours": "tab:red", "lidiff": "tab:blue", "mid_i": "tab:orange", "raw": "0.4", "ours_sonar": "tab:pink"}
+ax.plot([0, 1], [0, 1], "k:", lw=1, label="calibrated")
+for m, f in fusion.items():
+    c = f["weighted"]["calibration"]
+    ax.plot(c["expected"], c["observed"], "o-", color=UNC_COLOURS[m], label=f"{UNC_LABELS[m]} ({c['cells']} cells)")
+    for kk in (1.0, 2.0):
+        ax.annotate(f"{kk:g}σ", (c["expected"][c["ks"].index(kk)], c["observed"][c["ks"].index(kk)]), fontsize=7,
+                    xytext=(3, -9), textcoords="offset points", color=UNC_COLOURS[m])
+ax.set(xlabel="expected coverage erf(k / √2)", ylabel="observed share of cells with |error| ≤ k std",
+       title="reliability of the map's std (weighted fusion)", xlim=(0, 1), ylim=(0, 1), aspect="equal")
+ax.legend(fontsize=8, loc="upper left")
+xs = np.arange(len(fusion))
+axb.bar(xs - 0.2, [f["weighted"]["depth"]["mean_abs_m"] for f in fusion.values()], 0.4, label="weighted by the variances")
+axb.bar(xs + 0.2, [f["unweighted"]["depth"]["mean_abs_m"] for f in fusion.values()], 0.4, label="one common variance")
+axb.set_xticks(xs, [UNC_LABELS[m].replace(" (", "\n(") for m in fusion], fontsize=8)
+axb.set(ylabel="mean |depth error| on common cells (m)", title="depth error against the true seabed")
+axb.legend(fontsize=8)
+fig.suptitle(f"Uncertainty in the terrain map: {N_UNC_FRAMES} frames near frame {frame}, S = {N_RUNS} runs "
+             f"({CFG.preset} preset)")
+unc_header = ["map (point variance)", "point std rms (m)", "|err| weighted (m)", "|err| unweighted (m)",
+              "within 1 std", "within 2 std", "median std (m)", "unweighted: 1 std", "unweighted: 2 std"]
+weighting_helps = {m: f["weighted"]["depth"]["mean_abs_m"] <= f["unweighted"]["depth"]["mean_abs_m"]
+                   for m, f in fusion.items()}
+CALIBRATION_TOL = {"within_1sigma": 0.10, "within_2sigma": 0.05}  # calibrated: 68.3 % +- 10 points, 95.4 % +- 5
+calibrated = {m: all(abs(f["weighted"]["calibration"][key] - f["weighted"]["calibration"][key.replace("within", "expected")])
+                     <= tol for key, tol in CALIBRATION_TOL.items()) for m, f in fusion.items()}
+unc_verdicts = {"ours: map std calibrated (68.3 % +- 10 within 1 std, 95.4 % +- 5 within 2 std)": calibrated["ours"],
+                "ours: fusing with the diffusion spread lowers the map's depth error": weighting_helps["ours"]}
+figures.save_figure(fig, "fig09_layer_errors_calibration", {
+    "fusion": fusion, "rows": unc_rows, "header": unc_header, "frames": unc_idx, "samples": N_RUNS,
+    "labels": UNC_LABELS, "weighting_lowers_error": weighting_helps, "calibrated": calibrated,
+    "calibration_tolerance": CALIBRATION_TOL, "verdicts": unc_verdicts,
+    "note": "weighted: each point's own variance; unweighted: every point with the mean variance; depth errors on "
+            "the cells valid in both maps and the truth; calibration over each map's cells, truth at the cell centres"}, CFG)
+print("weighting lowers the depth error:", weighting_helps)
+print("calibrated:", calibrated)
+print(unc_verdicts)
 
 # %% [markdown]
 # ## Check: the paper's claim

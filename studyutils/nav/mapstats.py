@@ -374,8 +374,8 @@ def spread_frames(method: str, ds, indices, cfg, samples: int, train_family: str
     ``variance`` = the spread of each point's world depth over the runs,
     :meth:`~studyutils.recon.uncertainty.PointUncertainty.vertical_variance` with the frame's
     odometry rotation (m^2, ddof = 1; without any floor). Cached on disk beside the
-    reconstructions of :func:`studyutils.recon.methods.reconstruct_frames`, keyed as they are
-    plus the sample count.
+    reconstructions of :func:`studyutils.recon.methods.reconstruct_frames`, keyed on the method,
+    dataset, frames, seed, sizes, sampling settings, sample count, checkpoint sha256 and model code.
 
     Returns
     -------
@@ -398,8 +398,14 @@ def spread_frames(method: str, ds, indices, cfg, samples: int, train_family: str
     indices = [int(i) for i in indices]
     steps = cfg.model.sample_steps if steps is None else steps
     guidance = cfg.model.guidance if guidance is None else guidance
-    key = methods._key(method, ds, indices, cfg, train_family, seed, steps, guidance, "", None)
-    key = hashlib.sha256(json.dumps([key, "spread", samples]).encode()).hexdigest()[:16]
+    from studyutils.recon.train import code_version
+
+    ckpt = methods.checkpoint_path(method, cfg, train_family)
+    parts = {"method": method, "dataset": ds.meta["key"], "indices": indices, "seed": seed, "samples": samples,
+             "n": cfg.data.points_per_frame, "r": cfg.data.gt_ratio, "gate": cfg.model.gate_m, "steps": steps,
+             "guidance": guidance, "code": code_version(),
+             "ckpt": hashlib.sha256(ckpt.read_bytes()).hexdigest()[:16] if ckpt.is_file() else None}
+    key = hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:16]
     path = paths.cache_dir() / "recon" / f"{method}_spread{samples}_{key}.npz"
     if cache and path.is_file():
         with np.load(path, allow_pickle=False) as f:
@@ -407,7 +413,7 @@ def spread_frames(method: str, ds, indices, cfg, samples: int, train_family: str
             return (np.split(f["points"].astype(np.float64), cuts), np.split(f["variance"].astype(np.float64), cuts))
     from studyutils.recon.train import load_checkpoint
 
-    recon, _, _ = load_checkpoint(methods.checkpoint_path(method, cfg, train_family))
+    recon, _, _ = load_checkpoint(ckpt)
     m = cfg.data.points_per_frame * cfg.data.gt_ratio
     pts, var = [], []
     for i in tqdm(indices, desc=f"{methods.LABELS[method]} x {samples} runs", disable=not progress):

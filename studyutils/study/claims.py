@@ -144,6 +144,29 @@ CLAIMS = [
           lambda g: ", ".join(f"{m} {g('tab3_fig10_planning')['table'][m]['length_m']:.1f} m / "
                               f"{g('tab3_fig10_planning')['table'][m]['smoothness']:.2f}" for m in ("ours", "lidiff", "mid_i")),
           lambda g: g("tab3_fig10_planning")["claim_holds"], "tab3_fig10_planning"),
+    Claim("(beyond the paper, issue 14)", "Ours' terrain map, fused with the diffusion spread, is calibrated: the true "
+          "depth lies within 1 / 2 map std in 68.3 / 95.4 % (+- 10 / 5 points) of the cells", "-",
+          lambda g: ", ".join(f"{m} {100 * f['weighted']['calibration']['within_1sigma']:.1f} / "
+                              f"{100 * f['weighted']['calibration']['within_2sigma']:.1f} %"
+                              for m, f in g("fig09_layer_errors_calibration")["fusion"].items() if m != "ours_sonar"),
+          _v("fig09_layer_errors_calibration",
+             "ours: map std calibrated (68.3 % +- 10 within 1 std, 95.4 % +- 5 within 2 std)"), "fig09_layer_errors"),
+    Claim("(beyond the paper, issue 14)", "weighting Ours' points by their diffusion spread lowers the map's depth "
+          "error (against one common variance)", "-",
+          lambda g: ", ".join(f"{m} {f['weighted']['depth']['mean_abs_m']:.3f} vs {f['unweighted']['depth']['mean_abs_m']:.3f} m"
+                              for m, f in g("fig09_layer_errors_calibration")["fusion"].items()
+                              if m in ("ours", "lidiff")),
+          _v("fig09_layer_errors_calibration", "ours: fusing with the diffusion spread lowers the map's depth error"),
+          "fig09_layer_errors"),
+    Claim("(beyond the paper, issue 14)", "closed loop (sonar -> Ours -> map -> MPPI, unmapped tile): every run "
+          "reaches the goal without a collision", "-",
+          lambda g: ", ".join(f"{m} {s['n_reached']}/{s['n_runs']}" for m, s in g("closed_loop")["table"].items())
+          + f"; Ours {g('closed_loop')['table']['ours']['period_ms_median']:.0f} ms per 1 s period",
+          _v("closed_loop", "ours: every run reaches the goal without a collision"), "closed_loop"),
+    Claim("(beyond the paper, issue 14)", "closed loop: Ours' runs keep the planner's hard clearance (1 m) above the "
+          "true seabed", "-",
+          lambda g: ", ".join(f"{m} min {s['min_clearance_m']:.2f} m" for m, s in g("closed_loop")["table"].items()),
+          _v("closed_loop", "ours: true clearance never below the hard clearance"), "closed_loop"),
     Claim("Table IV", "the whole loop fits the 1 s sonar period", "encoder 5.3 + sampler 847 + map 34 + MPPI 42 ms",
           lambda g: f"{g('tab4_runtime_claims')['loop_ms']:.0f} ms per frame",
           lambda g: g("tab4_runtime_claims")["fits_1s"], "tab4_runtime"),
