@@ -184,9 +184,15 @@ figures.save_figure(fig, "fig02_local_diffusion_training", {"log": log, "checkpo
 # whole ping of about 16,000. The model is conditioned on every gated point (the voxel features
 # are per-voxel means, so they do not depend on the count) and was trained with the input
 # density drawn per step between 1,000 and 4,000 points (`TrainConfig.min_points_per_frame`).
-# The output size is a parameter (20,000 here); the start is spread evenly over the input:
-# with fewer inputs each point gets more replicas, with more inputs than outputs a farthest-point
-# sample is taken.
+# The output size is a parameter (20,000 here). The start is spread evenly over the seabed, not
+# over the input: each gated point gets replicas in proportion to the part of the footprint it
+# stands for (the squared distance to its 8th nearest neighbour), so a return alone in a gap
+# gets many and a return in the dense nadir few (`ModelConfig.start = "area"`). And the output
+# keeps the measurements: every gated point, plus the generated points that lie farthest from
+# them, i.e. those that fill the gaps (`keep_measured`; with more inputs than outputs an even
+# subset of the inputs). On a whole ping the model so adds what the frame lacks instead of
+# replacing returns with its own estimates of them. Both settings need no retraining and were
+# chosen on validation frames (`tab1_reconstruction`, "Where the reverse process starts").
 #
 # Below its 0.5 m voxel the U-Net gives every point the same feature. The point branch (an MLP
 # per noisy point, SPVConv's point-voxel idea) adds what the voxel cannot see: the point's offset

@@ -271,9 +271,10 @@ def main(argv: list[str] | None = None) -> int:
     va.add_argument("--guidance-steps", type=int, default=10, help="solver steps of the guidance stage")
     va.add_argument("--steps", type=int, nargs="+", default=[3, 5, 10, 20], help="the largest is the reference")
     va.add_argument("--stride", type=int, default=4, help="every k-th validation frame")
-    va.add_argument("--tolerance", type=float, default=0.0,
-                    help="fewest steps with CD within this share of the most steps' CD (0: the most accurate "
-                         "setting, the study default; tab4_runtime makes the 2 %% runtime choice)")
+    va.add_argument("--tolerance", type=float, default=0.005,
+                    help="fewest steps with CD within this share of the most steps' CD (the study default "
+                         "0.005: within 0.5 %%; 0: the most accurate setting; tab4_runtime makes the 2 %% "
+                         "runtime choice)")
     va.set_defaults(func=_cmd_validate)
 
     rc = sub.add_parser("reconstruct", help="densify sonar frames with a checkpoint")

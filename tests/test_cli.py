@@ -238,7 +238,8 @@ def test_reconstruct_samples_keep_the_points_and_write_the_variance(tmp_path):
         np.testing.assert_array_equal(one["points"], three["points"])
         np.testing.assert_array_equal(one["frame"], three["frame"])
         var = three["variance"]
-        assert var.shape == (900,) and np.isfinite(var).all() and (var > 0).all()
+        assert var.shape == (900,) and np.isfinite(var).all() and (var >= 0).all()
+        assert 0 < (var > 0).sum() < len(var)  # the kept measured points have no spread, the generated ones do
         with np.load(tmp_path / "three_w2.npz") as w2:
             np.testing.assert_array_equal(var, w2["variance"])
     ply = tmp_path / "three.ply"

@@ -228,17 +228,51 @@ def test_spread_covers_the_frame_evenly_and_keeps_every_point():
 
     rng = np.random.default_rng(0)
     p = _surface(rng, 500)
-    start = spread(p, 1234)                      # 2 replicas of each + 234 farthest-point picks
+    start = spread(p, 1234, "count")             # 2 replicas of each + 234 farthest-point picks
     assert start.shape == (1234, 3)
     uniq, counts = np.unique(start, axis=0, return_counts=True)
     assert len(uniq) == 500 and set(counts) <= {2, 3} and (counts == 3).sum() == 234
-    fewer = spread(p, 100)                       # farther apart than 100 random picks would be
+    fewer = spread(p, 100, "count")              # farther apart than 100 random picks would be
     from scipy.spatial import cKDTree
 
     gap = lambda q: cKDTree(q).query(q, k=2)[0][:, 1].min()  # noqa: E731
     assert gap(fewer) > gap(p[rng.choice(500, 100, replace=False)])
     with pytest.raises(ValueError, match="non-empty"):
         spread(p[:0], 10)
+    with pytest.raises(ValueError, match="weighting"):
+        spread(p, 10, "nearest")
+
+
+def test_area_spread_gives_an_isolated_point_more_replicas_and_the_requested_size():
+    from studyutils.recon.gate import spread
+
+    rng = np.random.default_rng(1)
+    dense = np.column_stack([rng.uniform(0, 10, (400, 2)), np.zeros(400)])   # 4 points per m^2
+    sparse = np.column_stack([rng.uniform(30, 50, (25, 2)), np.zeros(25)])   # 1 point per 16 m^2
+    p = np.concatenate([dense, sparse])
+    for m in (425, 2000, 3001, 300):
+        assert spread(p, m).shape == (m, 3)
+    start = spread(p, 4250)                      # 10 replicas per point on average
+    _, counts = np.unique(start, axis=0, return_counts=True)
+    per = dict(zip(map(tuple, np.unique(start, axis=0)), counts))
+    n_sparse = np.mean([per.get(tuple(q), 0) for q in sparse])
+    n_dense = np.mean([per.get(tuple(q), 0) for q in dense])
+    assert n_sparse > 8 * n_dense                # in proportion to the footprint each stands for
+
+
+def test_keep_measured_keeps_every_input_point_and_fills_the_largest_gaps():
+    from studyutils.recon.gate import fill_indices, keep_measured
+
+    measured = np.column_stack([np.arange(10.0), np.zeros(10), np.zeros(10)])   # a line, 1 m apart
+    near = measured + [0.1, 0.0, 0.0]
+    gap = np.array([[5.0, 4.0, 0.0], [5.0, 3.0, 0.0]])                          # 3-4 m off the line
+    generated = np.concatenate([near, gap])
+    out = keep_measured(measured, generated, 12)
+    assert out.shape == (12, 3)
+    np.testing.assert_array_equal(out[:10], measured)
+    np.testing.assert_array_equal(np.sort(fill_indices(measured, generated, 12)), [10, 11])
+    assert keep_measured(measured, generated, 6).shape == (6, 3)    # denser than asked: a subset
+    assert {tuple(q) for q in keep_measured(measured, generated, 6)} <= {tuple(q) for q in measured}
 
 
 def test_the_point_branch_sees_offsets_below_the_voxel_size():

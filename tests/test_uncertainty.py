@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from studyutils.recon.gate import spread
+from studyutils.recon.gate import fill_indices, keep_measured, spread
 from studyutils.recon.survey import iter_survey
 from studyutils.recon.train import load_checkpoint, shipped_checkpoint
 from studyutils.recon.uncertainty import PointUncertainty, check_samples, run_generators, sample_runs
@@ -110,12 +110,14 @@ def test_quick_model_same_seed_gives_zero_variance_and_run0_is_the_single_sample
     single = recon.reconstruct(cond, cond, 2, None, torch_generator(5, "f/noise"), points=400)
     np.testing.assert_array_equal(runs.first, single)
     np.testing.assert_array_equal(runs.first, same.first)
-    var = runs.variance
-    assert var.shape == (400,) and np.isfinite(var).all() and (var > 0).all()
+    var, k = runs.variance, len(cond)
+    assert recon.cfg.keep_measured and var.shape == (400,) and np.isfinite(var).all()
+    assert np.all(var[:k] == 0.0) and (var[k:] > 0).all()  # the measured points, then the generated ones
+    np.testing.assert_array_equal(runs.samples[:, :k], np.broadcast_to(cond, (3, k, 3)))
     # point k is the same replica in every run: two runs' point k lie closer than random pairs
-    a, b = runs.samples[1], runs.samples[2]
+    a, b = runs.samples[1, k:], runs.samples[2, k:]
     paired = np.linalg.norm(a - b, axis=1).mean()
-    shuffled = np.linalg.norm(a - b[np.random.default_rng(0).permutation(400)], axis=1).mean()
+    shuffled = np.linalg.norm(a - b[np.random.default_rng(0).permutation(len(a))], axis=1).mean()
     assert paired < 0.3 * shuffled, (paired, shuffled)
 
 
@@ -137,14 +139,16 @@ def test_survey_samples_keep_the_points_and_add_the_world_depth_variance(recon):
     three = list(iter_survey(recon, frames, poses, seed=2, steps=2, points=300, samples=3))
     for i, (pts, (p3, var)) in enumerate(zip(one, three)):
         np.testing.assert_array_equal(pts, p3)  # run 0 is the samples = 1 output, bit for bit
-        assert var.shape == (300,) and np.isfinite(var).all() and (var > 0).all()
-        # by hand: the three runs of frame i, their world depth's variance
         cond = recon.prepare(frames[i])
+        k = len(cond)
+        assert var.shape == (300,) and np.isfinite(var).all() and np.all(var[:k] == 0) and (var[k:] > 0).all()
+        # by hand: the three runs of frame i (gaps filled by run 0's choice), their world depth's variance
         j = max(i - 1, 0)
         rel = np.linalg.inv(poses[i]) @ poses[j]
         prev = recon.prepare(frames[j] @ rel[:3, :3].T + rel[:3, 3])
-        runs = [recon.reconstruct(cond, prev, 2, None, g, points=300)
-                for g in run_generators(2, f"reconstruct/{i}/noise", 3)]
+        gen = [recon.generate(cond, prev, 2, None, g, points=300) for g in run_generators(2, f"reconstruct/{i}/noise", 3)]
+        fill = fill_indices(cond, gen[0], 300)
+        runs = [keep_measured(cond, g, 300, fill) for g in gen]
         world_z = np.stack([r @ poses[i][2, :3] for r in runs])
         np.testing.assert_allclose(var, np.var(world_z, axis=0, ddof=1), rtol=1e-9, atol=1e-12)
     with pytest.raises(ValueError, match="samples"):

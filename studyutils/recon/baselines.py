@@ -41,12 +41,13 @@ def mid_interpolation(points, n_out: int, rng: np.random.Generator) -> np.ndarra
     return cloud[rng.choice(len(cloud), size=n_out, replace=len(cloud) < n_out)]
 
 
-def diffusion_start(points, n_out: int, rng: np.random.Generator, sigma_m: float = 1.0) -> np.ndarray:
+def diffusion_start(points, n_out: int, rng: np.random.Generator, sigma_m: float = 1.0,
+                    weighting: str = "area") -> np.ndarray:
     """x_T of the local diffusion: its start spread evenly over the input
-    (:func:`studyutils.recon.gate.spread`) plus N(0, sigma_m^2); (n_out, 3)."""
+    (:func:`studyutils.recon.gate.spread` with ``weighting``) plus N(0, sigma_m^2); (n_out, 3)."""
     from studyutils.recon.gate import spread
 
-    return spread(_frame(points), n_out) + rng.normal(0.0, sigma_m, (n_out, 3))
+    return spread(_frame(points), n_out, weighting) + rng.normal(0.0, sigma_m, (n_out, 3))
 
 
 def footprint_samples(points, n: int, rng: np.random.Generator) -> np.ndarray:

@@ -1,4 +1,5 @@
-"""The input outlier gate every method's input passes before sub-sampling (DESIGN.md sec. 11).
+"""The input outlier gate every method's input passes (DESIGN.md sec. 11), the diffusion's start
+spread over the gated frame, and the merge that keeps the measured points in the output.
 
 Farthest-point sampling and midpoint interpolation both favour isolated points, and the sonar's
 range outliers sit 10-30 m off the seabed. A point is dropped when its depth (sensor z) is
@@ -34,29 +35,86 @@ def gated(points: np.ndarray, gate_m: float = 1.0) -> np.ndarray:
     return kept
 
 
-def spread(points: np.ndarray, m: int) -> np.ndarray:
+def footprint_weights(points: np.ndarray, k: int = 8) -> np.ndarray:
+    """(K,) each point's share of the frame's footprint: ``d_k^2``, the squared horizontal distance
+    to its k-th nearest neighbour, normalised to sum 1 (equal shares for K <= 1)."""
+    p = np.asarray(points, dtype=np.float64)
+    if len(p) <= 1:
+        return np.ones(len(p))
+    d, _ = cKDTree(p[:, :2]).query(p[:, :2], k=min(k + 1, len(p)))
+    a = d[:, -1] ** 2
+    total = a.sum()
+    return a / total if total > 0 else np.full(len(p), 1.0 / len(p))
+
+
+def spread(points: np.ndarray, m: int, weighting: str = "area", k: int = 8) -> np.ndarray:
     """``m`` starting points spread evenly over a frame's points (K, 3) -> (m, 3).
 
-    The local diffusion starts from replicas of the input (eq. 3). Each of the K points is
-    replicated ``m // K`` times and the remaining ``m % K`` replicas go to a farthest-point sample
-    (open3d), so the start covers the footprint evenly; for ``m < K`` it is the farthest-point
-    sample of ``m`` points. Deterministic: the same frame gives the same start.
-    """
-    import open3d as o3d
+    The local diffusion starts from replicas of the input (eq. 3). Deterministic: the same frame
+    gives the same start. ``weighting``:
 
+    * ``"area"`` (the presets): point i gets a share of the m replicas proportional to the part of
+      the footprint it stands for (:func:`footprint_weights`, largest-remainder rounding), so the
+      start is even over the seabed where the input is not: a sonar frame is dense at nadir and
+      sparse at the swath edges and in shadows, and an input point alone in a gap gets more
+      replicas to fill it (issue 13: completeness on URTerrain-like validation frames 0.41 ->
+      0.36 m at 4,000 points). For m < K the points with the smallest shares get none.
+    * ``"count"`` (the first release): each of the K points is replicated ``m // K`` times and
+      the remaining ``m % K`` replicas go to a farthest-point sample (open3d); for ``m < K`` the
+      farthest-point sample of ``m`` points.
+    """
     p = np.asarray(points, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3 or len(p) == 0:
         raise ValueError(f"spread needs a non-empty (K, 3) cloud, got shape {p.shape}")
     if m < 1:
         raise ValueError(f"the output size must be at least 1, got {m}")
-    k = len(p)
+    if weighting == "area":
+        w = footprint_weights(p, k) * m
+        n = np.floor(w).astype(np.int64)
+        n[np.argsort(-(w - n), kind="stable")[: m - int(n.sum())]] += 1
+        return np.repeat(p, n, axis=0)
+    if weighting != "count":
+        raise ValueError(f"unknown start weighting {weighting!r}; choose 'area' or 'count'")
+    return np.concatenate([np.repeat(p, m // len(p), axis=0), farthest_points(p, m % len(p))]) \
+        if m >= len(p) else farthest_points(p, m)
 
-    def fps(n: int) -> np.ndarray:
-        if n == 0:
-            return p[:0]
-        if n >= k:
-            return p
-        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
-        return np.asarray(pcd.farthest_point_down_sample(n).points)
 
-    return np.concatenate([np.repeat(p, m // k, axis=0), fps(m % k)]) if m >= k else fps(m)
+def farthest_points(points: np.ndarray, n: int) -> np.ndarray:
+    """A farthest-point sample (open3d) of ``n`` of the K points (all of them for n >= K)."""
+    import open3d as o3d
+
+    p = np.asarray(points, dtype=np.float64)
+    if n <= 0:
+        return p[:0]
+    if n >= len(p):
+        return p
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
+    return np.asarray(pcd.farthest_point_down_sample(n).points)
+
+
+def fill_indices(measured: np.ndarray, generated: np.ndarray, m: int) -> np.ndarray:
+    """Which generated points complete the measured ones to an output of ``m`` points.
+
+    The output keeps every measured (gated) point and adds the ``m - K`` generated points that
+    lie farthest from any measured point, i.e. those that fill the gaps (ties broken by index).
+    Returns the indices (m - K,) into ``generated`` (none when K >= m).
+    """
+    extra = m - len(measured)
+    if extra <= 0:
+        return np.zeros(0, np.int64)
+    if extra > len(generated):
+        raise ValueError(f"need {extra} generated points to reach {m}, got {len(generated)}")
+    d, _ = cKDTree(np.asarray(measured, np.float64)).query(np.asarray(generated, np.float64))
+    return np.sort(np.argsort(-d, kind="stable")[:extra])
+
+
+def keep_measured(measured: np.ndarray, generated: np.ndarray, m: int, indices: np.ndarray | None = None) -> np.ndarray:
+    """(m, 3) the reconstruction that keeps the measurements: every measured point (a
+    farthest-point sample of them when K > m) followed by the generated points ``indices``
+    (default :func:`fill_indices`). A sonar return is the best estimate of the seabed where it
+    was measured; the diffusion model adds the points the frame lacks."""
+    measured = np.asarray(measured, np.float64)
+    if len(measured) >= m:
+        return farthest_points(measured, m)
+    sel = fill_indices(measured, generated, m) if indices is None else np.asarray(indices)
+    return np.concatenate([measured, np.asarray(generated, np.float64)[sel]])

@@ -9,7 +9,7 @@ that frame's sensor coordinates. Methods:
 * ``mid_i_raw``  Mid-I on the raw (ungated) input;
 * ``mid_i``      Mid-I on the outlier-gated input (the baseline to beat, DESIGN.md sec. 11);
 * ``gp``         the sparse GP on the gated input;
-* ``x_t``        the local diffusion's starting point x_T (gated input tiled r times + N(0, 1 m^2)):
+* ``x_t``        the local diffusion's starting point x_T (gated input spread to r x N + N(0, 1 m^2)):
   not a paper method, the yardstick of what the reverse process adds;
 * ``lidiff``, ``ours``, ``ours_s``, ``ours_t``, ``pudm``: a trained checkpoint
   (``data/checkpoints/<train_family>_<variant>_<preset>[_<tag>].pt``), X_{i-1} from the survey;
@@ -63,7 +63,7 @@ def available(method: str, cfg: StudyConfig, train_family: str = "ur", tag: str 
     return method in BASELINES or checkpoint_path(method, cfg, train_family, tag).is_file()
 
 
-def _key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag, density) -> str:
+def _key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag, density, start, keep) -> str:
     parts = {"method": method, "dataset": ds.meta["key"], "indices": [int(i) for i in indices], "seed": seed,
              "n": cfg.data.points_per_frame, "r": cfg.data.gt_ratio, "gate": cfg.model.gate_m}
     if density is not None:
@@ -72,13 +72,15 @@ def _key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag, den
         from studyutils.recon.train import code_version
 
         parts.update(ckpt=_file_sha(checkpoint_path(method, cfg, train_family, tag)), steps=steps, guidance=guidance,
-                     code=code_version())
+                     start=start, keep=keep, code=code_version())
     elif method in UPSAMPLERS:
         from studyutils.recon.upsamplers import code_version
 
         parts.update(ckpt=_file_sha(checkpoint_path(method, cfg, train_family)), code=code_version())
     else:
         parts.update(code=_file_sha(Path(baselines.__file__)) + _file_sha(Path(gate.__file__)))
+        if method == "x_t":
+            parts["start"] = start
     return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -107,11 +109,14 @@ def input_frames(ds, i: int, cfg: StudyConfig, density=None, seed: int = 0) -> t
 
 def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family: str = "ur", seed: int = 0,
                        steps: int | None = None, guidance: float | None = None, progress: bool = False,
-                       cache: bool = True, tag: str = "", density=None) -> list[np.ndarray]:
+                       cache: bool = True, tag: str = "", density=None, start: str | None = None,
+                       keep_measured: bool | None = None) -> list[np.ndarray]:
     """Reconstructions of frames ``indices`` of dataset ``ds`` by ``method``: list of (rN, 3).
 
     ``tag`` picks a diffusion checkpoint trained with overridden settings (e.g. ``sweep_depth2``);
-    ``steps`` and ``guidance`` (default: the preset's) apply to the diffusion methods only;
+    ``steps``, ``guidance``, ``start`` and ``keep_measured`` (default: the preset's sampling
+    settings, :class:`~studyutils.study.config.ModelConfig`) apply to the diffusion methods only
+    (``start`` also to ``x_t``);
     ``density`` picks the input (module doc). The output has r x N points whatever the input
     size (``raw`` returns the input itself).
     """
@@ -122,6 +127,8 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
     indices = [int(i) for i in indices]
     steps = cfg.model.sample_steps if steps is None else steps
     guidance = cfg.model.guidance if guidance is None else guidance
+    start = cfg.model.start if start is None else start
+    keep_measured = cfg.model.keep_measured if keep_measured is None else bool(keep_measured)
     n, m = cfg.data.points_per_frame, cfg.data.points_per_frame * cfg.data.gt_ratio
     if tag and method not in DIFFUSION:
         raise ValueError(f"tag {tag!r} applies to the diffusion methods only, not {method!r}")
@@ -132,7 +139,7 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
         (upsamplers.load if method in UPSAMPLERS else train.load_checkpoint)(ckpt)  # the clear "no checkpoint" error
     if method == "gt_clean":
         return [ds.gt_clean[i].astype(np.float64) for i in indices]
-    key = _key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag, density)
+    key = _key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag, density, start, keep_measured)
     path = paths.cache_dir() / "recon" / f"{method}{'_' + tag if tag else ''}_{key}.npz"
     if cache and path.is_file():
         with np.load(path, allow_pickle=False) as f:
@@ -143,7 +150,10 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
     if method in DIFFUSION:  # loaded only when something has to be reconstructed
         from studyutils.recon.train import load_checkpoint
 
+        from dataclasses import replace
+
         recon, _, _ = load_checkpoint(ckpt)  # any density in: the output size is this preset's m
+        recon.cfg = replace(recon.cfg, start=start, keep_measured=keep_measured)
     elif method in UPSAMPLERS:
         from studyutils.recon import upsamplers
 
@@ -169,7 +179,7 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
                 out.append(kept)
                 continue
             fn = {"mid_i": baselines.mid_interpolation, "gp": baselines.gp_reconstruction,
-                  "x_t": baselines.diffusion_start}[method]
+                  "x_t": lambda k, n_out, g: baselines.diffusion_start(k, n_out, g, weighting=start)}[method]
             out.append(fn(kept, m, rng))
             continue
         import torch

@@ -10,8 +10,12 @@
 * training loss (:meth:`Reconstructor.loss`): eq. 2 on the ground truth, condition dropped with
   probability ``cond_dropout`` for every item, whatever the batch size.
 * reconstruction (:meth:`Reconstructor.reconstruct`): ``points`` output points (default r x N),
-  started from replicas spread evenly over the gated X_i (:func:`studyutils.recon.gate.spread`)
-  plus unit noise, reversed by DPM-Solver with guidance.
+  started from replicas spread evenly over the gated X_i's footprint
+  (:func:`studyutils.recon.gate.spread`, ``cfg.start``) plus unit noise, reversed by DPM-Solver
+  with guidance. With ``cfg.keep_measured`` the output is every gated input point plus the
+  generated points that fill its gaps (:func:`studyutils.recon.gate.keep_measured`): on a frame
+  that is already dense (a whole ping) the model adds what is missing instead of replacing
+  measurements with its estimates of them.
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ import numpy as np
 import torch
 
 from studyutils.recon import diffusion, sparse
-from studyutils.recon.gate import gated, spread
+from studyutils.recon.gate import gated, keep_measured, spread
 from studyutils.recon.model import DiffusionNet
 from studyutils.study.config import ModelConfig
 
@@ -106,8 +110,20 @@ class Reconstructor:
         """Dense reconstruction (points, 3) of one prepared frame ``cond`` (K, 3) (and ``prev``).
 
         ``points``: the output size (default :attr:`m`, r x N of the training preset), whatever K.
-        ``callback(k, t, x_t)`` sees the denoising trajectory (local variants only).
+        ``callback(k, t, x_t)`` sees the denoising trajectory (local variants only). The output is
+        :meth:`generate`'s points, merged with the measured ones when ``cfg.keep_measured``.
         """
+        m = int(points or self.m)
+        if self.cfg.keep_measured and np.ndim(cond) == 2 and len(cond) >= m:
+            return keep_measured(cond, cond[:0], m)   # denser than asked: an even subset of the measurements
+        out = self.generate(cond, prev, steps, guidance, generator, callback, m)
+        return keep_measured(cond, out, m) if self.cfg.keep_measured else out
+
+    @torch.no_grad()
+    def generate(self, cond: np.ndarray, prev: np.ndarray | None = None, steps: int | None = None,
+                 guidance: float | None = None, generator: torch.Generator | None = None,
+                 callback=None, points: int | None = None) -> np.ndarray:
+        """The reverse process alone: (points, 3) generated points of one prepared frame ``cond``."""
         steps = steps or self.cfg.sample_steps
         w = self.cfg.guidance if guidance is None else guidance
         m = int(points or self.m)
@@ -123,7 +139,7 @@ class Reconstructor:
         items = [False] if w == 1.0 else [False, True]        # the cond and uncond passes in one batch
         c, cb, p, pb = self._inputs([cond_in] * len(items), None if prev_in is None else [prev_in] * len(items))
         drop = torch.tensor(items)
-        x_init = _tensor(spread(cond_in, m))
+        x_init = _tensor(spread(cond_in, m, self.cfg.start))
         # one grid for the whole reverse process: the condition branch is computed once. The
         # origin lies two coarse voxels (16 voxels) below every input point; the noisy points
         # stay within a few sigma (<= 1 m local, ~4 normalised units for PUDM) of it.

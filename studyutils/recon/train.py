@@ -35,6 +35,10 @@ from studyutils.study.seeding import stream, torch_generator
 CHECKPOINT_FORMAT = 1
 
 
+SAMPLING_FIELDS = ("guidance", "sample_steps", "start", "keep_measured")
+"""Model settings that need no retraining: a checkpoint takes them from the code's preset."""
+
+
 def code_version() -> str:
     """Hash of the source of the modules a checkpoint's weights depend on."""
     digest = hashlib.sha256()
@@ -83,7 +87,7 @@ def load_checkpoint(path, expect: StudyConfig | None = None, fields: tuple = ("m
 
     With ``expect``, the checkpoint's config must agree on ``fields`` (dotted names; a whole
     section or one field); a mismatch raises ValueError listing every differing value. The
-    sampling settings (``guidance``, ``sample_steps``) are taken from the current code's preset
+    sampling settings (:data:`SAMPLING_FIELDS`) are taken from the current code's preset
     of the checkpoint's name, since they need no retraining.
     """
     path = Path(path)
@@ -107,7 +111,7 @@ def load_checkpoint(path, expect: StudyConfig | None = None, fields: tuple = ("m
         from studyutils.study.config import get_preset
 
         now = get_preset(cfg.preset).model
-        cfg = replace(cfg, model=replace(cfg.model, guidance=now.guidance, sample_steps=now.sample_steps))
+        cfg = replace(cfg, model=replace(cfg.model, **{k: getattr(now, k) for k in SAMPLING_FIELDS}))
     if expect is not None:
         got, want = to_dict(cfg), to_dict(expect)
         diffs = []

@@ -17,6 +17,10 @@ spread over the runs is that point's uncertainty::
     unc.variance           # (M,)   variance of the sensor-frame depth z, m^2
     unc.vertical_variance(pose[:3, :3])   # (M,) variance of the world depth (map units)
 
+With ``keep_measured`` (the presets) the output's first K points are the measured ones, the
+same in every run (zero spread: the map adds its sonar variance floor), and the generated points
+that fill the gaps are chosen once, on run 0, so point k is still one replica in every run.
+
 Run 0 uses the stream ``name`` itself, so ``samples[0]`` equals the single-sample output of
 the same stream bit for bit (``reconstruct --samples S`` keeps its points and adds the
 variance). The variance is the spread of one sample (unbiased, ddof = 1), not the variance of
@@ -90,8 +94,11 @@ class PointUncertainty:
         """(M, 3, 3) per-point covariance over the runs (ddof = 1), m^2."""
         if self.n_runs < 2:
             return np.full((self.samples.shape[1], 3, 3), np.nan)
-        d = self.samples - self.mean  # (S, M, 3)
-        return np.einsum("smi,smj->mij", d, d) / (self.n_runs - 1)
+        # deviations from run 0 (the shifted-data formula): exactly zero for identical runs, where
+        # the mean of S equal float64 values need not round back to that value
+        d = self.samples - self.samples[0]  # (S, M, 3)
+        dm = d.mean(axis=0)
+        return (np.einsum("smi,smj->mij", d, d) - self.n_runs * np.einsum("mi,mj->mij", dm, dm)) / (self.n_runs - 1)
 
     @property
     def axis_variance(self) -> np.ndarray:
@@ -140,5 +147,14 @@ def sample_runs(recon, cond: np.ndarray, prev: np.ndarray | None, generators: li
                          "so its points do not correspond across runs)")
     if len(generators) < 1:
         raise ValueError("need at least one generator (one run)")
-    runs = [recon.reconstruct(cond, prev, steps, guidance, g, points=points) for g in generators]
-    return PointUncertainty(np.stack(runs))
+    if not getattr(getattr(recon, "cfg", None), "keep_measured", False):
+        return PointUncertainty(np.stack([recon.reconstruct(cond, prev, steps, guidance, g, points=points)
+                                          for g in generators]))
+    from studyutils.recon.gate import fill_indices, keep_measured
+
+    m = int(points or recon.m)
+    if len(cond) >= m:   # denser than asked: the measurements themselves, no spread
+        return PointUncertainty(np.stack([recon.reconstruct(cond, prev, points=m)] * len(generators)))
+    runs = [recon.generate(cond, prev, steps, guidance, g, points=m) for g in generators]
+    fill = fill_indices(cond, runs[0], m)     # run 0's gap fillers, the same replicas in every run
+    return PointUncertainty(np.stack([keep_measured(cond, r, m, fill) for r in runs]))

@@ -4,8 +4,9 @@ The guidance weight w (eq. 6) and the number of solver steps need no retraining,
 picked after training, on validation frames only: :func:`sampling_sweep` scores a grid of (w,
 steps) by mean CD (paper eq. 11) on every ``stride``-th validation frame (the guidance first, at
 a fixed step count; then the steps at the best guidance), and :func:`choose` takes the fewest
-steps whose CD lies within ``tolerance`` of the CD at the most steps (0 for the presets: the most
-accurate setting; ``tab4_runtime`` makes its own runtime choice within 2 %). ``python -m
+steps whose CD lies within ``tolerance`` of the CD at the most steps (0.005 for the presets:
+within 0.5 %, so that twice the sampler time never buys less than that; ``tab4_runtime`` makes
+its own runtime choice within 2 %). ``python -m
 studyutils validate`` runs both for a shipped checkpoint and writes ``<checkpoint>.sampling.json`` beside it; the preset's ``guidance`` and ``sample_steps``
 (:mod:`studyutils.study.config`) are set from that file, and a test checks they agree.
 """

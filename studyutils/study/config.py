@@ -89,6 +89,15 @@ class ModelConfig:
     validation split (:mod:`studyutils.recon.validation`)."""
     sample_steps: int = 10
     """DPM-Solver++ steps at sampling (paper: 50)."""
+    start: str = "area"
+    """How the replicas the reverse process starts from are spread over the gated frame
+    (:func:`studyutils.recon.gate.spread`): ``area`` (each input point's share of the footprint)
+    or ``count`` (equal replicas, the first release). A sampling setting, chosen on validation
+    frames in ``tab1_reconstruction``."""
+    keep_measured: bool = True
+    """The output keeps every gated input point and adds the generated points that fill its gaps
+    (:func:`studyutils.recon.gate.keep_measured`); False: the generated points alone (the first
+    release). A sampling setting, chosen on validation frames in ``tab1_reconstruction``."""
     gate_m: float = 1.0
     """Input outlier gate: drop points whose depth is farther than this from the median of their
     16 horizontal neighbours (DESIGN.md sec. 11)."""
@@ -104,6 +113,8 @@ class ModelConfig:
             raise ValueError(f"schedule must be 'cosine' or 'linear', got {self.schedule!r}")
         if not 0 <= self.cond_dropout < 1:
             raise ValueError("cond_dropout must lie in [0, 1)")
+        if self.start not in ("area", "count"):
+            raise ValueError(f"start must be 'area' or 'count', got {self.start!r}")
 
     @property
     def spatial(self) -> bool:
@@ -163,7 +174,7 @@ def _full() -> StudyConfig:
     # (`python -m studyutils validate`, data/checkpoints/ur_ours_full.sampling.json; a test checks)
     return StudyConfig(preset="full", data=DataConfig(points_per_frame=4000, gt_ratio=5, map_voxel_m=0.5),
                        model=ModelConfig(widths=(16, 16, 32, 64, 128), voxel_m=0.5, reg_weight=0.0,
-                                         guidance=4.0, sample_steps=10))
+                                         guidance=6.0, sample_steps=10))
 
 
 def _paper() -> StudyConfig:
