@@ -189,10 +189,11 @@ figures.save_figure(fig, "fig02_local_diffusion_training", {"log": log, "checkpo
 # stands for (the squared distance to its 8th nearest neighbour), so a return alone in a gap
 # gets many and a return in the dense nadir few (`ModelConfig.start = "area"`). And the output
 # keeps the measurements: every gated point, plus the generated points that lie farthest from
-# them, i.e. those that fill the gaps (`keep_measured`; with more inputs than outputs an even
-# subset of the inputs). On a whole ping the model so adds what the frame lacks instead of
-# replacing returns with its own estimates of them. Both settings need no retraining and were
-# chosen on validation frames (`tab1_reconstruction`, "Where the reverse process starts").
+# them inside the footprint, i.e. those that fill the gaps (`ModelConfig.merge = "hull"`; with
+# more inputs than outputs an even subset of the inputs). On a whole ping the model so adds what
+# the frame lacks instead of replacing returns with its own estimates of them. Both settings
+# need no retraining and were chosen on validation frames (`tab1_reconstruction`, "Where the
+# reverse process starts").
 #
 # Below its 0.5 m voxel the U-Net gives every point the same feature. The point branch (an MLP
 # per noisy point, SPVConv's point-voxel idea) adds what the voxel cannot see: the point's offset

@@ -149,19 +149,23 @@ layers = {m: maps[m].layers() for m in METHODS}
 print("elevation-only update (ms per frame):", {m: round(v, 2) for m, v in update_ms.items()})
 
 n_octo = 12 if QUICK else len(idx)  # quick: time the first frames only
+PROBE_ABOVE_M = 2.0
 octo_map, octo_took = bench.build_map_timed(frames[OCTOMAP_METHOD][:n_octo], poses[:n_octo], ptm_octo)
 same_map, _ = bench.build_map_timed(frames[OCTOMAP_METHOD][:n_octo], poses[:n_octo], ptm_none)
 octo_layers, same_layers = octo_map.layers(), same_map.layers()
 layers_identical = all(np.array_equal(octo_layers[k], same_layers[k], equal_nan=True) for k in ptm.LAYERS)
 
 # the occupancy tree at work: at 500 observed cells, the voxel at the mapped depth should be
-# occupied and the voxel 5 m above it free (shares over the voxels the tree knows)
+# occupied and the voxel 2 m above it free (shares over the voxels the tree knows). The map
+# carves free space along the last PTMConfig.occupancy_free_depth_m = 5 m of each ray only
+# (issue 15), which reaches about 5 m cos(theta) above the seabed on a slant ray: 2 m lies
+# inside that band on every beam of the fan.
 obs_cells = np.argwhere(octo_layers["valid"])
 probe = obs_cells[stream(SEED, "fig07/probe").choice(len(obs_cells), min(500, len(obs_cells)), replace=False)]
 px, py = octo_map.x[probe[:, 0]], octo_map.y[probe[:, 1]]
 pz = octo_layers["depth"][probe[:, 0], probe[:, 1]]
 p_seabed = octo_map.occupancy(np.column_stack([px, py, pz]))
-p_above = octo_map.occupancy(np.column_stack([px, py, pz - 5.0]))
+p_above = octo_map.occupancy(np.column_stack([px, py, pz - PROBE_ABOVE_M]))
 timing = {
     "method": OCTOMAP_METHOD, "frames_timed": int(n_octo), "points_per_frame": int(len(frames[OCTOMAP_METHOD][0])),
     "octomap_ms_per_frame_mean": 1e3 * float(octo_took.mean()),
@@ -172,8 +176,8 @@ timing = {
     "probe_cells": int(len(probe)),
     "seabed_voxel_known_share": float(np.mean(np.isfinite(p_seabed))),
     "occupied_at_seabed_share": float(np.mean(p_seabed[np.isfinite(p_seabed)] >= 0.5)),
-    "above_voxel_known_share": float(np.mean(np.isfinite(p_above))),
-    "free_5m_above_share": float(np.mean(p_above[np.isfinite(p_above)] < 0.5)),
+    "probe_above_m": PROBE_ABOVE_M, "above_voxel_known_share": float(np.mean(np.isfinite(p_above))),
+    "free_above_share": float(np.mean(p_above[np.isfinite(p_above)] < 0.5)),
     "paper_ms": PAPER["terrain_modelling_ms"], "paper_MB": PAPER["terrain_modelling_MB"],
 }
 print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in timing.items()})
@@ -257,7 +261,7 @@ print(verdict)
 # what must hold for the comparison to mean something, in both modes: the GT-frames map lies
 # within 0.5 m of the true seabed on average and observes at least 40 % of the tile; every map
 # observes at least 25 % of it (Mid-I's is the sparsest); the OctoMap backend leaves every
-# layer unchanged; and its tree is free 5 m above the mapped seabed. (Quick checkpoints are
+# layer unchanged; and its tree is free 2 m above the mapped seabed. (Quick checkpoints are
 # trained for seconds; their verdict means nothing.)
 
 # %%
@@ -266,7 +270,7 @@ checks = {
     "gt_map_observes_40pc": stats["gt"]["observed_share"] > 0.4,
     "every_map_observes_25pc": all(s["observed_share"] > 0.25 for s in stats.values()),
     "octomap_layers_identical": layers_identical,
-    "octomap_free_above_seabed": timing["free_5m_above_share"] > 0.9,
+    "octomap_free_above_seabed": timing["free_above_share"] > 0.9,
 }
 print(verdict)
 print(checks)

@@ -205,16 +205,18 @@ figures.save_numbers("tab1_reconstruction_gradpu_step", {"eta_cd_m": eta_sweep, 
 # %% [markdown]
 # ## Where the reverse process starts and what it returns, on the validation split
 # Two sampling settings need no retraining, so validation frames choose them (the preset's choice,
-# `ModelConfig.start` and `keep_measured`, is checked here): the replicas the reverse process
-# starts from are spread either by **count** (each input point replicated equally, the first
-# release) or by **area** (in proportion to the part of the footprint each point stands for, so
-# an isolated return in a gap gets more replicas); and the output is either the generated points
-# alone or **keeps the measured** (gated) points and adds the generated points that lie farthest
-# from them. Every fourth validation frame of each dataset, ours, at the dataset's 4,000 returns
-# and (URTerrain-like) the whole ping.
+# `ModelConfig.start` and `merge`, is checked here): the replicas the reverse process starts
+# from are spread either by **count** (each input point replicated equally, the first release)
+# or by **area** (in proportion to the part of the footprint each point stands for, so an
+# isolated return in a gap gets more replicas); and the output is either the generated points
+# alone (**none**) or keeps the measured (gated) points and adds the generated points that lie
+# farthest from them (**far**), or farthest among those inside the measured footprint's convex
+# hull first (**hull**: the farthest include points that strayed past the swath's edges). Every
+# fourth validation frame of each dataset, ours, at the dataset's 4,000 returns and
+# (URTerrain-like) the whole ping.
 
 # %%
-START_SETTINGS = [("count", False), ("count", True), ("area", False), ("area", True)]
+START_SETTINGS = [("count", "none"), ("count", "hull"), ("area", "none"), ("area", "far"), ("area", "hull")]
 start_val = {}
 for fam in FAMILIES:
     if not methods.available("ours", CFG, fam):
@@ -222,16 +224,16 @@ for fam in FAMILIES:
     ds_v = dsm.build_dataset(CFG, fam, progress=False)
     v_idx = ds_v.indices("val")[::4]
     for d in ([None, "ping"] if fam == "ur" else [None]):
-        for st, keep in START_SETTINGS:
+        for st, merge in START_SETTINGS:
             r = methods.evaluate("ours", ds_v, v_idx, CFG, train_family=fam, seed=SEED, density=d, start=st,
-                                 keep_measured=keep)
-            start_val[f"{fam}/{d}/{st}/{'keep' if keep else 'generated'}"] = {
+                                 merge=merge)
+            start_val[f"{fam}/{d}/{st}/{merge}"] = {
                 "cd_mean": r["cd_mean"], "fscore_mean": r["fscore_mean"], "accuracy_mean": float(np.mean(r["accuracy_m"])),
                 "completeness_mean": float(np.mean(r["completeness_m"])), "frames": r["frames"]}
 rows_v = [[k.replace("/None/", " / 4,000 / ").replace("/ping/", " / whole ping / ").replace("/", " / "),
            f"{v['cd_mean']:.4f}", f"{v['accuracy_mean']:.3f} / {v['completeness_mean']:.3f}", f"{v['fscore_mean']:.4f}"]
           for k, v in start_val.items()]
-preset_key = f"{CFG.model.start}/{'keep' if CFG.model.keep_measured else 'generated'}"
+preset_key = f"{CFG.model.start}/{CFG.model.merge}"
 best_per_case = {}
 for case in {k.rsplit("/", 2)[0] for k in start_val}:
     cands = {k.split("/", 2)[2]: v["cd_mean"] for k, v in start_val.items() if k.startswith(case + "/")}
@@ -240,7 +242,7 @@ for case in {k.rsplit("/", 2)[0] for k in start_val}:
     print(f"{case:10s} lowest validation CD: {best_per_case[case]['best']:16s} ({best_per_case[case]['best_cd_m']:.4f} m); "
           f"the preset's {preset_key}: {cands[preset_key]:.4f} m")
 if rows_v:
-    fig = plots.table_figure(rows_v, ["dataset / input / start / output", "CD (m)", "acc / comp", "FS-0.5"],
+    fig = plots.table_figure(rows_v, ["dataset / input / start / merge", "CD (m)", "acc / comp", "FS-0.5"],
                              title="ours on validation frames: start spread and merge (the preset: "
                                    f"{preset_key})", col_width=2.2)
     figures.save_figure(fig, "tab1_reconstruction_start", {"settings": start_val, "choice": best_per_case}, CFG)

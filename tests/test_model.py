@@ -273,6 +273,17 @@ def test_keep_measured_keeps_every_input_point_and_fills_the_largest_gaps():
     np.testing.assert_array_equal(np.sort(fill_indices(measured, generated, 12)), [10, 11])
     assert keep_measured(measured, generated, 6).shape == (6, 3)    # denser than asked: a subset
     assert {tuple(q) for q in keep_measured(measured, generated, 6)} <= {tuple(q) for q in measured}
+    # "hull": a gap inside the footprint is filled before a point that strayed past its edge
+    xx, yy = np.meshgrid(np.arange(10.0), np.arange(10.0))
+    grid = np.column_stack([xx.ravel(), yy.ravel(), np.zeros(100)])
+    grid = grid[np.hypot(grid[:, 0] - 4.5, grid[:, 1] - 4.5) > 2.0]            # a hole of radius 2 m
+    hole, outside = [4.5, 4.5, 0.0], [9.0, 14.0, 0.0]                          # 2.1 m and 4 m from the grid
+    gen = np.concatenate([grid + [0.05, 0.0, 0.0], [hole, outside]])
+    n = len(grid) + 1
+    assert fill_indices(grid, gen, n, "far").tolist() == [len(gen) - 1]       # the outsider
+    assert fill_indices(grid, gen, n, "hull").tolist() == [len(gen) - 2]      # the hole
+    with pytest.raises(ValueError, match="fill rule"):
+        fill_indices(grid, gen, n, "near")
 
 
 def test_the_point_branch_sees_offsets_below_the_voxel_size():

@@ -111,7 +111,7 @@ def test_quick_model_same_seed_gives_zero_variance_and_run0_is_the_single_sample
     np.testing.assert_array_equal(runs.first, single)
     np.testing.assert_array_equal(runs.first, same.first)
     var, k = runs.variance, len(cond)
-    assert recon.cfg.keep_measured and var.shape == (400,) and np.isfinite(var).all()
+    assert recon.cfg.merge == "hull" and var.shape == (400,) and np.isfinite(var).all()
     assert np.all(var[:k] == 0.0) and (var[k:] > 0).all()  # the measured points, then the generated ones
     np.testing.assert_array_equal(runs.samples[:, :k], np.broadcast_to(cond, (3, k, 3)))
     # point k is the same replica in every run: two runs' point k lie closer than random pairs
@@ -147,7 +147,7 @@ def test_survey_samples_keep_the_points_and_add_the_world_depth_variance(recon):
         rel = np.linalg.inv(poses[i]) @ poses[j]
         prev = recon.prepare(frames[j] @ rel[:3, :3].T + rel[:3, 3])
         gen = [recon.generate(cond, prev, 2, None, g, points=300) for g in run_generators(2, f"reconstruct/{i}/noise", 3)]
-        fill = fill_indices(cond, gen[0], 300)
+        fill = fill_indices(cond, gen[0], 300, recon.cfg.merge)
         runs = [keep_measured(cond, g, 300, fill) for g in gen]
         world_z = np.stack([r @ poses[i][2, :3] for r in runs])
         np.testing.assert_allclose(var, np.var(world_z, axis=0, ddof=1), rtol=1e-9, atol=1e-12)

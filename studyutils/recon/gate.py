@@ -92,29 +92,52 @@ def farthest_points(points: np.ndarray, n: int) -> np.ndarray:
     return np.asarray(pcd.farthest_point_down_sample(n).points)
 
 
-def fill_indices(measured: np.ndarray, generated: np.ndarray, m: int) -> np.ndarray:
+MERGE_RULES = ("none", "far", "hull")
+
+
+def _inside_hull(measured: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(P,) whether each point lies in the convex hull of the measured (x, y); all True when the
+    measured points span no area (fewer than 3, or collinear)."""
+    from scipy.spatial import Delaunay, QhullError
+
+    try:
+        return Delaunay(measured[:, :2]).find_simplex(points[:, :2]) >= 0
+    except (QhullError, ValueError):
+        return np.ones(len(points), bool)
+
+
+def fill_indices(measured: np.ndarray, generated: np.ndarray, m: int, rule: str = "hull") -> np.ndarray:
     """Which generated points complete the measured ones to an output of ``m`` points.
 
-    The output keeps every measured (gated) point and adds the ``m - K`` generated points that
-    lie farthest from any measured point, i.e. those that fill the gaps (ties broken by index).
-    Returns the indices (m - K,) into ``generated`` (none when K >= m).
+    The output keeps every measured (gated) point and adds ``m - K`` generated points, those that
+    fill the gaps. ``rule``: ``"far"``, the generated points farthest from any measured point;
+    ``"hull"`` (the presets), the same among the points inside the measured footprint's convex
+    hull (x, y) first, then the outside ones nearest first: the farthest points also include
+    those that strayed past the swath's edges, where there is no seabed to find (chosen on
+    validation frames, ``tab1_reconstruction``). Ties broken by index. Returns sorted indices
+    (m - K,) into ``generated`` (none when K >= m).
     """
+    if rule not in ("far", "hull"):
+        raise ValueError(f"unknown fill rule {rule!r}; choose 'far' or 'hull'")
+    measured, generated = np.asarray(measured, np.float64), np.asarray(generated, np.float64)
     extra = m - len(measured)
     if extra <= 0:
         return np.zeros(0, np.int64)
     if extra > len(generated):
         raise ValueError(f"need {extra} generated points to reach {m}, got {len(generated)}")
-    d, _ = cKDTree(np.asarray(measured, np.float64)).query(np.asarray(generated, np.float64))
-    return np.sort(np.argsort(-d, kind="stable")[:extra])
+    d, _ = cKDTree(measured).query(generated)
+    score = d if rule == "far" else np.where(_inside_hull(measured, generated), d, -1.0 / (1.0 + d))
+    return np.sort(np.argsort(-score, kind="stable")[:extra])
 
 
-def keep_measured(measured: np.ndarray, generated: np.ndarray, m: int, indices: np.ndarray | None = None) -> np.ndarray:
+def keep_measured(measured: np.ndarray, generated: np.ndarray, m: int, indices: np.ndarray | None = None,
+                  rule: str = "hull") -> np.ndarray:
     """(m, 3) the reconstruction that keeps the measurements: every measured point (a
     farthest-point sample of them when K > m) followed by the generated points ``indices``
-    (default :func:`fill_indices`). A sonar return is the best estimate of the seabed where it
-    was measured; the diffusion model adds the points the frame lacks."""
+    (default :func:`fill_indices` with ``rule``). A sonar return is the best estimate of the
+    seabed where it was measured; the diffusion model adds the points the frame lacks."""
     measured = np.asarray(measured, np.float64)
     if len(measured) >= m:
         return farthest_points(measured, m)
-    sel = fill_indices(measured, generated, m) if indices is None else np.asarray(indices)
+    sel = fill_indices(measured, generated, m, rule) if indices is None else np.asarray(indices)
     return np.concatenate([measured, np.asarray(generated, np.float64)[sel]])

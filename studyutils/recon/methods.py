@@ -110,11 +110,11 @@ def input_frames(ds, i: int, cfg: StudyConfig, density=None, seed: int = 0) -> t
 def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family: str = "ur", seed: int = 0,
                        steps: int | None = None, guidance: float | None = None, progress: bool = False,
                        cache: bool = True, tag: str = "", density=None, start: str | None = None,
-                       keep_measured: bool | None = None) -> list[np.ndarray]:
+                       merge: str | None = None) -> list[np.ndarray]:
     """Reconstructions of frames ``indices`` of dataset ``ds`` by ``method``: list of (rN, 3).
 
     ``tag`` picks a diffusion checkpoint trained with overridden settings (e.g. ``sweep_depth2``);
-    ``steps``, ``guidance``, ``start`` and ``keep_measured`` (default: the preset's sampling
+    ``steps``, ``guidance``, ``start`` and ``merge`` (default: the preset's sampling
     settings, :class:`~studyutils.study.config.ModelConfig`) apply to the diffusion methods only
     (``start`` also to ``x_t``);
     ``density`` picks the input (module doc). The output has r x N points whatever the input
@@ -128,7 +128,7 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
     steps = cfg.model.sample_steps if steps is None else steps
     guidance = cfg.model.guidance if guidance is None else guidance
     start = cfg.model.start if start is None else start
-    keep_measured = cfg.model.keep_measured if keep_measured is None else bool(keep_measured)
+    merge = cfg.model.merge if merge is None else merge
     n, m = cfg.data.points_per_frame, cfg.data.points_per_frame * cfg.data.gt_ratio
     if tag and method not in DIFFUSION:
         raise ValueError(f"tag {tag!r} applies to the diffusion methods only, not {method!r}")
@@ -139,7 +139,7 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
         (upsamplers.load if method in UPSAMPLERS else train.load_checkpoint)(ckpt)  # the clear "no checkpoint" error
     if method == "gt_clean":
         return [ds.gt_clean[i].astype(np.float64) for i in indices]
-    key = _key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag, density, start, keep_measured)
+    key = _key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag, density, start, merge)
     path = paths.cache_dir() / "recon" / f"{method}{'_' + tag if tag else ''}_{key}.npz"
     if cache and path.is_file():
         with np.load(path, allow_pickle=False) as f:
@@ -153,7 +153,7 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
         from dataclasses import replace
 
         recon, _, _ = load_checkpoint(ckpt)  # any density in: the output size is this preset's m
-        recon.cfg = replace(recon.cfg, start=start, keep_measured=keep_measured)
+        recon.cfg = replace(recon.cfg, start=start, merge=merge)  # ModelConfig checks the values
     elif method in UPSAMPLERS:
         from studyutils.recon import upsamplers
 

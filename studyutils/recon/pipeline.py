@@ -12,7 +12,7 @@
 * reconstruction (:meth:`Reconstructor.reconstruct`): ``points`` output points (default r x N),
   started from replicas spread evenly over the gated X_i's footprint
   (:func:`studyutils.recon.gate.spread`, ``cfg.start``) plus unit noise, reversed by DPM-Solver
-  with guidance. With ``cfg.keep_measured`` the output is every gated input point plus the
+  with guidance. With ``cfg.merge`` (the presets: ``"hull"``) the output is every gated input point plus the
   generated points that fill its gaps (:func:`studyutils.recon.gate.keep_measured`): on a frame
   that is already dense (a whole ping) the model adds what is missing instead of replacing
   measurements with its estimates of them.
@@ -111,13 +111,14 @@ class Reconstructor:
 
         ``points``: the output size (default :attr:`m`, r x N of the training preset), whatever K.
         ``callback(k, t, x_t)`` sees the denoising trajectory (local variants only). The output is
-        :meth:`generate`'s points, merged with the measured ones when ``cfg.keep_measured``.
+        :meth:`generate`'s points, merged with the measured ones by ``cfg.merge`` (unless "none").
         """
         m = int(points or self.m)
-        if self.cfg.keep_measured and np.ndim(cond) == 2 and len(cond) >= m:
+        merge = self.cfg.merge != "none"
+        if merge and np.ndim(cond) == 2 and len(cond) >= m:
             return keep_measured(cond, cond[:0], m)   # denser than asked: an even subset of the measurements
         out = self.generate(cond, prev, steps, guidance, generator, callback, m)
-        return keep_measured(cond, out, m) if self.cfg.keep_measured else out
+        return keep_measured(cond, out, m, rule=self.cfg.merge) if merge else out
 
     @torch.no_grad()
     def generate(self, cond: np.ndarray, prev: np.ndarray | None = None, steps: int | None = None,

@@ -17,7 +17,7 @@ spread over the runs is that point's uncertainty::
     unc.variance           # (M,)   variance of the sensor-frame depth z, m^2
     unc.vertical_variance(pose[:3, :3])   # (M,) variance of the world depth (map units)
 
-With ``keep_measured`` (the presets) the output's first K points are the measured ones, the
+With ``cfg.merge`` (the presets: ``"hull"``) the output's first K points are the measured ones, the
 same in every run (zero spread: the map adds its sonar variance floor), and the generated points
 that fill the gaps are chosen once, on run 0, so point k is still one replica in every run.
 
@@ -147,7 +147,8 @@ def sample_runs(recon, cond: np.ndarray, prev: np.ndarray | None, generators: li
                          "so its points do not correspond across runs)")
     if len(generators) < 1:
         raise ValueError("need at least one generator (one run)")
-    if not getattr(getattr(recon, "cfg", None), "keep_measured", False):
+    rule = getattr(getattr(recon, "cfg", None), "merge", "none")
+    if rule == "none":
         return PointUncertainty(np.stack([recon.reconstruct(cond, prev, steps, guidance, g, points=points)
                                           for g in generators]))
     from studyutils.recon.gate import fill_indices, keep_measured
@@ -156,5 +157,5 @@ def sample_runs(recon, cond: np.ndarray, prev: np.ndarray | None, generators: li
     if len(cond) >= m:   # denser than asked: the measurements themselves, no spread
         return PointUncertainty(np.stack([recon.reconstruct(cond, prev, points=m)] * len(generators)))
     runs = [recon.generate(cond, prev, steps, guidance, g, points=m) for g in generators]
-    fill = fill_indices(cond, runs[0], m)     # run 0's gap fillers, the same replicas in every run
+    fill = fill_indices(cond, runs[0], m, rule)   # run 0's gap fillers, the same replicas in every run
     return PointUncertainty(np.stack([keep_measured(cond, r, m, fill) for r in runs]))

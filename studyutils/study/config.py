@@ -94,10 +94,12 @@ class ModelConfig:
     (:func:`studyutils.recon.gate.spread`): ``area`` (each input point's share of the footprint)
     or ``count`` (equal replicas, the first release). A sampling setting, chosen on validation
     frames in ``tab1_reconstruction``."""
-    keep_measured: bool = True
-    """The output keeps every gated input point and adds the generated points that fill its gaps
-    (:func:`studyutils.recon.gate.keep_measured`); False: the generated points alone (the first
-    release). A sampling setting, chosen on validation frames in ``tab1_reconstruction``."""
+    merge: str = "hull"
+    """What the reconstruction returns: ``"none"``, the generated points alone (the first
+    release); ``"far"`` or ``"hull"``, every gated input point plus the generated points that fill
+    its gaps (:func:`studyutils.recon.gate.keep_measured`, the rule of
+    :func:`~studyutils.recon.gate.fill_indices`). A sampling setting, chosen on validation frames
+    in ``tab1_reconstruction``."""
     gate_m: float = 1.0
     """Input outlier gate: drop points whose depth is farther than this from the median of their
     16 horizontal neighbours (DESIGN.md sec. 11)."""
@@ -115,6 +117,8 @@ class ModelConfig:
             raise ValueError("cond_dropout must lie in [0, 1)")
         if self.start not in ("area", "count"):
             raise ValueError(f"start must be 'area' or 'count', got {self.start!r}")
+        if self.merge not in ("none", "far", "hull"):
+            raise ValueError(f"merge must be 'none', 'far' or 'hull', got {self.merge!r}")
 
     @property
     def spatial(self) -> bool:
