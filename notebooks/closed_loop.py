@@ -61,7 +61,9 @@ from studyutils.study import config, figures, plots
 CFG = config.preset_for(QUICK, SEED)
 METHODS = {"raw": "raw input", "mid_i": "Mid-I (gated)", "ours": "Ours"}
 COLOURS = {"raw": "0.35", "mid_i": "tab:orange", "ours": "tab:red"}
-FAST_SAMPLING = {"steps": 5, "guidance": 4.0}     # tab4_runtime's choice (figures/tab4_runtime_claims.json)
+# the fast sampler: 5 solver steps at the preset's guidance (tab4_runtime measures CD and time at
+# every step count, at this guidance and at w = 1, on validation frames: tab4_runtime_steps.json)
+FAST_SAMPLING = {"steps": 5, "guidance": CFG.model.guidance}
 START_XY = np.array([310.0, 520.0])               # Table III's route (north, east), m
 GOAL_FULL_XY = np.array([385.0, 650.0])
 GOAL_XY = START_XY + (45.0 / 150.0) * (GOAL_FULL_XY - START_XY) if QUICK else GOAL_FULL_XY
