@@ -42,7 +42,7 @@ lane_b() {
     run rm gradpu rm_gradpu_full --minutes 12       # shipped in session 3
     local s; s=$(ours_steps)
     run ur ours_t ur_ours_t_full --steps "$s" --minutes 60      # Table II: shipped in session 4
-    run rm pudm rm_pudm_full --minutes 30                       # not yet at this preset
+    run rm pudm rm_pudm_full --minutes 30                       # shipped in session 5 (shared core)
     run rm pointr rm_pointr_full --minutes 12                   # shipped in session 4 (shared core)
     run ur ours ur_ours_full_sweep_depth2 --steps "$s" --minutes 60 --tag sweep_depth2 --set model.attention_depth=2
     run ur ours ur_ours_full_sweep_voxel0.35 --steps "$s" --minutes 60 --tag sweep_voxel0.35 --set model.voxel_m=0.35
