@@ -40,8 +40,9 @@
 #
 # **Outputs:** `tab1_reconstruction.png` (the table), `tab1_reconstruction.json` (per-frame numbers).
 #
-# **Runtime:** quick about 1 min; full about 15 min the first time (GP ~4 s, Grad-PU ~2 s, each
-# diffusion model ~1.5-3 s per frame, 64 test frames), seconds afterwards (cached reconstructions).
+# **Runtime:** quick about 1.5 min; full about 40 min the first time on 2 cores (GP ~4 s, Grad-PU
+# ~2 s, each diffusion model ~3.5 s per frame; 64 test frames, 224 validation-frame runs for the
+# start and merge settings), about 4 min afterwards (cached reconstructions).
 
 # %% tags=["parameters"]
 QUICK: bool = False
@@ -290,10 +291,13 @@ figures.save_figure(fig, "tab1_reconstruction_denoising", {"frames": diag_frames
 # `tab1_reconstruction_claims.json` (and a failed claim is flagged CLAIM NOT REPRODUCED, never
 # hidden). The asserts check what the comparison needs to mean anything: every available method
 # evaluated on every test frame with finite scores, the baselines present on both datasets. In
-# quick mode the checkpoints are 40-step toys, so only the asserts matter there.
+# quick mode the checkpoints are 40-step toys, so only the asserts matter there. Where the best
+# F-score belongs to another method, the precision and recall printed beside it show which side
+# loses it (FS-0.5 weighs precision: a method whose points lie between the measured ones, like
+# Grad-PU's midpoints, keeps the gated input's precision).
 
 # %%
-verdicts = {}
+verdicts, pr = {}, {}
 for fam in FAMILIES:
     res = results[fam]
     if "ours" in res and "lidiff" in res:
@@ -314,6 +318,12 @@ for fam in FAMILIES:
         print(f"{fam}: best other CD {LABELS[best_cd]} {res[best_cd]['cd_mean']:.4f}, best other FS "
               f"{LABELS[best_fs]} {res[best_fs]['fscore_mean']:.4f}; ours {res['ours']['cd_mean']:.4f} / "
               f"{res['ours']['fscore_mean']:.4f}; floor {res['gt_clean']['cd_mean']:.4f} / {res['gt_clean']['fscore_mean']:.4f}")
+        # FS-0.5 (beta = 0.5) weighs precision (output points within 0.5 m of the GT) over recall:
+        # where FS is lost, these two say which side loses it
+        pr[fam] = {m: {"precision": float(np.mean(res[m]["precision"])), "recall": float(np.mean(res[m]["recall"]))}
+                   for m in ("gated", "ours", best_fs) if m in res}
+        print(f"{fam}: precision / recall " + ", ".join(f"{LABELS[m]} {v['precision']:.3f} / {v['recall']:.3f}"
+                                                         for m, v in pr[fam].items()))
     normalising = [m for m in ("pudm", "gradpu", "pointr") if m in res]
     local = [m for m in ("lidiff", "ours") if m in res]
     if normalising and local:
@@ -330,7 +340,7 @@ if beats_input:  # (beyond the paper) a reconstruction must never be worse than 
 for k, v in verdicts.items():
     print(f"{k:55s} {v}{'' if v is not False else '   <- CLAIM NOT REPRODUCED'}")
 figures.save_numbers("tab1_reconstruction_claims", {"verdicts": verdicts, "summary": summary,
-                                                    "ours_vs_gated_input": beats_input}, CFG)
+                                                    "ours_vs_gated_input": beats_input, "precision_recall": pr}, CFG)
 for fam in FAMILIES:
     ds_frames = len(dsm.build_dataset(CFG, fam, progress=False).indices("test"))
     for m, r in results[fam].items():
