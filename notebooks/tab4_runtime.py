@@ -43,6 +43,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from studyutils import bench
+from studyutils.nav import ptm
 from studyutils.recon import metrics, train
 from studyutils.sim import dataset as dsm
 from studyutils.study import config, figures, plots, seeding
@@ -50,7 +51,7 @@ from studyutils.study import config, figures, plots, seeding
 CFG = config.preset_for(QUICK, SEED)
 PAPER = {"encoder": (5.31, 12), "sampler": (847, 840), "terrain": (34, 124), "mppi": (42, 431)}
 TARGET_MS = {"encoder": 5.0, "sampler": 1000.0, "terrain": 34.0, "mppi": 42.0, "loop": 1000.0}  # issue 15
-FREE_DEPTH_M = 5.0  # PTMConfig.occupancy_free_depth_m, the map's default
+FREE_DEPTH_M = ptm.PTMConfig.occupancy_free_depth_m  # the map's default ray truncation, m
 STEP_SWEEP = [2, 4, 8] if QUICK else [3, 5, 10, 20, 50]
 N_FRAMES = 2 if QUICK else 6
 REPEATS = {"encoder": 5 if QUICK else 20, "sampler": 1 if QUICK else 3, "terrain": 3 if QUICK else 10,

@@ -313,7 +313,7 @@ def main(argv: list[str] | None = None) -> int:
     mp.add_argument("--resolution", type=float, default=0.5, help="cell size, m (default 0.5, the paper's)")
     mp.add_argument("--margin", type=float, default=2.0, help="free border around the data, m (default 2)")
     mp.add_argument("--occupancy", choices=("none", "octomap"), default="none",
-                    help="octomap adds the occupancy layer (slow: ~0.5 s per 20,000-point frame)")
+                    help="octomap adds the occupancy layer (its cost per frame: tab4_runtime's \"terrain (OctoMap)\" row)")
     mp.add_argument("--samples", type=int, default=1,
                     help="reverse runs per frame; S > 1 fuses each point with its spread over the runs as variance")
     mp.add_argument("--steps", type=int, default=None)

@@ -121,8 +121,8 @@ def survey_map(source, recon=None, *, checkpoint=None, seed: int = 0, steps: int
         (:func:`studyutils.recon.survey.iter_survey`); ``samples`` S > 1 gives every point the
         spread of S runs as its variance.
     resolution_m : cell size (default the paper's 0.5 m). margin_m : free border around the data.
-    occupancy : ``"none"`` or ``"octomap"`` (adds the occupancy layer; about 0.5 s per
-        20,000-point frame on one core, tab4_runtime).
+    occupancy : ``"none"`` or ``"octomap"`` (adds the occupancy layer; its cost per
+        20,000-point frame is the "terrain (OctoMap)" row of ``figures/tab4_runtime.json``).
 
     Returns
     -------

@@ -374,19 +374,18 @@ def spread_frames(method: str, ds, indices, cfg, samples: int, train_family: str
     ``variance`` = the spread of each point's world depth over the runs,
     :meth:`~studyutils.recon.uncertainty.PointUncertainty.vertical_variance` with the frame's
     odometry rotation (m^2, ddof = 1; without any floor). Cached on disk beside the
-    reconstructions of :func:`studyutils.recon.methods.reconstruct_frames`, keyed on the method,
-    dataset, frames, seed, sizes, sampling settings, sample count, checkpoint sha256 and model code.
+    reconstructions of :func:`studyutils.recon.methods.reconstruct_frames`, under their key
+    (:func:`~studyutils.recon.methods.cache_key`: method, dataset, frames, seed, sizes, every
+    sampling setting, checkpoint sha256, model code) plus the sample count.
 
     Returns
     -------
     points : list of (M, 3); variance : list of (M,).
     """
-    import hashlib
-    import json
-
     from tqdm.auto import tqdm
 
     from studyutils.recon import methods
+    from studyutils.recon.train import load_checkpoint
     from studyutils.recon.uncertainty import check_samples, run_generators, sample_runs
     from studyutils.study import paths
 
@@ -398,21 +397,14 @@ def spread_frames(method: str, ds, indices, cfg, samples: int, train_family: str
     indices = [int(i) for i in indices]
     steps = cfg.model.sample_steps if steps is None else steps
     guidance = cfg.model.guidance if guidance is None else guidance
-    from studyutils.recon.train import code_version
-
     ckpt = methods.checkpoint_path(method, cfg, train_family)
-    parts = {"method": method, "dataset": ds.meta["key"], "indices": indices, "seed": seed, "samples": samples,
-             "n": cfg.data.points_per_frame, "r": cfg.data.gt_ratio, "gate": cfg.model.gate_m, "steps": steps,
-             "guidance": guidance, "code": code_version(),
-             "ckpt": hashlib.sha256(ckpt.read_bytes()).hexdigest()[:16] if ckpt.is_file() else None}
-    key = hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:16]
+    if not ckpt.is_file():
+        load_checkpoint(ckpt)  # the clear "no checkpoint" error
+    key = methods.cache_key(method, ds, indices, cfg, train_family, seed, steps, guidance, "", None, cfg.model.start,
+                            cfg.model.merge, extra={"samples": samples})
     path = paths.cache_dir() / "recon" / f"{method}_spread{samples}_{key}.npz"
     if cache and path.is_file():
-        with np.load(path, allow_pickle=False) as f:
-            cuts = f["offsets"][1:-1]
-            return (np.split(f["points"].astype(np.float64), cuts), np.split(f["variance"].astype(np.float64), cuts))
-    from studyutils.recon.train import load_checkpoint
-
+        return methods.load_clouds(path, "points", "variance")
     recon, _, _ = load_checkpoint(ckpt)
     m = cfg.data.points_per_frame * cfg.data.gt_ratio
     pts, var = [], []
@@ -423,9 +415,5 @@ def spread_frames(method: str, ds, indices, cfg, samples: int, train_family: str
         pts.append(unc.first)
         var.append(unc.vertical_variance(ds.poses[i][:3, :3]))
     if cache:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp.npz")
-        offsets = np.concatenate([[0], np.cumsum([len(p) for p in pts])])
-        np.savez(tmp, points=np.concatenate(pts), variance=np.concatenate(var), offsets=offsets)
-        tmp.replace(path)
+        methods.save_clouds(path, points=pts, variance=var)
     return pts, var

@@ -63,7 +63,11 @@ def available(method: str, cfg: StudyConfig, train_family: str = "ur", tag: str 
     return method in BASELINES or checkpoint_path(method, cfg, train_family, tag).is_file()
 
 
-def _key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag, density, start, keep) -> str:
+def cache_key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag, density, start, merge,
+              extra: dict | None = None) -> str:
+    """The cache key of ``method``'s reconstructions of frames ``indices`` (settings resolved, as
+    :func:`reconstruct_frames` passes them); ``extra``: further parts for a derived cache (e.g.
+    the S-run spread of :func:`studyutils.nav.mapstats.spread_frames`)."""
     parts = {"method": method, "dataset": ds.meta["key"], "indices": [int(i) for i in indices], "seed": seed,
              "n": cfg.data.points_per_frame, "r": cfg.data.gt_ratio, "gate": cfg.model.gate_m}
     if density is not None:
@@ -72,7 +76,7 @@ def _key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag, den
         from studyutils.recon.train import code_version
 
         parts.update(ckpt=_file_sha(checkpoint_path(method, cfg, train_family, tag)), steps=steps, guidance=guidance,
-                     start=start, keep=keep, code=code_version())
+                     start=start, keep=merge, code=code_version())
     elif method in UPSAMPLERS:
         from studyutils.recon.upsamplers import code_version
 
@@ -81,6 +85,8 @@ def _key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag, den
         parts.update(code=_file_sha(Path(baselines.__file__)) + _file_sha(Path(gate.__file__)))
         if method == "x_t":
             parts["start"] = start
+    if extra:
+        parts.update(extra)
     return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -139,13 +145,10 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
         (upsamplers.load if method in UPSAMPLERS else train.load_checkpoint)(ckpt)  # the clear "no checkpoint" error
     if method == "gt_clean":
         return [ds.gt_clean[i].astype(np.float64) for i in indices]
-    key = _key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag, density, start, merge)
+    key = cache_key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag, density, start, merge)
     path = paths.cache_dir() / "recon" / f"{method}{'_' + tag if tag else ''}_{key}.npz"
     if cache and path.is_file():
-        with np.load(path, allow_pickle=False) as f:
-            if "offsets" in f.files:
-                return np.split(f["points"].astype(np.float64), f["offsets"][1:-1])
-            return list(f["points"].astype(np.float64))
+        return load_clouds(path, "points")[0]
     recon = net = None
     if method in DIFFUSION:  # loaded only when something has to be reconstructed
         from studyutils.recon.train import load_checkpoint
@@ -189,12 +192,31 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
         gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
         out.append(recon.reconstruct(cond, prev, steps, guidance, gen, points=m))
     if cache:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp.npz")
-        offsets = np.concatenate([[0], np.cumsum([len(o) for o in out])])  # raw frames differ in size
-        np.savez(tmp, points=np.concatenate(out).astype(np.float32), offsets=offsets)
-        tmp.replace(path)
+        save_clouds(path, points=[o.astype(np.float32) for o in out])
     return out
+
+
+def save_clouds(path: Path, **lists) -> None:
+    """Write per-frame arrays (each keyword a list of (N_i, ...) arrays, the same N_i in every
+    list: frames differ in size) as one npz with their ``offsets``, atomically."""
+    sizes = [[len(a) for a in v] for v in lists.values()]
+    if any(s != sizes[0] for s in sizes):
+        raise ValueError("every list needs the same per-frame sizes")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, offsets=np.concatenate([[0], np.cumsum(sizes[0])]), **{k: np.concatenate(v) for k, v in lists.items()})
+    tmp.replace(path)
+
+
+def load_clouds(path: Path, *names: str) -> tuple[list[np.ndarray], ...]:
+    """The lists ``names`` of :func:`save_clouds`'s file (float64); a file of the first release
+    without ``offsets`` holds equal-size frames."""
+    with np.load(path, allow_pickle=False) as f:
+        if "offsets" not in f.files:
+            return tuple(list(f[k].astype(np.float64)) for k in names)
+        cuts = f["offsets"][1:-1]
+        return tuple(np.split(f[k].astype(np.float64), cuts) for k in names)
 
 
 def evaluate(method: str, ds, indices, cfg: StudyConfig, against: str = "gt", **kwargs) -> dict:
