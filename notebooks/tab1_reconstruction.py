@@ -23,7 +23,7 @@
 # **Deviations from the paper:** CPU sizes (N = 4,000 points in, 20,000 out, the paper's real-world
 # density; 25-40 min of training per model on one core for ours, LiDiff, Grad-PU, and a shorter
 # budget on a shared core for PUDM and PoinTr, so fewer steps (listed below the table); 10 solver
-# steps and guidance w = 4,
+# steps and guidance w = 6,
 # chosen on the validation split). Every method is
 # conditioned on the whole gated frame; the diffusion models start from replicas spread evenly
 # over its footprint and keep the measured points in their output (issue 13; both chosen on
@@ -38,11 +38,14 @@
 # a floor row (true-surface samples of the same count, scored against the stitched GT: the best
 # any method can do), and a density table (1,000 points, 4,000, the whole ping).
 #
-# **Outputs:** `tab1_reconstruction.png` (the table), `tab1_reconstruction.json` (per-frame numbers).
+# **Outputs:** `tab1_reconstruction.png` (the table), `tab1_reconstruction.json` (per-frame numbers),
+# `tab1_reconstruction_start` and `tab1_reconstruction_surface` (the sampling settings chosen on
+# validation frames), `tab1_reconstruction_density`, `tab1_reconstruction_denoising`,
+# `tab1_reconstruction_frames`, `tab1_reconstruction_gradpu_step.json`, the claims JSON.
 #
 # **Runtime:** quick about 1.5 min; full about 40 min the first time on 2 cores (GP ~4 s, Grad-PU
-# ~2 s, each diffusion model ~3.5 s per frame; 64 test frames, 224 validation-frame runs for the
-# start and merge settings), about 4 min afterwards (cached reconstructions).
+# ~2 s, each diffusion model ~3.5 s per frame; 64 test frames, 72 validation-frame runs of the
+# reverse process for the sampling settings), about 6 min afterwards (cached reconstructions).
 
 # %% tags=["parameters"]
 QUICK: bool = False
@@ -205,32 +208,56 @@ figures.save_numbers("tab1_reconstruction_gradpu_step", {"eta_cd_m": eta_sweep, 
 
 # %% [markdown]
 # ## Where the reverse process starts and what it returns, on the validation split
-# Two sampling settings need no retraining, so validation frames choose them (the preset's choice,
-# `ModelConfig.start` and `merge`, is checked here): the replicas the reverse process starts
-# from are spread either by **count** (each input point replicated equally, the first release)
-# or by **area** (in proportion to the part of the footprint each point stands for, so an
-# isolated return in a gap gets more replicas); and the output is either the generated points
-# alone (**none**) or keeps the measured (gated) points and adds the generated points that lie
-# farthest from them (**far**), or farthest among those inside the measured footprint's convex
-# hull first (**hull**: the farthest include points that strayed past the swath's edges). Every
-# fourth validation frame of each dataset, ours, at the dataset's 4,000 returns and
-# (URTerrain-like) the whole ping.
+# Three sampling settings need no retraining, so validation frames choose them (the preset's
+# choice, `ModelConfig.start`, `merge`, `surface_k` and `surface_weight`, is checked here): the
+# replicas the reverse process starts from are spread either by **count** (each input point
+# replicated equally, the first release) or by **area** (in proportion to the part of the
+# footprint each point stands for, so an isolated return in a gap gets more replicas); and the
+# output is either the generated points alone (**none**) or keeps the measured (gated) points and
+# adds the generated points that lie farthest from them (**far**), or farthest among those inside
+# the measured footprint's convex hull first (**hull**: the farthest include points that strayed
+# past the swath's edges). Every fourth validation frame of each dataset, ours, at the dataset's
+# 4,000 returns and (URTerrain-like) the whole ping. The reverse process runs once per start
+# (merge "none", cached); every merge is then applied to those generated points with
+# `gate.keep_measured`, the function `reconstruct` calls (the cache holds float32, so the scores
+# equal the pipeline's to about 1e-6 m).
 
 # %%
+from studyutils.recon import gate
+
 START_SETTINGS = [("count", "none"), ("count", "hull"), ("area", "none"), ("area", "far"), ("area", "hull")]
+M_OUT = CFG.data.points_per_frame * CFG.data.gt_ratio
+VAL_CASES = [(fam, d) for fam in FAMILIES if methods.available("ours", CFG, fam)
+             for d in ([None, "ping"] if fam == "ur" else [None])]
+val_sets = {fam: (ds_v := dsm.build_dataset(CFG, fam, progress=False), [int(i) for i in ds_v.indices("val")[::4]])
+            for fam in {f for f, _ in VAL_CASES}}
+
+
+def merged(fam, d, start, merge, surface=(0, 0.0), method="ours"):
+    """Validation reconstructions of one setting: the generated points of ``start`` merged by hand."""
+    ds_v, v_idx = val_sets[fam]
+    gen = methods.reconstruct_frames(method, ds_v, v_idx, CFG, train_family=fam, seed=SEED, density=d, start=start,
+                                     merge="none")
+    if merge == "none":
+        return gen
+    conds = [gate.gated(methods.input_frames(ds_v, i, CFG, d, SEED)[0], CFG.model.gate_m) for i in v_idx]
+    return [gate.keep_measured(c, g.astype(np.float64), M_OUT, rule=merge, surface_k=surface[0], surface_weight=surface[1])
+            for c, g in zip(conds, gen)]
+
+
+def scored(fam, clouds):
+    ds_v, v_idx = val_sets[fam]
+    rows = [metrics.evaluate(c, ds_v.gt[i]) for c, i in zip(clouds, v_idx)]
+    return {"cd_mean": float(np.mean([r["cd_m"] for r in rows])), "fscore_mean": float(np.mean([r["fscore"] for r in rows])),
+            "accuracy_mean": float(np.mean([r["accuracy_m"] for r in rows])),
+            "completeness_mean": float(np.mean([r["completeness_m"] for r in rows])),
+            "precision_mean": float(np.mean([r["precision"] for r in rows])), "frames": v_idx}
+
+
 start_val = {}
-for fam in FAMILIES:
-    if not methods.available("ours", CFG, fam):
-        continue
-    ds_v = dsm.build_dataset(CFG, fam, progress=False)
-    v_idx = ds_v.indices("val")[::4]
-    for d in ([None, "ping"] if fam == "ur" else [None]):
-        for st, merge in START_SETTINGS:
-            r = methods.evaluate("ours", ds_v, v_idx, CFG, train_family=fam, seed=SEED, density=d, start=st,
-                                 merge=merge)
-            start_val[f"{fam}/{d}/{st}/{merge}"] = {
-                "cd_mean": r["cd_mean"], "fscore_mean": r["fscore_mean"], "accuracy_mean": float(np.mean(r["accuracy_m"])),
-                "completeness_mean": float(np.mean(r["completeness_m"])), "frames": r["frames"]}
+for fam, d in VAL_CASES:
+    for st, merge in START_SETTINGS:
+        start_val[f"{fam}/{d}/{st}/{merge}"] = scored(fam, merged(fam, d, st, merge))
 rows_v = [[k.replace("/None/", " / 4,000 / ").replace("/ping/", " / whole ping / ").replace("/", " / "),
            f"{v['cd_mean']:.4f}", f"{v['accuracy_mean']:.3f} / {v['completeness_mean']:.3f}", f"{v['fscore_mean']:.4f}"]
           for k, v in start_val.items()]
@@ -247,6 +274,52 @@ if rows_v:
                              title="ours on validation frames: start spread and merge (the preset: "
                                    f"{preset_key})", col_width=2.2)
     figures.save_figure(fig, "tab1_reconstruction_start", {"settings": start_val, "choice": best_per_case}, CFG)
+
+# %% [markdown]
+# ## The added points' depth: generated, or blended with the local measured surface
+# A generated point is one sample: its depth carries the sampler's spread. The plane through its
+# k nearest gated returns is a second, independent estimate of the same depth, and a blend of
+# the two can lie closer to the seabed than either (FS-0.5 weighs precision, which is where ours
+# lost to Grad-PU in the first version of this table). With the preset's start and merge, the
+# blend `z <- (1 - w) z + w z_plane` for k in 4 / 6 / 8 / 12 and w in 0.5 / 0.75 / 1, and
+# k = 0 (the generated depth as it is). The setting with the lowest CD relative to k = 0,
+# averaged over the validation cases, is the choice; the preset's (`surface_k`,
+# `surface_weight`) is checked against it. The same blend on the start x_T (replicas plus unit
+# noise, no reverse process) shows what the reverse process adds beyond where it starts.
+
+# %%
+SURFACES = [(0, 0.0)] + [(k, w) for k in (4, 6, 8, 12) for w in (0.5, 0.75, 1.0)]
+preset_surface = (CFG.model.surface_k, CFG.model.surface_weight)
+if preset_surface[0] and preset_surface not in SURFACES:
+    SURFACES.append(preset_surface)
+surface_val = {f"{fam}/{d}": {f"{k}/{w:g}": scored(fam, merged(fam, d, CFG.model.start, CFG.model.merge, (k, w)))
+                              for k, w in SURFACES} for fam, d in VAL_CASES}
+ratio = {s: float(np.mean([surface_val[c][s]["cd_mean"] / surface_val[c]["0/0"]["cd_mean"] for c in surface_val]))
+         for s in surface_val[next(iter(surface_val))]} if surface_val else {}
+surface_choice = min(ratio, key=ratio.get) if ratio else None
+preset_s = f"{preset_surface[0]}/{preset_surface[1]:g}" if preset_surface[0] else "0/0"
+xt_val = {c: scored(c.split("/")[0], merged(c.split("/")[0], None if c.endswith("None") else "ping", CFG.model.start,
+                                               CFG.model.merge, preset_surface, method="x_t")) for c in surface_val}
+if ratio:
+    print(f"lowest mean CD ratio to k = 0: {surface_choice} ({ratio[surface_choice]:.4f}); the preset's {preset_s}: "
+          f"{ratio[preset_s]:.4f}" + ("" if surface_choice == preset_s else "   PRESET IS NOT THE VALIDATION CHOICE"))
+    for c in surface_val:
+        a, b, x = surface_val[c]["0/0"], surface_val[c][preset_s], xt_val[c]
+        print(f"{c:8s} generated depth: CD {a['cd_mean']:.4f} FS {a['fscore_mean']:.4f} P {a['precision_mean']:.4f}   "
+              f"blend {preset_s}: CD {b['cd_mean']:.4f} FS {b['fscore_mean']:.4f} P {b['precision_mean']:.4f}   "
+              f"x_T + the same blend: CD {x['cd_mean']:.4f} FS {x['fscore_mean']:.4f}")
+    case_names = {c: c.replace("/None", " 4,000").replace("/ping", " ping") for c in surface_val}
+    rows_s = [[("k = 0 (generated)" if s == "0/0" else f"k = {s.split('/')[0]}, w = {s.split('/')[1]}")]
+              + [f"{surface_val[c][s]['cd_mean']:.4f} / {surface_val[c][s]['fscore_mean']:.4f}" for c in surface_val]
+              + [f"{ratio[s]:.4f}"] for s in ratio]
+    rows_s.append([f"x_T + k = {preset_surface[0]}, w = {preset_surface[1]:g}"]
+                  + [f"{xt_val[c]['cd_mean']:.4f} / {xt_val[c]['fscore_mean']:.4f}" for c in surface_val] + ["-"])
+    fig = plots.table_figure(rows_s, ["added depth"] + [f"{case_names[c]} CD / FS" for c in surface_val]
+                             + ["CD / CD(k=0)"], title=f"ours on validation frames: the added points' depth "
+                             f"(choice {surface_choice}, preset {preset_s})", col_width=2.0)
+    figures.save_figure(fig, "tab1_reconstruction_surface",
+                        {"settings": surface_val, "cd_ratio_to_generated": ratio, "choice": surface_choice,
+                         "preset": preset_s, "x_t_with_preset_blend": xt_val}, CFG)
 
 # %% [markdown]
 # ## What one network call can undo, step by step (validation frames)

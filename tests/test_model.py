@@ -286,6 +286,28 @@ def test_keep_measured_keeps_every_input_point_and_fills_the_largest_gaps():
         fill_indices(grid, gen, n, "near")
 
 
+def test_surface_depth_is_the_local_plane_and_the_blend_moves_only_the_added_depths():
+    from studyutils.recon.gate import keep_measured, surface_depth
+
+    rng = np.random.default_rng(3)
+    xy = rng.uniform(0, 20, (400, 2))
+    plane = lambda q: 0.2 * q[:, 0] - 0.1 * q[:, 1] + 30.0                    # noqa: E731
+    measured = np.column_stack([xy, plane(xy)])
+    query = np.column_stack([rng.uniform(2, 18, (50, 2)), np.zeros(50)])
+    np.testing.assert_allclose(surface_depth(measured, query, 6), plane(query), atol=1e-4)
+    off = query.copy()
+    off[:, 2] = plane(query) + 1.0                                            # 1 m below the seabed
+    out0 = keep_measured(measured, off, 450, rule="far")
+    out = keep_measured(measured, off, 450, rule="far", surface_k=6, surface_weight=0.75)
+    np.testing.assert_array_equal(out[:400], measured)                        # the returns stay as measured
+    np.testing.assert_array_equal(out[400:, :2], out0[400:, :2])             # (x, y) unchanged
+    np.testing.assert_allclose(out[400:, 2] - plane(out[400:]), 0.25, atol=1e-4)  # 1 m -> 0.25 m
+    with pytest.raises(ValueError, match="surface_k"):
+        from studyutils.study.config import ModelConfig
+
+        ModelConfig(surface_k=-1)
+
+
 def test_the_point_branch_sees_offsets_below_the_voxel_size():
     """Two noisy points a fraction of a voxel apart see different nearest-input offsets in the
     point branch, and get different noise."""

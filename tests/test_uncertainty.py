@@ -148,7 +148,8 @@ def test_survey_samples_keep_the_points_and_add_the_world_depth_variance(recon):
         prev = recon.prepare(frames[j] @ rel[:3, :3].T + rel[:3, 3])
         gen = [recon.generate(cond, prev, 2, None, g, points=300) for g in run_generators(2, f"reconstruct/{i}/noise", 3)]
         fill = fill_indices(cond, gen[0], 300, recon.cfg.merge)
-        runs = [keep_measured(cond, g, 300, fill) for g in gen]
+        runs = [keep_measured(cond, g, 300, fill, surface_k=recon.cfg.surface_k, surface_weight=recon.cfg.surface_weight)
+                for g in gen]
         world_z = np.stack([r @ poses[i][2, :3] for r in runs])
         np.testing.assert_allclose(var, np.var(world_z, axis=0, ddof=1), rtol=1e-9, atol=1e-12)
     with pytest.raises(ValueError, match="samples"):

@@ -130,14 +130,46 @@ def fill_indices(measured: np.ndarray, generated: np.ndarray, m: int, rule: str 
     return np.sort(np.argsort(-score, kind="stable")[:extra])
 
 
+def surface_depth(measured: np.ndarray, points: np.ndarray, k: int = 6) -> np.ndarray:
+    """(P,) the depth z of the local measured surface under each point: the least-squares plane
+    ``z = a x + b y + c`` through the ``k`` measured points horizontally nearest to it, evaluated
+    at the point's (x, y). Offsets are taken from the point, so ``c`` is the answer; a small
+    ridge keeps the fit finite when the neighbours are collinear (it then tends to their mean)."""
+    measured, points = np.asarray(measured, np.float64), np.asarray(points, np.float64)
+    if len(points) == 0:
+        return np.zeros(0)
+    k = int(min(k, len(measured)))
+    if k < 1:
+        raise ValueError("surface_depth needs at least one measured point")
+    _, nb = cKDTree(measured[:, :2]).query(points[:, :2], k=k)
+    nb = nb.reshape(len(points), k)
+    near = measured[nb]                                                   # (P, k, 3)
+    a = np.concatenate([near[..., :2] - points[:, None, :2], np.ones((len(points), k, 1))], axis=-1)
+    ata = np.einsum("pki,pkj->pij", a, a) + 1e-6 * np.eye(3)
+    atb = np.einsum("pki,pk->pi", a, near[..., 2])
+    return np.linalg.solve(ata, atb[..., None])[:, 2, 0]
+
+
 def keep_measured(measured: np.ndarray, generated: np.ndarray, m: int, indices: np.ndarray | None = None,
-                  rule: str = "hull") -> np.ndarray:
+                  rule: str = "hull", surface_k: int = 0, surface_weight: float = 0.0) -> np.ndarray:
     """(m, 3) the reconstruction that keeps the measurements: every measured point (a
     farthest-point sample of them when K > m) followed by the generated points ``indices``
     (default :func:`fill_indices` with ``rule``). A sonar return is the best estimate of the
-    seabed where it was measured; the diffusion model adds the points the frame lacks."""
+    seabed where it was measured; the diffusion model adds the points the frame lacks.
+
+    With ``surface_k > 0`` each added point's depth is pulled toward the local measured surface:
+    ``z <- (1 - surface_weight) z + surface_weight * surface_depth(measured, point, surface_k)``,
+    its (x, y) unchanged. The generated points are a sample, so each carries the sampler's spread
+    in z; the plane through the nearest returns is an independent estimate of the same depth,
+    and the blend of the two is closer to the seabed than either (the presets: k = 6, weight
+    0.75, chosen on validation frames in ``tab1_reconstruction``, where the blend is also
+    applied to the start x_T alone, to show what the reverse process adds).
+    """
     measured = np.asarray(measured, np.float64)
     if len(measured) >= m:
         return farthest_points(measured, m)
     sel = fill_indices(measured, generated, m, rule) if indices is None else np.asarray(indices)
-    return np.concatenate([measured, np.asarray(generated, np.float64)[sel]])
+    fill = np.array(np.asarray(generated, np.float64)[sel])
+    if surface_k > 0 and surface_weight > 0 and len(fill):
+        fill[:, 2] = (1.0 - surface_weight) * fill[:, 2] + surface_weight * surface_depth(measured, fill, surface_k)
+    return np.concatenate([measured, fill])

@@ -77,6 +77,8 @@ def cache_key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag
 
         parts.update(ckpt=_file_sha(checkpoint_path(method, cfg, train_family, tag)), steps=steps, guidance=guidance,
                      start=start, keep=merge, code=code_version())
+        if merge != "none":
+            parts["surface"] = [cfg.model.surface_k, cfg.model.surface_weight]
     elif method in UPSAMPLERS:
         from studyutils.recon.upsamplers import code_version
 
@@ -156,7 +158,8 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
         from dataclasses import replace
 
         recon, _, _ = load_checkpoint(ckpt)  # any density in: the output size is this preset's m
-        recon.cfg = replace(recon.cfg, start=start, merge=merge)  # ModelConfig checks the values
+        recon.cfg = replace(recon.cfg, start=start, merge=merge, surface_k=cfg.model.surface_k,
+                            surface_weight=cfg.model.surface_weight)  # ModelConfig checks the values
     elif method in UPSAMPLERS:
         from studyutils.recon import upsamplers
 

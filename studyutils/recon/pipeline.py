@@ -15,7 +15,8 @@
   with guidance. With ``cfg.merge`` (the presets: ``"hull"``) the output is every gated input point plus the
   generated points that fill its gaps (:func:`studyutils.recon.gate.keep_measured`): on a frame
   that is already dense (a whole ping) the model adds what is missing instead of replacing
-  measurements with its estimates of them.
+  measurements with its estimates of them. The added points' depth is blended with the plane
+  through their ``cfg.surface_k`` nearest gated points (weight ``cfg.surface_weight``).
 """
 
 from __future__ import annotations
@@ -118,7 +119,8 @@ class Reconstructor:
         if merge and np.ndim(cond) == 2 and len(cond) >= m:
             return keep_measured(cond, cond[:0], m)   # denser than asked: an even subset of the measurements
         out = self.generate(cond, prev, steps, guidance, generator, callback, m)
-        return keep_measured(cond, out, m, rule=self.cfg.merge) if merge else out
+        return keep_measured(cond, out, m, rule=self.cfg.merge, surface_k=self.cfg.surface_k,
+                             surface_weight=self.cfg.surface_weight) if merge else out
 
     @torch.no_grad()
     def generate(self, cond: np.ndarray, prev: np.ndarray | None = None, steps: int | None = None,

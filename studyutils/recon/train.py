@@ -35,7 +35,7 @@ from studyutils.study.seeding import stream, torch_generator
 CHECKPOINT_FORMAT = 1
 
 
-SAMPLING_FIELDS = ("guidance", "sample_steps", "start", "merge")
+SAMPLING_FIELDS = ("guidance", "sample_steps", "start", "merge", "surface_k", "surface_weight")
 """Model settings that need no retraining: a checkpoint takes them from the code's preset."""
 
 

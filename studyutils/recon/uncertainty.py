@@ -158,4 +158,5 @@ def sample_runs(recon, cond: np.ndarray, prev: np.ndarray | None, generators: li
         return PointUncertainty(np.stack([recon.reconstruct(cond, prev, points=m)] * len(generators)))
     runs = [recon.generate(cond, prev, steps, guidance, g, points=m) for g in generators]
     fill = fill_indices(cond, runs[0], m, rule)   # run 0's gap fillers, the same replicas in every run
-    return PointUncertainty(np.stack([keep_measured(cond, r, m, fill) for r in runs]))
+    surface = {"surface_k": recon.cfg.surface_k, "surface_weight": recon.cfg.surface_weight}
+    return PointUncertainty(np.stack([keep_measured(cond, r, m, fill, **surface) for r in runs]))

@@ -100,6 +100,13 @@ class ModelConfig:
     its gaps (:func:`studyutils.recon.gate.keep_measured`, the rule of
     :func:`~studyutils.recon.gate.fill_indices`). A sampling setting, chosen on validation frames
     in ``tab1_reconstruction``."""
+    surface_k: int = 6
+    """With a merge: the added points' depth is blended with the least-squares plane through
+    their ``surface_k`` nearest gated points (:func:`studyutils.recon.gate.keep_measured`);
+    0 = the generated depth as it is. A sampling setting, chosen on validation frames in
+    ``tab1_reconstruction``."""
+    surface_weight: float = 0.75
+    """The plane's weight in that blend, in [0, 1] (1: the plane's depth, 0: the generated)."""
     gate_m: float = 1.0
     """Input outlier gate: drop points whose depth is farther than this from the median of their
     16 horizontal neighbours (DESIGN.md sec. 11)."""
@@ -119,6 +126,10 @@ class ModelConfig:
             raise ValueError(f"start must be 'area' or 'count', got {self.start!r}")
         if self.merge not in ("none", "far", "hull"):
             raise ValueError(f"merge must be 'none', 'far' or 'hull', got {self.merge!r}")
+        if isinstance(self.surface_k, bool) or not isinstance(self.surface_k, int) or self.surface_k < 0:
+            raise ValueError(f"surface_k must be an integer >= 0, got {self.surface_k!r}")
+        if not 0.0 <= self.surface_weight <= 1.0:
+            raise ValueError(f"surface_weight must lie in [0, 1], got {self.surface_weight!r}")
 
     @property
     def spatial(self) -> bool:
