@@ -191,9 +191,14 @@ figures.save_figure(fig, "fig02_local_diffusion_training", {"log": log, "checkpo
 # keeps the measurements: every gated point, plus the generated points that lie farthest from
 # them inside the footprint, i.e. those that fill the gaps (`ModelConfig.merge = "hull"`; with
 # more inputs than outputs an even subset of the inputs). On a whole ping the model so adds what
-# the frame lacks instead of replacing returns with its own estimates of them. Both settings
-# need no retraining and were chosen on validation frames (`tab1_reconstruction`, "Where the
-# reverse process starts").
+# the frame lacks instead of replacing returns with its own estimates of them. Last, each added
+# point's depth is blended with the least-squares plane through its 6 nearest gated returns
+# (`z <- 0.25 z + 0.75 z_plane`, `ModelConfig.surface_k` and `surface_weight`): the generated
+# depth is one sample with the sampler's spread, the plane an independent estimate of the same
+# depth, and their blend lies closer to the seabed than either; the (x, y) of the added points,
+# where the gaps are filled, stay the model's. These settings need no retraining and were
+# chosen on validation frames (`tab1_reconstruction`, "Where the reverse process starts" and
+# "The added points' depth", which also applies the blend to the start x_T alone).
 #
 # Below its 0.5 m voxel the U-Net gives every point the same feature. The point branch (an MLP
 # per noisy point, SPVConv's point-voxel idea) adds what the voxel cannot see: the point's offset
