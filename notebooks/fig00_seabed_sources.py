@@ -95,6 +95,13 @@ figures.save_image(image, "fig00_seabed_sources_3d",
                     "image_std": float(image.std())}, CFG)
 
 # %% [markdown]
+# Optional: `STUDYUTILS_INTERACTIVE=1 jupyter lab` makes the seamount window above interactive (pyvista, trame).
+
+# %%
+render.show_layers([{"surface": (east, north, -g.heights.T)}], camera=render.Camera(z_exaggeration=exaggeration),
+                   title=f"{g.name} (z x{exaggeration:g})", static=False)
+
+# %% [markdown]
 # ## Check: stated resolution and depth range against what was read
 # Resolution within 1 % of the stated value, compared in the file's native unit (degrees are
 # converted to metres only afterwards); shape exact; depth range within half the last digit the

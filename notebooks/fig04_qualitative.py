@@ -115,6 +115,14 @@ for row, (fam, i) in zip(axes, frames):
 figures.save_figure(fig, "fig04_qualitative", {"frames": frames, "scores": scores}, CFG, dpi=150)
 
 # %% [markdown]
+# Optional: `STUDYUTILS_INTERACTIVE=1 jupyter lab` makes Ours on the last frame above interactive (pyvista, trame).
+
+# %%
+key = (fam, i, "ours")  # the last row above; its ground truth if Ours has no checkpoint
+render.show_layers([{"points": recons.get(key, gt), "point_size": 2.0}], camera=CAMERA, clim=clim, extent=gt,
+                   title=f"{'Ours' if key in recons else 'GT'}, {FAMILIES[fam]} frame {i}", static=False)
+
+# %% [markdown]
 # ## Where the reconstructions leave the seabed near obstacles
 # Top-down view of each frame: ground truth in grey, each method's points that lie farther than
 # 0.5 m from it in relief areas in red. Mid-I's straight segments bridge the cliffs and boulders.

@@ -128,6 +128,13 @@ figures.save_image(image, "fig07_fig08_global_ptm_points",
                    {"frames": [int(i) for i in idx], "clouds": render_numbers, "share_in_tile": in_tile}, CFG)
 
 # %% [markdown]
+# Optional: `STUDYUTILS_INTERACTIVE=1 jupyter lab` makes the last map above (Ours) interactive (pyvista, trame).
+
+# %%
+render.show_layers([{"points": keep, "point_size": 2.0}], camera=cam,  # keep, m: the loop's last view
+                   title=f"{LABELS[m]}: {len(keep):,} of {len(w):,} points in the tile", static=False)
+
+# %% [markdown]
 # ## Build the probabilistic terrain maps
 # Each method's frames are fused in survey order into a 250 m x 250 m, 0.5 m map
 # (`TerrainMap.update`, one call per frame, the point variances from the sonar model). The true

@@ -7,6 +7,17 @@ renders through EGL with Mesa's llvmpipe on a machine without a display (environ
 
 Coordinates: the package works in NED (x north, y east, z down). Renders want z up, so the
 functions here take NED points and show them in ENU (x east, y north, z up) via :func:`ned_to_enu`.
+
+Interactive views (JupyterLab only): :func:`build_plotter` builds the scene, which
+:func:`render_layers` turns into the static image and :func:`show_layers` shows as an interactive
+view through pyvista's trame backend (``jupyter_backend="trame"``), one code path for both. The
+switch is explicit and off by default: views are interactive only when ``STUDYUTILS_INTERACTIVE=1``
+*and* the kernel was started by a Jupyter server (``STUDYUTILS_INTERACTIVE=1 jupyter lab``).
+JupyterLab's server gives each notebook kernel ``JPY_SESSION_NAME``; papermill starts its kernels
+itself and never sets it, so papermill runs (``make figures``, ``make test``, CI) stay off-screen
+and static even with the variable exported. Saved figures always come from :func:`render_layers`.
+The view's iframe points at a trame server on ``localhost``; for JupyterLab on a remote machine set
+``pyvista.global_theme.trame.server_proxy_enabled = True`` (jupyter-server-proxy is installed).
 """
 
 from __future__ import annotations
@@ -23,6 +34,8 @@ os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 
 WINDOW_SIZE = (900, 600)
 CMAP = "viridis"
+ENV_INTERACTIVE = "STUDYUTILS_INTERACTIVE"
+"""Set to ``1`` (before ``jupyter lab``) to make :func:`show_layers` interactive in JupyterLab."""
 
 
 @dataclass(frozen=True)
@@ -49,10 +62,13 @@ def ned_to_enu(points: np.ndarray) -> np.ndarray:
     return np.column_stack([p[:, 1], p[:, 0], -p[:, 2]])
 
 
-def _plotter(window_size):
+def _plotter(window_size, notebook: bool = False):
     import pyvista as pv
 
-    pl = pv.Plotter(off_screen=True, window_size=list(window_size))
+    if notebook:  # a plotter for a notebook's interactive view (still off-screen: trame streams it)
+        pl = pv.Plotter(off_screen=True, notebook=True, window_size=list(window_size))
+    else:
+        pl = pv.Plotter(off_screen=True, window_size=list(window_size))
     pl.set_background("white")
     return pl
 
@@ -68,10 +84,13 @@ def _place_camera(pl, bounds, camera: Camera):
     pl.camera_position = [tuple(centre + distance * direction), tuple(centre), up]
 
 
-def render_layers(layers, camera: Camera = Camera(), window_size=WINDOW_SIZE, title: str | None = None,
+def build_plotter(layers, camera: Camera = Camera(), window_size=WINDOW_SIZE, title: str | None = None,
                   scalar_bar: str | None = "height (m)", clim=None, cmap: str = CMAP,
-                  extent: np.ndarray | None = None) -> np.ndarray:
-    """Render several layers into one image.
+                  extent: np.ndarray | None = None, notebook: bool = False):
+    """The scene of several layers: a ``pyvista.Plotter`` with every layer added and the camera placed.
+
+    The one code path behind :func:`render_layers` (static image) and :func:`show_layers`
+    (interactive view). The caller renders or shows it, then closes it.
 
     Parameters
     ----------
@@ -85,16 +104,18 @@ def render_layers(layers, camera: Camera = Camera(), window_size=WINDOW_SIZE, ti
     extent : (M, 3) NED points, optional
         Place the camera on the bounding box of these points instead of the layers' own bounds, so
         that several renders of one scene (e.g. one per method) share exactly one view.
+    notebook : bool
+        Build the plotter for a notebook's interactive view (``pv.Plotter(notebook=True)``).
 
     Returns
     -------
-    (H, W, 3) uint8 image.
+    pyvista.Plotter, not yet rendered.
     """
     import pyvista as pv
 
     if not layers:
         raise ValueError("nothing to render: no layers")
-    pl = _plotter(window_size)
+    pl = _plotter(window_size, notebook=notebook)
     actors = []
     for layer in layers:
         if "points" in layer:
@@ -140,9 +161,69 @@ def render_layers(layers, camera: Camera = Camera(), window_size=WINDOW_SIZE, ti
         lo, hi = e.min(0) * [1, 1, camera.z_exaggeration], e.max(0) * [1, 1, camera.z_exaggeration]
         bounds = (lo[0], hi[0], lo[1], hi[1], min(lo[2], hi[2]), max(lo[2], hi[2]))
     _place_camera(pl, bounds, camera)
-    image = pl.screenshot(return_img=True)
-    pl.close()
+    return pl
+
+
+def render_layers(layers, camera: Camera = Camera(), window_size=WINDOW_SIZE, title: str | None = None,
+                  scalar_bar: str | None = "height (m)", clim=None, cmap: str = CMAP,
+                  extent: np.ndarray | None = None) -> np.ndarray:
+    """Render several layers into one image (off-screen, the scene of :func:`build_plotter`).
+
+    Parameters
+    ----------
+    layers, camera, window_size, title, scalar_bar, clim, cmap, extent
+        As in :func:`build_plotter`.
+
+    Returns
+    -------
+    (H, W, 3) uint8 image.
+    """
+    pl = build_plotter(layers, camera=camera, window_size=window_size, title=title, scalar_bar=scalar_bar,
+                       clim=clim, cmap=cmap, extent=extent)
+    try:
+        image = pl.screenshot(return_img=True)
+    finally:
+        pl.close()
     return np.asarray(image)
+
+
+def interactive_enabled() -> bool:
+    """Whether :func:`show_layers` shows interactive views: ``STUDYUTILS_INTERACTIVE=1`` in a kernel
+    that a Jupyter server started (``JPY_SESSION_NAME`` set; papermill never sets it)."""
+    return os.environ.get(ENV_INTERACTIVE, "").strip() == "1" and bool(os.environ.get("JPY_SESSION_NAME"))
+
+
+def show_layers(layers, static: bool = True, **kwargs):
+    """The scene of :func:`render_layers` as an interactive view, when interactive views are on.
+
+    Parameters
+    ----------
+    layers, **kwargs
+        As in :func:`render_layers` (``camera``, ``window_size``, ``title``, ...).
+    static : bool
+        What to do when interactive views are off (:func:`interactive_enabled`): return the static
+        image (``True``; the pixels of :func:`render_layers`), or render nothing and print one
+        line that says how to turn them on (``False``; for a notebook cell whose static image is
+        already saved).
+
+    Returns
+    -------
+    The trame widget (display it: the last expression of a notebook cell) when on; else the
+    (H, W, 3) uint8 image, or ``None`` with ``static=False``.
+    """
+    if not interactive_enabled():
+        if static:
+            return render_layers(layers, **kwargs)
+        if os.environ.get(ENV_INTERACTIVE, "").strip() == "1":
+            print(f"interactive 3-D view off: {ENV_INTERACTIVE}=1, but this kernel was not started by "
+                  "JupyterLab (papermill?): static only")
+        else:
+            print(f"interactive 3-D view off (to turn it on: {ENV_INTERACTIVE}=1 jupyter lab)")
+        return None
+    pl = build_plotter(layers, notebook=True, **kwargs)
+    # pyvista's trame backend (trame-pyvista): a trame server in the kernel streams the view to an
+    # iframe; the plotter stays open for it (pyvista never auto-closes a plotter shown in Jupyter)
+    return pl.show(jupyter_backend="trame", return_viewer=True)
 
 
 def render_points(points: np.ndarray, scalars: np.ndarray | None = None, **kwargs) -> np.ndarray:
