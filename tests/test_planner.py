@@ -324,3 +324,203 @@ def test_core_matches_pytorch_mppi_on_double_integrator():
     for qs in (q_ours, q_ref):                                      # both converge ...
         assert qs[40] < 0.05 * qs[0] and qs[40:].max() < 0.05 * qs[0]
     assert 0.8 < q_ours.sum() / q_ref.sum() < 1.25                  # ... about equally fast
+
+
+# ---------------------------------------------------------------------------- fast path (issue 15)
+# MPPI's default rollout (planner.fast_rollout), TerrainCost's look-up (TerrainMap.lookup_layers)
+# and command's sums are restated for speed; these tests hold them to the straightforward code:
+# auv.rollout, TerrainMap.lookup and the cost terms as first written (_reference_terms below).
+RTOL = 1e-9                                                         # the fast path's tolerance
+
+
+def _reference_terms(w: CostWeights, states, terrain_map, goal) -> dict:
+    """TerrainCost.terms before issue 15 (states (K, T + 1, 12), one lookup, sums over axis 1)."""
+    relu = lambda a: np.maximum(a, 0.0)                             # noqa: E731
+    X = states[:, 1:]
+    K, T = X.shape[:2]
+    x, y, z = X[..., 0], X[..., 1], X[..., 2]
+    theta, u = X[..., 4], X[..., 6]
+    L = terrain_map.lookup(x.ravel(), y.ravel())
+    depth = np.asarray(L["depth"], dtype=np.float64).reshape(K, T)
+    valid = np.asarray(L["valid"], dtype=bool).reshape(K, T) & np.isfinite(depth)
+    if w.depth_sigma_k:
+        var = np.asarray(L["variance"], dtype=np.float64).reshape(K, T)
+        var = np.where(valid & np.isfinite(var), np.maximum(var, 0.0), 0.0)
+        depth = depth - w.depth_sigma_k * np.sqrt(var)
+    if not valid.all():
+        d_unknown = w.unknown_depth_m
+        if d_unknown is None and valid.any():
+            d_unknown = depth[valid].min()
+        elif d_unknown is None:
+            d_unknown = states[0, 0, 2] + w.target_altitude_m
+        depth = np.where(valid, depth, d_unknown)
+    slope = np.asarray(L["slope"], dtype=np.float64).reshape(K, T)
+    rms = np.asarray(L["flatness"], dtype=np.float64).reshape(K, T)
+    slope = np.where(valid & np.isfinite(slope), slope, 0.0)
+    rms = np.where(valid & np.isfinite(rms), rms, 0.0)
+    alt = depth - z
+    crashed = (alt < w.hard_clearance_m).any(axis=1)
+    over_pitch = relu(np.abs(theta) - w.pitch_max_rad)
+    off_speed = relu(u - w.speed_max_mps) + relu(w.speed_min_mps - u)
+    d_xy = np.hypot(x - goal[0], y - goal[1])
+    d_T = np.sqrt(d_xy[:, -1] ** 2 + (z[:, -1] - goal[2]) ** 2)
+    return {
+        "collision": w.collision * crashed,
+        "clearance": w.clearance * (relu(w.min_clearance_m - alt) ** 2).sum(axis=1),
+        "altitude": w.altitude * ((alt - w.target_altitude_m) ** 2).sum(axis=1),
+        "slope_pitch": w.slope_pitch * (slope * theta**2).sum(axis=1),
+        "pitch_limit": w.pitch_limit * (over_pitch**2).sum(axis=1),
+        "flatness": w.flatness * np.exp(-rms / w.flatness_ref_m).sum(axis=1),
+        "speed": w.speed * (off_speed**2).sum(axis=1),
+        "surface": w.surface * (relu(w.surface_clearance_m - z) ** 2).sum(axis=1),
+        "unknown": w.unknown * (~valid).sum(axis=1),
+        "progress": w.progress * d_xy.sum(axis=1),
+        "terminal": w.terminal * d_T,
+    }
+
+
+class _LookupOnly:
+    """A map with ``lookup`` and nothing else: TerrainCost takes its general path."""
+
+    def __init__(self, tmap):
+        self.lookup = tmap.lookup
+
+
+@pytest.fixture(scope="module")
+def random_map():
+    """A ptm.TerrainMap (1 m cells, 100 m tile) of a random bumpy seabed that covers x <= 60 m
+    only: the cells beyond are unknown, as are some holes."""
+    from studyutils.nav import ptm
+
+    rng = np.random.default_rng(15)
+    c, a, s = rng.uniform(0, 100, (12, 2)), rng.uniform(-4, 4, 12), rng.uniform(4, 15, 12)
+
+    def fn(gx, gy):
+        d = 40.0 + 0.05 * gx
+        for (cx, cy), ai, si in zip(c, a, s):
+            d = d + ai * np.exp(-0.5 * ((gx - cx) ** 2 + (gy - cy) ** 2) / si**2)
+        return d
+
+    surf = Surface.sample(fn, (0.0, 60.0), (0.0, 100.0), 0.5)
+    tmap = ptm.TerrainMap.from_surface(surf, ptm.PTMConfig(size_m=100.0, resolution_m=1.0,
+                                                           occupancy_backend="none"))
+    holes = rng.integers(0, tmap.height.size, 40)
+    tmap.height[holes] = np.nan                                     # unobserved cells
+    tmap.var[holes] = np.nan
+    tmap._dirty = [0, tmap.nx, 0, tmap.ny]                          # refit slope and flatness
+    return tmap
+
+
+def _random_states(rng, n):
+    """n states over the random map: cruising, at rest, drifting sideways with r = 0, turning."""
+    S = np.zeros((n, 12))
+    S[:, 0], S[:, 1] = rng.uniform(30, 55, n), rng.uniform(20, 80, n)
+    S[:, 2] = rng.uniform(28, 36, n)
+    S[:, 3:6] = rng.normal(0, [0.05, 0.1, 3.0], (n, 3))             # psi far from 0 as well
+    S[:, 6:] = rng.normal([1.6, 0, 0, 0, 0, 0], [0.3, 0.1, 0.05, 0.05, 0.05, 0.1], (n, 6))
+    S[0, 3:] = 0.0                                                  # at rest: u = w = 0
+    S[1, 11] = 0.0                                                  # sway, no yaw rate
+    S[2, 7], S[2, 11] = -0.2, -0.0
+    return S
+
+
+@pytest.mark.parametrize("dt, substeps", [(0.5, 5), (0.3, 3), (0.1, 1)])
+def test_fast_rollout_equals_auv_rollout(dt, substeps):
+    from studyutils.nav.planner import fast_rollout
+    from studyutils.sim import auv
+
+    rng = np.random.default_rng(int(100 * dt) + substeps)
+    K, T = 96, 20
+    states = _random_states(rng, K)
+    # controls past the saturation too (both clip them), reverse rpm included
+    V = rng.normal([0.0, 0.0, 900.0], [0.3, 0.3, 900.0], (K, T, 3))
+    V[:4] = [0.0, 0.0, 1000.0]                                      # trim: symmetric rollouts
+    for x0 in (states, states[0], states[5]):                       # (K, 12) and (12,) starts
+        ref = auv.rollout(x0, V, dt, substeps)
+        fast = fast_rollout(x0, V, dt, substeps)
+        assert fast.shape == ref.shape == (K, T + 1, 12)
+        scale = np.abs(ref).max(axis=(0, 1))                        # per state component
+        np.testing.assert_allclose(fast, ref, rtol=RTOL, atol=1e-12 * scale.max())
+        assert np.all(np.abs(fast - ref) <= RTOL * np.maximum(np.abs(ref), 1e-3 * scale))
+
+
+def test_fast_rollout_checks_and_falls_back_like_auv_rollout():
+    from studyutils.nav.planner import fast_rollout
+    from studyutils.sim import auv
+
+    x0, V = _cruise(), np.tile([0.05, -0.05, 1100.0], (3, 10, 1))
+    for bad in (dict(controls_seq=V[0]), dict(controls_seq=np.where(V > 1000, np.nan, V)),
+                dict(state=np.ones(11)), dict(state=np.ones((2, 12))), dict(dt=1.0),
+                dict(substeps=0), dict(substeps=2.5)):
+        kw = dict(state=x0, controls_seq=V, dt=0.5, substeps=5) | bad
+        with pytest.raises(ValueError):
+            fast_rollout(**kw)
+    current = auv.AUVParams(current_ned_mps=(0.2, -0.1, 0.0))        # not restated: auv.rollout
+    np.testing.assert_array_equal(fast_rollout(x0, V, 0.5, 5, current),
+                                  auv.rollout(x0, V, 0.5, 5, current))
+
+
+def test_lookup_layers_equals_lookup(random_map):
+    rng = np.random.default_rng(1)
+    x, y = rng.uniform(-5, 105, (2, 300, 7))                        # outside the tile too
+    x[0, :3], y[0, :3] = 100.0, 0.0                                 # the tile's edges
+    x[1, 0] = np.nan
+    ref = random_map.lookup(x, y)
+    assert 0.2 < ref["valid"].mean() < 0.9
+    for names in (("depth", "slope", "flatness", "variance"), ("flatness", "depth")):
+        out = random_map.lookup_layers(x, y, names)
+        assert set(out) == {"valid", *names}
+        for k in out:                                               # the same numbers, bit for bit
+            assert out[k].shape == x.shape
+            np.testing.assert_array_equal(out[k], ref[k])
+    with pytest.raises(ValueError):
+        random_map.lookup_layers(x, y, ("height",))
+
+
+@pytest.mark.parametrize("sigma_k", [0.0, 1.0])
+def test_terrain_cost_fast_path_equals_the_reference_terms(random_map, sigma_k):
+    from studyutils.nav.planner import fast_rollout
+
+    rng = np.random.default_rng(2)
+    w = dataclasses.replace(CostWeights(), depth_sigma_k=sigma_k)
+    V = rng.normal([0.0, 0.0, 1000.0], [0.15, 0.15, 300.0], (200, 20, 3))
+    x0 = _random_states(rng, 8)[5]
+    x0[:6] = (50.0, 50.0, 30.0, 0.0, 0.0, 0.3)                      # north: some rollouts leave
+    X = fast_rollout(x0, V)                                         # the known map (x > 60 m)
+    goal = np.array([90.0, 60.0, 30.0])
+    ref = _reference_terms(w, np.ascontiguousarray(X), random_map, goal)
+    assert 0 < ref["unknown"].sum() < 0.9 * w.unknown * V.shape[0] * V.shape[1]   # known, unknown
+    for states, tmap in ((X, random_map), (np.ascontiguousarray(X), _LookupOnly(random_map))):
+        got = TerrainCost(w).terms(states, V, tmap, goal)
+        assert list(got) == list(ref)
+        for k in ref:
+            np.testing.assert_allclose(got[k], ref[k], rtol=1e-12, atol=0, err_msg=k)
+
+
+def test_optimised_mppi_equals_the_straightforward_one(random_map):
+    """The default MPPI (fast rollout, lookup_layers, flat noise and sums) against auv.rollout with
+    the reference terms on a map with lookup only: same samples, rollouts, costs and commands."""
+    from studyutils.sim import auv
+
+    cfg = MPPIConfig(num_samples=256)
+    fast = MPPI(cfg, seed=11)
+    w = cfg.weights
+    slow = MPPI(cfg, seed=11,
+                dynamics=lambda x0, V: auv.rollout(x0, V, cfg.dt_s, cfg.substeps),
+                cost=lambda X, V, m, g: sum(_reference_terms(w, X, m, g).values()))
+    x = _random_states(np.random.default_rng(3), 4)[3]
+    x[:6] = (48.0, 40.0, 32.0, 0.0, 0.0, 0.4)
+    goal = np.array([90.0, 70.0, 32.0])
+    for _ in range(3):                                              # warm starts carry any error
+        u_fast = fast.command(x, random_map, goal)
+        u_slow = slow.command(x, _LookupOnly(random_map), goal)
+        np.testing.assert_allclose(fast.sampled_rollouts, slow.sampled_rollouts, rtol=RTOL,
+                                   atol=1e-12 * np.abs(slow.sampled_rollouts).max())
+        np.testing.assert_allclose(fast.last_costs, slow.last_costs, rtol=RTOL)
+        np.testing.assert_allclose(fast.last_weights, slow.last_weights, rtol=1e-7, atol=1e-15)
+        np.testing.assert_allclose(u_fast, u_slow, rtol=RTOL, atol=1e-12)
+        np.testing.assert_allclose(fast.planned_controls, slow.planned_controls, rtol=RTOL,
+                                   atol=1e-12)
+        np.testing.assert_allclose(fast.nominal_rollout, slow.nominal_rollout, rtol=RTOL,
+                                   atol=1e-12 * np.abs(slow.nominal_rollout).max())
+        assert fast.ess == pytest.approx(slow.ess, rel=1e-7)

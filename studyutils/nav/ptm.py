@@ -325,6 +325,62 @@ class TerrainMap:
             out[name] = np.where(valid, val, np.nan)
         return out
 
+    def lookup_layers(self, x, y, names=("depth", "slope", "flatness", "variance")) -> dict[str, np.ndarray]:
+        """:meth:`lookup` of the layers ``names`` only (and valid), with the same numbers, faster
+        on many points in a small part of the tile (the MPPI cost: K T points of the rollouts).
+
+        The same cells, weights and sums as :meth:`lookup`, read from a (layers, cells) stack of
+        the window of cells the points fall in: four gathers for all layers instead of four per
+        layer, and the validity (all four corners observed) from one gather.
+        """
+        sources = {"depth": self.height, "variance": self.var, "slope": self._slope, "flatness": self._flat}
+        if any(n not in sources for n in names):
+            raise ValueError(f"names must be among {tuple(sources)}, got {names!r}")
+        self._refresh_features()
+        cfg = self.config
+        x, y = np.broadcast_arrays(np.asarray(x, np.float64), np.asarray(y, np.float64))
+        shape = x.shape
+        x, y = x.ravel(), y.ravel()
+        with np.errstate(invalid="ignore"):
+            inside = ((x >= cfg.x0_m) & (x <= cfg.x0_m + cfg.size_m)
+                      & (y >= cfg.y0_m) & (y <= cfg.y0_m + cfg.size_m))
+        u = (x - cfg.x0_m) / cfg.resolution_m - 0.5
+        v = (y - cfg.y0_m) / cfg.resolution_m - 0.5
+        all_inside = bool(inside.all())
+        if not all_inside:
+            u, v = np.where(inside, u, 0.0), np.where(inside, v, 0.0)
+        i = np.clip(np.floor(u), 0, self.nx - 2).astype(np.int64)
+        j = np.clip(np.floor(v), 0, self.ny - 2).astype(np.int64)
+        fu, fv = np.clip(u - i, 0.0, 1.0), np.clip(v - j, 0.0, 1.0)
+        if not len(x):
+            i0 = i1 = j0 = j1 = 0
+        else:
+            i0, i1, j0, j1 = int(i.min()), int(i.max()) + 2, int(j.min()), int(j.max()) + 2
+        wj = j1 - j0
+        win = np.empty((len(names), i1 - i0, wj))                   # the window's layers
+        for k, n in enumerate(names):
+            win[k] = sources[n].reshape(self.shape)[i0:i1, j0:j1]
+        win = win.reshape(len(names), (i1 - i0) * wj)
+        known = np.isfinite(self.height.reshape(self.shape)[i0:i1, j0:j1])
+        known[:-1] &= known[1:]                                     # all 4 corners observed
+        known[:, :-1] &= known[:, 1:]
+        f = (i - i0) * wj + (j - j0)
+        valid = np.take(known.ravel(), f)
+        if not all_inside:
+            valid &= inside
+        if not names:
+            return {"valid": valid.reshape(shape)}
+        val = None
+        for ff, wt in ((f, (1 - fu) * (1 - fv)), (f + wj, fu * (1 - fv)),
+                       (f + 1, (1 - fu) * fv), (f + wj + 1, fu * fv)):
+            c = np.take(win, ff, axis=1)                            # (layers, N)
+            val = wt * c if val is None else np.add(val, np.multiply(wt, c, out=c), out=val)
+        out = val if valid.all() else np.where(valid, val, np.nan)
+        res = {"valid": valid.reshape(shape)}
+        for k, n in enumerate(names):
+            res[n] = out[k].reshape(shape)
+        return res
+
     def occupancy(self, points: np.ndarray) -> np.ndarray:
         """(K,) occupancy probability at world ``points`` (K, 3), NaN unknown (the backend's)."""
         if self.occ is None:
