@@ -335,3 +335,58 @@ def test_the_point_branch_sees_offsets_below_the_voxel_size():
     knn = feats[:, 3:3 + 3 * k].reshape(2, k, 3)
     assert torch.isclose(knn[0, 0], torch.zeros(3), atol=1e-6).all()  # its own input point first
     assert not torch.allclose(knn[0], knn[1]) and not torch.allclose(eps[0], eps[1])
+
+
+def _pre_issue15_cond_for(self, x, level, cond_state, origin, voxel_m, keep, cache=None):
+    """The condition matching before issue 15: every call matched every voxel of every item."""
+    from studyutils.recon.model import OFFSET_CLAMP, DiffusionNet
+
+    src = level if self.cfg.cond_match == "per_level" else 4
+    c, cond_pos = cond_state["levels"][src], cond_state["pos"]
+    pos = sparse.level_centres(x.indices, level, voxel_m, origin)
+    idx = DiffusionNet._match(x.indices, pos, cond_state["trees"][src])
+    size = voxel_m * 2**src
+    offset = ((pos - cond_pos[src][idx]) / size).clamp(-OFFSET_CLAMP, OFFSET_CLAMP) / OFFSET_CLAMP
+    feat = torch.cat([c.features[idx], offset], 1)
+    return feat * keep[x.indices[:, 0].long()][:, None]
+
+
+@pytest.mark.parametrize("cond_match", ["per_level", "coarse"])
+def test_the_match_memo_and_level_cache_leave_the_samples_bit_for_bit(monkeypatch, cond_match):
+    """Issue 15: the memo of matched voxels (kept with the condition state across solver steps),
+    the per-pass cache of the decoder's levels and skipping dropped items change no bit of the
+    reverse process, with every weight random (the zero-initialised Film outputs included)."""
+    from studyutils.recon.model import DiffusionNet
+
+    cfg = config.get_preset("quick")
+    mc = dataclasses.replace(cfg.model, variant="ours", cond_match=cond_match)
+    torch.manual_seed(0)
+    rec = Reconstructor(mc, 60, 4)
+    gen = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        for prm in rec.net.parameters():
+            prm.copy_(0.3 * torch.randn(prm.shape, generator=gen))
+    rng = np.random.default_rng(0)
+    c, p = rec.prepare(_surface(rng, 200)), rec.prepare(_surface(rng, 200))
+    new = rec.generate(c, p, steps=4, guidance=3.0, generator=torch.Generator().manual_seed(0))
+    monkeypatch.setattr(DiffusionNet, "_cond_for", _pre_issue15_cond_for)
+    old = rec.generate(c, p, steps=4, guidance=3.0, generator=torch.Generator().manual_seed(0))
+    assert np.isfinite(new).all() and np.array_equal(new, old)
+
+
+def test_memo_query_answers_as_the_tree_does():
+    from scipy.spatial import cKDTree
+
+    from studyutils.recon.model import _memo_query, _voxel_keys
+
+    rng = np.random.default_rng(0)
+    keys_pts = rng.integers(0, 30, (300, 3))
+    tree = cKDTree((keys_pts + 0.5).astype(np.float32))
+    memo = {}
+    for step in range(4):   # overlapping query sets, as the noisy voxels of successive steps
+        q = np.unique(rng.integers(0, 40, (500, 3)), axis=0)
+        idx = np.column_stack([np.zeros(len(q), int), q])
+        got = _memo_query(memo, _voxel_keys(idx), (q + 0.5).astype(np.float32), tree)
+        np.testing.assert_array_equal(got, tree.query((q + 0.5).astype(np.float32))[1])
+    assert len(memo["keys"]) == len(np.unique(memo["keys"])) and (np.diff(memo["keys"]) > 0).all()
+    assert _voxel_keys(np.array([[0, 2**20, 0, 0]])) is None   # too large to pack: no memo

@@ -61,6 +61,42 @@ KNN_CLAMP = 4.0
 """The point branch's offsets to the nearest input points are clamped to +-4 finest voxels."""
 
 
+KEY_BITS = 20
+"""Voxel indices below 2**20 per axis pack into one int64 key (the match memo is kept per batch item)."""
+
+
+def _voxel_keys(indices: np.ndarray) -> np.ndarray | None:
+    """(V, 4) [batch, i, j, k] -> (V,) int64 keys of (i, j, k), or None where they do not fit."""
+    ijk = indices[:, 1:].astype(np.int64)
+    if len(ijk) and (ijk.min() < 0 or ijk.max() >= 2**KEY_BITS):
+        return None
+    return (ijk[:, 0] << (2 * KEY_BITS)) | (ijk[:, 1] << KEY_BITS) | ijk[:, 2]
+
+
+def _memo_query(memo: dict, keys: np.ndarray | None, pos: np.ndarray, tree) -> np.ndarray:
+    """Nearest-neighbour indices of ``pos`` in ``tree``, from ``memo`` (sorted keys -> answers)
+    where a query's key was seen before, from the tree for the others (then added to memo)."""
+    if keys is None:
+        return tree.query(pos)[1]
+    known, answers = memo.get("keys"), memo.get("answers")
+    out = np.empty(len(keys), dtype=np.int64)
+    if known is None or len(known) == 0:
+        miss = np.ones(len(keys), bool)
+    else:
+        at = np.minimum(np.searchsorted(known, keys), len(known) - 1)
+        miss = known[at] != keys
+        hit = ~miss
+        out[hit] = answers[at[hit]]
+    if miss.any():
+        new = tree.query(pos[miss])[1].astype(np.int64)
+        out[miss] = new
+        k_all = np.concatenate([known, keys[miss]]) if known is not None else keys[miss]
+        a_all = np.concatenate([answers, new]) if answers is not None else new
+        order = np.argsort(k_all, kind="stable")
+        memo["keys"], memo["answers"] = k_all[order], a_all[order]
+    return out
+
+
 def timestep_embedding(t: torch.Tensor, dim: int) -> torch.Tensor:
     """Sinusoidal embedding (B,) -> (B, dim): ``[sin(t f_i), cos(t f_i)]``, f_i = 10000^(-i/(half-1))."""
     half = dim // 2
@@ -203,28 +239,53 @@ class DiffusionNet(nn.Module):
         return out
 
     @staticmethod
-    def _match(query_idx, query_pos, trees):
-        """For every query voxel, the index of the nearest key voxel of the same batch item."""
+    def _match(query_idx, query_pos, trees, memo: dict | None = None, skip=None):
+        """For every query voxel, the index of the nearest key voxel of the same batch item.
+
+        ``memo`` (optional, a dict kept with the condition state): the answers already found for
+        query voxels of the same level, keyed by their indices; only new voxels are looked up.
+        A KD-tree answers each query independently, so the result is the same with or without it.
+        ``skip`` (B,) bool: items whose answer is not needed (left at 0).
+        """
         out = torch.zeros(len(query_idx), dtype=torch.long)
-        qb, qp = query_idx[:, 0].cpu().numpy(), query_pos.detach().cpu().numpy()
+        qidx, qp = query_idx.cpu().numpy(), query_pos.detach().cpu().numpy()
+        qb = qidx[:, 0]
+        keys = _voxel_keys(qidx) if memo is not None else None
         for b, tree in enumerate(trees):
-            qi = np.flatnonzero(qb == b)
-            if len(qi) == 0 or tree is None:
+            if tree is None or (skip is not None and bool(skip[b])):
                 continue
-            _, nn_idx = tree[1].query(qp[qi])
+            qi = np.flatnonzero(qb == b)
+            if len(qi) == 0:
+                continue
+            if keys is None:
+                _, nn_idx = tree[1].query(qp[qi])
+            else:
+                nn_idx = _memo_query(memo.setdefault(b, {}), keys[qi], qp[qi], tree[1])
             out[torch.from_numpy(qi)] = torch.from_numpy(tree[0][nn_idx])
         return out.to(query_idx.device)
 
-    def _cond_for(self, x, level, cond_state, origin, voxel_m, keep):
-        """Matched condition feature + relative offset (V, C + 3) for the voxels of ``x``."""
+    def _cond_for(self, x, level, cond_state, origin, voxel_m, keep, cache: dict | None = None):
+        """Matched condition feature + relative offset (V, C + 3) for the voxels of ``x``.
+
+        ``cache`` (one forward pass): the result per level, reused when the same sites come back
+        (the decoder's levels 3..1 are the encoder's sites). Items with ``keep == 0`` (a dropped
+        condition) get zeros without being matched.
+        """
+        if cache is not None and level in cache and torch.equal(cache[level][0], x.indices):
+            return cache[level][1]
         src = level if self.cfg.cond_match == "per_level" else 4
         c, cond_pos = cond_state["levels"][src], cond_state["pos"]
         pos = sparse.level_centres(x.indices, level, voxel_m, origin)
-        idx = self._match(x.indices, pos, cond_state["trees"][src])
+        memo = cond_state.setdefault("match_memo", {}).setdefault(
+            (level, src, float(voxel_m), tuple(origin.tolist())), {}) if "trees" in cond_state else None
+        idx = self._match(x.indices, pos, cond_state["trees"][src], memo, skip=(keep == 0).tolist())
         size = voxel_m * 2**src
         offset = ((pos - cond_pos[src][idx]) / size).clamp(-OFFSET_CLAMP, OFFSET_CLAMP) / OFFSET_CLAMP
         feat = torch.cat([c.features[idx], offset], 1)
-        return feat * keep[x.indices[:, 0].long()][:, None]
+        feat = feat * keep[x.indices[:, 0].long()][:, None]
+        if cache is not None:
+            cache[level] = (x.indices, feat)
+        return feat
 
     # -------------------------------------------------------------------------------- forward
     def forward(self, x_t: torch.Tensor, x_batch: torch.Tensor, cond: torch.Tensor, cond_batch: torch.Tensor,
@@ -322,10 +383,10 @@ class DiffusionNet(nn.Module):
 
         xv = sparse.voxelize(x_t, x_batch, bsz, voxel_m, origin, scale_m)
         x = self.stem(xv.tensor())
-        skips = []
+        skips, cond_cache = [], {}
         for l in range(4):  # encoder stages 1..4, each modulated at its input level l
             x = self.enc_film[l](x, tau[x.indices[:, 0].long()],
-                                 self._cond_for(x, l, cond_state, origin, voxel_m, keep))
+                                 self._cond_for(x, l, cond_state, origin, voxel_m, keep, cond_cache))
             skips.append(x)
             x = self.enc[l](x)
         if self.spatial is not None:  # eq. 5: F_f = F_n + MLP(attn(Q=F_n, K,V=F_c))
@@ -335,7 +396,7 @@ class DiffusionNet(nn.Module):
                                                cond_levels[4].indices[:, 0], bsz))
         for k, l in enumerate(range(4, 0, -1)):  # decoder stages, modulated at their input level
             x = self.dec_film[k](x, tau[x.indices[:, 0].long()],
-                                 self._cond_for(x, l, cond_state, origin, voxel_m, keep))
+                                 self._cond_for(x, l, cond_state, origin, voxel_m, keep, cond_cache))
             x = self.up[k](x)
             x = x.replace_feature(torch.cat([x.features, skips[l - 1].features], 1))
             x = self.dec[k](x)
