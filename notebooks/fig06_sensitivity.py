@@ -23,9 +23,12 @@
 # points (the paper's 0.2 m at 40,000 scaled, DESIGN.md sec. 5); the swept voxels are 0.35, 0.5
 # and 1.0 m. Every depth and voxel model changes one setting of the shipped Ours (`ur_ours_full`,
 # depth 1, 0.5 m) and is trained from scratch for the same steps with the same seed
-# (`ur_ours_full_sweep_*`, `scripts/train_checkpoints.sh`). At the 4,000-point preset of issue 13
-# the sweep models are not retrained yet: those settings read "not checked"; the shipped
-# Ours is the reference of both sweeps and the model of the guidance sweep. The evaluation uses every second URTerrain-like test frame (21 frames) to bound the runtime; the
+# (`ur_ours_full_sweep_*`, `scripts/train_checkpoints.sh`; the shipped Ours is the reference of
+# both sweeps and the model of the guidance sweep). At the 4,000-point preset of issue 13, session
+# 6 trained the voxel 1.0 m and the depth 2 models (the steps of each model are printed beside
+# its score: a model whose time budget ran out before the reference's steps is marked); depth 3
+# and voxel 0.35 m are not retrained yet, so those settings are left out and a claim that needs
+# them reads "not checked". The evaluation uses every second URTerrain-like test frame (21 frames) to bound the runtime; the
 # statistical claims use a paired bootstrap on those frames. Cost is the measured time per frame
 # (10 steps, one thread, its own process) and the parameter count.
 #
@@ -86,8 +89,10 @@ for kind, value, t in settings:
     timing = bench.run_isolated("sampler", preset=CFG.preset, seed=SEED, repeats=2, tag=t)
     runs[t] = {**r, "checkpoint": info["file"], "steps": info["steps"], "train_min": info["train_min"],
                "parameters": info["parameters"], "ms_per_frame": timing["median_ms"]}
+    short = t and info["steps"] < runs.get("", {}).get("steps", info["steps"])
     print(f"{t or 'reference':16s} CD {r['cd_mean']:.4f} +- {r['cd_std']:.4f} m  FS {r['fscore_mean']:.4f}  "
-          f"{info['steps']} steps  {info['parameters'] / 1e6:.2f} M params  {timing['median_ms']:.0f} ms/frame")
+          f"{info['steps']} steps  {info['parameters'] / 1e6:.2f} M params  {timing['median_ms']:.0f} ms/frame"
+          + ("   (FEWER TRAINING STEPS THAN THE REFERENCE: not a like-for-like comparison)" if short else ""))
 
 # %% [markdown]
 # ## Guidance weight: the shipped Ours, sampled at each w

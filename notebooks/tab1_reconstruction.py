@@ -107,10 +107,10 @@ for m in ORDER:
                 ("not run" if r is None else f"{np.mean(r['accuracy_m']):.3f} / {np.mean(r['completeness_m']):.3f}"),
                 ("-" if p[1] is None else f"{p[1]:.4f}"), ("not run" if r is None else f"{r['fscore_mean']:.4f}")]
     rows.append(row)
-header = ["method"] + [f"{FAMILIES[f]} {k}" for f in FAMILIES
+header = ["method"] + [f"{f.upper()} {k}" for f in FAMILIES
                        for k in ("CD paper", "CD ours", "acc / comp", "FS paper", "FS ours")]
-fig = plots.table_figure(rows, header, title=f"Table I ({CFG.preset} preset; CD = paper eq. 11 = accuracy + "
-                         "completeness, metres)", col_width=1.25)
+fig = plots.table_figure(rows, header, title=f"Table I ({CFG.preset} preset; UR = URTerrain, RM = RMTerrain; CD = paper "
+                         "eq. 11 = accuracy + completeness, metres)", col_width=1.3)
 summary = {fam: {m: {**{k: results[fam][m][k] for k in ("cd_mean", "cd_std", "fscore_mean", "fscore_std")},
                      "accuracy_mean": float(np.mean(results[fam][m]["accuracy_m"])),
                      "completeness_mean": float(np.mean(results[fam][m]["completeness_m"]))}
