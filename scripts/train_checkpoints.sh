@@ -44,7 +44,7 @@ lane_b() {
     run ur ours_t ur_ours_t_full --steps "$s" --minutes 60      # Table II: shipped in session 4
     run rm pudm rm_pudm_full --minutes 30                       # shipped in session 5 (shared core)
     run rm pointr rm_pointr_full --minutes 12                   # shipped in session 4 (shared core)
-    run ur ours ur_ours_full_sweep_depth2 --steps "$s" --minutes 60 --tag sweep_depth2 --set model.attention_depth=2
+    run ur ours ur_ours_full_sweep_depth2 --steps "$s" --minutes 60 --tag sweep_depth2 --set model.attention_depth=2   # shipped in session 6 (33 min, shared core)
     run ur ours ur_ours_full_sweep_voxel0.35 --steps "$s" --minutes 60 --tag sweep_voxel0.35 --set model.voxel_m=0.35
 }
 
