@@ -61,9 +61,17 @@ from studyutils.study import config, figures, plots
 CFG = config.preset_for(QUICK, SEED)
 METHODS = {"raw": "raw input", "mid_i": "Mid-I (gated)", "ours": "Ours"}
 COLOURS = {"raw": "0.35", "mid_i": "tab:orange", "ours": "tab:red"}
-# the fast sampler: 5 solver steps at the preset's guidance (tab4_runtime measures CD and time at
-# every step count, at this guidance and at w = 1, on validation frames: tab4_runtime_steps.json)
-FAST_SAMPLING = {"steps": 5, "guidance": CFG.model.guidance}
+# the fast sampler: tab4_runtime's choice, the cheapest (guidance, steps) whose CD on validation
+# frames lies within 2 % of 50 steps at the preset's guidance (`tab4_runtime_steps.json` in this
+# mode's figures folder; the committed one in full mode). Where tab4_runtime has not run in this
+# mode yet: 5 steps at the preset's guidance.
+try:
+    _chosen = figures.load_numbers("tab4_runtime_steps")["chosen"]
+    FAST_SAMPLING = {"guidance": float(_chosen[0]), "steps": int(_chosen[1])}
+    print(f"fast sampler from tab4_runtime_steps.json: w = {FAST_SAMPLING['guidance']:g}, {FAST_SAMPLING['steps']} steps")
+except FileNotFoundError:
+    FAST_SAMPLING = {"steps": 5, "guidance": CFG.model.guidance}
+    print(f"no tab4_runtime_steps.json in this mode's figures folder: 5 steps at w = {CFG.model.guidance:g}")
 START_XY = np.array([310.0, 520.0])               # Table III's route (north, east), m
 GOAL_FULL_XY = np.array([385.0, 650.0])
 GOAL_XY = START_XY + (45.0 / 150.0) * (GOAL_FULL_XY - START_XY) if QUICK else GOAL_FULL_XY
