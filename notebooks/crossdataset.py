@@ -36,7 +36,7 @@ import numpy as np
 
 from studyutils.recon import methods
 from studyutils.sim import dataset as dsm
-from studyutils.study import config, figures
+from studyutils.study import config, figures, stats
 
 CFG = config.preset_for(QUICK, SEED)
 PAPER = {"ur->rm": 1.9081, "rm->rm": 1.2808, "gp": 4.8034}
@@ -70,15 +70,21 @@ figures.save_figure(fig, "crossdataset", {"summary": summary, "per_frame": runs,
 # %% [markdown]
 # ## Check: the paper's claims
 # Verdicts printed and stored (CLAIM NOT REPRODUCED where one fails); the asserts check that
-# each run covered every test frame with finite scores.
+# each run covered every test frame with finite scores. "Transfer costs accuracy" is read as in
+# `fig06_sensitivity`: the paired bootstrap 90 % interval of the per-frame CD difference (UR-trained
+# minus RM-trained, `stats.paired_bootstrap`, 2,000 resamples) lies wholly above zero; a difference
+# of means alone could be noise.
 
 # %%
 verdicts = {"UR-trained beats GP on RM": bool(runs["ur->rm"]["cd_mean"] < runs["gp"]["cd_mean"])}
+interval = None
 if "rm->rm" in runs:
-    verdicts["transfer costs accuracy (UR->RM worse than RM->RM)"] = bool(runs["ur->rm"]["cd_mean"] > runs["rm->rm"]["cd_mean"])
+    interval = stats.paired_bootstrap(runs["ur->rm"]["cd_m"], runs["rm->rm"]["cd_m"], np.random.default_rng(0))
+    print(f"CD UR-trained - RM-trained: {interval[0]:+.4f} m (90 % CI {interval[1]:+.4f} .. {interval[2]:+.4f})")
+    verdicts["transfer costs accuracy (UR->RM worse than RM->RM)"] = bool(interval[1] > 0)
 for k, v in verdicts.items():
     print(f"{k:55s} {v}{'' if v else '   <- CLAIM NOT REPRODUCED'}")
-figures.save_numbers("crossdataset_claims", {"verdicts": verdicts, "summary": summary}, CFG)
+figures.save_numbers("crossdataset_claims", {"verdicts": verdicts, "summary": summary, "ci90_ur_minus_rm_m": interval}, CFG)
 assert all(len(r["cd_m"]) == len(idx) and np.isfinite(r["cd_m"]).all() for r in runs.values())
 assert "ur->rm" in runs and "gp" in runs
 

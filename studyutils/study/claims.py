@@ -127,7 +127,9 @@ CLAIMS = [
           lambda g: ", ".join(f"{k} {g('fig05_realworld_claim')['cd_m'][k]:.3f}" for k in ("Ours", "raw input", "Mid-I", "GP")),
           lambda g: g("fig05_realworld_claim")["holds"], "fig05_realworld"),
     Claim("Sec. VII-E(b)", "UR-trained model on RMTerrain: worse than RM-trained", "CD 1.908 vs 1.281",
-          lambda g: " vs ".join(f"{g('crossdataset_claims')['summary'][k]['cd_mean']:.3f}" for k in ("ur->rm", "rm->rm")),
+          lambda g: " vs ".join(f"{g('crossdataset_claims')['summary'][k]['cd_mean']:.4f}" for k in ("ur->rm", "rm->rm"))
+          + (" (paired 90 % CI of the difference {1:+.4f} .. {2:+.4f} m)".format(*g("crossdataset_claims")["ci90_ur_minus_rm_m"])
+             if g("crossdataset_claims").get("ci90_ur_minus_rm_m") else ""),
           _v("crossdataset_claims", "transfer costs accuracy (UR->RM worse than RM->RM)"), "crossdataset"),
     Claim("Sec. VII-E(b)", "UR-trained model on RMTerrain still beats GP", "CD 1.908 vs GP 4.803",
           lambda g: " vs GP ".join(f"{g('crossdataset_claims')['summary'][k]['cd_mean']:.3f}" for k in ("ur->rm", "gp")),
