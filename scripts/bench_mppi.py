@@ -31,24 +31,14 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from studyutils.nav import planner, ptm  # noqa: E402
+from studyutils.nav import planner  # noqa: E402
 
 
 def setup(preset: str = "full", seed: int = 0):
-    """(map, state, goal) exactly as ``studyutils.bench.bench_mppi`` builds them."""
-    from studyutils.sim import dataset as dsm
-    from studyutils.study.config import get_preset
+    """(map, state, goal): the scene of ``studyutils.bench.bench_mppi`` (``bench.mppi_scene``)."""
+    from studyutils import bench
 
-    cfg = get_preset(preset, seed)
-    nav = dsm.build_nav_survey(cfg, "ur", progress=False)
-    tmap = ptm.TerrainMap.from_surface(nav.surface, ptm.PTMConfig.from_tile(nav.tile, occupancy_backend="none"))
-    x0, x1, y0, y1 = nav.tile
-    state = np.zeros(12)
-    state[:2] = (x0 + 30, y0 + 30)
-    state[2] = float(nav.surface.depth_at(state[0], state[1])) - 8.0
-    state[5], state[6] = np.pi / 4, 1.67
-    goal = np.array([x1 - 30, y1 - 30, state[2]])
-    return tmap, state, goal
+    return bench.mppi_scene(preset, seed)
 
 
 def load_baseline(rev: str):

@@ -250,8 +250,10 @@ def occupancy_agreement(preset="full", seed=0, frames=6, free_depth_m=5.0, bands
     return out
 
 
-def bench_mppi(preset="full", seed=0, repeats=20, samples=512):
-    from studyutils.nav import planner, ptm
+def mppi_scene(preset="full", seed=0):
+    """(terrain map, state, goal) of the MPPI benchmark: the URTerrain-like navigation tile's true
+    surface, the vehicle 8 m above the seabed near one corner heading for the opposite one."""
+    from studyutils.nav import ptm
     from studyutils.sim import dataset as dsm
     from studyutils.study.config import get_preset
 
@@ -264,6 +266,13 @@ def bench_mppi(preset="full", seed=0, repeats=20, samples=512):
     state[2] = float(nav.surface.depth_at(state[0], state[1])) - 8.0
     state[5], state[6] = np.pi / 4, 1.67
     goal = np.array([x1 - 30, y1 - 30, state[2]])
+    return tmap, state, goal
+
+
+def bench_mppi(preset="full", seed=0, repeats=20, samples=512):
+    from studyutils.nav import planner
+
+    tmap, state, goal = mppi_scene(preset, seed)
     mppi = planner.MPPI(planner.MPPIConfig(num_samples=samples), seed=seed)
     base = _rss_mb()
     out = time_repeats(lambda: mppi.command(state, tmap, goal), repeats, warmup=3)
