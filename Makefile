@@ -11,6 +11,8 @@ export PYVISTA_OFF_SCREEN := true
 export VTK_DEFAULT_OPENGL_WINDOW := vtkEGLRenderWindow
 export MPLBACKEND ?= Agg
 export OMP_NUM_THREADS ?= 1
+# notebooks run at once by `make figures` / `make quick` (one process and one thread each)
+JOBS ?= 2
 
 .PHONY: setup test figures quick lock clean
 setup:
@@ -25,11 +27,11 @@ figures: setup
 	  echo "make figures: the tree has uncommitted changes; commit them so every figure names its commit" \
 	       "(or run ALLOW_DIRTY=1 make figures)"; exit 2; fi
 	@echo "make figures: every notebook in full mode, figures and numbers to figures/"
-	$(PY) -m studyutils notebooks
+	$(PY) -m studyutils notebooks --jobs $(JOBS)
 	$(PY) -m studyutils claims
 
 quick: setup
-	$(PY) -m studyutils notebooks --quick
+	$(PY) -m studyutils notebooks --quick --jobs $(JOBS)
 
 lock: setup
 	$(PY) -m pip freeze --exclude-editable | sed 's/^torch==.*/torch==2.13.0/' > requirements.lock

@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from studyutils.io.registry import DataError
 from studyutils.study.config import UPSAMPLERS, VARIANTS
 
 
@@ -30,7 +31,7 @@ class UserError(Exception):
 
 
 # what a user can cause: bad or missing files, wrong shapes or values, unwritable outputs
-USER_ERRORS = (UserError, ValueError, OSError, EOFError)
+USER_ERRORS = (UserError, ValueError, OSError, EOFError, DataError)
 
 
 def _one_line(err: BaseException) -> str:
@@ -45,13 +46,31 @@ def _load_diffusion(path):
     return load_checkpoint(path)
 
 
+def _shared_datasets(quick: bool) -> None:
+    """Build (or find cached) the simulated datasets the notebooks share, before parallel lanes start."""
+    from studyutils.sim import dataset as dsm
+    from studyutils.sim.pings import survey_pings
+    from studyutils.study.config import preset_for
+
+    cfg = preset_for(quick)
+    for fam in ("ur", "rm"):
+        dsm.build_dataset(cfg, fam, progress=False)
+    dsm.build_nav_survey(cfg, "ur", progress=False)
+    survey_pings(cfg, "ur")
+
+
 def _cmd_notebooks(args) -> int:
-    from studyutils.study.notebooks import run_all
+    from studyutils.study.notebooks import NotebooksFailed, run_all
 
     params = {"SEED": args.seed} if args.seed is not None else None
-    timings = run_all(quick=args.quick, names=args.names, parameters=params)
+    try:
+        timings = run_all(quick=args.quick, names=args.names, parameters=params, jobs=args.jobs,
+                          prepare=lambda: _shared_datasets(args.quick))
+    except NotebooksFailed as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
     total = sum(t for _, t in timings)
-    print(f"all {len(timings)} notebook(s) ran in {total:.1f} s")
+    print(f"all {len(timings)} notebook(s) ran; their times add up to {total:.1f} s")
     return 0
 
 
@@ -241,6 +260,9 @@ def main(argv: list[str] | None = None) -> int:
     nb.add_argument("names", nargs="*", help="notebook stems (default: all)")
     nb.add_argument("--quick", action="store_true", help="quick mode: CI budget, figures to build/figures")
     nb.add_argument("--seed", type=int, default=None, help="override the notebooks' SEED")
+    nb.add_argument("--jobs", type=int, default=1,
+                    help="lanes: notebooks run at once, one process and one thread each (default 1; "
+                         "`make figures` uses 2)")
     nb.set_defaults(func=_cmd_notebooks)
     data = sub.add_parser("data", help="check and fetch the registry's data files")
     data.set_defaults(func=_cmd_data)

@@ -29,7 +29,6 @@ open3d's tensor reader show it as a scalar field).
 
 from __future__ import annotations
 
-import contextlib
 import itertools
 import os
 from dataclasses import dataclass, field
@@ -37,6 +36,8 @@ from pathlib import Path
 from typing import Callable, Iterator
 
 import numpy as np
+
+from studyutils.study.paths import atomic_path  # noqa: F401  (re-exported: the writers here use it)
 
 SONAR_KINDS = ("xtf", "gsf", "all")
 CLOUD_KINDS = ("ply", "pcd")
@@ -217,19 +218,6 @@ def check_output(dest, suffixes: tuple[str, ...] = OUTPUT_SUFFIXES) -> Path:
     if not os.access(folder, os.W_OK):
         raise PermissionError(f"output folder {folder} is not writable")
     return dest
-
-
-@contextlib.contextmanager
-def atomic_path(dest):
-    """A temporary path beside ``dest`` (same suffix) that is renamed to ``dest`` on success and
-    removed on any error."""
-    dest = Path(dest)
-    tmp = dest.with_name(f".{dest.stem}.partial-{os.getpid()}{dest.suffix}")
-    try:
-        yield tmp
-        os.replace(tmp, dest)
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
 def write_cloud(path, points: np.ndarray, variance: np.ndarray | None = None) -> Path:

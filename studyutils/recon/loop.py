@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from studyutils.study import paths
 from studyutils.study.config import StudyConfig, to_dict
 
 RNG_KEYS = ("rng_state", "torch_rng_state")
@@ -47,9 +48,8 @@ def write_checkpoint(path: Path, net: torch.nn.Module, payload: dict,
     if optimizer is not None:
         payload["optimizer"] = optimizer.state_dict()
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    torch.save(payload, tmp)
-    tmp.replace(path)
+    with paths.atomic_path(path) as tmp:
+        torch.save(payload, tmp)
 
 
 def without_budget(config: dict) -> dict:

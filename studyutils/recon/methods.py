@@ -207,9 +207,8 @@ def save_clouds(path: Path, **lists) -> None:
         raise ValueError("every list needs the same per-frame sizes")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, offsets=np.concatenate([[0], np.cumsum(sizes[0])]), **{k: np.concatenate(v) for k, v in lists.items()})
-    tmp.replace(path)
+    with paths.atomic_path(path) as tmp:
+        np.savez(tmp, offsets=np.concatenate([[0], np.cumsum(sizes[0])]), **{k: np.concatenate(v) for k, v in lists.items()})
 
 
 def load_clouds(path: Path, *names: str) -> tuple[list[np.ndarray], ...]:

@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from studyutils.study import paths
 from studyutils.study.config import StudyConfig
 
 
@@ -73,9 +74,8 @@ def sampling_path(checkpoint: Path) -> Path:
 def write(checkpoint: Path, sweep: dict, chosen: dict, meta: dict) -> Path:
     """Write the sweep and the choice beside ``checkpoint`` (atomically)."""
     path = sampling_path(checkpoint)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps({"checkpoint": Path(checkpoint).name, "chosen": chosen, **meta, **sweep}, indent=1) + "\n")
-    tmp.replace(path)
+    with paths.atomic_path(path) as tmp:
+        tmp.write_text(json.dumps({"checkpoint": Path(checkpoint).name, "chosen": chosen, **meta, **sweep}, indent=1) + "\n")
     return path
 
 

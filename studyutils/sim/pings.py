@@ -51,7 +51,6 @@ def _load_or_build(cfg: StudyConfig, family: str, progress: bool) -> list[np.nda
     points = [np.asarray(p.points, dtype=np.float32).astype(np.float64) for p in pings]
     offsets = np.concatenate([[0], np.cumsum([len(p) for p in points])])
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, points=np.concatenate(points).astype(np.float32), offsets=offsets)
-    tmp.replace(path)
+    with paths.atomic_path(path) as tmp:
+        np.savez(tmp, points=np.concatenate(points).astype(np.float32), offsets=offsets)
     return points

@@ -100,7 +100,8 @@ def save_numbers(stem: str, numbers: dict, cfg: StudyConfig | None = None, folde
         raise ValueError(f"a figure stem is a plain file name without extension, got {stem!r}")
     path = Path(folder or paths.figures_dir()) / f"{stem}.json"
     payload = {"stem": stem, "numbers": _plain(numbers), "provenance": provenance(cfg)}
-    path.write_text(json.dumps(payload, indent=2, sort_keys=False) + "\n")
+    with paths.atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(payload, indent=2, sort_keys=False) + "\n")
     return path
 
 

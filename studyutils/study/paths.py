@@ -15,6 +15,7 @@ it. The variables (all optional):
 
 from __future__ import annotations
 
+import contextlib
 import os
 from pathlib import Path
 
@@ -53,3 +54,18 @@ def figures_dir() -> Path:
     path = _env_path(ENV_FIGURES_DIR) or ROOT / "figures"
     path.mkdir(parents=True, exist_ok=True)
     return path
+
+
+@contextlib.contextmanager
+def atomic_path(dest):
+    """A temporary path beside ``dest`` (same suffix, this process's id in its name) that is
+    renamed to ``dest`` on success and removed on any error: a killed run never leaves a
+    truncated file, and two processes writing the same cache entry at once (the two lanes of
+    ``python -m studyutils notebooks --jobs 2``) never write into one temporary file."""
+    dest = Path(dest)
+    tmp = dest.with_name(f".{dest.stem}.partial-{os.getpid()}{dest.suffix}")
+    try:
+        yield tmp
+        os.replace(tmp, dest)
+    finally:
+        tmp.unlink(missing_ok=True)

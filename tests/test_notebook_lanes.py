@@ -1,0 +1,86 @@
+"""The parallel notebook runner (`python -m studyutils notebooks --jobs 2`): its order and its lanes.
+
+The lanes are tested with stand-in commands (a notebook run takes minutes); the notebooks
+themselves run in tests/test_notebooks.py.
+"""
+
+import sys
+
+import pytest
+
+from studyutils.study import notebooks
+
+STEMS = [p.stem for p in notebooks.notebook_paths()]
+
+
+def test_every_notebook_has_a_cost_hint_and_the_tables_name_real_notebooks():
+    assert set(notebooks.COST_HINT_S) == set(STEMS)
+    named = set(notebooks.AFTER) | {d for deps in notebooks.AFTER.values() for d in deps} | set(notebooks.ALONE)
+    assert named <= set(STEMS)
+
+
+def test_one_lane_keeps_the_name_order():
+    assert notebooks.schedule(STEMS, 1) == [[s] for s in STEMS]
+
+
+def test_two_lanes_respect_after_and_alone_and_start_the_longest_first():
+    waves = notebooks.schedule(STEMS, 2)
+    order = [s for wave in waves for s in wave]
+    assert sorted(order) == sorted(STEMS)
+    assert waves[0] == ["tab1_reconstruction", "fig07_fig08_global_ptm"]  # the two longest, no AFTER
+    for stem, deps in notebooks.AFTER.items():
+        for d in deps:
+            assert order.index(d) < order.index(stem), (d, stem)
+    # the timing notebooks start last, each in a wave of its own
+    assert order[-len(notebooks.ALONE):] == list(notebooks.ALONE)
+    assert all(len(w) == 1 for w in waves if w[0] in notebooks.ALONE)
+
+
+def test_a_subset_ignores_dependencies_outside_the_run():
+    assert notebooks.schedule(["tab2_ablation", "closed_loop"], 2) == [["tab2_ablation"], ["closed_loop"]]
+
+
+def _fake_lanes(monkeypatch, tmp_path, scripts: dict):
+    """Run the lanes with ``scripts[stem]`` (Python source) in place of each notebook."""
+    monkeypatch.setattr(notebooks.paths, "BUILD_DIR", tmp_path)
+    monkeypatch.setattr(notebooks, "_command", lambda stem, quick, params: [sys.executable, "-c", scripts[stem]])
+    return lambda jobs: notebooks._run_lanes(list(scripts), True, None, jobs)
+
+
+def test_lanes_run_at_once_and_keep_each_notebooks_log(monkeypatch, tmp_path):
+    # two notebooks that each wait for the other's start: they finish only if they ran at once
+    a, b = tmp_path / "a.started", tmp_path / "b.started"
+    wait = "import pathlib, time\npathlib.Path({me!r}).touch()\nt = time.time()\n" \
+           "while not pathlib.Path({other!r}).exists():\n    assert time.time() - t < 20, 'not parallel'\n" \
+           "    time.sleep(0.05)\nprint('ran {name}')"
+    run = _fake_lanes(monkeypatch, tmp_path, {
+        "fig06_sensitivity": wait.format(me=str(a), other=str(b), name="fig06"),
+        "fig04_qualitative": wait.format(me=str(b), other=str(a), name="fig04")})
+    timings = run(2)
+    assert {s for s, _ in timings} == {"fig06_sensitivity", "fig04_qualitative"}
+    assert (tmp_path / "logs" / "notebooks" / "fig06_sensitivity_quick.log").read_text().strip() == "ran fig06"
+
+
+def test_a_failing_notebook_stops_new_starts_and_is_named(monkeypatch, tmp_path):
+    run = _fake_lanes(monkeypatch, tmp_path, {
+        "tab1_reconstruction": "import sys; print('boom: bad cell'); sys.exit(3)",
+        "tab2_ablation": "print('never')",          # waits for tab1 (AFTER), so never starts
+        "tab4_runtime": "print('never')"})         # ALONE, after the rest
+    with pytest.raises(notebooks.NotebooksFailed, match="tab1_reconstruction.*not started: tab2_ablation, tab4_runtime"):
+        run(2)
+    assert "boom" in (tmp_path / "logs" / "notebooks" / "tab1_reconstruction_quick.log").read_text()
+    assert not (tmp_path / "logs" / "notebooks" / "tab2_ablation_quick.log").exists()
+
+
+def test_parallel_runs_refuse_parameters_they_cannot_pass():
+    with pytest.raises(ValueError, match="SEED only"):
+        notebooks._command("tab1_reconstruction", True, {"SEED": 1, "FRAMES": 3})
+    assert notebooks._command("tab1_reconstruction", True, {"SEED": 1})[-3:] == ["--quick", "--seed", "1"]
+
+
+def test_the_cli_refuses_zero_lanes_in_one_line(capsys):
+    from studyutils import cli
+
+    assert cli.main(["notebooks", "fig00_dataset", "--jobs", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["error: jobs must be at least 1, got 0"]
