@@ -23,7 +23,7 @@
 # **Deviations from the paper:** CPU sizes (N = 4,000 points in, 20,000 out, the paper's real-world
 # density; 25-40 min of training per model on one core for ours, LiDiff, Grad-PU, and a shorter
 # budget on a shared core for PUDM and PoinTr, so fewer steps (listed below the table); 10 solver
-# steps and guidance w = 6,
+# steps and guidance w = 4 (the paper: 6),
 # chosen on the validation split). Every method is
 # conditioned on the whole gated frame; the diffusion models start from replicas spread evenly
 # over its footprint and keep the measured points in their output (issue 13; both chosen on
@@ -331,6 +331,14 @@ if ratio:
 # LiDiff's std regulariser) sat at 1.2-1.45 below t of about 100, so the last solver steps added
 # noise (DESIGN.md sec. 12); the point branch and the plain MSE loss are meant to bring every t
 # below 1 (issue 13's target, checked below).
+#
+# The dashed line is a yardstick for what can be undone at all: each point's depth predicted by the
+# least-squares plane through its 16 nearest *noisy* neighbours, its implied normal noise scaled
+# by the best factor fitted on the truth (so optimistic), the (x, y) noise of a surface sample left
+# as it is (`diagnostics.local_plane_bound`). Where it sits at 1, the noise is smaller than the
+# seabed's own relief between neighbouring ground-truth points, and nothing local is left to
+# remove; a network's ratio above 1 there means it adds noise. Which steps a sampler evaluates
+# is printed below it: the study's 10 steps and the fast 3 never call the network below t = 100.
 
 # %%
 from studyutils.recon import diagnostics
@@ -351,12 +359,26 @@ for m in [m for m in ("lidiff", "ours", "pudm") if m in results["ur"]]:
                    "ratio_per_frame": [f[k]["ratio"] for f in per_frame]} for k, t in enumerate(TS)]
     ax.semilogx(TS, [r["ratio"] for r in denoise[m]], "o-", label=LABELS[m])
     print(LABELS[m], " ".join(f"t={r['t']}: {r['ratio']:.2f}" for r in denoise[m]))
+sigma_t = diagnostics.noise_m(CFG.model, TS)
+bound_per_frame = [diagnostics.local_plane_bound(ds_ur.gt[i0].astype(float), sigma_t, k=16, seed=SEED)
+                   for i0 in diag_frames]
+bound = [{"t": t, "sigma_m": sigma_t[k], "ratio": float(np.mean([f[k]["ratio"] for f in bound_per_frame])),
+          "ratio_per_frame": [f[k]["ratio"] for f in bound_per_frame]} for k, t in enumerate(TS)]
+ax.semilogx(TS, [r["ratio"] for r in bound], "k--", lw=1.2, label="local plane, best scale (yardstick)")
+print("yardstick", " ".join(f"t={r['t']} (sigma {100 * r['sigma_m']:.1f} cm): {r['ratio']:.3f}" for r in bound))
+visited = {n: diagnostics.solver_timesteps(CFG.model, n) for n in sorted({3, CFG.model.sample_steps, 50})}
+for n, ts_n in visited.items():
+    print(f"{n} solver steps call the network at t = {ts_n if n <= 20 else f'{ts_n[:3]} ... {ts_n[-3:]}'}")
 ax.axhline(1.0, color="k", lw=0.8)
 ax.axhline(np.sqrt(2), color="0.5", lw=0.8, ls="--")
+ax.axvspan(min(TS) * 0.8, min(visited[CFG.model.sample_steps]), color="0.9", zorder=0,
+           label=f"never called by the study's {CFG.model.sample_steps} steps")
 ax.set(xlabel="diffusion step t", ylabel="one-step x0 error / error of x0 = x_t",
        title=f"URTerrain-like validation frames {diag_frames}: below 1 the network removes noise")
-ax.legend()
-figures.save_figure(fig, "tab1_reconstruction_denoising", {"frames": diag_frames, "denoising": denoise}, CFG)
+ax.legend(fontsize=8)
+figures.save_figure(fig, "tab1_reconstruction_denoising", {"frames": diag_frames, "denoising": denoise,
+                                                           "local_plane_bound": bound, "solver_steps_t": visited,
+                                                           "study_steps": CFG.model.sample_steps}, CFG)
 
 # %% [markdown]
 # ## Check: the paper's claims
@@ -407,6 +429,9 @@ for fam in FAMILIES:
 if "ours" in denoise:  # (sanity, issue 13's target) the network removes noise at every step
     verdicts["ur: (sanity) ours' one-step denoising ratio below 1 at every t (validation)"] = bool(
         max(r["ratio"] for r in denoise["ours"]) < 1.0)
+    called = [r for r in denoise["ours"] if r["t"] >= min(visited[CFG.model.sample_steps])]
+    verdicts["ur: (sanity) ours' one-step denoising ratio below 1 at every t the study's sampler calls"] = bool(
+        max(r["ratio"] for r in called) < 1.0)
 if beats_input:  # (beyond the paper) a reconstruction must never be worse than its own input
     verdicts["ur: (beyond the paper) ours beats its gated input on every frame at every density"] = bool(
         all(b["frames_better"] == b["frames"] for b in beats_input.values()))

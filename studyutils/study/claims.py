@@ -49,6 +49,18 @@ def _t2(get, methods_):
     return ", ".join(f"{m} {summ[m]['cd_mean']:.3f}/{summ[m]['fscore_mean']:.3f}" for m in methods_)
 
 
+def _called_ratio(den: dict) -> str:
+    """Ours' largest one-step ratio at the steps the study's sampler calls, and the yardstick below."""
+    t_min = min(den["solver_steps_t"][str(den["study_steps"])])
+    ours = [r for r in den["denoising"]["ours"] if r["t"] >= t_min]
+    below = [r for r in den["denoising"]["ours"] if r["t"] < t_min]
+    bound = {r["t"]: r["ratio"] for r in den["local_plane_bound"]}
+    text = f"max {max(r['ratio'] for r in ours):.2f} at t >= {t_min}"
+    if below:
+        text += "; below: " + ", ".join(f"t={r['t']} {r['ratio']:.2f} (yardstick {bound[r['t']]:.2f})" for r in below)
+    return text
+
+
 def _v(stem, key):
     return lambda get: get(stem)["verdicts"][key]
 
@@ -89,6 +101,11 @@ CLAIMS = [
           "(validation frames)", "-",
           lambda g: "max ratio " + f"{max(r['ratio'] for r in g('tab1_reconstruction_denoising')['denoising']['ours']):.2f}",
           _v("tab1_reconstruction_claims", "ur: (sanity) ours' one-step denoising ratio below 1 at every t (validation)"),
+          "tab1_reconstruction"),
+    Claim("(sanity, not in the paper)", "URTerrain: ours' one-step denoising beats doing nothing at every t the "
+          "study's sampler calls (validation frames; below them, the local-plane yardstick)", "-",
+          lambda g: _called_ratio(g("tab1_reconstruction_denoising")),
+          _v("tab1_reconstruction_claims", "ur: (sanity) ours' one-step denoising ratio below 1 at every t the study's sampler calls"),
           "tab1_reconstruction"),
     Claim("(sanity, not in the paper)", "URTerrain: the reverse process improves on its start x_T (CD)",
           "-", lambda g: _cd(g, "ur", ["ours", "x_t"]),
