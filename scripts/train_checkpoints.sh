@@ -32,7 +32,7 @@ lane_a() {
     run ur ours_s ur_ours_s_full --steps "$s" --minutes 60      # Table II: shipped in session 4 (41 min)
     run ur pudm ur_pudm_full --minutes 30                       # shipped in session 4 (shared core)
     run ur pointr ur_pointr_full --minutes 15                   # shipped in session 4 (shared core)
-    run ur ours ur_ours_full_sweep_depth3 --steps "$s" --minutes 60 --tag sweep_depth3 --set model.attention_depth=3
+    run ur ours ur_ours_full_sweep_depth3 --steps "$s" --minutes 60 --tag sweep_depth3 --set model.attention_depth=3   # shipped in session 7 (29 min, shared core)
     run ur ours ur_ours_full_sweep_voxel1.0 --steps "$s" --minutes 60 --tag sweep_voxel1.0 --set model.voxel_m=1.0   # shipped in session 6 (35 min, shared core)
 }
 
