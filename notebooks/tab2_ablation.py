@@ -27,10 +27,12 @@
 # same test frames.
 #
 # **Outputs:** `tab2_ablation.png` (the table), `tab2_ablation_frames.png` (paired per-frame
-# differences against LiDiff), `tab2_ablation.json`, `tab2_ablation_claims.json`.
+# differences against LiDiff), `tab2_ablation_switched_off.png` (each trained model with its
+# attention switched off at test time), `tab2_ablation.json`, `tab2_ablation_claims.json`.
 #
-# **Runtime:** quick about 30 s; full about 5 min the first time (4 models x 42 test frames, about
-# 1.5 s per frame), seconds afterwards (shared, cached reconstructions with `tab1_reconstruction`).
+# **Runtime:** quick about 30 s; full about 10 min the first time (4 models x 42 test frames and 5
+# switched-off runs x 21, about 3 s per frame), seconds afterwards (cached reconstructions, the
+# Ours and LiDiff ones shared with `tab1_reconstruction`).
 
 # %% tags=["parameters"]
 QUICK: bool = False
@@ -119,6 +121,44 @@ ax.legend(fontsize=8)
 figures.save_figure(fig, "tab2_ablation_frames", {"paired": paired}, CFG)
 
 # %% [markdown]
+# ## What the trained attention contributes: switched off at test time
+# Table II compares models trained apart, so a difference mixes what the attention adds with how
+# each training run went. Here each trained model runs again with its attention module switched
+# off (`methods.reconstruct_frames(..., ablate=...)`: the module is skipped and its input passes
+# on unchanged; every other weight is the trained one), on every second test frame, paired with
+# the same model as trained. A CD rise means the trained network relies on the attention; no
+# change means it learnt to do without it, which would explain a variant that does not beat
+# LiDiff.
+
+# %%
+ABLATIONS = [(m, off) for m, off in (("ours_s", ("spatial",)), ("ours_t", ("temporal",)), ("ours", ("spatial",)),
+                                     ("ours", ("temporal",)), ("ours", ("spatial", "temporal"))) if m in RUN]
+sub = list(range(0, len(idx), 2))
+switched = {}
+for m, off in ABLATIONS:
+    r = methods.evaluate(m, ds, [idx[k] for k in sub], CFG, train_family="ur", seed=SEED, ablate=off)
+    on = [results[m]["cd_m"][k] for k in sub]
+    mean_diff, lo, hi = stats.paired_bootstrap(r["cd_m"], on, rng)
+    name = f"{methods.LABELS[m]} without {' and '.join(off)}"
+    switched[name] = {"model": m, "off": list(off), "cd_mean": r["cd_mean"], "cd_mean_as_trained": float(np.mean(on)),
+                      "fscore_mean": r["fscore_mean"], "mean_diff_m": mean_diff, "ci90_m": [lo, hi],
+                      "share_worse": float((np.array(r["cd_m"]) > np.array(on)).mean())}
+    print(f"{name:32s} CD {r['cd_mean']:.4f} m (as trained {np.mean(on):.4f}): {mean_diff:+.4f} m "
+          f"(90 % CI {lo:+.4f} .. {hi:+.4f}), worse on {100 * switched[name]['share_worse']:.0f} % of {len(sub)} frames")
+if switched:
+    fig, ax = plt.subplots(figsize=(8, 0.5 + 0.45 * len(switched)), layout="constrained")
+    names = list(switched)
+    mid = [switched[n]["mean_diff_m"] for n in names]
+    err = np.array([[switched[n]["mean_diff_m"] - switched[n]["ci90_m"][0], switched[n]["ci90_m"][1] - switched[n]["mean_diff_m"]]
+                    for n in names]).T
+    ax.barh(names, mid, xerr=err, color="tab:purple", alpha=0.7, capsize=3)
+    ax.axvline(0, color="k", lw=0.8)
+    ax.invert_yaxis()
+    ax.set(xlabel="CD with the attention off minus as trained (m; 90 % CI)",
+           title=f"What each trained attention contributes ({len(sub)} URTerrain-like test frames)")
+    figures.save_figure(fig, "tab2_ablation_switched_off", {"frames": [int(idx[k]) for k in sub], "switched_off": switched}, CFG)
+
+# %% [markdown]
 # ## Check: the paper's claims
 # Verdicts are printed and stored; a failed claim is flagged CLAIM NOT REPRODUCED. In quick mode
 # the checkpoints are 40-step toys and only the asserts matter. The asserts check that all four
@@ -147,10 +187,13 @@ verdicts = {
     "CD alone: Ours below Ours-S and Ours-T": check(ORDER, lambda: cd["ours"] < min(cd["ours_s"], cd["ours_t"])),
     "CD alone: Ours below LiDiff (90 % CI below 0)": check(("ours", "lidiff"), lambda: paired["ours"]["ci90_m"][1] < 0),
 }
+both_off = "Ours without spatial and temporal"
+verdicts["(beyond the paper) the trained Ours relies on its attention (CD rises with both off, 90 % CI above 0)"] = (
+    bool(switched[both_off]["ci90_m"][0] > 0) if both_off in switched else NOT_RUN)
 for k, v in verdicts.items():
     print(f"{k:60s} {v}{'   <- CLAIM NOT REPRODUCED' if v is False else ''}")
 figures.save_numbers("tab2_ablation_claims", {"verdicts": verdicts, "summary": summary, "paired": paired,
-                                              "checkpoints": ckpts}, CFG)
+                                              "switched_off": switched, "checkpoints": ckpts}, CFG)
 assert {"lidiff", "ours"} <= set(RUN), "Table II needs at least LiDiff and Ours"
 assert all(len(results[m]["cd_m"]) == len(idx) and np.isfinite(results[m]["cd_m"]).all() for m in RUN)
 assert all(0 <= fs[m] <= 1 for m in RUN)

@@ -390,3 +390,28 @@ def test_memo_query_answers_as_the_tree_does():
         np.testing.assert_array_equal(got, tree.query((q + 0.5).astype(np.float32))[1])
     assert len(memo["keys"]) == len(np.unique(memo["keys"])) and (np.diff(memo["keys"]) > 0).all()
     assert _voxel_keys(np.array([[0, 2**20, 0, 0]])) is None   # too large to pack: no memo
+
+
+def test_switching_an_attention_off_is_checked_and_changes_the_output(quick_ur):
+    """methods.reconstruct_frames(..., ablate=...): unknown names and absent modules are refused;
+    switching the spatial attention off in a trained Ours changes its output (the module is used)."""
+    import numpy as np
+    import pytest
+
+    from studyutils.recon import methods
+
+    cfg, ds = quick_ur
+    if not methods.available("ours", cfg, "ur"):
+        pytest.skip("no quick Ours checkpoint")
+    i = [int(ds.indices("test")[0])]
+    with pytest.raises(ValueError, match="unknown attention"):
+        methods.reconstruct_frames("ours", ds, i, cfg, ablate=("fusion",), cache=False)
+    with pytest.raises(ValueError, match="no spatial attention"):
+        methods.reconstruct_frames("lidiff", ds, i, cfg, ablate=("spatial",), cache=False)
+    with pytest.raises(ValueError, match="diffusion methods only"):
+        methods.reconstruct_frames("gp", ds, i, cfg, ablate=("spatial",), cache=False)
+    on = methods.reconstruct_frames("ours", ds, i, cfg, cache=False)[0]
+    off = methods.reconstruct_frames("ours", ds, i, cfg, ablate=("spatial",), cache=False)[0]
+    assert on.shape == off.shape and not np.allclose(on, off)
+    assert methods.cache_key("ours", ds, i, cfg, "ur", 0, 4, 4.0, "", None, "area", "hull") != \
+        methods.cache_key("ours", ds, i, cfg, "ur", 0, 4, 4.0, "", None, "area", "hull", ablate=("spatial",))

@@ -63,8 +63,12 @@ def available(method: str, cfg: StudyConfig, train_family: str = "ur", tag: str 
     return method in BASELINES or checkpoint_path(method, cfg, train_family, tag).is_file()
 
 
+ATTENTIONS = ("spatial", "temporal")
+"""The attention modules :func:`reconstruct_frames` can switch off in a trained model (``ablate``)."""
+
+
 def cache_key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag, density, start, merge,
-              extra: dict | None = None) -> str:
+              extra: dict | None = None, ablate: tuple = ()) -> str:
     """The cache key of ``method``'s reconstructions of frames ``indices`` (settings resolved, as
     :func:`reconstruct_frames` passes them); ``extra``: further parts for a derived cache (e.g.
     the S-run spread of :func:`studyutils.nav.mapstats.spread_frames`)."""
@@ -79,6 +83,8 @@ def cache_key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag
                      start=start, keep=merge, code=code_version())
         if merge != "none":
             parts["surface"] = [cfg.model.surface_k, cfg.model.surface_weight]
+        if ablate:
+            parts["ablate"] = sorted(ablate)
     elif method in UPSAMPLERS:
         from studyutils.recon.upsamplers import code_version
 
@@ -118,7 +124,7 @@ def input_frames(ds, i: int, cfg: StudyConfig, density=None, seed: int = 0) -> t
 def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family: str = "ur", seed: int = 0,
                        steps: int | None = None, guidance: float | None = None, progress: bool = False,
                        cache: bool = True, tag: str = "", density=None, start: str | None = None,
-                       merge: str | None = None) -> list[np.ndarray]:
+                       merge: str | None = None, ablate: tuple = ()) -> list[np.ndarray]:
     """Reconstructions of frames ``indices`` of dataset ``ds`` by ``method``: list of (rN, 3).
 
     ``tag`` picks a diffusion checkpoint trained with overridden settings (e.g. ``sweep_depth2``);
@@ -126,7 +132,9 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
     settings, :class:`~studyutils.study.config.ModelConfig`) apply to the diffusion methods only
     (``start`` also to ``x_t``);
     ``density`` picks the input (module doc). The output has r x N points whatever the input
-    size (``raw`` returns the input itself).
+    size (``raw`` returns the input itself). ``ablate`` (diffusion methods): attention modules of
+    :data:`ATTENTIONS` switched off in the trained model at test time (the module skipped: its
+    input passes on unchanged), to measure what the trained attention contributes.
     """
     from tqdm.auto import tqdm
 
@@ -140,6 +148,11 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
     n, m = cfg.data.points_per_frame, cfg.data.points_per_frame * cfg.data.gt_ratio
     if tag and method not in DIFFUSION:
         raise ValueError(f"tag {tag!r} applies to the diffusion methods only, not {method!r}")
+    ablate = tuple(sorted(set(ablate)))
+    if ablate and method not in DIFFUSION:
+        raise ValueError(f"ablate applies to the diffusion methods only, not {method!r}")
+    if set(ablate) - set(ATTENTIONS):
+        raise ValueError(f"unknown attention(s) {sorted(set(ablate) - set(ATTENTIONS))}; choose from {ATTENTIONS}")
     ckpt = checkpoint_path(method, cfg, train_family, tag)
     if method in LEARNED and not ckpt.is_file():
         from studyutils.recon import train, upsamplers
@@ -147,8 +160,9 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
         (upsamplers.load if method in UPSAMPLERS else train.load_checkpoint)(ckpt)  # the clear "no checkpoint" error
     if method == "gt_clean":
         return [ds.gt_clean[i].astype(np.float64) for i in indices]
-    key = cache_key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag, density, start, merge)
-    path = paths.cache_dir() / "recon" / f"{method}{'_' + tag if tag else ''}_{key}.npz"
+    key = cache_key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag, density, start, merge,
+                    ablate=ablate)
+    path = paths.cache_dir() / "recon" / f"{method}{'_' + tag if tag else ''}{'_no_' + '_'.join(ablate) if ablate else ''}_{key}.npz"
     if cache and path.is_file():
         return load_clouds(path, "points")[0]
     recon = net = None
@@ -160,6 +174,10 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
         recon, _, _ = load_checkpoint(ckpt)  # any density in: the output size is this preset's m
         recon.cfg = replace(recon.cfg, start=start, merge=merge, surface_k=cfg.model.surface_k,
                             surface_weight=cfg.model.surface_weight)  # ModelConfig checks the values
+        for name in ablate:
+            if getattr(recon.net, name) is None:
+                raise ValueError(f"{method} has no {name} attention to switch off")
+            setattr(recon.net, name, None)
     elif method in UPSAMPLERS:
         from studyutils.recon import upsamplers
 

@@ -124,6 +124,11 @@ CLAIMS = [
     Claim("Table II", "both attentions help most (Ours best of the four)", "CD 0.718, FS 0.900",
           lambda g: _t2(g, ("ours", "ours_s", "ours_t", "lidiff")),
           _v("tab2_ablation_claims", "both help most (Ours best in CD and FS)"), "tab2_ablation"),
+    Claim("(beyond the paper)", "the trained Ours relies on its attention: switched off at test time, CD rises",
+          "-", lambda g: ", ".join(f"{k}: {v['mean_diff_m']:+.4f} m (CI {v['ci90_m'][0]:+.4f} .. {v['ci90_m'][1]:+.4f})"
+                                   for k, v in g("tab2_ablation_claims")["switched_off"].items()),
+          _v("tab2_ablation_claims", "(beyond the paper) the trained Ours relies on its attention (CD rises with both "
+             "off, 90 % CI above 0)"), "tab2_ablation"),
     Claim("Fig. 4", "Mid-I fills obstacles: near relief it leaves the seabed more than ours", "qualitative",
           lambda g: ", ".join(f"{m} {100 * s:.1f} % off" for m, s in g("fig04_qualitative_claims")["share_off_in_relief"].items()
                               if m in ("mid_i", "ours")),
