@@ -389,12 +389,26 @@ figures.save_figure(fig, "tab1_reconstruction_denoising", {"frames": diag_frames
 # quick mode the checkpoints are 40-step toys, so only the asserts matter there. Where the best
 # F-score belongs to another method, the precision and recall printed beside it show which side
 # loses it (FS-0.5 weighs precision: a method whose points lie between the measured ones, like
-# Grad-PU's midpoints, keeps the gated input's precision).
+# Grad-PU's midpoints, keeps the gated input's precision). Beside the means, the paired
+# per-frame differences of ours against LiDiff and against the best other method (paired
+# bootstrap 90 % intervals, as in Table II) say whether a small margin is more than noise.
 
 # %%
-verdicts, pr = {}, {}
+from studyutils.study import stats
+
+verdicts, pr, paired = {}, {}, {}
+rng_pair = np.random.default_rng(SEED)
 for fam in FAMILIES:
     res = results[fam]
+    for other in [m for m in ("lidiff", "gradpu", "gp") if m in res and "ours" in res]:
+        d_cd = stats.paired_bootstrap(res["ours"]["cd_m"], res[other]["cd_m"], rng_pair)
+        d_fs = stats.paired_bootstrap(res["ours"]["fscore"], res[other]["fscore"], rng_pair)
+        paired[f"{fam}: ours - {other}"] = {"cd_mean_diff_m": d_cd[0], "cd_ci90_m": [d_cd[1], d_cd[2]],
+                                            "fs_mean_diff": d_fs[0], "fs_ci90": [d_fs[1], d_fs[2]],
+                                            "cd_share_better": float(np.mean(np.array(res["ours"]["cd_m"]) < res[other]["cd_m"]))}
+        print(f"{fam}: ours - {LABELS[other]:8s} CD {d_cd[0]:+.4f} m (90 % CI {d_cd[1]:+.4f} .. {d_cd[2]:+.4f}, lower on "
+              f"{100 * paired[f'{fam}: ours - {other}']['cd_share_better']:.0f} % of frames), FS {d_fs[0]:+.4f} "
+              f"({d_fs[1]:+.4f} .. {d_fs[2]:+.4f})")
     if "ours" in res and "lidiff" in res:
         verdicts[f"{fam}: ours beats LiDiff (CD and FS)"] = bool(
             res["ours"]["cd_mean"] < res["lidiff"]["cd_mean"] and res["ours"]["fscore_mean"] > res["lidiff"]["fscore_mean"])
@@ -437,7 +451,7 @@ if beats_input:  # (beyond the paper) a reconstruction must never be worse than 
         all(b["frames_better"] == b["frames"] for b in beats_input.values()))
 for k, v in verdicts.items():
     print(f"{k:55s} {v}{'' if v is not False else '   <- CLAIM NOT REPRODUCED'}")
-figures.save_numbers("tab1_reconstruction_claims", {"verdicts": verdicts, "summary": summary,
+figures.save_numbers("tab1_reconstruction_claims", {"verdicts": verdicts, "summary": summary, "paired": paired,
                                                     "ours_vs_gated_input": beats_input, "precision_recall": pr}, CFG)
 for fam in FAMILIES:
     ds_frames = len(dsm.build_dataset(CFG, fam, progress=False).indices("test"))

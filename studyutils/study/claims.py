@@ -49,6 +49,15 @@ def _t2(get, methods_):
     return ", ".join(f"{m} {summ[m]['cd_mean']:.3f}/{summ[m]['fscore_mean']:.3f}" for m in methods_)
 
 
+def _paired(get, fam, other) -> str:
+    """``; paired CD ours - other +x (90 % CI lo .. hi)`` from tab1's claims, when it has them."""
+    p = get("tab1_reconstruction_claims").get("paired", {}).get(f"{fam}: ours - {other}")
+    if not p:
+        return ""
+    lo, hi = p["cd_ci90_m"]
+    return f"; paired CD {p['cd_mean_diff_m']:+.4f} m (90 % CI {lo:+.4f} .. {hi:+.4f})"
+
+
 def _called_ratio(den: dict) -> str:
     """Ours' largest one-step ratio at the steps the study's sampler calls, and the yardstick below."""
     t_min = min(den["solver_steps_t"][str(den["study_steps"])])
@@ -67,10 +76,12 @@ def _v(stem, key):
 
 CLAIMS = [
     Claim("Table I", "URTerrain: ours beats LiDiff (CD and FS-0.5)", "CD/FS ours 0.718/0.900, LiDiff 0.845/0.871",
-          lambda g: _cd(g, "ur", ["ours", "lidiff"]), _v("tab1_reconstruction_claims", "ur: ours beats LiDiff (CD and FS)"),
+          lambda g: _cd(g, "ur", ["ours", "lidiff"]) + _paired(g, "ur", "lidiff"),
+          _v("tab1_reconstruction_claims", "ur: ours beats LiDiff (CD and FS)"),
           "tab1_reconstruction"),
     Claim("Table I", "RMTerrain: ours beats LiDiff (CD and FS-0.5)", "CD/FS ours 1.281/0.897, LiDiff 1.375/0.849",
-          lambda g: _cd(g, "rm", ["ours", "lidiff"]), _v("tab1_reconstruction_claims", "rm: ours beats LiDiff (CD and FS)"),
+          lambda g: _cd(g, "rm", ["ours", "lidiff"]) + _paired(g, "rm", "lidiff"),
+          _v("tab1_reconstruction_claims", "rm: ours beats LiDiff (CD and FS)"),
           "tab1_reconstruction"),
     Claim("Table I", "URTerrain: local diffusion (LiDiff, ours) beats the normalising methods (CD)",
           "CD PUDM 1.009, Grad-PU 21.5, PoinTr 15.2 vs 0.718-0.845",
