@@ -63,12 +63,14 @@ def test_choose_takes_the_fewest_steps_within_tolerance():
         validation.choose({"best_guidance": 9.0, "grid": sweep["grid"]})
 
 
-def test_full_preset_samples_as_its_validation_chose():
+@pytest.mark.parametrize("family", ["ur", "rm"])
+def test_full_preset_samples_as_its_validation_chose(family):
     """The full preset's guidance and steps are the ones `python -m studyutils validate` chose for
-    the shipped URTerrain-like Ours on its validation split (one setting serves every model)."""
-    record = validation.read(shipped_checkpoint("ur", "ours", "full"))
+    the shipped Ours on its validation split; one setting serves every model, so where the
+    RMTerrain-like Ours was validated too, its choice must agree."""
+    record = validation.read(shipped_checkpoint(family, "ours", "full"))
     if record is None:
-        pytest.skip("ur_ours_full has not been validated")
+        pytest.skip(f"{family}_ours_full has not been validated")
     full = config.get_preset("full").model
-    assert record["split"] == "val" and record["preset"] == "full"
+    assert record["split"] == "val" and record["preset"] == "full" and record["dataset"] == family
     assert (full.guidance, full.sample_steps) == (record["chosen"]["guidance"], record["chosen"]["steps"])
