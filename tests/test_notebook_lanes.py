@@ -84,3 +84,37 @@ def test_the_cli_refuses_zero_lanes_in_one_line(capsys):
     assert cli.main(["notebooks", "fig00_dataset", "--jobs", "0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["error: jobs must be at least 1, got 0"]
+
+
+def test_an_interrupted_run_leaves_no_notebook_process_behind(monkeypatch, tmp_path):
+    # the stand-in starts a grandchild (as papermill starts a kernel); the run is interrupted
+    pid_file = tmp_path / "grandchild.pid"
+    script = ("import subprocess, sys, time, pathlib\n"
+              "c = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(60)'])\n"
+              f"pathlib.Path({str(pid_file)!r}).write_text(str(c.pid))\n"
+              "time.sleep(60)")
+    run = _fake_lanes(monkeypatch, tmp_path, {"fig06_sensitivity": script})
+    sleeps = {"n": 0}
+    real_sleep = notebooks.time.sleep
+
+    def interrupt_when_started(s):
+        real_sleep(s)
+        if pid_file.exists() and pid_file.read_text():
+            raise KeyboardInterrupt
+        sleeps["n"] += 1
+        assert sleeps["n"] < 200, "the stand-in never started"
+
+    monkeypatch.setattr(notebooks.time, "sleep", interrupt_when_started)
+    with pytest.raises(KeyboardInterrupt):
+        run(2)
+    import os
+
+    pid = int(pid_file.read_text())
+    for _ in range(50):
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            break
+        real_sleep(0.1)
+    else:
+        pytest.fail("the notebook's child process outlived the interrupted run")

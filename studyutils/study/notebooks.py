@@ -19,6 +19,7 @@ from the layers above it).
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -203,8 +204,9 @@ def _run_lanes(stems: list[str], quick: bool, parameters: dict | None, jobs: int
                 pending.remove(stem)
                 cmd = _command(stem, quick, parameters)
                 log = open(logs / f"{stem}{'_quick' if quick else ''}.log", "w")
-                running[stem] = (subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=paths.ROOT),
-                                 time.perf_counter(), log)
+                proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=paths.ROOT,
+                                        start_new_session=True)  # its own group: the kernel goes with it
+                running[stem] = (proc, time.perf_counter(), log)
                 print(f"      {stem} started, {len(running)} running (log build/logs/notebooks/{Path(log.name).name})",
                       flush=True)
             if failed and not running:
@@ -224,9 +226,12 @@ def _run_lanes(stems: list[str], quick: bool, parameters: dict | None, jobs: int
                     failed.append(stem)
                     tail = Path(log.name).read_text().strip().splitlines()[-1:] or ["(no output)"]
                     print(f"[{len(done)}/{n}] {stem} FAILED after {took:.1f} s: {tail[0]}", flush=True)
-    finally:  # interrupted (or an error here): no notebook process outlives the run
+    finally:  # interrupted (or an error here): no notebook process, nor its kernel, outlives the run
         for proc, _, log in running.values():
-            proc.terminate()
+            try:
+                os.killpg(proc.pid, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
             log.close()
     if failed:
         raise NotebooksFailed(f"notebook(s) failed: {', '.join(failed)} (logs in {logs}); "
