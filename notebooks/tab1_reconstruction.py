@@ -286,6 +286,12 @@ if rows_v:
 # averaged over the validation cases, is the choice; the preset's (`surface_k`,
 # `surface_weight`) is checked against it. The same blend on the start x_T (replicas plus unit
 # noise, no reverse process) shows what the reverse process adds beyond where it starts.
+#
+# The settings were chosen one after the other: the blend (6 / 0.75) at the guidance of the time
+# (w = 6, session 6), then the guidance (w = 4, `python -m studyutils validate`, session 7) with
+# that blend. At w = 4 the grid below may prefer a neighbouring blend; the margin is printed in
+# metres, and the preset keeps its blend while that margin is below a millimetre (a new blend
+# changes every reconstruction of every notebook).
 
 # %%
 SURFACES = [(0, 0.0)] + [(k, w) for k in (4, 6, 8, 12) for w in (0.5, 0.75, 1.0)]
@@ -301,8 +307,12 @@ preset_s = f"{preset_surface[0]}/{preset_surface[1]:g}" if preset_surface[0] els
 xt_val = {c: scored(c.split("/")[0], merged(c.split("/")[0], None if c.endswith("None") else "ping", CFG.model.start,
                                                CFG.model.merge, preset_surface, method="x_t")) for c in surface_val}
 if ratio:
+    margin_m = float(np.mean([surface_val[c][preset_s]["cd_mean"] - surface_val[c][surface_choice]["cd_mean"]
+                              for c in surface_val]))
     print(f"lowest mean CD ratio to k = 0: {surface_choice} ({ratio[surface_choice]:.4f}); the preset's {preset_s}: "
-          f"{ratio[preset_s]:.4f}" + ("" if surface_choice == preset_s else "   PRESET IS NOT THE VALIDATION CHOICE"))
+          f"{ratio[preset_s]:.4f}" + ("" if surface_choice == preset_s else
+                                      f"   PRESET IS NOT THE VALIDATION CHOICE (the choice is {margin_m:.4f} m lower "
+                                      "in mean CD over the cases)"))
     for c in surface_val:
         a, b, x = surface_val[c]["0/0"], surface_val[c][preset_s], xt_val[c]
         print(f"{c:8s} generated depth: CD {a['cd_mean']:.4f} FS {a['fscore_mean']:.4f} P {a['precision_mean']:.4f}   "
@@ -319,7 +329,7 @@ if ratio:
                              f"(choice {surface_choice}, preset {preset_s})", col_width=2.0)
     figures.save_figure(fig, "tab1_reconstruction_surface",
                         {"settings": surface_val, "cd_ratio_to_generated": ratio, "choice": surface_choice,
-                         "preset": preset_s, "x_t_with_preset_blend": xt_val}, CFG)
+                         "preset": preset_s, "choice_below_preset_m": margin_m, "x_t_with_preset_blend": xt_val}, CFG)
 
 # %% [markdown]
 # ## What one network call can undo, step by step (validation frames)
