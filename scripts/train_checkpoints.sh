@@ -45,7 +45,7 @@ lane_b() {
     run rm pudm rm_pudm_full --minutes 30                       # shipped in session 5 (shared core)
     run rm pointr rm_pointr_full --minutes 12                   # shipped in session 4 (shared core)
     run ur ours ur_ours_full_sweep_depth2 --steps "$s" --minutes 60 --tag sweep_depth2 --set model.attention_depth=2   # shipped in session 6 (33 min, shared core)
-    run ur ours ur_ours_full_sweep_voxel0.35 --steps "$s" --minutes 60 --tag sweep_voxel0.35 --set model.voxel_m=0.35
+    run ur ours ur_ours_full_sweep_voxel0.35 --steps "$s" --minutes 75 --tag sweep_voxel0.35 --set model.voxel_m=0.35   # shipped in session 7 (55 min, shared core)
 }
 
 case "${1:-both}" in
