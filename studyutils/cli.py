@@ -47,16 +47,21 @@ def _load_diffusion(path):
 
 
 def _shared_datasets(quick: bool) -> None:
-    """Build (or find cached) the simulated datasets the notebooks share, before parallel lanes start."""
+    """Simulate the datasets the notebooks share whose cache file is missing, before parallel
+    lanes start (a cached one is not read: the lanes read it themselves)."""
     from studyutils.sim import dataset as dsm
-    from studyutils.sim.pings import survey_pings
+    from studyutils.sim import pings
     from studyutils.study.config import preset_for
 
     cfg = preset_for(quick)
     for fam in ("ur", "rm"):
-        dsm.build_dataset(cfg, fam, progress=False)
-    dsm.build_nav_survey(cfg, "ur", progress=False)
-    survey_pings(cfg, "ur")
+        if not dsm.dataset_path(cfg, fam).is_file():
+            dsm.build_dataset(cfg, fam, progress=False)
+    if not dsm.dataset_path(cfg, "ur", "nav").is_file():
+        dsm.build_nav_survey(cfg, "ur", progress=False)
+    if not pings.pings_path(cfg, "ur").is_file():
+        pings.survey_pings(cfg, "ur")
+        pings._load_or_build.cache_clear()  # this process needs none of them
 
 
 def _cmd_notebooks(args) -> int:

@@ -37,7 +37,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from studyutils.study.paths import atomic_path  # noqa: F401  (re-exported: the writers here use it)
+from studyutils.study.paths import atomic_path
 
 SONAR_KINDS = ("xtf", "gsf", "all")
 CLOUD_KINDS = ("ply", "pcd")

@@ -249,7 +249,8 @@ def write_map(smap: SurveyMap, dest, attrs: dict | None = None, cloud=None) -> P
 
     Both are written to temporary names and renamed at the end: an error leaves no file.
     """
-    from studyutils.io.frames import atomic_path, write_cloud
+    from studyutils.io.frames import write_cloud
+    from studyutils.study.paths import atomic_path
 
     ds = to_dataset(smap, attrs)
     encoding = {name: {"_FillValue": np.float32(np.nan)} for name in ds.data_vars if name != "hits"}

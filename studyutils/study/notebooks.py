@@ -175,11 +175,15 @@ def run_all(quick: bool, names: list[str] | None = None, parameters: dict | None
     return timings
 
 
-def _command(stem: str, quick: bool, parameters: dict | None) -> list[str]:
-    """One lane's process: the sequential runner on one notebook."""
+def _check_parameters(parameters: dict | None) -> None:
     extra = set(parameters or {}) - {"SEED", "QUICK"}
     if extra:
         raise ValueError(f"a parallel run passes SEED only, not {sorted(extra)}; run with jobs=1")
+
+
+def _command(stem: str, quick: bool, parameters: dict | None) -> list[str]:
+    """One lane's process: the sequential runner on one notebook."""
+    _check_parameters(parameters)
     cmd = [sys.executable, "-m", "studyutils", "notebooks", stem] + (["--quick"] if quick else [])
     if parameters and "SEED" in parameters:
         cmd += ["--seed", str(int(parameters["SEED"]))]
@@ -188,7 +192,7 @@ def _command(stem: str, quick: bool, parameters: dict | None) -> list[str]:
 
 def _run_lanes(stems: list[str], quick: bool, parameters: dict | None, jobs: int,
                prepare=None) -> list[tuple[str, float]]:
-    _command(stems[0], quick, parameters)  # bad parameters fail before anything runs
+    _check_parameters(parameters)  # before anything runs
     start = time.perf_counter()
     if prepare is not None:
         prepare()
