@@ -105,7 +105,11 @@ def _cmd_train(args) -> int:
     base = get_preset(args.preset, seed=args.seed)
     upsampler = args.variant in UPSAMPLERS
     cfg = base if upsampler else with_variant(base, args.variant)
-    overrides = {k: v for k, v in (("max_minutes", args.minutes), ("max_steps", args.steps)) if v is not None}
+    overrides = {k: v for k, v in (("max_minutes", args.minutes), ("max_steps", args.steps),
+                                   ("validate_every_steps", args.validate_every), ("patience", args.patience))
+                 if v is not None}
+    if (args.validate_every is not None and args.validate_every < 0) or (args.patience is not None and args.patience < 1):
+        raise UserError("--validate-every must be >= 0 (0: no validation) and --patience >= 1")
     if overrides:
         cfg = replace(cfg, train=replace(cfg.train, **overrides))
     if args.set and not args.tag:
@@ -113,6 +117,8 @@ def _cmd_train(args) -> int:
     cfg = override(cfg, args.set or [])
     print(f"training variant {args.variant} on {args.dataset} ({args.preset} preset, seed {args.seed}); "
           f"at most {cfg.train.max_minutes} min / {cfg.train.max_steps} steps"
+          + (f", until the validation CD ({cfg.train.validate_frames} frames, every {cfg.train.validate_every_steps} "
+             f"steps) has not improved {cfg.train.patience} times in a row" if cfg.train.validate_every_steps else "")
           + (f"; overrides {', '.join(args.set)} (tag {args.tag})" if args.set else ""))
     if upsampler:
         if args.set:
@@ -279,6 +285,11 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--minutes", type=float, default=None, help="wall-time budget (default: the preset's)")
     tr.add_argument("--steps", type=int, default=None, help="step budget (default: the preset's)")
+    tr.add_argument("--validate-every", type=int, default=None, metavar="STEPS",
+                    help="validation CD every STEPS steps; the best weights are exported (default: the "
+                         "preset's; 0: none)")
+    tr.add_argument("--patience", type=int, default=None,
+                    help="stop after this many validations in a row without improvement (default: the preset's)")
     tr.add_argument("--out", default=None, help="run folder (default build/train/<name>)")
     tr.add_argument("--export-dir", default=None, help="where the final checkpoint goes (default data/checkpoints)")
     tr.add_argument("--no-resume", action="store_true", help="start afresh even if the run folder has a checkpoint")

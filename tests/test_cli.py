@@ -265,6 +265,8 @@ BAD_OTHER = [  # every other subcommand: (case, argv, message)
     ("train: unknown preset", ["train", "--dataset", "ur", "--variant", "ours", "--preset", "huge"], "huge"),
     ("train: unknown field", ["train", "--dataset", "ur", "--variant", "ours", "--preset", "quick",
                               "--set", "model.nope=1", "--tag", "x"], "nope"),
+    ("train: patience 0", ["train", "--dataset", "ur", "--variant", "ours", "--preset", "quick", "--patience", "0"],
+     "--patience"),
     ("validate: unknown preset", ["validate", "--dataset", "ur", "--preset", "huge"], "huge"),
     ("validate: no checkpoint", ["validate", "--dataset", "rm", "--variant", "ours_s", "--preset", "paper"],
      "no checkpoint"),

@@ -96,3 +96,60 @@ def test_a_spent_time_budget_stops_before_the_first_step(tmp_path):
     cfg = replace(cfg, train=replace(cfg.train, max_minutes=0.0))
     loop.run(_recipe(cfg, seen), tmp_path / "run", tmp_path, progress=False)
     assert seen == [] and torch.load(tmp_path / "toy_run.pt", weights_only=False)["meta"]["step"] == 0
+
+
+def test_validation_keeps_the_best_weights_stops_on_patience_and_resumes_its_history(tmp_path):
+    """Train as long as validation improves: scripted scores 5, 4, 4.5, 3.999, 4.2 with patience 2 and
+    min_improvement 1 %: the best is the second (3.999 is not 1 % lower than 4), the run stops at
+    the fourth validation, and the export holds the weights of the second."""
+    scores = iter([5.0, 4.0, 4.5, 3.999, 4.2])
+    weights = {}
+
+    def validate(r):
+        torch.randn(7)  # the global torch stream: forked, so it does not move
+        weights[int(len(weights) + 1) * 2] = r.net.weight.detach().clone()
+        return next(scores)
+
+    cfg = _cfg(100, validate_every_steps=2, patience=2, min_improvement=0.01)
+    r = _recipe(cfg, [])
+    r.validate = lambda: validate(r)
+    state = torch.get_rng_state()
+    final = loop.run(r, tmp_path / "run", tmp_path / "export", progress=False)
+    assert torch.equal(torch.get_rng_state(), state)
+    meta = torch.load(final, weights_only=False)["meta"]
+    assert [v["step"] for v in meta["validation"]] == [2, 4, 6, 8]
+    assert [v["best"] for v in meta["validation"]] == [True, True, False, False]
+    assert meta["step"] == 4 and meta["run_steps"] == 8 and meta["train_s"] <= meta["run_train_s"]
+    torch.testing.assert_close(torch.load(final, weights_only=False)["model"]["weight"], weights[4].half(),
+                               rtol=0, atol=0)
+    assert torch.load(tmp_path / "run" / "best.pt", weights_only=False)["meta"]["step"] == 4
+    # a resumed run keeps the history: with a larger patience it goes on, finds a new best at step
+    # 10, and stops three validations later
+    r2 = _recipe(replace(cfg, train=replace(cfg.train, patience=3)), [])
+    r2.validate = lambda: 3.0
+    final = loop.run(r2, tmp_path / "run", tmp_path / "export", progress=False)
+    meta = torch.load(final, weights_only=False)["meta"]
+    assert [v["step"] for v in meta["validation"]] == list(range(2, 17, 2)) and meta["step"] == 10
+
+
+def test_a_run_stopped_by_its_budget_validates_its_last_weights(tmp_path):
+    cfg = _cfg(5, validate_every_steps=2, patience=5)
+    r = _recipe(cfg, [])
+    calls = []
+    r.validate = lambda: calls.append(1) or 10.0 - len(calls)
+    final = loop.run(r, tmp_path / "run", tmp_path / "export", progress=False)
+    meta = torch.load(final, weights_only=False)["meta"]
+    assert [v["step"] for v in meta["validation"]] == [2, 4, 5] and meta["step"] == 5
+    nan = _recipe(cfg, [])
+    nan.validate = lambda: float("nan")
+    final = loop.run(nan, tmp_path / "run2", tmp_path / "export2", progress=False)
+    meta = torch.load(final, weights_only=False)["meta"]
+    assert not any(v["best"] for v in meta["validation"]) and meta["step"] == 5  # no best: the last weights
+
+
+def test_a_run_resumed_without_validation_scores_its_starting_weights_first(tmp_path):
+    loop.run(_recipe(_cfg(3), []), tmp_path / "run", tmp_path, progress=False)
+    r = _recipe(_cfg(6, validate_every_steps=4, patience=5), [])
+    r.validate = lambda: 1.0
+    final = loop.run(r, tmp_path / "run", tmp_path, progress=False)
+    assert [v["step"] for v in torch.load(final, weights_only=False)["meta"]["validation"]] == [3, 4, 6]

@@ -1,6 +1,7 @@
 """The diffusion model: sampler against an exact noise oracle, variants, loss, dropout, checkpoints."""
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -203,6 +204,30 @@ def test_training_exports_and_resumes_with_a_larger_budget(tmp_path):
     with pytest.raises(ValueError, match="another config"):
         train.train(other, "ur", out_dir=tmp_path / "run", export_dir=tmp_path, progress=False, tag="t")
 
+
+
+def test_training_validates_on_validation_frames_and_exports_the_best_weights(tmp_path):
+    """Train as long as validation improves: the score is the model's mean CD on validation frames
+    (the same number methods.validation_score gives for the weights it kept)."""
+    from dataclasses import replace
+
+    from studyutils.recon import methods, train
+    from studyutils.sim import dataset as dsm
+
+    cfg = config.get_preset("quick")
+    cfg = replace(cfg, train=replace(cfg.train, max_steps=6, checkpoint_every_steps=3, log_every_steps=3,
+                                     validate_every_steps=3, validate_frames=2, patience=5))
+    path = train.train(cfg, "ur", out_dir=tmp_path / "run", export_dir=tmp_path, progress=False, tag="v")
+    meta = json.loads(path.with_suffix(".json").read_text())["meta"]
+    rows = meta["validation"]
+    assert [v["step"] for v in rows] == [3, 6] and all(np.isfinite(v["score"]) and v["score"] > 0 for v in rows)
+    best = [v for v in rows if v["best"]][-1]
+    assert meta["step"] == best["step"] and meta["run_steps"] == 6
+    ds = dsm.build_dataset(cfg, "ur", progress=False)
+    frames = methods.validation_frames(ds, 2)
+    assert set(frames) <= set(ds.indices("val")) and len(frames) == 2
+    recon, _, _ = train.load_checkpoint(tmp_path / "run" / "best.pt")
+    assert methods.validation_score("ours", recon, ds, frames, cfg) == pytest.approx(best["score"], rel=1e-9)
 
 def test_any_density_in_the_requested_size_out_and_every_input_point_used():
     """Issue 13: the whole gated frame conditions the output (no random subset), of any size."""

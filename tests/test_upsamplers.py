@@ -83,6 +83,25 @@ def test_training_exports_a_loadable_checkpoint_and_resumes_with_more_steps(meth
         upsamplers.load(ckpt, expect=get_preset("full"))
 
 
+
+def test_training_validates_and_exports_the_best_weights(tmp_path):
+    from dataclasses import replace
+
+    from studyutils.recon import methods
+    from studyutils.sim import dataset as dsm
+
+    cfg = get_preset("quick")
+    cfg = replace(cfg, train=replace(cfg.train, max_steps=4, checkpoint_every_steps=2, log_every_steps=2,
+                                     validate_every_steps=2, validate_frames=2, patience=5))
+    ckpt = upsamplers.train(cfg, "ur", "pointr", out_dir=tmp_path / "run", export_dir=tmp_path, progress=False)
+    meta = upsamplers.load(ckpt)[2]["meta"]
+    rows = meta["validation"]
+    assert [v["step"] for v in rows] == [2, 4] and meta["step"] == [v for v in rows if v["best"]][-1]["step"]
+    net = upsamplers.load(tmp_path / "run" / "best.pt")[0]
+    ds = dsm.build_dataset(cfg, "ur", progress=False)
+    score = methods.validation_score("pointr", net, ds, methods.validation_frames(ds, 2), cfg)
+    assert score == pytest.approx([v for v in rows if v["best"]][-1]["score"], rel=1e-9)
+
 def test_bad_checkpoints_and_frames_fail_clearly(tmp_path):
     with pytest.raises(FileNotFoundError, match="train one"):
         upsamplers.load(tmp_path / "none.pt")

@@ -145,7 +145,6 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
     guidance = cfg.model.guidance if guidance is None else guidance
     start = cfg.model.start if start is None else start
     merge = cfg.model.merge if merge is None else merge
-    n, m = cfg.data.points_per_frame, cfg.data.points_per_frame * cfg.data.gt_ratio
     if tag and method not in DIFFUSION:
         raise ValueError(f"tag {tag!r} applies to the diffusion methods only, not {method!r}")
     ablate = tuple(sorted(set(ablate)))
@@ -182,39 +181,71 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
         from studyutils.recon import upsamplers
 
         net, _, _ = upsamplers.load(ckpt, expect=cfg)
-    out = []
-    for i in tqdm(indices, desc=f"{LABELS[method]}", disable=not progress):
-        rng = stream(seed, f"methods/{method}/{i}")
-        frame, prev_frame = input_frames(ds, i, cfg, density, seed)
-        if method == "raw":
-            out.append(frame)
-            continue
-        if method == "mid_i_raw":
-            out.append(baselines.mid_interpolation(frame, m, rng))
-            continue
-        if recon is None:
-            kept = frame[gate.outlier_gate(frame, cfg.model.gate_m)]
-            if net is not None:
-                from studyutils.recon import upsamplers
-
-                out.append(upsamplers.reconstruct(net, kept, m))
-                continue
-            if method == "gated":
-                out.append(kept)
-                continue
-            fn = {"mid_i": baselines.mid_interpolation, "gp": baselines.gp_reconstruction,
-                  "x_t": lambda k, n_out, g: baselines.diffusion_start(k, n_out, g, weighting=start)}[method]
-            out.append(fn(kept, m, rng))
-            continue
-        import torch
-
-        cond = recon.prepare(frame)
-        prev = recon.prepare(prev_frame)
-        gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
-        out.append(recon.reconstruct(cond, prev, steps, guidance, gen, points=m))
+    out = [_reconstruct_one(method, ds, i, cfg, recon, net, density, seed, steps, guidance, start)
+           for i in tqdm(indices, desc=f"{LABELS[method]}", disable=not progress)]
     if cache:
         save_clouds(path, points=[o.astype(np.float32) for o in out])
     return out
+
+
+def _reconstruct_one(method: str, ds, i: int, cfg: StudyConfig, recon, net, density, seed: int, steps: int,
+                     guidance: float, start: str) -> np.ndarray:
+    """Frame ``i`` by ``method``: ``recon`` a diffusion model's Reconstructor, ``net`` an upsampler
+    (both None for the other methods); the one per-frame path of :func:`reconstruct_frames` and
+    :func:`validation_score`."""
+    m = cfg.data.points_per_frame * cfg.data.gt_ratio
+    rng = stream(seed, f"methods/{method}/{i}")
+    frame, prev_frame = input_frames(ds, i, cfg, density, seed)
+    if method == "raw":
+        return frame
+    if method == "mid_i_raw":
+        return baselines.mid_interpolation(frame, m, rng)
+    if recon is None:
+        kept = frame[gate.outlier_gate(frame, cfg.model.gate_m)]
+        if net is not None:
+            from studyutils.recon import upsamplers
+
+            return upsamplers.reconstruct(net, kept, m)
+        if method == "gated":
+            return kept
+        fn = {"mid_i": baselines.mid_interpolation, "gp": baselines.gp_reconstruction,
+              "x_t": lambda k, n_out, g: baselines.diffusion_start(k, n_out, g, weighting=start)}[method]
+        return fn(kept, m, rng)
+    import torch
+
+    cond = recon.prepare(frame)
+    prev = recon.prepare(prev_frame)
+    gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
+    return recon.reconstruct(cond, prev, steps, guidance, gen, points=m)
+
+
+def validation_frames(ds, count: int) -> np.ndarray:
+    """``count`` validation frames of ``ds``, evenly spaced over the split (all of them if fewer)."""
+    idx = ds.indices("val")
+    if len(idx) == 0:
+        raise ValueError(f"{ds.meta['family']}: the validation split is empty")
+    return idx[np.unique(np.linspace(0, len(idx) - 1, min(count, len(idx))).round().astype(int))]
+
+
+def validation_score(method: str, model, ds, indices, cfg: StudyConfig, seed: int = 0) -> float:
+    """Mean CD (paper eq. 11, against the stitched GT) of a model in memory on frames ``indices``:
+    the training loop's validation score (:mod:`studyutils.recon.loop`). ``model``: the
+    Reconstructor of a diffusion ``method`` or the network of an upsampler; the preset's sampling
+    settings; nothing cached. The model is left in train mode."""
+    from studyutils.recon import metrics
+
+    if method not in LEARNED:
+        raise ValueError(f"validation_score scores a learned method ({', '.join(LEARNED)}), not {method!r}")
+    recon, net = (model, None) if method in DIFFUSION else (None, model)
+    module = recon.net if recon is not None else net
+    module.eval()
+    try:
+        cds = [metrics.evaluate(_reconstruct_one(method, ds, int(i), cfg, recon, net, None, seed, cfg.model.sample_steps,
+                                                 cfg.model.guidance, cfg.model.start), ds.gt[int(i)])["cd_m"]
+               for i in indices]
+    finally:
+        module.train()
+    return float(np.mean(cds))
 
 
 def save_clouds(path: Path, **lists) -> None:

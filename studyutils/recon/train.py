@@ -29,14 +29,11 @@ from studyutils.recon import diffusion, gate, loop, model, pipeline, sparse
 from studyutils.recon.loop import config_diff, write_checkpoint
 from studyutils.sim import dataset as dsm
 from studyutils.study import paths
-from studyutils.study.config import StudyConfig, from_dict, to_dict
+from studyutils.study.config import SAMPLING_FIELDS, StudyConfig, from_dict, to_dict
 from studyutils.study.seeding import stream, torch_generator
 
 CHECKPOINT_FORMAT = 1
 
-
-SAMPLING_FIELDS = ("guidance", "sample_steps", "start", "merge", "surface_k", "surface_weight")
-"""Model settings that need no retraining: a checkpoint takes them from the code's preset."""
 
 
 def code_version() -> str:
@@ -154,6 +151,18 @@ def input_density(cfg: StudyConfig, rng: np.random.Generator) -> int:
     return int(round(np.exp(rng.uniform(np.log(lo), np.log(hi)))))
 
 
+def validator(method: str, model, ds: dsm.MBESDataset, cfg: StudyConfig):
+    """The training loop's validation score of ``model``: mean CD on ``cfg.train.validate_frames``
+    validation frames (:func:`studyutils.recon.methods.validation_score`); None when the preset
+    does not validate."""
+    if cfg.train.validate_every_steps <= 0:
+        return None
+    from studyutils.recon import methods
+
+    frames = methods.validation_frames(ds, cfg.train.validate_frames)
+    return lambda: methods.validation_score(method, model, ds, frames, cfg)
+
+
 def train(cfg: StudyConfig, family: str, out_dir: Path | None = None, resume: bool = True,
           progress: bool = True, export_dir: Path | None = None, tag: str = "") -> Path:
     """Train ``cfg.model.variant`` on ``family``'s training split; returns the exported checkpoint.
@@ -161,7 +170,9 @@ def train(cfg: StudyConfig, family: str, out_dir: Path | None = None, resume: bo
     One step: a training frame and its predecessor, each thinned to the same random
     input size n (:func:`input_density`), and the diffusion loss of the frame's ground truth.
     Stops after ``cfg.train.max_minutes`` of wall time or ``cfg.train.max_steps`` steps, whichever
-    comes first; a rerun with ``resume`` continues from ``out_dir/last.pt`` (:func:`loop.run`).
+    comes first, or when the validation CD stops improving (``cfg.train.validate_every_steps``:
+    the best weights are exported); a rerun with ``resume`` continues from ``out_dir/last.pt``
+    (:func:`loop.run`).
     """
     rank, world = _world()
     device = default_device()
@@ -194,7 +205,8 @@ def train(cfg: StudyConfig, family: str, out_dir: Path | None = None, resume: bo
         payload=lambda meta: _payload(cfg, meta),
         sidecar=lambda meta: {"config": to_dict(cfg), "meta": meta, "code_version": code_version(),
                               "parameters": model.count_parameters(net)},
-        gen=gen, backward=sparse.single_thread, device=device, rank=rank, world=world)
+        gen=gen, backward=sparse.single_thread, device=device, rank=rank, world=world,
+        validate=validator(cfg.model.variant, recon, ds, cfg))
     return loop.run(recipe, Path(out_dir or paths.BUILD_DIR / "train" / name),
                     Path(export_dir or paths.CHECKPOINTS_DIR), resume=resume, progress=progress)
 

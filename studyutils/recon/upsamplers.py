@@ -75,7 +75,7 @@ def train(cfg: StudyConfig, family: str, method: str, out_dir: Path | None = Non
     fewer) and the method's loss against the frame's ground truth; the loop, budget and resume
     are :func:`studyutils.recon.loop.run`'s.
     """
-    from studyutils.recon.train import lr_at
+    from studyutils.recon.train import validator, lr_at
 
     module = _module(method)
     net_cfg = module.config_for(cfg.preset)
@@ -112,7 +112,8 @@ def train(cfg: StudyConfig, family: str, method: str, out_dir: Path | None = Non
         sidecar=lambda meta: {"method": method, "net_config": dataclasses.asdict(net_cfg), "config": to_dict(cfg),
                               "meta": meta, "code_version": code_version(),
                               "parameters": sum(p.numel() for p in net.parameters())},
-        resume_diff=resume_diff, postfix=lambda loss, lr: {"loss": f"{loss:.4f}"})
+        resume_diff=resume_diff, postfix=lambda loss, lr: {"loss": f"{loss:.4f}"},
+        validate=validator(method, net, ds, cfg))
     return loop.run(recipe, Path(out_dir or paths.BUILD_DIR / "train" / name),
                     Path(export_dir or paths.CHECKPOINTS_DIR), resume=resume, progress=progress)
 

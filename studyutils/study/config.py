@@ -50,6 +50,9 @@ class DataConfig:
 
 VARIANTS = ("lidiff", "ours_s", "ours_t", "ours", "pudm")
 UPSAMPLERS = ("gradpu", "pointr")
+SAMPLING_FIELDS = ("guidance", "sample_steps", "start", "merge", "surface_k", "surface_weight")
+"""ModelConfig settings that need no retraining: a checkpoint takes them from the code's preset,
+and a run may resume with other values."""
 """The point-upsampling baselines (Grad-PU, PoinTr) trained by :mod:`studyutils.recon.upsamplers`."""
 
 
@@ -152,6 +155,15 @@ class TrainConfig:
     max_steps: int = 100_000
     checkpoint_every_steps: int = 250
     log_every_steps: int = 25
+    validate_every_steps: int = 0
+    """Train as long as the validation score still improves (:mod:`studyutils.recon.loop`): every
+    that many steps the network's mean CD on ``validate_frames`` validation frames (evenly spaced
+    over the split; the preset's sampling settings) is measured, the best weights are kept and
+    exported, and the run stops after ``patience`` validations in a row that do not lower the
+    best by ``min_improvement`` (relative). 0: no validation, the budget alone stops the run."""
+    validate_frames: int = 8
+    patience: int = 3
+    min_improvement: float = 0.001
     min_points_per_frame: int = 1000
     """Input density varied per step: each training frame keeps n input points, n drawn
     log-uniformly from [min_points_per_frame, N] (every point of a smaller frame), so that one
@@ -191,7 +203,8 @@ def _full() -> StudyConfig:
     # the RMTerrain-like validation frames choose the same w = 4 (rm_ours_full.sampling.json)
     return StudyConfig(preset="full", data=DataConfig(points_per_frame=4000, gt_ratio=5, map_voxel_m=0.5),
                        model=ModelConfig(widths=(16, 16, 32, 64, 128), voxel_m=0.5, reg_weight=0.0,
-                                         guidance=4.0, sample_steps=10))
+                                         guidance=4.0, sample_steps=10),
+                       train=TrainConfig(max_minutes=120.0, validate_every_steps=1000))
 
 
 def _paper() -> StudyConfig:
