@@ -117,14 +117,45 @@ summary = {fam: {m: {**{k: results[fam][m][k] for k in ("cd_mean", "cd_std", "fs
                  for m in results[fam]} for fam in FAMILIES}
 ckpts = {f"{fam}/{m}": train.checkpoint_meta(methods.checkpoint_path(m, CFG, fam))
          for fam in FAMILIES for m in results[fam] if m in methods.LEARNED}
-ckpts = {k: {f: v[f] for f in ("file", "steps", "train_min")} for k, v in ckpts.items()}
+ckpts = {k: {f: v[f] for f in ("file", "steps", "train_min", "run_steps", "run_min", "validation")}
+         for k, v in ckpts.items()}
 figures.save_figure(fig, "tab1_reconstruction", {"summary": summary, "per_frame": results, "paper": PAPER,
                                                   "checkpoints": ckpts,
                                                   "cd_convention": "sum of both means (paper eq. 11)"}, CFG)
 for r in rows:
     print(" | ".join(f"{c:>11s}" for c in r))
 for k, v in ckpts.items():
-    print(f"{k:10s} {v['file']:22s} {v['steps']:5d} steps {v['train_min']:5.1f} min")
+    how = (f"; validation kept step {v['steps']} of {v['run_steps']} ({v['run_min']:.1f} min in all)"
+           if v["validation"] else "; fixed budget, no validation")
+    print(f"{k:10s} {v['file']:22s} {v['steps']:5d} steps {v['train_min']:5.1f} min{how}")
+
+# %% [markdown]
+# ## How long each model trained: the validation curve
+# A checkpoint trained with validation (`TrainConfig.validate_every_steps`) was scored every so many
+# steps on 8 validation frames (mean CD at the preset's sampling settings); the run stopped once
+# `patience` validations in a row no longer improved on the best, or when its time budget ran out,
+# and the best weights were exported (the marked point). A run resumed from an earlier checkpoint
+# without validation scores its starting weights first. Checkpoints trained to a fixed budget
+# before validation existed have no curve here.
+
+# %%
+curves = {k: v for k, v in ckpts.items() if v["validation"]}
+if curves:
+    fig, axes = plt.subplots(1, len(curves), figsize=(3.6 * len(curves), 3.2), layout="constrained", squeeze=False)
+    for ax, (k, v) in zip(axes[0], curves.items()):
+        rows_v = v["validation"]
+        ax.plot([r["step"] for r in rows_v], [r["score"] for r in rows_v], "o-", ms=3)
+        best = [r for r in rows_v if r["best"]][-1]
+        ax.plot(best["step"], best["score"], "r*", ms=12, label=f"exported: step {best['step']}")
+        ax.set(title=k, xlabel="step", ylabel="validation CD (m)")
+        ax.legend(fontsize=8)
+    figures.save_figure(fig, "tab1_reconstruction_training_length",
+                        {k: {"validation": v["validation"], "steps": v["steps"], "run_steps": v["run_steps"]}
+                         for k, v in curves.items()}, CFG)
+    for k, v in curves.items():
+        print(k, " ".join(f"{r['step']}:{r['score']:.4f}" for r in v["validation"]))
+else:
+    print("no checkpoint of this table was trained with validation")
 
 # %% [markdown]
 # ## CD per frame along the test line

@@ -3,7 +3,7 @@
 # preset: 4,000 points in, 20,000 out), in two lanes of one-thread runs (two one-thread runs use
 # 2 cores better than one two-thread run). Each run resumes from build/train/<name>/last.pt and
 # is skipped when its checkpoint exists, so the script can be stopped and restarted.
-# Usage: scripts/train_checkpoints.sh [A|B] (default: both).
+# Usage: scripts/train_checkpoints.sh [A|B|longer] (default: both; longer: session 8's continued runs).
 # After a diffusion model of Table I is (re)trained, choose its sampling settings on the
 # validation split: .venv/bin/python -m studyutils validate --dataset ur --variant ours
 set -euo pipefail
@@ -18,6 +18,17 @@ run() {  # run <dataset> <variant> <checkpoint stem> [train args...]
     echo "$(date +%T) start $stem"
     $PY -m studyutils train --dataset "$ds" --variant "$variant" --preset full "$@" > "build/logs/train_$stem.log" 2>&1
     echo "$(date +%T) done  $stem"
+}
+
+longer() {  # longer <dataset> <variant> <checkpoint stem> [train args...]: session 8's continued runs
+    # resume build/train/<stem>/last.pt (or start afresh) with validation; the export goes to
+    # build/export and replaces the shipped checkpoint only when its validation CD is lower
+    # (scripts/validation_score.py prints the shipped one's). Always runs (no skip).
+    local ds=$1 variant=$2 stem=$3; shift 3
+    echo "$(date +%T) longer $stem"
+    $PY -m studyutils train --dataset "$ds" --variant "$variant" --preset full --export-dir build/export "$@" \
+        > "build/logs/train_${stem}_longer.log" 2>&1
+    echo "$(date +%T) done   $stem"
 }
 
 ours_steps() {  # the step count of the shipped Ours: Table II and Fig. 6 train to the same
@@ -48,9 +59,17 @@ lane_b() {
     run ur ours ur_ours_full_sweep_voxel0.35 --steps "$s" --minutes 75 --tag sweep_voxel0.35 --set model.voxel_m=0.35   # shipped in session 7 (55 min, shared core)
 }
 
+lane_longer() {  # session 8 (validation every 1000 / 500 steps, patience 3)
+    longer rm ours rm_ours_full --minutes 120 &    # from scratch (its first run kept no last.pt)
+    { longer ur pointr ur_pointr_full --minutes 45 --validate-every 500
+      longer rm pointr rm_pointr_full --minutes 40 --validate-every 500; } &
+    wait
+}
+
 case "${1:-both}" in
     A) lane_a ;;
     B) lane_b ;;
+    longer) lane_longer ;;
     both) lane_a & lane_b & wait ;;
-    *) echo "usage: $0 [A|B]" >&2; exit 2 ;;
+    *) echo "usage: $0 [A|B|longer]" >&2; exit 2 ;;
 esac

@@ -440,3 +440,23 @@ def test_switching_an_attention_off_is_checked_and_changes_the_output(quick_ur):
     assert on.shape == off.shape and not np.allclose(on, off)
     assert methods.cache_key("ours", ds, i, cfg, "ur", 0, 4, 4.0, "", None, "area", "hull") != \
         methods.cache_key("ours", ds, i, cfg, "ur", 0, 4, 4.0, "", None, "area", "hull", ablate=("spatial",))
+
+
+def test_the_validation_score_script_scores_a_shipped_checkpoint_as_training_does():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from studyutils.recon import methods, train
+    from studyutils.sim import dataset as dsm
+
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, str(root / "scripts" / "validation_score.py"), "ur", "ours", "--preset", "quick"],
+                         capture_output=True, text=True, check=True, cwd=root)
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    cfg = config.get_preset("quick")
+    ds = dsm.build_dataset(cfg, "ur", progress=False)
+    frames = methods.validation_frames(ds, cfg.train.validate_frames)
+    assert got["frames"] == [int(i) for i in frames]
+    recon, _, _ = train.load_checkpoint(methods.checkpoint_path("ours", cfg, "ur"))
+    assert got["validation_cd_m"] == pytest.approx(methods.validation_score("ours", recon, ds, frames, cfg), abs=1e-5)
