@@ -422,6 +422,36 @@ figures.save_figure(fig, "tab1_reconstruction_denoising", {"frames": diag_frames
                                                            "study_steps": CFG.model.sample_steps}, CFG)
 
 # %% [markdown]
+# ## A second training run: how far apart two runs of one recipe land
+# The margins between Ours and LiDiff here (and between the variants of Table II) are a few
+# millimetres. A second training run of a model (tag `run2`:
+# `data/checkpoints/<family>_<method>_<preset>_run2.pt`; the same data, config and code, another
+# initial draw or epoch order, and for the RMTerrain-like pair another training length: each
+# JSON and `scripts/train_checkpoints.sh` say how it was made) measures how far training itself
+# moves a model. Which of the two runs is the table's was chosen on the validation split
+# (`scripts/validation_score.py`, the training loop's 8 validation frames); the other is scored
+# on the test frames here only to measure the spread, never to choose.
+
+# %%
+from studyutils.study import stats
+
+replicas = {}
+for fam, m in (("ur", "ours"), ("rm", "ours"), ("rm", "lidiff")):
+    if m not in results[fam] or not methods.available(m, CFG, train_family=fam, tag="run2"):
+        print(f"{fam}: no second training run of {LABELS[m]} at the {CFG.preset} preset")
+        continue
+    ds = dsm.build_dataset(CFG, fam, progress=False)
+    r2 = methods.evaluate(m, ds, ds.indices("test"), CFG, train_family=fam, seed=SEED, tag="run2", progress=True)
+    d = stats.paired_bootstrap(r2["cd_m"], results[fam][m]["cd_m"], np.random.default_rng(SEED))
+    info = train.checkpoint_meta(methods.checkpoint_path(m, CFG, fam, "run2"))
+    replicas[f"{fam}/{m}"] = {"family": fam, "method": m, "cd_mean": r2["cd_mean"], "fscore_mean": r2["fscore_mean"],
+                              "table_cd_mean": results[fam][m]["cd_mean"], "cd_diff_m": d[0], "cd_ci90_m": [d[1], d[2]],
+                              "checkpoint": info["file"], "steps": info["steps"], "train_min": info["train_min"]}
+    print(f"{fam}: {LABELS[m]:7s} run2 CD {r2['cd_mean']:.4f} / FS {r2['fscore_mean']:.4f} against the table's "
+          f"{results[fam][m]['cd_mean']:.4f} / {results[fam][m]['fscore_mean']:.4f}: run2 - table {d[0]:+.4f} m "
+          f"(90 % CI {d[1]:+.4f} .. {d[2]:+.4f}; {info['steps']} steps, {info['train_min']} min)")
+
+# %% [markdown]
 # ## Check: the paper's claims
 # Only claims whose methods ran are checked; the verdict of each is printed and stored in
 # `tab1_reconstruction_claims.json` (and a failed claim is flagged CLAIM NOT REPRODUCED, never
@@ -435,8 +465,6 @@ figures.save_figure(fig, "tab1_reconstruction_denoising", {"frames": diag_frames
 # bootstrap 90 % intervals, as in Table II) say whether a small margin is more than noise.
 
 # %%
-from studyutils.study import stats
-
 verdicts, pr, paired = {}, {}, {}
 rng_pair = np.random.default_rng(SEED)
 for fam in FAMILIES:
@@ -453,6 +481,11 @@ for fam in FAMILIES:
     if "ours" in res and "lidiff" in res:
         verdicts[f"{fam}: ours beats LiDiff (CD and FS)"] = bool(
             res["ours"]["cd_mean"] < res["lidiff"]["cd_mean"] and res["ours"]["fscore_mean"] > res["lidiff"]["fscore_mean"])
+    spread = [abs(v["cd_diff_m"]) for v in replicas.values() if v["family"] == fam]
+    if "ours" in res and "lidiff" in res:  # (beyond the paper) is the margin more than training's own spread?
+        verdicts[f"{fam}: (beyond the paper) ours' CD margin over LiDiff exceeds the spread between two training runs"] = (
+            bool(res["lidiff"]["cd_mean"] - res["ours"]["cd_mean"] > max(spread)) if spread
+            else "not checked (no second training run)")
     if "ours" in res and "mid_i" in res:
         verdicts[f"{fam}: ours beats gated Mid-I (CD and FS)"] = bool(
             res["ours"]["cd_mean"] < res["mid_i"]["cd_mean"] and res["ours"]["fscore_mean"] > res["mid_i"]["fscore_mean"])
@@ -493,6 +526,7 @@ if beats_input:  # (beyond the paper) a reconstruction must never be worse than 
 for k, v in verdicts.items():
     print(f"{k:55s} {v}{'' if v is not False else '   <- CLAIM NOT REPRODUCED'}")
 figures.save_numbers("tab1_reconstruction_claims", {"verdicts": verdicts, "summary": summary, "paired": paired,
+                                                    "replicas": replicas,
                                                     "ours_vs_gated_input": beats_input, "precision_recall": pr}, CFG)
 for fam in FAMILIES:
     ds_frames = len(dsm.build_dataset(CFG, fam, progress=False).indices("test"))

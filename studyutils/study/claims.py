@@ -58,6 +58,17 @@ def _paired(get, fam, other) -> str:
     return f"; paired CD {p['cd_mean_diff_m']:+.4f} m (90 % CI {lo:+.4f} .. {hi:+.4f})"
 
 
+def _spread(get, fam) -> str:
+    """LiDiff's CD minus ours beside the second training runs' differences (tab1's replicas)."""
+    claims = get("tab1_reconstruction_claims")
+    summ = get("tab1_reconstruction")["summary"][fam]
+    reps = [v for v in claims.get("replicas", {}).values() if v["family"] == fam]
+    margin = f"margin {summ['lidiff']['cd_mean'] - summ['ours']['cd_mean']:+.4f} m"
+    if not reps:
+        return margin + "; no second training run"
+    return margin + "; run2 - table: " + ", ".join(f"{v['method']} {v['cd_diff_m']:+.4f}" for v in reps)
+
+
 def _called_ratio(den: dict) -> str:
     """Ours' largest one-step ratio at the steps the study's sampler calls, and the yardstick below."""
     t_min = min(den["solver_steps_t"][str(den["study_steps"])])
@@ -83,6 +94,11 @@ CLAIMS = [
           lambda g: _cd(g, "rm", ["ours", "lidiff"]) + _paired(g, "rm", "lidiff"),
           _v("tab1_reconstruction_claims", "rm: ours beats LiDiff (CD and FS)"),
           "tab1_reconstruction"),
+    *[Claim("(beyond the paper)", f"{name}: ours' CD margin over LiDiff exceeds the spread between two training runs",
+            "-", lambda g, fam=fam: _spread(g, fam),
+            _v("tab1_reconstruction_claims",
+               f"{fam}: (beyond the paper) ours' CD margin over LiDiff exceeds the spread between two training runs"),
+            "tab1_reconstruction") for fam, name in (("ur", "URTerrain"), ("rm", "RMTerrain"))],
     Claim("Table I", "URTerrain: local diffusion (LiDiff, ours) beats the normalising methods (CD)",
           "CD PUDM 1.009, Grad-PU 21.5, PoinTr 15.2 vs 0.718-0.845",
           lambda g: _cd(g, "ur", ["pudm", "gradpu", "pointr"]),
