@@ -436,12 +436,14 @@ figures.save_figure(fig, "tab1_reconstruction_denoising", {"frames": diag_frames
 from studyutils.study import stats
 
 replicas = {}
-for fam, m in (("ur", "ours"), ("rm", "ours"), ("rm", "lidiff")):
+runs2 = {}
+for fam, m in (("ur", "ours"), ("ur", "lidiff"), ("rm", "ours"), ("rm", "lidiff")):
     if m not in results[fam] or not methods.available(m, CFG, train_family=fam, tag="run2"):
         print(f"{fam}: no second training run of {LABELS[m]} at the {CFG.preset} preset")
         continue
     ds = dsm.build_dataset(CFG, fam, progress=False)
     r2 = methods.evaluate(m, ds, ds.indices("test"), CFG, train_family=fam, seed=SEED, tag="run2", progress=True)
+    runs2[fam, m] = r2
     d = stats.paired_bootstrap(r2["cd_m"], results[fam][m]["cd_m"], np.random.default_rng(SEED))
     info = train.checkpoint_meta(methods.checkpoint_path(m, CFG, fam, "run2"))
     replicas[f"{fam}/{m}"] = {"family": fam, "method": m, "cd_mean": r2["cd_mean"], "fscore_mean": r2["fscore_mean"],
@@ -450,6 +452,12 @@ for fam, m in (("ur", "ours"), ("rm", "ours"), ("rm", "lidiff")):
     print(f"{fam}: {LABELS[m]:7s} run2 CD {r2['cd_mean']:.4f} / FS {r2['fscore_mean']:.4f} against the table's "
           f"{results[fam][m]['cd_mean']:.4f} / {results[fam][m]['fscore_mean']:.4f}: run2 - table {d[0]:+.4f} m "
           f"(90 % CI {d[1]:+.4f} .. {d[2]:+.4f}; {info['steps']} steps, {info['train_min']} min)")
+second_pair = {}
+for fam in FAMILIES:  # the comparison of Table I between the two second runs
+    if (fam, "ours") in runs2 and (fam, "lidiff") in runs2:
+        d = stats.paired_bootstrap(runs2[fam, "ours"]["cd_m"], runs2[fam, "lidiff"]["cd_m"], np.random.default_rng(SEED))
+        second_pair[fam] = {"cd_diff_m": d[0], "cd_ci90_m": [d[1], d[2]]}
+        print(f"{fam}: the second runs, ours - LiDiff CD {d[0]:+.4f} m (90 % CI {d[1]:+.4f} .. {d[2]:+.4f})")
 
 # %% [markdown]
 # ## Check: the paper's claims
@@ -526,7 +534,7 @@ if beats_input:  # (beyond the paper) a reconstruction must never be worse than 
 for k, v in verdicts.items():
     print(f"{k:55s} {v}{'' if v is not False else '   <- CLAIM NOT REPRODUCED'}")
 figures.save_numbers("tab1_reconstruction_claims", {"verdicts": verdicts, "summary": summary, "paired": paired,
-                                                    "replicas": replicas,
+                                                    "replicas": replicas, "second_runs_ours_minus_lidiff": second_pair,
                                                     "ours_vs_gated_input": beats_input, "precision_recall": pr}, CFG)
 for fam in FAMILIES:
     ds_frames = len(dsm.build_dataset(CFG, fam, progress=False).indices("test"))

@@ -66,7 +66,12 @@ def _spread(get, fam) -> str:
     margin = f"margin {summ['lidiff']['cd_mean'] - summ['ours']['cd_mean']:+.4f} m"
     if not reps:
         return margin + "; no second training run"
-    return margin + "; run2 - table: " + ", ".join(f"{v['method']} {v['cd_diff_m']:+.4f}" for v in reps)
+    text = margin + "; run2 - table: " + ", ".join(f"{v['method']} {v['cd_diff_m']:+.4f}" for v in reps)
+    pair = claims.get("second_runs_ours_minus_lidiff", {}).get(fam)
+    if pair:
+        lo, hi = pair["cd_ci90_m"]
+        text += f"; run2s ours - LiDiff {pair['cd_diff_m']:+.4f} (90 % CI {lo:+.4f} .. {hi:+.4f})"
+    return text
 
 
 def _called_ratio(den: dict) -> str:
