@@ -22,7 +22,8 @@
 #
 # **Deviations from the paper:** CPU sizes (N = 4,000 points in, 20,000 out, the paper's real-world
 # density; 25-40 min of training per model on one core for ours, LiDiff, Grad-PU, and a shorter
-# budget on a shared core for PUDM and PoinTr, so fewer steps (listed below the table); 10 solver
+# budget on a shared core for PUDM and PoinTr, so fewer steps (listed below the table, with the
+# validation curve of the runs that trained until validation stopped improving); 10 solver
 # steps and guidance w = 4 (the paper: 6),
 # chosen on the validation split). Every method is
 # conditioned on the whole gated frame; the diffusion models start from replicas spread evenly

@@ -63,7 +63,8 @@ lane_longer() {  # session 8 (validation every 1000 / 500 steps, patience 3)
     # each RM run's export scored above the shipped run's on validation: it ships as <stem>_run2
     # (a second run, to measure the spread of training; tab1 "A second training run")
     { longer rm ours rm_ours_full --minutes 120    # from scratch (its first run kept no last.pt)
-      longer ur ours ur_ours_full_run2 --steps "$(ours_steps)" --minutes 120 --validate-every 0 --tag run2; } &
+      longer ur ours ur_ours_full_run2 --steps "$(ours_steps)" --minutes 120 --validate-every 0 --tag run2
+      longer rm pointr rm_pointr_full --minutes 32 --validate-every 500; } &   # from its 810 steps
     { longer ur pointr ur_pointr_full --minutes 39.4 --validate-every 500   # from its 775 steps; stopped at
                                                    # 39.4 min to free the core for the RM LiDiff
       longer rm lidiff rm_lidiff_full --minutes 120   # from scratch, so RM Ours and LiDiff train alike
