@@ -137,10 +137,24 @@ for k, v in ckpts.items():
 # `patience` validations in a row no longer improved on the best, or when its time budget ran out,
 # and the best weights were exported (the marked point). A run resumed from an earlier checkpoint
 # without validation scores its starting weights first. Checkpoints trained to a fixed budget
-# before validation existed have no curve here.
+# before validation existed have no curve here. The second runs of a model (tag `run2`, below)
+# that trained with validation are drawn too, with the same validation score of the table's
+# checkpoint (dashed): which of the two runs is the table's is chosen by this number.
 
 # %%
 curves = {k: v for k, v in ckpts.items() if v["validation"]}
+table_score = {}
+for fam in FAMILIES:
+    for m in ("ours", "lidiff"):
+        path2 = methods.checkpoint_path(m, CFG, fam, "run2")
+        if m in results[fam] and path2.is_file() and train.checkpoint_meta(path2)["validation"]:
+            curves[f"{fam}/{m} run2"] = train.checkpoint_meta(path2)
+            ds = dsm.build_dataset(CFG, fam, progress=False)
+            recon, _, _ = train.load_checkpoint(methods.checkpoint_path(m, CFG, fam))
+            table_score[f"{fam}/{m} run2"] = methods.validation_score(
+                m, recon, ds, methods.validation_frames(ds, CFG.train.validate_frames), CFG)
+            print(f"{fam}/{m}: the table's checkpoint scores {table_score[f'{fam}/{m} run2']:.4f} on the same "
+                  f"validation frames; its second run's best {min(r['score'] for r in curves[f'{fam}/{m} run2']['validation']):.4f}")
 if curves:
     fig, axes = plt.subplots(1, len(curves), figsize=(3.6 * len(curves), 3.2), layout="constrained", squeeze=False)
     for ax, (k, v) in zip(axes[0], curves.items()):
@@ -148,11 +162,13 @@ if curves:
         ax.plot([r["step"] for r in rows_v], [r["score"] for r in rows_v], "o-", ms=3)
         best = [r for r in rows_v if r["best"]][-1]
         ax.plot(best["step"], best["score"], "r*", ms=12, label=f"exported: step {best['step']}")
+        if k in table_score:
+            ax.axhline(table_score[k], color="k", ls="--", lw=1, label=f"table's run: {table_score[k]:.4f}")
         ax.set(title=k, xlabel="step", ylabel="validation CD (m)")
         ax.legend(fontsize=8)
     figures.save_figure(fig, "tab1_reconstruction_training_length",
-                        {k: {"validation": v["validation"], "steps": v["steps"], "run_steps": v["run_steps"]}
-                         for k, v in curves.items()}, CFG)
+                        {k: {"validation": v["validation"], "steps": v["steps"], "run_steps": v["run_steps"],
+                             "table_checkpoint_validation_cd_m": table_score.get(k)} for k, v in curves.items()}, CFG)
     for k, v in curves.items():
         print(k, " ".join(f"{r['step']}:{r['score']:.4f}" for r in v["validation"]))
 else:
