@@ -35,7 +35,6 @@ from studyutils.study.seeding import stream, torch_generator
 CHECKPOINT_FORMAT = 1
 
 
-
 def code_version() -> str:
     """Hash of the source of the modules a checkpoint's weights depend on."""
     digest = hashlib.sha256()

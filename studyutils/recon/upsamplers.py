@@ -75,7 +75,7 @@ def train(cfg: StudyConfig, family: str, method: str, out_dir: Path | None = Non
     fewer) and the method's loss against the frame's ground truth; the loop, budget and resume
     are :func:`studyutils.recon.loop.run`'s.
     """
-    from studyutils.recon.train import validator, lr_at
+    from studyutils.recon.train import lr_at, validator
 
     module = _module(method)
     net_cfg = module.config_for(cfg.preset)

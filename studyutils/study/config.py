@@ -211,7 +211,8 @@ def _paper() -> StudyConfig:
     # the paper's 4,000-8,000 points in and 40,000 GT points, at the full preset's r = 5; the
     # paper's noise regulariser (gamma = 5) is kept here as the reference
     return StudyConfig(preset="paper", data=DataConfig(points_per_frame=8000, gt_ratio=5),
-                       model=ModelConfig(sample_steps=50), train=TrainConfig(max_minutes=24 * 60))
+                       model=ModelConfig(sample_steps=50),
+                       train=TrainConfig(max_minutes=24 * 60, validate_every_steps=2000))
 
 
 _PRESETS = {"quick": _quick, "full": _full, "paper": _paper}
