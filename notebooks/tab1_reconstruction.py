@@ -42,7 +42,9 @@
 # **Outputs:** `tab1_reconstruction.png` (the table), `tab1_reconstruction.json` (per-frame numbers),
 # `tab1_reconstruction_start` and `tab1_reconstruction_surface` (the sampling settings chosen on
 # validation frames), `tab1_reconstruction_density`, `tab1_reconstruction_denoising`,
-# `tab1_reconstruction_frames`, `tab1_reconstruction_gradpu_step.json`, the claims JSON.
+# `tab1_reconstruction_frames`, `tab1_reconstruction_gradpu_step.json`,
+# `tab1_reconstruction_training_length` (validation curves of the checkpoints trained with
+# validation), the claims JSON (with the second training runs).
 #
 # **Runtime:** quick about 1.5 min; full about 40 min the first time on 2 cores (GP ~4 s, Grad-PU
 # ~2 s, each diffusion model ~3.5 s per frame; 64 test frames, 72 validation-frame runs of the
