@@ -68,7 +68,8 @@ lane_longer() {  # session 8 (validation every 1000 / 500 steps, patience 3)
     { longer ur pointr ur_pointr_full --minutes 39.4 --validate-every 500   # from its 775 steps; stopped at
                                                    # 39.4 min to free the core for the RM LiDiff
       longer rm lidiff rm_lidiff_full --minutes 120   # from scratch, so RM Ours and LiDiff train alike
-      longer ur lidiff ur_lidiff_full_run2 --steps 4866 --minutes 120 --validate-every 0 --tag run2; } &  # the shipped LiDiff's steps
+      longer ur lidiff ur_lidiff_full_run2 --steps 4866 --minutes 120 --validate-every 0 --tag run2  # the shipped LiDiff's steps
+      longer ur pudm ur_pudm_full --minutes 55 --validate-every 500; } &   # from its 2,336 steps
     wait
 }
 
