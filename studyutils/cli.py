@@ -112,6 +112,9 @@ def _cmd_train(args) -> int:
         raise UserError("--validate-every must be >= 0 (0: no validation) and --patience >= 1")
     if overrides:
         cfg = replace(cfg, train=replace(cfg.train, **overrides))
+    if args.init and not args.tag:
+        raise UserError("--init fine-tunes another checkpoint: give the run a --tag so it does not overwrite the "
+                        "preset's checkpoint")
     if args.set and not args.tag:
         raise UserError("--set changes the model: give the run a --tag so it does not overwrite the preset's checkpoint")
     cfg = override(cfg, args.set or [])
@@ -121,15 +124,16 @@ def _cmd_train(args) -> int:
              f"steps) has not improved {cfg.train.patience} times in a row" if cfg.train.validate_every_steps else "")
           + (f"; overrides {', '.join(args.set)} (tag {args.tag})" if args.set else ""))
     if upsampler:
-        if args.set:
-            raise UserError("--set applies to the diffusion model's variants, not to gradpu / pointr")
+        if args.set or args.init:
+            raise UserError("--set and --init apply to the diffusion model's variants, not to "
+                            f"{args.variant}")
         from studyutils.recon import upsamplers
 
         upsamplers.train(cfg, args.dataset, args.variant, out_dir=args.out, resume=not args.no_resume,
                          export_dir=args.export_dir)
         return 0
     train(cfg, args.dataset, out_dir=args.out, resume=not args.no_resume, export_dir=args.export_dir,
-          tag=args.tag or "")
+          tag=args.tag or "", init=args.init)
     return 0
 
 
@@ -296,6 +300,9 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE",
                     help="override one config field, e.g. model.attention_depth=2 (repeatable; needs --tag)")
     tr.add_argument("--tag", default=None, help="suffix of the run and checkpoint name, e.g. depth2")
+    tr.add_argument("--init", default=None, metavar="CHECKPOINT",
+                    help="start from this diffusion checkpoint's weights (fine-tuning, e.g. a model trained on "
+                         "the other dataset; needs --tag)")
     tr.set_defaults(func=_cmd_train)
     cl = sub.add_parser("claims", help="summarise every checked paper claim from the figures' JSON (and the README)")
     cl.add_argument("--figures", default=None, help="figures folder (default: figures/ or STUDYUTILS_FIGURES_DIR)")

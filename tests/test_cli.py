@@ -260,6 +260,10 @@ def test_debug_shows_the_traceback(bad_files, tmp_path):
 BAD_OTHER = [  # every other subcommand: (case, argv, message)
     ("train: --set without --tag", ["train", "--dataset", "ur", "--variant", "ours", "--preset", "quick",
                                     "--set", "model.voxel_m=2"], "--tag"),
+    ("train: --init without --tag", ["train", "--dataset", "rm", "--variant", "ours", "--preset", "quick",
+                                     "--init", "data/checkpoints/ur_ours_quick.pt"], "--tag"),
+    ("train: --init of a missing file", ["train", "--dataset", "rm", "--variant", "ours", "--preset", "quick",
+                                         "--init", "nope.pt", "--tag", "x"], "no checkpoint"),
     ("train: --set on gradpu", ["train", "--dataset", "ur", "--variant", "gradpu", "--preset", "quick",
                                 "--set", "model.voxel_m=2", "--tag", "x"], "not to gradpu"),
     ("train: unknown preset", ["train", "--dataset", "ur", "--variant", "ours", "--preset", "huge"], "huge"),

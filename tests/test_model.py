@@ -229,6 +229,38 @@ def test_training_validates_on_validation_frames_and_exports_the_best_weights(tm
     recon, _, _ = train.load_checkpoint(tmp_path / "run" / "best.pt")
     assert methods.validation_score("ours", recon, ds, frames, cfg) == pytest.approx(best["score"], rel=1e-9)
 
+def test_fine_tuning_starts_from_another_checkpoint_scores_it_first_and_records_it(tmp_path):
+    """``train(init=...)``: a model trained on one dataset, trained on (fine-tuned) on the other;
+    the starting weights are validated at step 0, the export names the checkpoint it came from,
+    and a resume with another starting checkpoint is refused."""
+    import hashlib
+    from dataclasses import replace
+
+    from studyutils.recon import train
+
+    cfg = config.get_preset("quick")
+    cfg = replace(cfg, train=replace(cfg.train, max_steps=2, checkpoint_every_steps=2, log_every_steps=2))
+    src = train.train(cfg, "ur", out_dir=tmp_path / "ur", export_dir=tmp_path, progress=False, tag="src")
+    ft = replace(cfg, train=replace(cfg.train, max_steps=3, validate_every_steps=3, validate_frames=1, patience=2))
+    path = train.train(ft, "rm", out_dir=tmp_path / "rm", export_dir=tmp_path, progress=False, tag="ft", init=src)
+    meta = json.loads(path.with_suffix(".json").read_text())["meta"]
+    assert meta["family"] == "rm" and meta["init"]["file"] == src.name and meta["init"]["family"] == "ur"
+    assert meta["init"]["sha256"] == hashlib.sha256(src.read_bytes()).hexdigest() and meta["init"]["steps"] == 2
+    assert [v["step"] for v in meta["validation"]] == [0, 3]  # the starting weights compete for the export
+    start = train.load_checkpoint(src)[0].net.state_dict()
+    if meta["step"] == 0:  # the fine-tuning did not improve on its start: the export is the start
+        kept = train.load_checkpoint(path)[0].net.state_dict()
+        assert all(torch.equal(kept[k], start[k].half().float()) for k in start)
+    other = train.train(cfg, "ur", out_dir=tmp_path / "ur2", export_dir=tmp_path, progress=False, tag="src2")
+    with pytest.raises(ValueError, match="init"):
+        train.train(replace(ft, train=replace(ft.train, max_steps=4)), "rm", out_dir=tmp_path / "rm",
+                    export_dir=tmp_path, progress=False, tag="ft", init=other)
+    lidiff = train.train(train.with_variant(cfg, "lidiff"), "ur", out_dir=tmp_path / "li", export_dir=tmp_path,
+                         progress=False, tag="src")
+    with pytest.raises(ValueError, match="does not match"):  # another variant's weights do not fit
+        train.train(ft, "rm", out_dir=tmp_path / "rm3", export_dir=tmp_path, progress=False, tag="ft3", init=lidiff)
+
+
 def test_any_density_in_the_requested_size_out_and_every_input_point_used():
     """Issue 13: the whole gated frame conditions the output (no random subset), of any size."""
     rec, _ = _tiny("ours")

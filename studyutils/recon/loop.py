@@ -124,6 +124,9 @@ class Recipe:
     validate : ``validate()`` -> the network's validation score as it is now, lower is better
         (the diffusion models and baselines: mean CD on validation frames); None: no validation.
         Called with the torch random state forked, so it does not move the run's streams.
+    initialised : the weights start from another run's checkpoint (fine-tuning): a fresh run with
+        validation scores them at step 0, so that the export is those weights if training on this
+        data never improves them.
     device : where ``net`` lives (a resumed state is moved there).
     rank, world : this process's rank and the number of processes (DDP).
     """
@@ -144,6 +147,7 @@ class Recipe:
     backward: Callable[[], AbstractContextManager] = contextlib.nullcontext
     postfix: Callable[[float, float], dict] = _postfix
     validate: Callable[[], float] | None = None
+    initialised: bool = False
     device: torch.device = field(default_factory=lambda: torch.device("cpu"))
     rank: int = 0
     world: int = 1
@@ -240,8 +244,8 @@ def run(r: Recipe, out_dir: Path, export_dir: Path, resume: bool = True, progres
     order, pos = r.rng.permutation(r.train_idx), 0
     bar = tqdm(total=t.max_steps, initial=s.step, desc=f"train {r.name}", disable=not progress or r.rank != 0)
     recent, start = [], time.perf_counter() - s.spent_s
-    if r.rank == 0 and validating and s.step > 0 and not s.validation:
-        validate()  # a run resumed without validation scores the weights it starts from
+    if r.rank == 0 and validating and not s.validation and (s.step > 0 or r.initialised):
+        validate()  # a resumed run without validation, or a fine-tuning, scores the weights it starts from
         start = time.perf_counter() - s.spent_s
     while keep_going():
         if pos >= len(order):

@@ -162,8 +162,19 @@ def validator(method: str, model, ds: dsm.MBESDataset, cfg: StudyConfig):
     return lambda: methods.validation_score(method, model, ds, frames, cfg)
 
 
+def init_meta(path: Path) -> dict:
+    """What a fine-tuned checkpoint records of the checkpoint its weights started from."""
+    path = Path(path)
+    side = json.loads(path.with_suffix(".json").read_text()) if path.with_suffix(".json").is_file() else {}
+    meta = side.get("meta", {})
+    return {"file": path.name, "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+            "family": meta.get("family"), "steps": meta.get("step"), "train_s": meta.get("train_s"),
+            "dataset_key": meta.get("dataset_key")}
+
+
 def train(cfg: StudyConfig, family: str, out_dir: Path | None = None, resume: bool = True,
-          progress: bool = True, export_dir: Path | None = None, tag: str = "") -> Path:
+          progress: bool = True, export_dir: Path | None = None, tag: str = "",
+          init: Path | None = None) -> Path:
     """Train ``cfg.model.variant`` on ``family``'s training split; returns the exported checkpoint.
 
     One step: a training frame and its predecessor, each thinned to the same random
@@ -172,18 +183,26 @@ def train(cfg: StudyConfig, family: str, out_dir: Path | None = None, resume: bo
     comes first, or when the validation CD stops improving (``cfg.train.validate_every_steps``:
     the best weights are exported); a rerun with ``resume`` continues from ``out_dir/last.pt``
     (:func:`loop.run`).
+
+    With ``init`` (a diffusion checkpoint of the same model and densities, e.g. one trained on the
+    other dataset) the weights start from that checkpoint instead of a random draw: fine-tuning.
+    The checkpoint is recorded in the export's ``meta["init"]`` (file, sha256, its steps); with
+    validation the starting weights are scored first and compete for the export.
     """
     rank, world = _world()
     device = default_device()
     if world > 1 and not torch.distributed.is_initialized():
         torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")
     name = run_name(cfg, family, tag)
+    start, started = (load_checkpoint(init, expect=cfg, device=device)[0], init_meta(init)) if init else (None, None)
     ds = dsm.build_dataset(cfg, family, progress=progress and rank == 0)
     train_idx = ds.indices("train")[rank::world]
     inputs = _frames(ds, train_idx, cfg)
     torch.manual_seed(int(stream(cfg.seed, f"train/{name}/init").integers(2**31)))  # the initial weights
     recon = pipeline.Reconstructor(cfg.model, cfg.data.points_per_frame, cfg.data.gt_ratio)
     recon.net.to(device)
+    if init is not None:
+        recon.net.load_state_dict(start.net.state_dict())
     optimizer = torch.optim.Adam(recon.net.parameters(), lr=cfg.train.lr, betas=(0.9, 0.999))
     net = recon.net
     if world > 1:
@@ -200,12 +219,14 @@ def train(cfg: StudyConfig, family: str, out_dir: Path | None = None, resume: bo
     recipe = loop.Recipe(
         name, cfg, net, optimizer, train_idx, rng, loss=loss, lr=lambda epoch: lr_at(epoch, cfg),
         meta={"family": family, "dataset_key": ds.meta["key"], "train_frames": int(len(ds.indices("train"))),
-              "world_size": world, "threads": torch.get_num_threads()},
+              "world_size": world, "threads": torch.get_num_threads(), **({"init": started} if started else {})},
         payload=lambda meta: _payload(cfg, meta),
         sidecar=lambda meta: {"config": to_dict(cfg), "meta": meta, "code_version": code_version(),
                               "parameters": model.count_parameters(net)},
         gen=gen, backward=sparse.single_thread, device=device, rank=rank, world=world,
-        validate=validator(cfg.model.variant, recon, ds, cfg))
+        validate=validator(cfg.model.variant, recon, ds, cfg), initialised=started is not None,
+        resume_diff=lambda payload: ([] if payload["meta"].get("init") == started else
+                                     [f"init: {payload['meta'].get('init')} -> {started}"]))
     return loop.run(recipe, Path(out_dir or paths.BUILD_DIR / "train" / name),
                     Path(export_dir or paths.CHECKPOINTS_DIR), resume=resume, progress=progress)
 
