@@ -44,7 +44,8 @@
 # validation frames), `tab1_reconstruction_density`, `tab1_reconstruction_denoising`,
 # `tab1_reconstruction_frames`, `tab1_reconstruction_gradpu_step.json`,
 # `tab1_reconstruction_training_length` (validation curves of the checkpoints trained with
-# validation), the claims JSON (with the second training runs).
+# validation), `tab1_reconstruction_pretraining` (RMTerrain-like with URTerrain-like pre-training,
+# beyond the paper), the claims JSON (with the second training runs).
 #
 # **Runtime:** quick about 1.5 min; full about 40 min the first time on 2 cores (GP ~4 s, Grad-PU
 # ~2 s, each diffusion model ~3.5 s per frame; 64 test frames, 72 validation-frame runs of the
@@ -55,6 +56,8 @@ QUICK: bool = False
 SEED: int = 0
 
 # %%
+import json
+
 import matplotlib.pyplot as plt
 import numpy as np
 
@@ -152,9 +155,8 @@ for fam in FAMILIES:
         if m in results[fam] and path2.is_file() and train.checkpoint_meta(path2)["validation"]:
             curves[f"{fam}/{m} run2"] = train.checkpoint_meta(path2)
             ds = dsm.build_dataset(CFG, fam, progress=False)
-            recon, _, _ = train.load_checkpoint(methods.checkpoint_path(m, CFG, fam))
-            table_score[f"{fam}/{m} run2"] = methods.validation_score(
-                m, recon, ds, methods.validation_frames(ds, CFG.train.validate_frames), CFG)
+            table_score[f"{fam}/{m} run2"] = methods.evaluate(  # = the loop's validation score, cached
+                m, ds, methods.validation_frames(ds, CFG.train.validate_frames), CFG, train_family=fam, seed=0)["cd_mean"]
             print(f"{fam}/{m}: the table's checkpoint scores {table_score[f'{fam}/{m} run2']:.4f} on the same "
                   f"validation frames; its second run's best {min(r['score'] for r in curves[f'{fam}/{m} run2']['validation']):.4f}")
 if curves:
@@ -479,6 +481,90 @@ for fam in FAMILIES:  # the comparison of Table I between the two second runs
         print(f"{fam}: the second runs, ours - LiDiff CD {d[0]:+.4f} m (90 % CI {d[1]:+.4f} .. {d[2]:+.4f})")
 
 # %% [markdown]
+# ## Beyond the paper: pre-trained on URTerrain-like, fine-tuned on RMTerrain-like
+# On RMTerrain-like Ours and LiDiff land level. That split has fewer training frames than
+# URTerrain-like (printed below), and on its own validation frames the URTerrain-trained models,
+# never shown an RMTerrain-like frame, score better than the RMTerrain-trained ones: what the
+# RMTerrain-like models lack is data, not steps (their runs stopped on validation). So the
+# URTerrain-like checkpoint of each method, trained on with the RMTerrain-like training frames
+# (tag `ftur`: `scripts/train_checkpoints.sh pretrained`; the same recipe for both methods: the
+# lr at its floor, 1e-4, where the URTerrain runs ended; validation every 500 steps from step 0,
+# so the starting weights compete for the export). The paper trains each dataset from scratch, so
+# Table I above keeps that protocol; this section asks whether Ours' attention pays on
+# RMTerrain-like once the model has seen enough terrain. The validation scores say which
+# training a user should take for RMTerrain-like frames; the test frames score all three once.
+
+# %%
+pre = {}
+fam = "rm"
+ds = dsm.build_dataset(CFG, fam, progress=False)
+n_train = {f: len(dsm.build_dataset(CFG, f, progress=False).indices("train")) for f in FAMILIES}
+print("training frames: " + ", ".join(f"{FAMILIES[f]}-like {n}" for f, n in n_train.items()))
+settings = {"RM-trained (Table I)": ("rm", ""), "UR-trained": ("ur", ""), "UR-trained, RM fine-tuned": ("rm", "ftur")}
+val_frames = methods.validation_frames(ds, CFG.train.validate_frames)
+for m in ("ours", "lidiff"):
+    if m not in results[fam] or not methods.available(m, CFG, train_family="rm", tag="ftur"):
+        print(f"{fam}: no fine-tuned {LABELS[m]} (rm_{m}_{CFG.preset}_ftur.pt) at the {CFG.preset} preset")
+        continue
+    for name, (train_fam, tag) in settings.items():
+        path = methods.checkpoint_path(m, CFG, train_fam, tag)
+        val = methods.evaluate(m, ds, val_frames, CFG, train_family=train_fam, seed=0, tag=tag)["cd_mean"]  # cached
+        r = results[fam][m] if name.startswith("RM-trained") else methods.evaluate(
+            m, ds, ds.indices("test"), CFG, train_family=train_fam, seed=SEED, tag=tag, progress=True)
+        info = train.checkpoint_meta(path)
+        pre[m, name] = {"checkpoint": info["file"], "steps": info["steps"], "train_min": info["train_min"],
+                        "validation_cd_m": val, "cd_m": r["cd_m"], "fscore": r["fscore"],
+                        "cd_mean": r["cd_mean"], "fscore_mean": r["fscore_mean"],
+                        "init": json.loads(path.with_suffix(".json").read_text())["meta"].get("init")}
+        print(f"{fam}: {LABELS[m]:7s} {name:26s} validation CD {val:.4f}   test CD {r['cd_mean']:.4f} / FS "
+              f"{r['fscore_mean']:.4f}   ({info['file']}, {info['steps']} steps)")
+        if info["validation"] and tag:
+            print(f"    its fine-tuning's validation curve (step: CD): "
+                  + ", ".join(f"{v['step']}: {v['score']:.4f}" for v in info["validation"])
+                  + f"; exported step {info['steps']} of {info['run_steps']}")
+pre_pair = {}
+for name in settings:
+    if ("ours", name) in pre and ("lidiff", name) in pre:
+        a, b = pre["ours", name], pre["lidiff", name]
+        d = stats.paired_bootstrap(a["cd_m"], b["cd_m"], np.random.default_rng(SEED))
+        pre_pair[name] = {"cd_diff_m": d[0], "cd_ci90_m": [d[1], d[2]], "fs_diff": a["fscore_mean"] - b["fscore_mean"],
+                          "validation_diff_m": a["validation_cd_m"] - b["validation_cd_m"]}
+        print(f"{fam}: {name:26s} ours - LiDiff: test CD {d[0]:+.4f} m (90 % CI {d[1]:+.4f} .. {d[2]:+.4f}), FS "
+              f"{pre_pair[name]['fs_diff']:+.4f}; validation CD {pre_pair[name]['validation_diff_m']:+.4f} m")
+if pre:
+    chosen = {m: min((k for k in pre if k[0] == m), key=lambda k: pre[k]["validation_cd_m"])[1]
+              for m in ("ours", "lidiff") if any(k[0] == m for k in pre)}
+    print("chosen on validation: " + ", ".join(f"{LABELS[m]} {c}" for m, c in chosen.items()))
+    fig, axes = plt.subplots(1, 2, figsize=(12, 3.6), layout="constrained")
+    for m, colour in (("ours", "C0"), ("lidiff", "C1")):
+        v = pre.get((m, "UR-trained, RM fine-tuned"))
+        if v is None:
+            continue
+        rows_v = train.checkpoint_meta(methods.checkpoint_path(m, CFG, "rm", "ftur"))["validation"]
+        axes[0].plot([r["step"] for r in rows_v], [r["score"] for r in rows_v], "o-", ms=3, color=colour,
+                     label=f"{LABELS[m]} fine-tuned (step 0: the UR-trained model)")
+        axes[0].axhline(pre[m, "RM-trained (Table I)"]["validation_cd_m"], color=colour, ls="--", lw=1,
+                        label=f"{LABELS[m]} RM-trained (Table I)")
+    axes[0].set(xlabel="fine-tuning step", ylabel="validation CD (m)", title="RMTerrain-like validation frames")
+    axes[0].legend(fontsize=7)
+    x = np.arange(len(settings))
+    for k, (m, colour) in enumerate((("ours", "C0"), ("lidiff", "C1"))):
+        got = [pre.get((m, name)) for name in settings]
+        axes[1].bar(x + (k - 0.5) * 0.38, [g["cd_mean"] if g else np.nan for g in got], 0.38, color=colour,
+                    label=LABELS[m])
+    lo, hi = min(v["cd_mean"] for v in pre.values()), max(v["cd_mean"] for v in pre.values())
+    for (m, name), v in pre.items():
+        k, j = ("ours", "lidiff").index(m), list(settings).index(name)
+        axes[1].text(j + (k - 0.5) * 0.38, v["cd_mean"], f"{v['cd_mean']:.4f}" + (" *" if chosen.get(m) == name else ""),
+                     ha="center", va="bottom", fontsize=7)
+    axes[1].set(xticks=x, xticklabels=list(settings), ylabel="test CD (m)", ylim=(lo - 2 * (hi - lo) - 0.002, hi + 0.4 * (hi - lo) + 0.001),
+                title="RMTerrain-like test frames (* chosen on validation)")
+    axes[1].legend(fontsize=8)
+    figures.save_figure(fig, "tab1_reconstruction_pretraining",
+                        {"training_frames": n_train, "runs": {f"{m}/{name}": v for (m, name), v in pre.items()},
+                         "ours_minus_lidiff": pre_pair, "chosen_on_validation": chosen}, CFG)
+
+# %% [markdown]
 # ## Check: the paper's claims
 # Only claims whose methods ran are checked; the verdict of each is printed and stored in
 # `tab1_reconstruction_claims.json` (and a failed claim is flagged CLAIM NOT REPRODUCED, never
@@ -541,6 +627,18 @@ for fam in FAMILIES:
             max(res[m]["cd_mean"] for m in local) < min(res[m]["cd_mean"] for m in normalising))
     else:
         verdicts[f"{fam}: local diffusion beats normalising"] = "not checked (normalising methods not run)"
+ft = pre_pair.get("UR-trained, RM fine-tuned")  # (beyond the paper) with UR pre-training, does the attention pay on RM?
+verdicts["rm: (beyond the paper) pre-trained on URTerrain and fine-tuned, ours beats LiDiff (CD, paired CI below 0, and FS)"] = (
+    bool(ft["cd_ci90_m"][1] < 0 and ft["fs_diff"] > 0) if ft else "not checked (no fine-tuned checkpoints)")
+if ft and "gp" in results["rm"]:
+    others = {m: results["rm"][m] for m in results["rm"] if m not in ("ours", "lidiff", "gt_clean")}
+    others["lidiff fine-tuned"] = pre["lidiff", "UR-trained, RM fine-tuned"]  # beside Table I's LiDiff
+    o = pre["ours", "UR-trained, RM fine-tuned"]
+    verdicts["rm: (beyond the paper) pre-trained on URTerrain and fine-tuned, ours best of every method (CD and FS)"] = bool(
+        o["cd_mean"] < min(v["cd_mean"] for v in others.values()) and o["fscore_mean"] > max(v["fscore_mean"] for v in others.values()))
+else:
+    verdicts["rm: (beyond the paper) pre-trained on URTerrain and fine-tuned, ours best of every method (CD and FS)"] = (
+        "not checked (no fine-tuned checkpoints)")
 if "ours" in denoise:  # (sanity, issue 13's target) the network removes noise at every step
     verdicts["ur: (sanity) ours' one-step denoising ratio below 1 at every t (validation)"] = bool(
         max(r["ratio"] for r in denoise["ours"]) < 1.0)
@@ -554,6 +652,7 @@ for k, v in verdicts.items():
     print(f"{k:55s} {v}{'' if v is not False else '   <- CLAIM NOT REPRODUCED'}")
 figures.save_numbers("tab1_reconstruction_claims", {"verdicts": verdicts, "summary": summary, "paired": paired,
                                                     "replicas": replicas, "second_runs_ours_minus_lidiff": second_pair,
+                                                    "pretrained_ours_minus_lidiff": pre_pair,
                                                     "ours_vs_gated_input": beats_input, "precision_recall": pr}, CFG)
 for fam in FAMILIES:
     ds_frames = len(dsm.build_dataset(CFG, fam, progress=False).indices("test"))

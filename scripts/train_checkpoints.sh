@@ -3,7 +3,9 @@
 # preset: 4,000 points in, 20,000 out), in two lanes of one-thread runs (two one-thread runs use
 # 2 cores better than one two-thread run). Each run resumes from build/train/<name>/last.pt and
 # is skipped when its checkpoint exists, so the script can be stopped and restarted.
-# Usage: scripts/train_checkpoints.sh [A|B|longer] (default: both; longer: session 8's continued runs).
+# Usage: scripts/train_checkpoints.sh [A|B|longer|pretrained] (default: both; longer: session 8's
+# continued runs; pretrained: session 9's RMTerrain-like fine-tunings of the URTerrain-like models
+# and its RMTerrain-like PUDM with validation).
 # After a diffusion model of Table I is (re)trained, choose its sampling settings on the
 # validation split: .venv/bin/python -m studyutils validate --dataset ur --variant ours
 set -euo pipefail
@@ -73,10 +75,23 @@ lane_longer() {  # session 8 (validation every 1000 / 500 steps, patience 3)
     wait
 }
 
+lane_pretrained() {  # session 9: the URTerrain-like Ours and LiDiff fine-tuned on RMTerrain-like
+    # (tab1 "Pre-trained on URTerrain-like"): the UR checkpoint's weights, the lr at its floor
+    # (1e-4, where the UR runs ended), validation every 500 steps from step 0 (the start competes)
+    longer rm pudm rm_pudm_full --no-resume --minutes 55 --validate-every 500 &  # from scratch (no last.pt
+    # of its session-5 run); ships only if its validation CD beats the shipped one's
+    for v in ours lidiff; do
+        run rm $v rm_${v}_full_ftur --tag ftur --init data/checkpoints/ur_${v}_full.pt --set train.lr=0.0001 \
+            --validate-every 500 --minutes 35 &
+    done
+    wait
+}
+
 case "${1:-both}" in
     A) lane_a ;;
     B) lane_b ;;
     longer) lane_longer ;;
+    pretrained) lane_pretrained ;;
     both) lane_a & lane_b & wait ;;
-    *) echo "usage: $0 [A|B|longer]" >&2; exit 2 ;;
+    *) echo "usage: $0 [A|B|longer|pretrained]" >&2; exit 2 ;;
 esac

@@ -18,3 +18,8 @@ $PY -m studyutils train --dataset ur --variant ours --preset quick --no-resume -
 $PY -m studyutils train --dataset ur --variant ours --preset quick --no-resume --tag sweep_voxel2.0 \
     --set model.voxel_m=2.0 > build/logs/train_ur_ours_quick_sweep_voxel2.0.log 2>&1
 echo "trained the quick sweep checkpoints"
+for v in ours lidiff; do  # tab1's "Pre-trained on URTerrain-like" (scripts/train_checkpoints.sh pretrained)
+    $PY -m studyutils train --dataset rm --variant $v --preset quick --no-resume --tag ftur \
+        --init data/checkpoints/ur_${v}_quick.pt --set train.lr=0.0001 > build/logs/train_rm_${v}_quick_ftur.log 2>&1
+done
+echo "trained the quick fine-tuned checkpoints"

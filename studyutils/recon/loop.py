@@ -238,8 +238,9 @@ def run(r: Recipe, out_dir: Path, export_dir: Path, resume: bool = True, progres
                              "validate_s": round(time.perf_counter() - t0, 1), "best": improved})
         if improved:
             save(best_pt, snapshot())
+        best = s.best()
         bar.write(f"{r.name} step {s.step}: validation {score:.4f}" + (" (best)" if improved else
-                  f" (best {s.best()['score']:.4f} at step {s.best()['step']})" if s.best() else ""))
+                  f" (best {best['score']:.4f} at step {best['step']})" if best else ""))
 
     order, pos = r.rng.permutation(r.train_idx), 0
     bar = tqdm(total=t.max_steps, initial=s.step, desc=f"train {r.name}", disable=not progress or r.rank != 0)

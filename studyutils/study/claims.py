@@ -74,6 +74,19 @@ def _spread(get, fam) -> str:
     return text
 
 
+def _pretrained(get) -> str:
+    """RMTerrain-like test CD / FS of Ours and LiDiff as trained for Table I, UR-trained, and
+    UR-trained then fine-tuned on RM (tab1's pre-training section), and ours - LiDiff fine-tuned."""
+    runs = get("tab1_reconstruction_pretraining")["runs"]
+    short = {"RM-trained (Table I)": "RM-trained", "UR-trained": "UR-trained", "UR-trained, RM fine-tuned": "fine-tuned"}
+    parts = [f"{s_} ours {runs[f'ours/{name}']['cd_mean']:.3f}/{runs[f'ours/{name}']['fscore_mean']:.3f}, lidiff "
+             f"{runs[f'lidiff/{name}']['cd_mean']:.3f}/{runs[f'lidiff/{name}']['fscore_mean']:.3f}"
+             for name, s_ in short.items()]
+    p = get("tab1_reconstruction_claims")["pretrained_ours_minus_lidiff"]["UR-trained, RM fine-tuned"]
+    lo, hi = p["cd_ci90_m"]
+    return "; ".join(parts) + f"; fine-tuned paired CD {p['cd_diff_m']:+.4f} m (90 % CI {lo:+.4f} .. {hi:+.4f})"
+
+
 def _called_ratio(den: dict) -> str:
     """Ours' largest one-step ratio at the steps the study's sampler calls, and the yardstick below."""
     t_min = min(den["solver_steps_t"][str(den["study_steps"])])
@@ -104,6 +117,15 @@ CLAIMS = [
             _v("tab1_reconstruction_claims",
                f"{fam}: (beyond the paper) ours' CD margin over LiDiff exceeds the spread between two training runs"),
             "tab1_reconstruction") for fam, name in (("ur", "URTerrain"), ("rm", "RMTerrain"))],
+    Claim("(beyond the paper)", "RMTerrain: pre-trained on URTerrain and fine-tuned alike, ours beats LiDiff (CD with "
+          "its paired 90 % CI below 0, and FS-0.5)", "-", _pretrained,
+          _v("tab1_reconstruction_claims", "rm: (beyond the paper) pre-trained on URTerrain and fine-tuned, ours beats "
+             "LiDiff (CD, paired CI below 0, and FS)"), "tab1_reconstruction"),
+    Claim("(beyond the paper)", "RMTerrain: pre-trained on URTerrain and fine-tuned, ours is the best method (lowest "
+          "CD, highest FS-0.5; Table I's methods and the fine-tuned LiDiff)", "-",
+          lambda g: _pretrained(g).split("; fine-tuned paired")[0].split("; ")[-1] + "; " + _cd(g, "rm", ["gp", "gradpu", "mid_i"]),
+          _v("tab1_reconstruction_claims", "rm: (beyond the paper) pre-trained on URTerrain and fine-tuned, ours best "
+             "of every method (CD and FS)"), "tab1_reconstruction"),
     Claim("Table I", "URTerrain: local diffusion (LiDiff, ours) beats the normalising methods (CD)",
           "CD PUDM 1.009, Grad-PU 21.5, PoinTr 15.2 vs 0.718-0.845",
           lambda g: _cd(g, "ur", ["pudm", "gradpu", "pointr"]),
