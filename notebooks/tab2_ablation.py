@@ -28,7 +28,8 @@
 #
 # **Outputs:** `tab2_ablation.png` (the table), `tab2_ablation_frames.png` (paired per-frame
 # differences against LiDiff), `tab2_ablation_switched_off.png` (each trained model with its
-# attention switched off at test time), `tab2_ablation.json`, `tab2_ablation_claims.json`.
+# attention switched off at test time), `tab2_ablation_two_runs.png` (a second training run of
+# every variant), `tab2_ablation.json`, `tab2_ablation_claims.json`.
 #
 # **Runtime:** quick about 30 s; full about 10 min the first time (4 models x 42 test frames and 5
 # switched-off runs x 21, about 3 s per frame), seconds afterwards (cached reconstructions, the
@@ -159,6 +160,48 @@ if switched:
     figures.save_figure(fig, "tab2_ablation_switched_off", {"frames": [int(idx[k]) for k in sub], "switched_off": switched}, CFG)
 
 # %% [markdown]
+# ## Beyond the paper: a second training run of every variant
+# The four rows above are one training run each, and the margins between them are millimetres.
+# A second run of each variant (tag `run2`: the same data, config, code and steps, another
+# initial draw and epoch order; `scripts/train_checkpoints.sh`) measures how far training itself
+# moves a row. Each variant's two runs are scored on the same test frames, and the per-frame mean
+# of its two runs is compared with LiDiff's two-run mean (paired bootstrap, as above): an ordering
+# that holds for the mean of two runs is less a matter of one run's luck.
+
+# %%
+RUN2 = [m for m in RUN if methods.available(m, CFG, "ur", tag="run2")]
+runs2, two_run = {}, {}
+for m in RUN2:
+    runs2[m] = methods.evaluate(m, ds, idx, CFG, train_family="ur", seed=SEED, tag="run2", progress=True)
+    info = train.checkpoint_meta(methods.checkpoint_path(m, CFG, "ur", "run2"))
+    two_run[m] = {"run1_cd_mean": results[m]["cd_mean"], "run2_cd_mean": runs2[m]["cd_mean"],
+                  "run1_fscore_mean": results[m]["fscore_mean"], "run2_fscore_mean": runs2[m]["fscore_mean"],
+                  "cd_m": list((np.array(results[m]["cd_m"]) + runs2[m]["cd_m"]) / 2),
+                  "fscore_mean": (results[m]["fscore_mean"] + runs2[m]["fscore_mean"]) / 2,
+                  "run2_checkpoint": info["file"], "run2_steps": info["steps"], "run2_train_min": info["train_min"]}
+    two_run[m]["cd_mean"] = float(np.mean(two_run[m]["cd_m"]))
+    print(f"{methods.LABELS[m]:7s} run 1 CD {results[m]['cd_mean']:.4f} / FS {results[m]['fscore_mean']:.4f}, run 2 "
+          f"{runs2[m]['cd_mean']:.4f} / {runs2[m]['fscore_mean']:.4f} ({info['steps']} steps): mean of the two "
+          f"{two_run[m]['cd_mean']:.4f} / {two_run[m]['fscore_mean']:.4f}")
+if "lidiff" in two_run:
+    for m in [m for m in two_run if m != "lidiff"]:
+        d = stats.paired_bootstrap(two_run[m]["cd_m"], two_run["lidiff"]["cd_m"], rng)
+        two_run[m]["minus_lidiff_cd_m"], two_run[m]["minus_lidiff_ci90_m"] = d[0], [d[1], d[2]]
+        print(f"two-run mean, {methods.LABELS[m]:7s} - LiDiff: CD {d[0]:+.4f} m (90 % CI {d[1]:+.4f} .. {d[2]:+.4f}), "
+              f"FS {two_run[m]['fscore_mean'] - two_run['lidiff']['fscore_mean']:+.4f}")
+if two_run:
+    fig, ax = plt.subplots(figsize=(7, 3.4), layout="constrained")
+    names = list(two_run)
+    for k, (key, label) in enumerate((("run1_cd_mean", "run 1 (Table II)"), ("run2_cd_mean", "run 2"),
+                                      ("cd_mean", "mean of the two"))):
+        ax.bar(np.arange(len(names)) + (k - 1) * 0.27, [two_run[m][key] for m in names], 0.27, label=label)
+    vals = [two_run[m][k] for m in names for k in ("run1_cd_mean", "run2_cd_mean")]
+    ax.set(xticks=np.arange(len(names)), xticklabels=[methods.LABELS[m] for m in names], ylabel="test CD (m)",
+           ylim=(min(vals) - 0.01, max(vals) + 0.005), title="Table II's variants, two training runs each")
+    ax.legend(fontsize=8)
+    figures.save_figure(fig, "tab2_ablation_two_runs", {"two_runs": two_run}, CFG)
+
+# %% [markdown]
 # ## Check: the paper's claims
 # Verdicts are printed and stored; a failed claim is flagged CLAIM NOT REPRODUCED. In quick mode
 # the checkpoints are 40-step toys and only the asserts matter. The asserts check that all four
@@ -187,13 +230,21 @@ verdicts = {
     "CD alone: Ours below Ours-S and Ours-T": check(ORDER, lambda: cd["ours"] < min(cd["ours_s"], cd["ours_t"])),
     "CD alone: Ours below LiDiff (90 % CI below 0)": check(("ours", "lidiff"), lambda: paired["ours"]["ci90_m"][1] < 0),
 }
+TWO = "not checked (no second run of every variant needed)"
+two_ok = lambda needed: set(needed) <= set(two_run) and all("minus_lidiff_ci90_m" in two_run[m] for m in needed if m != "lidiff")  # noqa: E731
+verdicts["(beyond the paper) two runs each: Ours-S below LiDiff in mean CD (90 % CI below 0)"] = (
+    bool(two_run["ours_s"]["minus_lidiff_ci90_m"][1] < 0) if two_ok(("ours_s", "lidiff")) else TWO)
+verdicts["(beyond the paper) two runs each: Ours-T below LiDiff in mean CD (90 % CI below 0)"] = (
+    bool(two_run["ours_t"]["minus_lidiff_ci90_m"][1] < 0) if two_ok(("ours_t", "lidiff")) else TWO)
+verdicts["(beyond the paper) two runs each: Ours lowest mean CD of the four"] = (
+    bool(two_run["ours"]["cd_mean"] == min(v["cd_mean"] for v in two_run.values())) if set(ORDER) <= set(two_run) else TWO)
 both_off = "Ours without spatial and temporal"
 verdicts["(beyond the paper) the trained Ours relies on its attention (CD rises with both off, 90 % CI above 0)"] = (
     bool(switched[both_off]["ci90_m"][0] > 0) if both_off in switched else NOT_RUN)
 for k, v in verdicts.items():
     print(f"{k:60s} {v}{'   <- CLAIM NOT REPRODUCED' if v is False else ''}")
 figures.save_numbers("tab2_ablation_claims", {"verdicts": verdicts, "summary": summary, "paired": paired,
-                                              "switched_off": switched, "checkpoints": ckpts}, CFG)
+                                              "switched_off": switched, "checkpoints": ckpts, "two_runs": two_run}, CFG)
 assert {"lidiff", "ours"} <= set(RUN), "Table II needs at least LiDiff and Ours"
 assert all(len(results[m]["cd_m"]) == len(idx) and np.isfinite(results[m]["cd_m"]).all() for m in RUN)
 assert all(0 <= fs[m] <= 1 for m in RUN)

@@ -23,3 +23,7 @@ for v in ours lidiff; do  # tab1's "Pre-trained on URTerrain-like" (scripts/trai
         --init data/checkpoints/ur_${v}_quick.pt --set train.lr=0.0001 > build/logs/train_rm_${v}_quick_ftur.log 2>&1
 done
 echo "trained the quick fine-tuned checkpoints"
+for v in ours lidiff ours_s ours_t; do  # tab2's "a second training run of every variant"
+    $PY -m studyutils train --dataset ur --variant $v --preset quick --no-resume --tag run2 > build/logs/train_ur_${v}_quick_run2.log 2>&1
+done
+echo "trained the quick second runs"

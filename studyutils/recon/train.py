@@ -240,7 +240,8 @@ def checkpoint_meta(path: Path) -> dict:
     """What a shipped checkpoint's JSON sidecar says: ``{"file", "steps", "train_min", "run_steps",
     "run_min", "validation", "config", ...}``: ``steps`` / ``train_min`` of the exported weights,
     ``run_*`` of the whole run (more when validation kept earlier weights), ``validation`` the
-    run's validation curve (``[]`` when it had none)."""
+    run's validation curve (``[]`` when it had none), ``init`` the checkpoint a fine-tuning started
+    from (:func:`init_meta`; None for a run from random weights)."""
     side = Path(path).with_suffix(".json")
     if not side.is_file():
         raise FileNotFoundError(f"no {side.name} beside {Path(path).name}; train the checkpoint with "
@@ -250,7 +251,7 @@ def checkpoint_meta(path: Path) -> dict:
     return {"file": Path(path).name, "steps": int(meta["step"]), "train_min": round(meta["train_s"] / 60, 1),
             "run_steps": int(meta.get("run_steps", meta["step"])),
             "run_min": round(meta.get("run_train_s", meta["train_s"]) / 60, 1),
-            "validation": meta.get("validation", []),
+            "validation": meta.get("validation", []), "init": meta.get("init"),
             "dataset_key": meta.get("dataset_key"), "config": info["config"], "parameters": info.get("parameters")}
 
 

@@ -99,6 +99,30 @@ def _called_ratio(den: dict) -> str:
     return text
 
 
+def _two_runs(get) -> str:
+    """Each Table II variant's test CD in its two runs, and its two-run mean minus LiDiff's."""
+    runs = get("tab2_ablation_claims")["two_runs"]
+    if not runs:
+        return "no second training runs"
+    parts = []
+    for m, v in runs.items():
+        text = f"{m} {v['run1_cd_mean']:.4f} / {v['run2_cd_mean']:.4f}"
+        if "minus_lidiff_cd_m" in v:
+            lo, hi = v["minus_lidiff_ci90_m"]
+            text += f" (mean - LiDiff {v['minus_lidiff_cd_m']:+.4f}, CI {lo:+.4f} .. {hi:+.4f})"
+        parts.append(text)
+    return ", ".join(parts)
+
+
+def _all(get, stem, keys):
+    """True when every verdict holds; a verdict that was not checked says so; else False."""
+    got = [get(stem)["verdicts"][k] for k in keys]
+    for v in got:
+        if isinstance(v, str):
+            return v
+    return all(got)
+
+
 def _v(stem, key):
     return lambda get: get(stem)["verdicts"][key]
 
@@ -183,6 +207,14 @@ CLAIMS = [
                                    for k, v in g("tab2_ablation_claims")["switched_off"].items()),
           _v("tab2_ablation_claims", "(beyond the paper) the trained Ours relies on its attention (CD rises with both "
              "off, 90 % CI above 0)"), "tab2_ablation"),
+    Claim("(beyond the paper)", "two training runs of every variant: each attention alone beats LiDiff in two-run "
+          "mean CD (Ours-S and Ours-T, paired 90 % CI below 0)", "-", _two_runs,
+          lambda g: _all(g, "tab2_ablation_claims", ("(beyond the paper) two runs each: Ours-S below LiDiff in mean CD (90 % CI below 0)",
+                                                     "(beyond the paper) two runs each: Ours-T below LiDiff in mean CD (90 % CI below 0)")),
+          "tab2_ablation"),
+    Claim("(beyond the paper)", "two training runs of every variant: Ours has the lowest two-run mean CD of the four",
+          "-", lambda g: ", ".join(f"{m} {v['cd_mean']:.4f}" for m, v in g("tab2_ablation_claims")["two_runs"].items()),
+          _v("tab2_ablation_claims", "(beyond the paper) two runs each: Ours lowest mean CD of the four"), "tab2_ablation"),
     Claim("Fig. 4", "Mid-I fills obstacles: near relief it leaves the seabed more than ours", "qualitative",
           lambda g: ", ".join(f"{m} {100 * s:.1f} % off" for m, s in g("fig04_qualitative_claims")["share_off_in_relief"].items()
                               if m in ("mid_i", "ours")),
