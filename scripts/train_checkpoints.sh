@@ -5,7 +5,7 @@
 # is skipped when its checkpoint exists, so the script can be stopped and restarted.
 # Usage: scripts/train_checkpoints.sh [A|B|longer|pretrained] (default: both; longer: session 8's
 # continued runs; pretrained: session 9's RMTerrain-like fine-tunings of the URTerrain-like models
-# and its RMTerrain-like PUDM with validation).
+# and its RMTerrain-like PUDM with validation, the second runs of Ours-S and Ours-T).
 # After a diffusion model of Table I is (re)trained, choose its sampling settings on the
 # validation split: .venv/bin/python -m studyutils validate --dataset ur --variant ours
 set -euo pipefail
@@ -80,6 +80,9 @@ lane_pretrained() {  # session 9: the URTerrain-like Ours and LiDiff fine-tuned 
     # (1e-4, where the UR runs ended), validation every 500 steps from step 0 (the start competes)
     longer rm pudm rm_pudm_full --no-resume --minutes 55 --validate-every 500 &  # from scratch (no last.pt
     # of its session-5 run); ships only if its validation CD beats the shipped one's
+    for v in ours_s ours_t; do  # tab2's second runs: the same steps as the shipped Ours, no validation
+        run ur $v ur_${v}_full_run2 --tag run2 --steps "$(ours_steps)" --minutes 120 --validate-every 0 &
+    done
     for v in ours lidiff; do
         run rm $v rm_${v}_full_ftur --tag ftur --init data/checkpoints/ur_${v}_full.pt --set train.lr=0.0001 \
             --validate-every 500 --minutes 35 &
