@@ -21,9 +21,9 @@
 # diffusion methods beat the normalising ones (PUDM, Grad-PU, PoinTr).
 #
 # **Deviations from the paper:** CPU sizes (N = 4,000 points in, 20,000 out, the paper's real-world
-# density; 25-40 min of training per model on one core for ours, LiDiff, Grad-PU, and a shorter
-# budget on a shared core for PUDM and PoinTr, so fewer steps (listed below the table, with the
-# validation curve of the runs that trained until validation stopped improving); 10 solver
+# density; 25-55 min of training per model on one core, so fewer steps than the paper's (each
+# checkpoint's steps are listed below the table, with the validation curve of the runs that
+# trained until validation stopped improving); 10 solver
 # steps and guidance w = 4 (the paper: 6),
 # chosen on the validation split). Every method is
 # conditioned on the whole gated frame; the diffusion models start from replicas spread evenly
@@ -47,9 +47,10 @@
 # validation), `tab1_reconstruction_pretraining` (RMTerrain-like with URTerrain-like pre-training,
 # beyond the paper), the claims JSON (with the second training runs).
 #
-# **Runtime:** quick about 1.5 min; full about 40 min the first time on 2 cores (GP ~4 s, Grad-PU
-# ~2 s, each diffusion model ~3.5 s per frame; 64 test frames, 72 validation-frame runs of the
-# reverse process for the sampling settings), about 6 min afterwards (cached reconstructions).
+# **Runtime:** quick about 2.5 min; full about 50 min the first time on one core beside two
+# training runs (GP ~4 s, Grad-PU ~2 s, each diffusion model ~3.5 s per frame; 64 test frames,
+# 72 validation-frame runs of the reverse process for the sampling settings, the second runs and
+# the pre-trained models), about 10 min afterwards (cached reconstructions).
 
 # %% tags=["parameters"]
 QUICK: bool = False
