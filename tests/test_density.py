@@ -74,3 +74,43 @@ def test_full_preset_samples_as_its_validation_chose(family):
     full = config.get_preset("full").model
     assert record["split"] == "val" and record["preset"] == "full" and record["dataset"] == family
     assert (full.guidance, full.sample_steps) == (record["chosen"]["guidance"], record["chosen"]["steps"])
+
+
+def test_ours_improves_on_its_gated_input_on_every_test_frame_at_every_density(quick_ur):
+    """Issue 13, quick preset (the full-preset version is tab1's density table): on every test
+    frame, thinned to a quarter of N, as the dataset holds it and as the whole ping, the shipped
+    Ours' output has a lower CD than its own gated input."""
+    cfg, ds = quick_ur
+    if not methods.available("ours", cfg, "ur"):
+        pytest.skip("no shipped quick Ours checkpoint")
+    idx = ds.indices("test")
+    for d in (cfg.data.points_per_frame // 4, None, "ping"):
+        ours = methods.evaluate("ours", ds, idx, cfg, density=d, cache=False)
+        gated = methods.evaluate("gated", ds, idx, cfg, density=d, cache=False)
+        worse = [(int(i), round(a, 3), round(b, 3)) for i, a, b in zip(idx, ours["cd_m"], gated["cd_m"]) if a >= b]
+        assert not worse, f"density {d}: (frame, CD ours, CD gated input) where ours is not lower: {worse}"
+
+
+def test_a_whole_ping_reconstructs_in_bounded_memory():
+    """Issue 13: 16,000 input points through the shipped full-preset Ours (20,000 out, guidance on)
+    stay within 512 MiB above the process's resident memory: no step holds an input-by-input or
+    output-by-input dense array (a 16,000 x 16,000 float32 distance matrix alone is 1 GiB)."""
+    import torch
+
+    from studyutils.bench import _peak_mb, _rss_mb
+    from studyutils.recon.train import load_checkpoint
+
+    path = shipped_checkpoint("ur", "ours", "full")
+    if not path.exists():
+        pytest.skip("no shipped full Ours checkpoint")
+    recon, mcfg, _ = load_checkpoint(path)
+    rng = np.random.default_rng(0)
+    xy = rng.uniform([-80.0, -12.0], [80.0, 12.0], (16000, 2))             # a swath-shaped footprint
+    ping = np.column_stack([xy, 50 + 2 * np.sin(xy[:, 0] / 6) + 0.05 * rng.standard_normal(16000)])
+    c = recon.prepare(ping)
+    assert len(c) >= 15000                                                  # the gate keeps the ping
+    base = _rss_mb()
+    out = recon.reconstruct(c, c, steps=2, generator=torch.Generator().manual_seed(0), points=20000)
+    extra = _peak_mb() - base
+    assert out.shape == (20000, 3) and np.isfinite(out).all()
+    assert extra < 512, f"peak {extra:.0f} MiB above the resident set for a 16,000-point frame"
