@@ -57,8 +57,6 @@ QUICK: bool = False
 SEED: int = 0
 
 # %%
-import json
-
 import matplotlib.pyplot as plt
 import numpy as np
 
@@ -516,7 +514,7 @@ for m in ("ours", "lidiff"):
         pre[m, name] = {"checkpoint": info["file"], "steps": info["steps"], "train_min": info["train_min"],
                         "validation_cd_m": val, "cd_m": r["cd_m"], "fscore": r["fscore"],
                         "cd_mean": r["cd_mean"], "fscore_mean": r["fscore_mean"],
-                        "init": json.loads(path.with_suffix(".json").read_text())["meta"].get("init")}
+                        "init": info["init"]}
         print(f"{fam}: {LABELS[m]:7s} {name:26s} validation CD {val:.4f}   test CD {r['cd_mean']:.4f} / FS "
               f"{r['fscore_mean']:.4f}   ({info['file']}, {info['steps']} steps)")
         if info["validation"] and tag:
