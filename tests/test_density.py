@@ -103,7 +103,7 @@ def test_a_whole_ping_reconstructs_in_bounded_memory():
     path = shipped_checkpoint("ur", "ours", "full")
     if not path.exists():
         pytest.skip("no shipped full Ours checkpoint")
-    recon, mcfg, _ = load_checkpoint(path)
+    recon, _, _ = load_checkpoint(path)
     rng = np.random.default_rng(0)
     xy = rng.uniform([-80.0, -12.0], [80.0, 12.0], (16000, 2))             # a swath-shaped footprint
     ping = np.column_stack([xy, 50 + 2 * np.sin(xy[:, 0] / 6) + 0.05 * rng.standard_normal(16000)])
