@@ -3,7 +3,8 @@
 # preset: 4,000 points in, 20,000 out), in two lanes of one-thread runs (two one-thread runs use
 # 2 cores better than one two-thread run). Each run resumes from build/train/<name>/last.pt and
 # is skipped when its checkpoint exists, so the script can be stopped and restarted.
-# Usage: scripts/train_checkpoints.sh [A|B|longer|pretrained] (default: both; longer: session 8's
+# Usage: scripts/train_checkpoints.sh [A|B|longer|pretrained|context] (default: both; context: the
+# temporal-context models; longer: session 8's
 # continued runs; pretrained: session 9's RMTerrain-like fine-tunings of the URTerrain-like models
 # and its RMTerrain-like PUDM with validation, the second runs of Ours-S and Ours-T).
 # After a diffusion model of Table I is (re)trained, choose its sampling settings on the
@@ -90,11 +91,26 @@ lane_pretrained() {  # session 9: the URTerrain-like Ours and LiDiff fine-tuned 
     wait
 }
 
+lane_context() {  # temporal context (notebooks/temporal_context.py): Ours fine-tuned with k ~ U{0..4}
+    # past frames joined to its condition (model.past_frames=4), validated every 500 steps from
+    # step 0 on 1,000-return validation frames with their 4 past frames
+    for fam in ur rm; do
+        run $fam ours ${fam}_ours_full_ctx4 --tag ctx4 --set model.past_frames=4 --set train.validate_density=1000 \
+            --set train.lr=0.0003 --init data/checkpoints/${fam}_ours_full.pt --validate-every 500 --minutes 50 &
+    done
+    wait
+    for fam in ur rm; do  # the quick checkpoints of the CI run
+        $PY -m studyutils train --dataset $fam --variant ours --preset quick --tag ctx4 --set model.past_frames=4 \
+            --init data/checkpoints/${fam}_ours_quick.pt --out build/train/${fam}_ours_quick_ctx4 --no-resume
+    done
+}
+
 case "${1:-both}" in
     A) lane_a ;;
     B) lane_b ;;
     longer) lane_longer ;;
     pretrained) lane_pretrained ;;
+    context) lane_context ;;
     both) lane_a & lane_b & wait ;;
-    *) echo "usage: $0 [A|B|longer|pretrained]" >&2; exit 2 ;;
+    *) echo "usage: $0 [A|B|longer|pretrained|context]" >&2; exit 2 ;;
 esac

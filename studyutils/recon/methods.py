@@ -18,7 +18,7 @@ that frame's sensor coordinates. Methods:
 * ``gt_clean``   the floor: r x N samples of the true surface over the frame's footprint (not a
   method: the score of a perfect reconstruction of that size against the stitched ground truth).
 
-``density`` sets the input of every method (issue 13, "any density in"): ``None`` the dataset's
+``density`` sets the input of every method ("any density in"): ``None`` the dataset's
 frame (N returns), an int n a seeded random thinning of that frame to n returns, ``"ping"`` the
 whole ping (:mod:`studyutils.sim.pings`). X_{i-1} gets the same treatment.
 
@@ -68,7 +68,8 @@ ATTENTIONS = ("spatial", "temporal")
 
 
 def cache_key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag, density, start, merge,
-              extra: dict | None = None, ablate: tuple = ()) -> str:
+              extra: dict | None = None, ablate: tuple = (), past: int = 0, control: str = "past",
+              holes: str | None = None) -> str:
     """The cache key of ``method``'s reconstructions of frames ``indices`` (settings resolved, as
     :func:`reconstruct_frames` passes them); ``extra``: further parts for a derived cache (e.g.
     the S-run spread of :func:`studyutils.nav.mapstats.spread_frames`)."""
@@ -76,6 +77,14 @@ def cache_key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag
              "n": cfg.data.points_per_frame, "r": cfg.data.gt_ratio, "gate": cfg.model.gate_m}
     if density is not None:
         parts["density"] = density
+    if past:
+        parts.update(past=int(past), control=control)
+    if holes:
+        parts["holes"] = holes
+    if past or holes:
+        from studyutils.recon import context
+
+        parts["context_code"] = _file_sha(Path(context.__file__))
     if method in DIFFUSION:
         from studyutils.recon.train import code_version
 
@@ -98,33 +107,64 @@ def cache_key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag
     return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def input_frames(ds, i: int, cfg: StudyConfig, density=None, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """X_i and X_{i-1} (in frame i's coordinates) of frame ``i`` at ``density`` (see the module doc)."""
-    j = max(int(i) - 1, 0)
+def _frame_at(ds, k: int, cfg: StudyConfig, density, seed: int) -> np.ndarray:
+    """Frame ``k``'s returns (its own sensor coordinates) at ``density`` (see the module doc):
+    every frame is thinned by its own seeded draw, so a frame is the same as current or as past."""
     if density is None:
-        return ds.points[i].astype(np.float64), ds.previous_in_frame(int(i)).astype(np.float64)
+        return ds.points[k].astype(np.float64)
     if density == "ping":
         from studyutils.sim.pings import survey_pings
 
-        pings = survey_pings(cfg, ds.meta["family"])
-        cur, prev = pings[i], pings[j]
-    elif isinstance(density, (int, np.integer)) and not isinstance(density, bool) and density > 0:
-        def thin(k):
-            pts = ds.points[k].astype(np.float64)
-            if len(pts) <= density:
-                return pts
-            return pts[stream(seed, f"methods/density/{int(density)}/{k}").choice(len(pts), int(density), replace=False)]
-        cur, prev = thin(i), thin(j)
-    else:
-        raise ValueError(f"density must be None, a positive int or 'ping', got {density!r}")
-    rel = np.linalg.inv(ds.poses[i]) @ ds.poses[j]
-    return cur, prev @ rel[:3, :3].T + rel[:3, 3]
+        return np.asarray(survey_pings(cfg, ds.meta["family"])[k], dtype=np.float64)
+    if isinstance(density, (int, np.integer)) and not isinstance(density, bool) and density > 0:
+        pts = ds.points[k].astype(np.float64)
+        if len(pts) <= density:
+            return pts
+        return pts[stream(seed, f"methods/density/{int(density)}/{k}").choice(len(pts), int(density), replace=False)]
+    raise ValueError(f"density must be None, a positive int or 'ping', got {density!r}")
+
+
+def input_frames(ds, i: int, cfg: StudyConfig, density=None, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """X_i and X_{i-1} (in frame i's coordinates) of frame ``i`` at ``density`` (see the module doc)."""
+    j = max(int(i) - 1, 0)
+    cur, prev = _frame_at(ds, int(i), cfg, density, seed), _frame_at(ds, j, cfg, density, seed)
+    return cur, ds.past_in_frame(int(i), 1, prev).astype(np.float64)
+
+
+def context_frames(ds, i: int, cfg: StudyConfig, past: int, density=None, seed: int = 0, control: str = "past",
+                   current: np.ndarray | None = None) -> list[np.ndarray]:
+    """The ``past`` frames before frame ``i`` in its coordinates, cropped to its footprint
+    (:mod:`studyutils.recon.context`): list of (M_k, 3), nearest first.
+
+    ``control`` (:data:`~studyutils.recon.context.CONTROLS`): ``past`` the frames i-1 .. i-k;
+    ``current`` the current frame (``current``, default X_i) k times; ``elsewhere`` the frames half
+    a survey away, moved by the same relative odometry as i-1 .. i-k (another seabed).
+    """
+    from studyutils.recon import context
+    from studyutils.sim.dataset import in_aperture, sonar_config
+
+    if control not in context.CONTROLS:
+        raise ValueError(f"unknown context control {control!r}; choose one of {', '.join(context.CONTROLS)}")
+    if isinstance(past, bool) or not isinstance(past, (int, np.integer)) or past < 0:
+        raise ValueError(f"past must be an integer >= 0, got {past!r}")
+    if control == "current":
+        cur = _frame_at(ds, int(i), cfg, density, seed) if current is None else current
+        return [np.asarray(cur, dtype=np.float64)] * int(past)
+    sonar_cfg = sonar_config(cfg.data)
+    out = []
+    for k in range(1, int(past) + 1):
+        j = max(int(i) - k, 0)
+        src = (j + len(ds) // 2) % len(ds) if control == "elsewhere" else j
+        pts = ds.past_in_frame(int(i), k, _frame_at(ds, src, cfg, density, seed)).astype(np.float64)
+        out.append(pts[in_aperture(pts, sonar_cfg)])
+    return out
 
 
 def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family: str = "ur", seed: int = 0,
                        steps: int | None = None, guidance: float | None = None, progress: bool = False,
                        cache: bool = True, tag: str = "", density=None, start: str | None = None,
-                       merge: str | None = None, ablate: tuple = ()) -> list[np.ndarray]:
+                       merge: str | None = None, ablate: tuple = (), past: int = 0, control: str = "past",
+                       holes: str | None = None) -> list[np.ndarray]:
     """Reconstructions of frames ``indices`` of dataset ``ds`` by ``method``: list of (rN, 3).
 
     ``tag`` picks a diffusion checkpoint trained with overridden settings (e.g. ``sweep_depth2``);
@@ -135,6 +175,12 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
     size (``raw`` returns the input itself). ``ablate`` (diffusion methods): attention modules of
     :data:`ATTENTIONS` switched off in the trained model at test time (the module skipped: its
     input passes on unchanged), to measure what the trained attention contributes.
+
+    ``past`` (temporal context, :mod:`studyutils.recon.context`): the k past frames, in frame i's
+    coordinates and cropped to its footprint, join every method's input (for a model trained
+    without them, and for GP, this is the oracle of what the past frames hold); ``control``
+    replaces them (:func:`context_frames`). ``holes``: a beam-sector pattern of
+    :data:`~studyutils.recon.context.HOLES` removed from the current frame only.
     """
     from tqdm.auto import tqdm
 
@@ -160,7 +206,7 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
     if method == "gt_clean":
         return [ds.gt_clean[i].astype(np.float64) for i in indices]
     key = cache_key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag, density, start, merge,
-                    ablate=ablate)
+                    ablate=ablate, past=past, control=control, holes=holes)
     path = paths.cache_dir() / "recon" / f"{method}{'_' + tag if tag else ''}{'_no_' + '_'.join(ablate) if ablate else ''}_{key}.npz"
     if cache and path.is_file():
         return load_clouds(path, "points")[0]
@@ -181,21 +227,43 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
         from studyutils.recon import upsamplers
 
         net, _, _ = upsamplers.load(ckpt, expect=cfg)
-    out = [_reconstruct_one(method, ds, i, cfg, recon, net, density, seed, steps, guidance, start)
+    out = [_reconstruct_one(method, ds, i, cfg, recon, net, density, seed, steps, guidance, start, past, control, holes)
            for i in tqdm(indices, desc=f"{LABELS[method]}", disable=not progress)]
     if cache:
         save_clouds(path, points=[o.astype(np.float32) for o in out])
     return out
 
 
+def model_inputs(ds, i: int, cfg: StudyConfig, density=None, seed: int = 0, past: int = 0, control: str = "past",
+                 holes: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """What every method of frame ``i`` starts from: (X_i joined with its ``past`` context
+    frames, X_{i-1} for the paper's temporal attention), both in frame i's coordinates, ungated.
+    ``holes`` removes beam sectors from X_i alone; ``control`` as :func:`context_frames`
+    (``current``: X_{i-1} is X_i too; ``elsewhere``: X_{i-1} is the first context frame)."""
+    from studyutils.recon import context
+
+    frame, prev_frame = input_frames(ds, i, cfg, density, seed)
+    if holes:
+        frame = context.drop_sectors(frame, holes)
+    if not past:
+        return frame, prev_frame
+    ctx = context_frames(ds, i, cfg, past, density, seed, control, current=frame)
+    if control == "current":
+        prev_frame = frame
+    elif control == "elsewhere":
+        prev_frame = ctx[0]
+    return context.union(frame, ctx), prev_frame
+
+
 def _reconstruct_one(method: str, ds, i: int, cfg: StudyConfig, recon, net, density, seed: int, steps: int,
-                     guidance: float, start: str) -> np.ndarray:
+                     guidance: float, start: str, past: int = 0, control: str = "past",
+                     holes: str | None = None) -> np.ndarray:
     """Frame ``i`` by ``method``: ``recon`` a diffusion model's Reconstructor, ``net`` an upsampler
     (both None for the other methods); the one per-frame path of :func:`reconstruct_frames` and
     :func:`validation_score`."""
     m = cfg.data.points_per_frame * cfg.data.gt_ratio
     rng = stream(seed, f"methods/{method}/{i}")
-    frame, prev_frame = input_frames(ds, i, cfg, density, seed)
+    frame, prev_frame = model_inputs(ds, i, cfg, density, seed, past, control, holes)
     if method == "raw":
         return frame
     if method == "mid_i_raw":
@@ -231,7 +299,8 @@ def validation_score(method: str, model, ds, indices, cfg: StudyConfig, seed: in
     """Mean CD (paper eq. 11, against the stitched GT) of a model in memory on frames ``indices``:
     the training loop's validation score (:mod:`studyutils.recon.loop`). ``model``: the
     Reconstructor of a diffusion ``method`` or the network of an upsampler; the preset's sampling
-    settings; nothing cached. The model is left in train mode."""
+    settings, at ``cfg.train.validate_density`` with the model's ``past_frames`` context frames;
+    nothing cached. The model is left in train mode."""
     from studyutils.recon import metrics
 
     if method not in LEARNED:
@@ -239,9 +308,12 @@ def validation_score(method: str, model, ds, indices, cfg: StudyConfig, seed: in
     recon, net = (model, None) if method in DIFFUSION else (None, model)
     module = recon.net if recon is not None else net
     module.eval()
+    past = recon.cfg.past_frames if recon is not None else 0
+    density = cfg.train.validate_density or None
     try:
-        cds = [metrics.evaluate(_reconstruct_one(method, ds, int(i), cfg, recon, net, None, seed, cfg.model.sample_steps,
-                                                 cfg.model.guidance, cfg.model.start), ds.gt[int(i)])["cd_m"]
+        cds = [metrics.evaluate(_reconstruct_one(method, ds, int(i), cfg, recon, net, density, seed,
+                                                 cfg.model.sample_steps, cfg.model.guidance, cfg.model.start, past),
+                                ds.gt[int(i)])["cd_m"]
                for i in indices]
     finally:
         module.train()

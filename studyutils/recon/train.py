@@ -144,6 +144,33 @@ def _frames(ds: dsm.MBESDataset, idx: np.ndarray, cfg: StudyConfig):
     return keep
 
 
+def _context(ds: dsm.MBESDataset, idx: np.ndarray, cfg: StudyConfig) -> dict:
+    """Per training frame, its ``cfg.model.past_frames`` past frames in its coordinates, cropped
+    to its footprint (:func:`studyutils.recon.methods.context_frames`), ungated."""
+    if cfg.model.past_frames == 0:
+        return {}
+    from studyutils.recon.methods import context_frames
+
+    return {int(i): context_frames(ds, int(i), cfg, cfg.model.past_frames) for i in idx}
+
+
+def context_input(cur: np.ndarray, past: list, n: int, frame_size: int, cfg: StudyConfig,
+                  rng: np.random.Generator) -> np.ndarray:
+    """The condition of one training step with temporal context: the gated current frame ``cur``
+    thinned to n points, joined by k ~ U{0..K} of its ``past`` frames, each thinned by the same
+    share n / ``frame_size`` (as a test frame and its past frames are thinned alike), the union
+    gated as a test input is (:meth:`~studyutils.recon.pipeline.Reconstructor.prepare`)."""
+    from studyutils.recon import context
+
+    k = int(rng.integers(0, len(past) + 1))
+    share = min(1.0, n / max(frame_size, 1))
+    parts = [p[rng.random(len(p)) < share] for p in past[:k]]
+    if not parts:
+        return cur
+    both = context.union(cur, parts)
+    return both[gate.outlier_gate(both, cfg.model.gate_m)]
+
+
 def input_density(cfg: StudyConfig, rng: np.random.Generator) -> int:
     """The input size n of one training step: log-uniform in [min_points_per_frame, N]."""
     lo, hi = min(cfg.train.min_points_per_frame, cfg.data.points_per_frame), cfg.data.points_per_frame
@@ -179,6 +206,8 @@ def train(cfg: StudyConfig, family: str, out_dir: Path | None = None, resume: bo
 
     One step: a training frame and its predecessor, each thinned to the same random
     input size n (:func:`input_density`), and the diffusion loss of the frame's ground truth.
+    With ``cfg.model.past_frames`` K > 0 the condition is the frame joined with k ~ U{0..K} of
+    its past frames (:func:`context_input`; temporal context, :mod:`studyutils.recon.context`).
     Stops after ``cfg.train.max_minutes`` of wall time or ``cfg.train.max_steps`` steps, whichever
     comes first, or when the validation CD stops improving (``cfg.train.validate_every_steps``:
     the best weights are exported); a rerun with ``resume`` continues from ``out_dir/last.pt``
@@ -194,10 +223,15 @@ def train(cfg: StudyConfig, family: str, out_dir: Path | None = None, resume: bo
     if world > 1 and not torch.distributed.is_initialized():
         torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")
     name = run_name(cfg, family, tag)
-    start, started = (load_checkpoint(init, expect=cfg, device=device)[0], init_meta(init)) if init else (None, None)
+    # a fine-tuning may add past frames to a model trained without them (the weights fit either way)
+    init_fields = tuple(f"model.{k}" for k in to_dict(cfg.model) if k != "past_frames") + ("data.points_per_frame",
+                                                                                           "data.gt_ratio")
+    start, started = ((load_checkpoint(init, expect=cfg, fields=init_fields, device=device)[0], init_meta(init))
+                      if init else (None, None))
     ds = dsm.build_dataset(cfg, family, progress=progress and rank == 0)
     train_idx = ds.indices("train")[rank::world]
     inputs = _frames(ds, train_idx, cfg)
+    pasts = _context(ds, train_idx, cfg)
     torch.manual_seed(int(stream(cfg.seed, f"train/{name}/init").integers(2**31)))  # the initial weights
     recon = pipeline.Reconstructor(cfg.model, cfg.data.points_per_frame, cfg.data.gt_ratio)
     recon.net.to(device)
@@ -213,8 +247,11 @@ def train(cfg: StudyConfig, family: str, out_dir: Path | None = None, resume: bo
     def loss(i: int) -> torch.Tensor:
         n = input_density(cfg, rng)
         draw = lambda p: p if len(p) <= n else p[rng.choice(len(p), n, replace=False)]  # noqa: E731
+        cond = draw(inputs[i])
+        if pasts:
+            cond = context_input(cond, pasts[i], n, len(ds.points[i]), cfg, rng)
         recon.net.train()
-        return recon.loss([draw(inputs[i])], [draw(inputs[-i - 1])], [ds.gt[i]], gen)
+        return recon.loss([cond], [draw(inputs[-i - 1])], [ds.gt[i]], gen)
 
     recipe = loop.Recipe(
         name, cfg, net, optimizer, train_idx, rng, loss=loss, lr=lambda epoch: lr_at(epoch, cfg),

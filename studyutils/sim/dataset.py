@@ -124,9 +124,17 @@ class MBESDataset:
 
     def previous_in_frame(self, i: int) -> np.ndarray:
         """X_{i-1} expressed in frame i's sensor coordinates through the odometry (X_0 for i = 0)."""
-        j = max(i - 1, 0)
+        return self.past_in_frame(i, 1)
+
+    def past_in_frame(self, i: int, k: int, points: np.ndarray | None = None) -> np.ndarray:
+        """X_{i-k} (or ``points`` given in frame i-k's sensor coordinates) expressed in frame i's
+        sensor coordinates through the odometry (frame 0 for i - k < 0): float32 for the dataset's
+        own frame, float64 for ``points``."""
+        j = max(i - k, 0)
         rel = np.linalg.inv(self.poses[i]) @ self.poses[j]
-        return (self.points[j].astype(np.float64) @ rel[:3, :3].T + rel[:3, 3]).astype(np.float32)
+        pts = self.points[j] if points is None else points
+        out = np.asarray(pts, dtype=np.float64) @ rel[:3, :3].T + rel[:3, 3]
+        return out.astype(np.float32) if points is None else out
 
     def to_world(self, i: int, which: str = "points") -> np.ndarray:
         """Frame i's ``points``, ``gt`` or ``gt_clean`` in world NED coordinates (odometry pose)."""
@@ -149,8 +157,9 @@ class MBESDataset:
 
 
 # ------------------------------------------------------------------------------------ geometry
-def _in_aperture(p_sensor: np.ndarray, cfg: sonar.SonarConfig) -> np.ndarray:
-    """Which sensor-frame points lie inside the fan (both apertures) and the range gate."""
+def in_aperture(p_sensor: np.ndarray, cfg: sonar.SonarConfig) -> np.ndarray:
+    """Which sensor-frame points (N, 3) lie inside the fan (both apertures) and the range gate:
+    the frame's footprint (the ground truth is cropped to it)."""
     r = np.linalg.norm(p_sensor, axis=1)
     d = p_sensor / np.maximum(r, 1e-9)[:, None]
     across = np.degrees(np.arcsin(np.clip(d[:, 1], -1, 1)))
@@ -181,7 +190,7 @@ def _clean_footprint(surface: Surface, pose: np.ndarray, cfg: sonar.SonarConfig,
     for _ in range(50):
         xy = rng.uniform(lo, hi, size=(2 * n, 2))
         p = np.column_stack([xy, surface.depth_at(xy[:, 0], xy[:, 1])])
-        p = p[_in_aperture(_to_sensor(p, pose), cfg)]
+        p = p[in_aperture(_to_sensor(p, pose), cfg)]
         kept.append(p)
         total += len(p)
         if total >= n:
@@ -311,7 +320,7 @@ def _frames_with_gt(surface, cfg, true_poses, odo_poses, pings, data: DataConfig
         cand = gmap[a:b]
         cand = cand[(cand[:, 1] >= lo[1]) & (cand[:, 1] <= hi[1])]
         local = _to_sensor(cand, odo)
-        local = local[_in_aperture(local, cfg)]
+        local = local[in_aperture(local, cfg)]
         n_map.append(len(local))
         gt.append(_sample(rng_gt, local, m))
         clean_world = _clean_footprint(surface, true, cfg, m, rng_clean, pings[i].points @ true[:3, :3].T + true[:3, 3])

@@ -113,6 +113,12 @@ class ModelConfig:
     gate_m: float = 1.0
     """Input outlier gate: drop points whose depth is farther than this from the median of their
     16 horizontal neighbours (DESIGN.md sec. 11)."""
+    past_frames: int = 0
+    """K: the largest number of past frames whose returns, moved into frame i's coordinates by
+    the odometry and cropped to its footprint, join the condition X_i in training
+    (:mod:`studyutils.recon.context`); each training step draws k uniformly in 0..K, so one
+    model serves a frame with any number of past frames up to K, none included. 0: the
+    condition is the current frame alone (the paper and every model of Table I and II)."""
 
     def __post_init__(self):
         if self.variant not in VARIANTS:
@@ -131,6 +137,8 @@ class ModelConfig:
             raise ValueError(f"merge must be 'none', 'far' or 'hull', got {self.merge!r}")
         if isinstance(self.surface_k, bool) or not isinstance(self.surface_k, int) or self.surface_k < 0:
             raise ValueError(f"surface_k must be an integer >= 0, got {self.surface_k!r}")
+        if isinstance(self.past_frames, bool) or not isinstance(self.past_frames, int) or self.past_frames < 0:
+            raise ValueError(f"past_frames must be an integer >= 0, got {self.past_frames!r}")
         if not 0.0 <= self.surface_weight <= 1.0:
             raise ValueError(f"surface_weight must lie in [0, 1], got {self.surface_weight!r}")
 
@@ -162,6 +170,10 @@ class TrainConfig:
     exported, and the run stops after ``patience`` validations in a row that do not lower the
     best by ``min_improvement`` (relative). 0: no validation, the budget alone stops the run."""
     validate_frames: int = 8
+    validate_density: int = 0
+    """Returns per frame of the validation input (each frame thinned alike, the context frames
+    too, :func:`studyutils.recon.methods.input_frames`); 0: the dataset's frames. A model with
+    ``past_frames`` K is validated with its K past frames."""
     patience: int = 3
     min_improvement: float = 0.001
     min_points_per_frame: int = 1000

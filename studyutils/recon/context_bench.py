@@ -1,0 +1,100 @@
+"""The temporal-context benchmark: where past frames hold what the current one lacks.
+
+At the paper's density every good method sits close to the floor of Table I, so temporal
+context has no room to show there. This benchmark makes room, on the test frames of each
+simulated survey:
+
+* *sparse*: every frame (the current one and its past frames alike) thinned to ``SPARSE``
+  returns, and the density sweep ``DENSITIES``;
+* *holes*: the dataset's frames with beam sectors removed from the current frame only
+  (:data:`studyutils.recon.context.HOLES`), scored on the whole frame and on the *hole region*
+  (:func:`studyutils.recon.context.hole_mask`).
+
+Each row is one method with a number of past frames (:class:`Row`): GP and single-frame LiDiff
+(k = 0), the *oracle* (the same methods fed the union of the current and k past frames), the
+paper's Ours (temporal attention on X_{i-1}), and a model trained with past frames in its
+condition (``past_frames`` > 0), with its controls (the past replaced by the current frame or
+by frames from elsewhere, or left out). :func:`score_rows` returns per-frame CD (eq. 11),
+FS-0.5, the hole-region CD and the vertical error against the true surface; the notebook
+``temporal_context`` tabulates them with paired intervals.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from studyutils.recon import context, metrics
+
+SPARSE = 1000
+"""Returns per frame of the sparse benchmark (a small AUV's sonar at low altitude)."""
+DENSITIES = (1000, 2000, 4000)
+PAST = (1, 2, 4)
+
+
+@dataclass(frozen=True)
+class Row:
+    """One row of the benchmark: ``method`` of :mod:`studyutils.recon.methods` (checkpoint
+    ``tag``), fed ``past`` context frames replaced by ``control``."""
+
+    method: str
+    past: int = 0
+    control: str = "past"
+    tag: str = ""
+
+    @property
+    def name(self) -> str:
+        out = self.method + (f"_{self.tag}" if self.tag else "") + f"_k{self.past}"
+        return out + (f"_{self.control}" if self.past and self.control != "past" else "")
+
+    def label(self, labels: dict) -> str:
+        base = labels.get(self.method + (f"_{self.tag}" if self.tag else ""), labels.get(self.method, self.method))
+        if self.past == 0:
+            return base
+        what = {"past": "past", "current": "current frame as past", "elsewhere": "frames from elsewhere"}[self.control]
+        return f"{base} + {self.past} {what}" if self.control == "past" else f"{base}, {what} (k = {self.past})"
+
+
+def score_rows(rows, ds, cfg, family: str, indices, density=None, holes: str | None = None, seed: int = 0,
+               surface=None, progress: bool = False) -> dict:
+    """Per-frame scores of every row on frames ``indices``: ``{row.name: {"cd_m": [...],
+    "fscore": [...], "accuracy_m", "completeness_m", "hole_cd_m", "hole_completeness_m",
+    "vertical_median_m"}}`` plus ``"hole_points"`` (ground-truth points in each frame's hole
+    region, against the largest k of :data:`PAST` past frames, so every row is scored on the
+    same region). ``surface``: the true seabed (:func:`studyutils.sim.dataset.survey_surface`)
+    for the vertical error, or None to skip it."""
+    from studyutils.recon import methods
+
+    indices = [int(i) for i in indices]
+    masks = []
+    for i in indices:
+        cur, _ = methods.model_inputs(ds, i, cfg, density, seed, holes=holes)
+        past = methods.context_frames(ds, i, cfg, max(PAST), density, seed)
+        masks.append(context.hole_mask(ds.gt[i], cur, past))
+    out = {"hole_points": [int(m.sum()) for m in masks]}
+    for row in rows:
+        recs = methods.reconstruct_frames(row.method, ds, indices, cfg, train_family=family, seed=seed,
+                                          tag=row.tag, density=density, past=row.past, control=row.control,
+                                          holes=holes, progress=progress)
+        per = {k: [] for k in ("cd_m", "fscore", "accuracy_m", "completeness_m", "hole_cd_m", "hole_completeness_m",
+                               "vertical_median_m")}
+        for rec, i, mask in zip(recs, indices, masks):
+            m = metrics.evaluate(rec, ds.gt[i])
+            h = context.region_scores(rec, ds.gt[i], mask)
+            for k in ("cd_m", "fscore", "accuracy_m", "completeness_m"):
+                per[k].append(float(m[k]))
+            per["hole_cd_m"].append(float(h["cd_m"]))
+            per["hole_completeness_m"].append(float(h["completeness_m"]))
+            if surface is not None:
+                pose = ds.true_poses[i]
+                per["vertical_median_m"].append(
+                    context.vertical_error(rec @ pose[:3, :3].T + pose[:3, 3], surface)["vertical_median_m"])
+        out[row.name] = per
+    return out
+
+
+def mean(values) -> float:
+    """Mean over frames, NaN (a frame without a hole region) left out."""
+    v = np.asarray(values, dtype=float)
+    return float(np.nanmean(v)) if np.isfinite(v).any() else float("nan")
