@@ -29,7 +29,9 @@
 # **Outputs:** `tab2_ablation.png` (the table), `tab2_ablation_frames.png` (paired per-frame
 # differences against LiDiff), `tab2_ablation_switched_off.png` (each trained model with its
 # attention switched off at test time), `tab2_ablation_two_runs.png` (a second training run of
-# every variant), `tab2_ablation.json`, `tab2_ablation_claims.json`.
+# every variant), `tab2_ablation_sparse.png` (the temporal mechanisms at 1,000 returns per frame,
+# the paper's attention beside past frames in the condition), `tab2_ablation.json`,
+# `tab2_ablation_claims.json`.
 #
 # **Runtime:** quick about 30 s; full about 10 min the first time (4 models x 42 test frames and 5
 # switched-off runs x 21, about 3 s per frame), seconds afterwards (cached reconstructions, the
@@ -43,7 +45,7 @@ SEED: int = 0
 import matplotlib.pyplot as plt
 import numpy as np
 
-from studyutils.recon import methods, train
+from studyutils.recon import context_bench, methods, train
 from studyutils.sim import dataset as dsm
 from studyutils.study import config, figures, plots, stats
 
@@ -202,6 +204,47 @@ if two_run:
     figures.save_figure(fig, "tab2_ablation_two_runs", {"two_runs": two_run}, CFG)
 
 # %% [markdown]
+# ## Beyond the paper: the temporal mechanisms where the current frame lacks data
+# At the test density above the previous frame has little to add. Here every frame (the current
+# one and its past frames alike) is thinned to N / 4 returns (1,000 at the full preset), on the
+# test frames of the `temporal_context` notebook (every third): LiDiff, the paper's temporal
+# attention alone (Ours-T) and with the spatial one (Ours), and Ours with its 4 past frames in
+# the condition (`model.past_frames = 4`, checkpoint tag `ctx4`; docs/temporal_context.md). The
+# switched-off test is repeated for each mechanism of that model: the past frames left out
+# (k = 0), and the paper's temporal attention skipped with the past frames kept.
+
+# %%
+sparse_idx = context_bench.test_frames(ds, "ur", QUICK)
+n_sparse = CFG.data.points_per_frame // 4
+ctx_tag = context_bench.CONTEXT_TAG
+SPARSE_ROWS = [(m, 0, "", ()) for m in ("lidiff", "ours_t", "ours") if m in RUN]
+if methods.available("ours", CFG, "ur", tag=ctx_tag):
+    SPARSE_ROWS += [("ours", 4, ctx_tag, ()), ("ours", 0, ctx_tag, ()), ("ours", 4, ctx_tag, ("temporal",))]
+sparse = {}
+for m, k, tag, off in SPARSE_ROWS:
+    label = ("Ours + context" if tag else methods.LABELS[m]) + (f", {k} past" if tag else "") + (
+        " without temporal attention" if off else "")
+    sparse[label] = methods.evaluate(m, ds, sparse_idx, CFG, train_family="ur", seed=SEED, tag=tag, density=n_sparse,
+                                     past=k, ablate=off)
+base_label = methods.LABELS["lidiff"]
+sparse_paired = {}
+for label, r in sparse.items():
+    if label != base_label and base_label in sparse:
+        d, lo, hi = stats.paired_bootstrap(r["cd_m"], sparse[base_label]["cd_m"], rng)
+        sparse_paired[label] = {"mean_diff_m": d, "ci90_m": [lo, hi]}
+    print(f"{label:45s} CD {r['cd_mean']:.4f}  FS {r['fscore_mean']:.4f}" + (
+        f"  - LiDiff {sparse_paired[label]['mean_diff_m']:+.4f} m (90 % CI {sparse_paired[label]['ci90_m'][0]:+.4f} .. "
+        f"{sparse_paired[label]['ci90_m'][1]:+.4f})" if label in sparse_paired else ""))
+fig = plots.table_figure(
+    [[label, f"{r['cd_mean']:.4f}", f"{r['fscore_mean']:.4f}",
+      f"{sparse_paired[label]['mean_diff_m']:+.4f} [{sparse_paired[label]['ci90_m'][0]:+.4f}, "
+      f"{sparse_paired[label]['ci90_m'][1]:+.4f}]" if label in sparse_paired else "-"] for label, r in sparse.items()],
+    ["model", "CD (m)", "FS-0.5", "CD - LiDiff (90 % CI)"],
+    title=f"Table II at {n_sparse} returns per frame ({len(sparse_idx)} URTerrain-like test frames)", col_width=2.2)
+figures.save_figure(fig, "tab2_ablation_sparse", {"frames": [int(i) for i in sparse_idx], "density": n_sparse,
+                                                  "results": sparse, "paired": sparse_paired}, CFG)
+
+# %% [markdown]
 # ## Check: the paper's claims
 # Verdicts are printed and stored; a failed claim is flagged CLAIM NOT REPRODUCED. In quick mode
 # the checkpoints are 40-step toys and only the asserts matter. The asserts check that all four
@@ -241,10 +284,17 @@ verdicts["(beyond the paper) two runs each: Ours lowest mean CD of the four"] = 
 both_off = "Ours without spatial and temporal"
 verdicts["(beyond the paper) the trained Ours relies on its attention (CD rises with both off, 90 % CI above 0)"] = (
     bool(switched[both_off]["ci90_m"][0] > 0) if both_off in switched else NOT_RUN)
+ctx4 = "Ours + context, 4 past"
+verdicts["(beyond the paper) at 1,000 returns the paper's temporal attention helps (Ours-T below LiDiff, 90 % CI below 0)"] = (
+    bool(sparse_paired["Ours-T"]["ci90_m"][1] < 0) if "Ours-T" in sparse_paired else NOT_RUN)
+verdicts["(beyond the paper) at 1,000 returns past frames in the condition help (Ours + context below LiDiff, 90 % CI below 0)"] = (
+    bool(sparse_paired[ctx4]["ci90_m"][1] < 0) if ctx4 in sparse_paired else NOT_RUN)
 for k, v in verdicts.items():
     print(f"{k:60s} {v}{'   <- CLAIM NOT REPRODUCED' if v is False else ''}")
 figures.save_numbers("tab2_ablation_claims", {"verdicts": verdicts, "summary": summary, "paired": paired,
-                                              "switched_off": switched, "checkpoints": ckpts, "two_runs": two_run}, CFG)
+                                              "switched_off": switched, "checkpoints": ckpts, "two_runs": two_run,
+                                              "sparse": {k: {"cd_mean": v["cd_mean"], "fscore_mean": v["fscore_mean"]}
+                                                         for k, v in sparse.items()}, "sparse_paired": sparse_paired}, CFG)
 assert {"lidiff", "ours"} <= set(RUN), "Table II needs at least LiDiff and Ours"
 assert all(len(results[m]["cd_m"]) == len(idx) and np.isfinite(results[m]["cd_m"]).all() for m in RUN)
 assert all(0 <= fs[m] <= 1 for m in RUN)

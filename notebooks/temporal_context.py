@@ -70,13 +70,11 @@ CFG = config.preset_for(QUICK, SEED)
 N = CFG.data.points_per_frame
 SPARSE = N // 4
 DENSITIES = (N // 4, N // 2, N)
-TAG = "ctx4"
+TAG = context_bench.CONTEXT_TAG
 FAMILIES = {"ur": "URTerrain-like", "rm": "RMTerrain-like"}
 LABELS = dict(methods.LABELS, ours="Ours (paper)", **{f"ours_{TAG}": "Ours + context"})
 data = {f: dsm.build_dataset(CFG, f, progress=False) for f in FAMILIES}
-test = {"ur": data["ur"].indices("test")[::3], "rm": data["rm"].indices("test")[::2]}
-if QUICK:
-    test = {f: idx[:2] for f, idx in test.items()}
+test = {f: context_bench.test_frames(data[f], f, QUICK) for f in FAMILIES}
 surfaces = {f: dsm.survey_surface(CFG, f) for f in FAMILIES}
 have_ctx = {f: methods.available("ours", CFG, f, tag=TAG) for f in FAMILIES}
 have_run2 = {f: methods.available("ours", CFG, f, tag=f"{TAG}_run2") for f in FAMILIES}
@@ -90,49 +88,22 @@ for f, name in FAMILIES.items():
     print(line)
 
 # %% [markdown]
-# ## The rows
-# One list per benchmark; every row is `methods.reconstruct_frames` with its number of past
-# frames (`past`) and what stands in for them (`control`).
-
+# ## Sparse frames, the density sweep and the holes
+# Every row is `methods.reconstruct_frames` with its number of past frames (`past`) and what
+# stands in for them (`control`); `context_bench.rows_for` lists them per benchmark.
 
 # %%
-def ctx_rows(family: str, ks, controls=True) -> list:
-    if not have_ctx[family]:
-        return []
-    rows = [Row("ours", k, tag=TAG) for k in ks]
-    if controls:
-        rows += [Row("ours", max(ks), "current", TAG), Row("ours", max(ks), "elsewhere", TAG)]
-    return rows
-
-
 def sparse_rows(family):
-    return ([Row("gp", k) for k in (0,) + context_bench.PAST] + [Row("lidiff", k) for k in (0,) + context_bench.PAST]
-            + [Row("ours")] + ctx_rows(family, (0,) + context_bench.PAST))
-
-
-def sweep_rows(family):
-    return [Row("gp"), Row("gp", 4), Row("lidiff"), Row("lidiff", 4), Row("ours")] + ctx_rows(family, (0, 4), False)
+    return context_bench.rows_for("sparse", have_ctx[family])
 
 
 def hole_rows(family):
-    return ([Row("gp"), Row("gp", 4), Row("lidiff"), Row("lidiff", 1), Row("lidiff", 4), Row("ours")]
-            + ctx_rows(family, (1, 4), False))
+    return context_bench.rows_for("holes", have_ctx[family])
 
 
-# %% [markdown]
-# ## Sparse frames and the density sweep
-
-# %%
-results = {f: {} for f in FAMILIES}
+results = {}
 for f in FAMILIES:
-    ds, idx = data[f], test[f]
-    for d in DENSITIES:
-        rows = sparse_rows(f) if d == SPARSE else sweep_rows(f)
-        results[f][f"density_{d}"] = context_bench.score_rows(rows, ds, CFG, f, idx, density=d, seed=SEED,
-                                                              surface=surfaces[f])
-    for h in context.HOLES:
-        results[f][f"holes_{h}"] = context_bench.score_rows(hole_rows(f), ds, CFG, f, idx, holes=h, seed=SEED,
-                                                            surface=surfaces[f])
+    results[f] = context_bench.run_family(data[f], CFG, f, test[f], have_ctx[f], seed=SEED, surface=surfaces[f])
     print(f"{FAMILIES[f]} scored")
 
 # %% [markdown]
@@ -142,7 +113,6 @@ for f in FAMILIES:
 # two hole patterns.
 
 # %%
-name = lambda row: row.name  # noqa: E731
 fig, axes = plt.subplots(2, 3, figsize=(14, 7.5), layout="constrained")
 for r, f in enumerate(FAMILIES):
     sp = results[f][f"density_{SPARSE}"]
@@ -272,11 +242,10 @@ for tag, e in explain.items():
           f"current as past {e['control_current']['mean_diff_m']:+.3f} m, none {e['switched_off']['mean_diff_m']:+.3f} m "
           "(CD change against Ours + 4 past)")
 figures.save_numbers("temporal_context_claims", {"verdicts": verdicts, "explain": explain}, CFG)
-for f in FAMILIES:
-    for bench, res in results[f].items():
-        for key, per in res.items():
-            if key != "hole_points":
-                assert len(per["cd_m"]) == len(test[f]) and np.isfinite(per["cd_m"]).all(), (f, bench, key)
+unscored = [(f, bench, key) for f in FAMILIES for bench, res in results[f].items() for key, per in res.items()
+            if key != "hole_points" and not (len(per["cd_m"]) == len(test[f]) and np.isfinite(per["cd_m"]).all())]
+assert not unscored, f"rows without a finite CD on every frame: {unscored}"
+assert all(isinstance(v, (bool, str)) for v in verdicts.values())
 
 # %%
 figures.provenance(CFG)["packages"]

@@ -27,7 +27,7 @@ def test_two_lanes_respect_after_and_alone_and_start_the_longest_first():
     waves = notebooks.schedule(STEMS, 2)
     order = [s for wave in waves for s in wave]
     assert sorted(order) == sorted(STEMS)
-    assert waves[0] == ["tab1_reconstruction", "fig07_fig08_global_ptm"]  # the two longest, no AFTER
+    assert waves[0] == ["temporal_context", "tab1_reconstruction"]  # the two longest, no AFTER
     for stem, deps in notebooks.AFTER.items():
         for d in deps:
             assert order.index(d) < order.index(stem), (d, stem)

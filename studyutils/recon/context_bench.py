@@ -94,6 +94,55 @@ def score_rows(rows, ds, cfg, family: str, indices, density=None, holes: str | N
     return out
 
 
+CONTEXT_TAG = "ctx4"
+"""The checkpoint tag of the model trained with past frames (``model.past_frames = 4``)."""
+
+
+def context_rows(ks, controls: bool = True) -> list:
+    """The context model with k past frames for each k of ``ks`` (k = 0: switched off) and, with
+    ``controls``, the past replaced by the current frame and by frames from elsewhere."""
+    rows = [Row("ours", k, tag=CONTEXT_TAG) for k in ks]
+    if controls:
+        rows += [Row("ours", max(ks), "current", CONTEXT_TAG), Row("ours", max(ks), "elsewhere", CONTEXT_TAG)]
+    return rows
+
+
+def rows_for(bench: str, with_context: bool) -> list:
+    """The rows of benchmark ``sparse``, ``sweep`` (the other densities) or ``holes``."""
+    if bench == "sparse":
+        return ([Row("gp", k) for k in (0,) + PAST] + [Row("lidiff", k) for k in (0,) + PAST] + [Row("ours")]
+                + (context_rows((0,) + PAST) if with_context else []))
+    if bench == "sweep":
+        return ([Row("gp"), Row("gp", 4), Row("lidiff"), Row("lidiff", 4), Row("ours")]
+                + (context_rows((0, 4), False) if with_context else []))
+    if bench == "holes":
+        return ([Row("gp"), Row("gp", 4), Row("lidiff"), Row("lidiff", 1), Row("lidiff", 4), Row("ours")]
+                + (context_rows((1, 4), False) if with_context else []))
+    raise ValueError(f"unknown benchmark {bench!r}; choose sparse, sweep or holes")
+
+
+def run_family(ds, cfg, family: str, indices, with_context: bool, seed: int = 0, surface=None) -> dict:
+    """Every benchmark of one survey: ``{"density_<n>": ..., "holes_<pattern>": ...}`` of
+    :func:`score_rows`, n in N / 4, N / 2, N (N / 4 is the sparse benchmark, with the oracle's
+    and the controls' rows) and every pattern of :data:`studyutils.recon.context.HOLES`."""
+    n = cfg.data.points_per_frame
+    out = {}
+    for d in (n // 4, n // 2, n):
+        out[f"density_{d}"] = score_rows(rows_for("sparse" if d == n // 4 else "sweep", with_context), ds, cfg,
+                                         family, indices, density=d, seed=seed, surface=surface)
+    for h in context.HOLES:
+        out[f"holes_{h}"] = score_rows(rows_for("holes", with_context), ds, cfg, family, indices, holes=h, seed=seed,
+                                       surface=surface)
+    return out
+
+
+def test_frames(ds, family: str, quick: bool):
+    """The benchmark's test frames: every third URTerrain-like, every second RMTerrain-like
+    test frame (14 and 11 at the full preset); two of them in quick mode."""
+    idx = ds.indices("test")[::3 if family == "ur" else 2]
+    return idx[:2] if quick else idx
+
+
 def mean(values) -> float:
     """Mean over frames, NaN (a frame without a hole region) left out."""
     v = np.asarray(values, dtype=float)

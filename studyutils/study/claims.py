@@ -127,6 +127,22 @@ def _v(stem, key):
     return lambda get: get(stem)["verdicts"][key]
 
 
+def _context(get, name: str, key: str) -> str:
+    """The temporal-context benchmark's numbers behind one of its claims (``temporal_context_claims``)."""
+    e = get("temporal_context_claims")["explain"].get(name)
+    if not e:
+        return "no context model at this preset"
+    ci = lambda p: f"{p['mean_diff_m']:+.3f} m (90 % CI {p['ci90_m'][0]:+.3f} .. {p['ci90_m'][1]:+.3f})"  # noqa: E731
+    if key == "gp_lidiff":
+        return f"paired CD vs GP {ci(e['ours_vs_gp'])}, vs LiDiff {ci(e['ours_vs_lidiff'])}"
+    if key == "oracle":
+        return f"gain over LiDiff: oracle {e['oracle_gain_m']:+.3f} m, ours + context {e['ours_gain_m']:+.3f} m"
+    if key == "holes":
+        return "; ".join(f"{h}: hole-region CD vs LiDiff {ci(e[f'holes_{h}'])}" for h in ("sector", "edge"))
+    return f"elsewhere {ci(e['control_elsewhere'])}, none {ci(e['switched_off'])}" + (
+        f"; two-run spread {e['run_spread_m']:.4f} m" if "run_spread_m" in e else "")
+
+
 CLAIMS = [
     Claim("Table I", "URTerrain: ours beats LiDiff (CD and FS-0.5)", "CD/FS ours 0.718/0.900, LiDiff 0.845/0.871",
           lambda g: _cd(g, "ur", ["ours", "lidiff"]) + _paired(g, "ur", "lidiff"),
@@ -280,6 +296,27 @@ CLAIMS = [
     Claim("Table IV", "the whole loop fits the 1 s sonar period", "encoder 5.3 + sampler 847 + map 34 + MPPI 42 ms",
           lambda g: f"{g('tab4_runtime_claims')['loop_ms']:.0f} ms per frame",
           lambda g: g("tab4_runtime_claims")["fits_1s"], "tab4_runtime"),
+    *[c for fam, name in (("ur", "URTerrain-like"), ("rm", "RMTerrain-like")) for c in (
+        Claim("(beyond the paper)", f"{name[:2]}Terrain, 1,000 returns: with 4 past frames ours beats GP and "
+              "single-frame LiDiff (CD with paired 90 % CI below 0, and FS-0.5)", "-",
+              lambda g, n=name: _context(g, n, "gp_lidiff"),
+              lambda g, n=name: _all(g, "temporal_context_claims", (
+                  f"{n}, sparse: Ours + context beats GP in CD (90 % CI below 0) and FS",
+                  f"{n}, sparse: Ours + context beats single-frame LiDiff in CD (90 % CI below 0) and FS")),
+              "temporal_context"),
+        Claim("(beyond the paper)", f"{name[:2]}Terrain, 1,000 returns: ours with past frames gets >= 80 % of the "
+              "oracle's CD gain (LiDiff fed the 4 past frames)", "-", lambda g, n=name: _context(g, n, "oracle"),
+              _v("temporal_context_claims", f"{name}, sparse: Ours + context gets >= 80 % of the oracle's CD gain "
+                 "over LiDiff (or beats it)"), "temporal_context"),
+        Claim("(beyond the paper)", f"{name[:2]}Terrain, beam sectors missing from the current frame: ours with "
+              "past frames beats single-frame LiDiff in hole-region CD", "-", lambda g, n=name: _context(g, n, "holes"),
+              lambda g, n=name: _all(g, "temporal_context_claims", tuple(
+                  f"{n}, holes ({h}): Ours + context beats single-frame LiDiff in hole-region CD (90 % CI below 0)"
+                  for h in ("sector", "edge"))), "temporal_context"),
+        Claim("(beyond the paper)", f"{name[:2]}Terrain: the past frames matter (frames from elsewhere or none raise "
+              "ours' CD, 90 % CI above 0)", "-", lambda g, n=name: _context(g, n, "controls"),
+              _v("temporal_context_claims", f"{name}, sparse: frames from elsewhere or none raise Ours + context's CD "
+                 "(90 % CI above 0)"), "temporal_context"))],
 ]
 
 

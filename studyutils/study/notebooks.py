@@ -83,7 +83,8 @@ def run_notebook(path: Path, quick: bool, out_dir: Path, figures_dir: Path,
 
 
 AFTER = {
-    "tab2_ablation": ("tab1_reconstruction",),            # Table I's cached Ours / LiDiff test frames
+    "tab2_ablation": ("tab1_reconstruction", "temporal_context"),  # cached test frames: Table I's Ours / LiDiff,
+                                                                   # the context benchmark's sparse ones
     "crossdataset": ("tab1_reconstruction",),             # Table I's cached RMTerrain-like Ours and GP
     "fig09_layer_errors": ("fig07_fig08_global_ptm",),     # the navigation tile's reconstructions
     "tab3_fig10_planning": ("fig07_fig08_global_ptm",),
