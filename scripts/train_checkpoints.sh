@@ -99,6 +99,12 @@ lane_context() {  # temporal context (notebooks/temporal_context.py): Ours fine-
             --set train.lr=0.0003 --init data/checkpoints/${fam}_ours_full.pt --validate-every 500 --minutes 50 &
     done
     wait
+    for fam in ur rm; do  # second runs: the same fine-tuning of Ours' second training run
+        run $fam ours ${fam}_ours_full_ctx4_run2 --tag ctx4_run2 --set model.past_frames=4 --set train.validate_density=1000 \
+            --set train.lr=0.0003 --init data/checkpoints/${fam}_ours_full_run2.pt --validate-every 500 \
+            --minutes "$([[ $fam == ur ]] && echo 50 || echo 30)" &   # as run: UR 50 min, RM 30 min at most
+    done
+    wait
     for fam in ur rm; do  # the quick checkpoints of the CI run
         $PY -m studyutils train --dataset $fam --variant ours --preset quick --tag ctx4 --set model.past_frames=4 \
             --init data/checkpoints/${fam}_ours_quick.pt --out build/train/${fam}_ours_quick_ctx4 --no-resume
