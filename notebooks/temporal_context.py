@@ -49,9 +49,10 @@
 # **Outputs:** `temporal_context.png` (CD and hole-region CD against k and against density),
 # `temporal_context_table.png`, `temporal_context.json`, `temporal_context_claims.json`.
 #
-# **Runtime:** quick about 1 min (2 test frames per set); full about 40 min on one core the
-# first time (about 3 s per frame and diffusion row, 14 + 11 test frames), seconds afterwards
-# (cached reconstructions).
+# **Runtime:** quick about 1 min (2 test frames per set); full about an hour on one core the
+# first time (90 rows of 14 + 11 test frames; GP on 4 past frames at 4,000 returns is the
+# slowest, about 20 s a frame; `scripts/warm_context.py` fills one survey's cache per core), about
+# 3 min afterwards (cached reconstructions).
 
 # %% tags=["parameters"]
 QUICK: bool = False
@@ -82,7 +83,8 @@ for f, name in FAMILIES.items():
     line = f"{name}: {len(test[f])} test frames"
     if have_ctx[f]:
         info = train.checkpoint_meta(methods.checkpoint_path("ours", CFG, f, TAG))
-        line += f"; Ours + context: {info['file']}, {info['steps']} steps, {info['train_min']} min from {info['init']['file']}"
+        line += (f"; Ours + context: {info['file']}, {info['steps']} steps ({info['train_min']} min) of "
+                 f"{info['run_steps']} from {info['init']['file']}, the steps validation kept")
     else:
         line += f"; no {f}_ours_{CFG.preset}_{TAG}.pt: the context model's rows are not run"
     print(line)
