@@ -41,7 +41,8 @@
 # beats GP and single-frame LiDiff in CD and FS-0.5 and gets at least 80 % of the oracle's CD gain
 # over single-frame LiDiff; in the holes it beats single-frame LiDiff in hole-region CD; its
 # past frames matter (wrong or no past frames raise its CD by more than twice the spread between
-# two training runs, where a second run exists).
+# two training runs, where a second run exists); at the paper's density (N returns) it is no
+# worse than the paper's Ours and beats single-frame LiDiff.
 #
 # **Deviations:** not in the paper (a benchmark the paper does not run). Acoustic shadows behind
 # relief are not simulated as holes; the beam sectors are.
@@ -237,6 +238,15 @@ for f in FAMILIES:
             "not checked (no second training run of the context model)")
     verdicts[f"{tag}, sparse: frames from elsewhere or none raise Ours + context's CD (90 % CI above 0)"] = bool(
         max(explain[tag]["control_elsewhere"]["ci90_m"][0], off["ci90_m"][0]) > 0)
+    dense = results[f][f"density_{N}"]  # the paper's density: nothing may get worse
+    explain[tag]["dense_vs_ours_paper"] = paired(dense, ours4, Row("ours").name)
+    explain[tag]["dense_vs_lidiff"] = paired(dense, ours4, lid0)
+    explain[tag]["dense_vs_lidiff_4_past"] = paired(dense, ours4, lid4)
+    explain[tag]["dense_cd_m"] = {k: mean(dense[k]["cd_m"]) for k in (ours4, Row("ours").name, lid0, lid4)}
+    verdicts[f"{tag}, full frames: Ours + context is no worse than Ours (paper) (90 % CI upper end <= 0)"] = bool(
+        explain[tag]["dense_vs_ours_paper"]["ci90_m"][1] <= 0)
+    verdicts[f"{tag}, full frames: Ours + context beats single-frame LiDiff (90 % CI below 0)"] = bool(
+        explain[tag]["dense_vs_lidiff"]["ci90_m"][1] < 0)
 for k, v in verdicts.items():
     print(f"{k:100s} {v}{'   <- TARGET NOT MET' if v is False else ''}")
 for tag, e in explain.items():

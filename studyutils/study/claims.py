@@ -137,6 +137,11 @@ def _context(get, name: str, key: str) -> str:
         return f"paired CD vs GP {ci(e['ours_vs_gp'])}, vs LiDiff {ci(e['ours_vs_lidiff'])}"
     if key == "oracle":
         return f"gain over LiDiff: oracle {e['oracle_gain_m']:+.3f} m, ours + context {e['ours_gain_m']:+.3f} m"
+    if key == "dense":
+        if "dense_vs_lidiff" not in e:
+            return "not measured"
+        return (", ".join(f"{k} {v:.3f}" for k, v in e["dense_cd_m"].items()) + f"; vs LiDiff {ci(e['dense_vs_lidiff'])}, "
+                f"vs Ours (paper) {ci(e['dense_vs_ours_paper'])}")
     if key == "holes":
         return "; ".join(f"{h}: hole-region CD vs LiDiff {ci(e[f'holes_{h}'])}" for h in ("sector", "edge"))
     return f"elsewhere {ci(e['control_elsewhere'])}, none {ci(e['switched_off'])}" + (
@@ -316,7 +321,14 @@ CLAIMS = [
         Claim("(beyond the paper)", f"{name[:2]}Terrain: the past frames matter (frames from elsewhere or none raise "
               "ours' CD, 90 % CI above 0)", "-", lambda g, n=name: _context(g, n, "controls"),
               _v("temporal_context_claims", f"{name}, sparse: frames from elsewhere or none raise Ours + context's CD "
-                 "(90 % CI above 0)"), "temporal_context"))],
+                 "(90 % CI above 0)"), "temporal_context"),
+        Claim("(beyond the paper)", f"{name[:2]}Terrain, the paper's density (4,000 returns): with 4 past frames ours "
+              "beats single-frame LiDiff and is no worse than the paper's Ours (paired 90 % CI)", "-",
+              lambda g, n=name: _context(g, n, "dense"),
+              lambda g, n=name: _all(g, "temporal_context_claims", (
+                  f"{n}, full frames: Ours + context is no worse than Ours (paper) (90 % CI upper end <= 0)",
+                  f"{n}, full frames: Ours + context beats single-frame LiDiff (90 % CI below 0)")),
+              "temporal_context"))],
 ]
 
 
