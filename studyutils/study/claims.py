@@ -114,6 +114,19 @@ def _two_runs(get) -> str:
     return ", ".join(parts)
 
 
+def _t2_sparse(get, labels) -> str:
+    """Table II's sparse section: CD of each model and its paired difference to LiDiff."""
+    c = get("tab2_ablation_claims")
+    rows, paired = c.get("sparse", {}), c.get("sparse_paired", {})
+    parts = [f"LiDiff {rows['LiDiff']['cd_mean']:.3f}"] if "LiDiff" in rows else []
+    for k in labels:
+        if k in paired:
+            p = paired[k]
+            parts.append(f"{k} {rows[k]['cd_mean']:.3f} ({p['mean_diff_m']:+.3f}, CI {p['ci90_m'][0]:+.3f} .. "
+                         f"{p['ci90_m'][1]:+.3f})")
+    return ", ".join(parts) or "not run"
+
+
 def _all(get, stem, keys):
     """True when every verdict holds; a verdict that was not checked says so; else False."""
     got = [get(stem)["verdicts"][k] for k in keys]
@@ -140,7 +153,10 @@ def _context(get, name: str, key: str) -> str:
     if key == "dense":
         if "dense_vs_lidiff" not in e:
             return "not measured"
-        return (", ".join(f"{k} {v:.3f}" for k, v in e["dense_cd_m"].items()) + f"; vs LiDiff {ci(e['dense_vs_lidiff'])}, "
+        names = {"ours_ctx4_k4": "ours + 4 past", "ours_k0": "ours (paper)", "lidiff_k0": "LiDiff",
+                 "lidiff_k4": "LiDiff + 4 past"}
+        return (", ".join(f"{names.get(k, k)} {v:.3f}" for k, v in e["dense_cd_m"].items())
+                + f"; vs LiDiff {ci(e['dense_vs_lidiff'])}, "
                 f"vs Ours (paper) {ci(e['dense_vs_ours_paper'])}")
     if key == "holes":
         return "; ".join(f"{h}: hole-region CD vs LiDiff {ci(e[f'holes_{h}'])}" for h in ("sector", "edge"))
@@ -228,6 +244,16 @@ CLAIMS = [
                                    for k, v in g("tab2_ablation_claims")["switched_off"].items()),
           _v("tab2_ablation_claims", "(beyond the paper) the trained Ours relies on its attention (CD rises with both "
              "off, 90 % CI above 0)"), "tab2_ablation"),
+    Claim("(beyond the paper)", "URTerrain, 1,000 returns per frame: the paper's temporal attention helps (Ours-T "
+          "below LiDiff, paired 90 % CI below 0)", "-", lambda g: _t2_sparse(g, ("Ours-T", "Ours")),
+          _v("tab2_ablation_claims", "(beyond the paper) at 1,000 returns the paper's temporal attention helps (Ours-T "
+             "below LiDiff, 90 % CI below 0)"), "tab2_ablation"),
+    Claim("(beyond the paper)", "URTerrain, 1,000 returns per frame: past frames in the condition help (Ours + "
+          "context below LiDiff, paired 90 % CI below 0)", "-",
+          lambda g: _t2_sparse(g, ("Ours + context, 4 past", "Ours + context, 0 past",
+                                   "Ours + context, 4 past without temporal attention")),
+          _v("tab2_ablation_claims", "(beyond the paper) at 1,000 returns past frames in the condition help (Ours + "
+             "context below LiDiff, 90 % CI below 0)"), "tab2_ablation"),
     Claim("(beyond the paper)", "two training runs of every variant: each attention alone beats LiDiff in two-run "
           "mean CD (Ours-S and Ours-T, paired 90 % CI below 0)", "-", _two_runs,
           lambda g: _all(g, "tab2_ablation_claims", ("(beyond the paper) two runs each: Ours-S below LiDiff in mean CD (90 % CI below 0)",
