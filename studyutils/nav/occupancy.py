@@ -1,7 +1,7 @@
 """The occupancy layer of the terrain map: OctoMap log-odds voxels (paper Sec. V; Hornung et al. 2013).
 
 Per-voxel log-odds ``L <- clamp(L + l_hit | l_miss)`` along each ray from the sensor origin to a
-return, one update per voxel and scan, occupied wins over free (reference/nav-anchors.md sec. 2).
+return, one update per voxel and scan, occupied wins over free (Hornung et al. 2013).
 Three backends with the same methods (``insert``, ``logodds``, ``occupancy``, ``labels``):
 
 * :class:`OctoMapOccupancy`, the real OctoMap (``octomap-python``, an optional dependency; the

@@ -1,4 +1,4 @@
-"""Path metrics of Table III (paper Sec. VII-D, DESIGN.md sec. 7).
+"""Path metrics of Table III (paper Sec. VII-D).
 
 For a path p_i (T, 3) in NED (z positive down, metres) sampled at times t_i (T,):
 

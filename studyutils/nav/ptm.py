@@ -5,7 +5,7 @@ OctoMap [26] and the probabilistic terrain mapping framework developed by [27]" 
 al. 2018), incrementally from each (reconstructed) sonar frame and the odometry pose, and reads
 a 250 m x 250 m, 0.5 m multilayer map of depth, flatness and slope from it (Sec. V, VII-C).
 
-What the map computes (reference/nav-anchors.md secs. 1, 2, 6a):
+What the map computes (paper Sec. V):
 
 * **Occupancy** (Hornung et al. 2013): per-voxel log-odds ``L <- clamp(L + l_hit | l_miss)``
   along each ray (by default only its last ``occupancy_free_depth_m`` metres), one update per

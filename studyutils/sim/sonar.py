@@ -4,7 +4,7 @@ The paper's simulated sonar: 120 deg across-track x 40 deg along-track aperture,
 spacing, a 10-100 m range gate, 1 Hz, mounted at the front bottom of the AUV. Beams are cast
 against a triangle mesh of the seabed with open3d's ``RaycastingScene``.
 
-Frames (DESIGN.md sec. 6.1)
+Frames (paper Sec. VII-A)
 ---------------------------
 * World: NED, metres (x north, y east, z down; depth positive down).
 * Sensor: x forward, y starboard, z down (Fossen's body axes), origin at the sonar head. A pose
@@ -17,8 +17,8 @@ Frames (DESIGN.md sec. 6.1)
   the range is ``h / (cos a cos b)`` and each along-angle row lands on a straight across-track
   line. ``tilt_deg`` turns the whole fan forward about the sensor y axis.
 
-Noise model (reference/data.md sec. 4; data/real/README.md)
------------------------------------------------------------
+Noise model (measured on the real files of the data registry)
+-------------------------------------------------------------
 Per beam, with independent draws (all switched off by ``noise=False`` or ``rng=None``):
 
 1. Range error along the beam, ``sigma_R(R) = sqrt(range_sigma_m^2 + (range_sigma_frac R)^2)``,
@@ -78,17 +78,17 @@ class SonarConfig:
     10 m (data/real/README.md)."""
     range_sigma_frac: float = 0.0015
     """Range std per metre of range: 0.15 % of range = 0.15 % of depth on a flat seabed, the low
-    end of the EM302 residual of 0.15-0.20 % of depth (data.md sec. 4)."""
+    end of the EM302 residual of 0.15-0.20 % of depth (the real files of the data registry)."""
     angle_sigma_deg: float = 0.04
     """Across-track pointing std (8 % of the 0.5 deg beam; assumption). With the range term it
     gives sigma_z = 0.155 % of depth at 30 deg and 0.19 % at 60 deg (EM302: 0.15-0.20 %)."""
     outlier_edges_deg: tuple[float, ...] = (30.0, 40.0, 50.0)
-    """Bin edges in |across angle| of the outlier table (the EX1811 bins, data.md sec. 4)."""
+    """Bin edges in |across angle| of the outlier table (the EX1811 bins of the data registry)."""
     outlier_prob: tuple[float, ...] = (0.012, 0.039, 0.043, 0.065)
     """Outlier probability per bin: EX1811 reject flags 1.0-1.4 % below 30 deg, 3.9 % at
-    30-40, 4.3 % at 40-50, 6.5 % at 50-60 deg (data.md sec. 4); the last bin extends outward."""
+    30-40, 4.3 % at 40-50, 6.5 % at 50-60 deg (the real files of the data registry); the last bin extends outward."""
     outlier_scale: tuple[float, float] = (0.5, 1.2)
-    """An outlier's range is the true range times U(lo, hi) (data.md sec. 4)."""
+    """An outlier's range is the true range times U(lo, hi) (the real files of the data registry)."""
     dropout_edges_deg: tuple[float, ...] = (30.0, 45.0, 55.0)
     """Bin edges in |across angle| of the dropout table (assumption)."""
     dropout_prob: tuple[float, ...] = (0.05, 0.15, 0.30, 0.45)

@@ -6,8 +6,8 @@ propeller and cruciform control surfaces" (eq. 7) moving by the kinematics of eq
     M nu_dot + C(nu) nu + (D(nu) + D_n(nu)) nu + g(eta) = tau          (eq. 7, with restoring g)
     eta_dot = J(eta) nu,   J = diag(J1, J2)                             (eq. 8, 9, 10)
 
-It gives no numbers, so the REMUS 100 values of Fossen's models are used (reference/nav-anchors.md
-sec. 4): a prolate spheroid hull, Lamb's added mass, linear damping from time constants and damping
+It gives no numbers, so the REMUS 100 values of Fossen's models are used (Fossen, Handbook of Marine Craft
+Hydrodynamics and Motion Control): a prolate spheroid hull, Lamb's added mass, linear damping from time constants and damping
 ratios, hull lift/drag, strip-theory cross-flow drag, fin drag, a Wageningen-type propeller and
 lumped rudder / stern-plane forces. Written from those equations; no code was copied.
 
@@ -44,7 +44,7 @@ RPM_TO_SPEED = 1.675e-3
 # ----------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class AUVParams:
-    """REMUS 100 parameters (Fossen's model, reference/nav-anchors.md sec. 4.2), SI units."""
+    """REMUS 100 parameters (Fossen's REMUS 100 model), SI units."""
 
     rho: float = 1026.0            # sea water density (kg/m^3)
     g: float = 9.81                # gravity (m/s^2)
@@ -472,7 +472,7 @@ def step(state, controls, h: float = MAX_STEP_S, params: AUVParams = DEFAULT_PAR
 
 def rollout(state, controls_seq, dt: float = 0.5, substeps: int = 5,
             params: AUVParams = DEFAULT_PARAMS) -> np.ndarray:
-    """Roll K states through T held controls: the MPPI model (DESIGN.md sec. 8).
+    """Roll K states through T held controls: the MPPI model (paper Sec. VI).
 
     Parameters
     ----------
