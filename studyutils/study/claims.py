@@ -114,6 +114,14 @@ def _two_runs(get) -> str:
     return ", ".join(parts)
 
 
+def _context_claim(name: str, claim: str, part: str, verdicts: tuple) -> "Claim":
+    """A claim of the temporal-context benchmark on survey ``name``: it holds when every one of
+    ``verdicts`` (keys of ``temporal_context_claims`` after ``"<name>, "``) holds."""
+    return Claim("(beyond the paper)", f"{name[:2]}Terrain{claim}", "-", lambda g: _context(g, name, part),
+                 lambda g: _all(g, "temporal_context_claims", tuple(f"{name}, {v}" for v in verdicts)),
+                 "temporal_context")
+
+
 def _t2_sparse(get, labels) -> str:
     """Table II's sparse section: CD of each model and its paired difference to LiDiff."""
     c = get("tab2_ablation_claims")
@@ -327,34 +335,25 @@ CLAIMS = [
     Claim("Table IV", "the whole loop fits the 1 s sonar period", "encoder 5.3 + sampler 847 + map 34 + MPPI 42 ms",
           lambda g: f"{g('tab4_runtime_claims')['loop_ms']:.0f} ms per frame",
           lambda g: g("tab4_runtime_claims")["fits_1s"], "tab4_runtime"),
-    *[c for fam, name in (("ur", "URTerrain-like"), ("rm", "RMTerrain-like")) for c in (
-        Claim("(beyond the paper)", f"{name[:2]}Terrain, 1,000 returns: with 4 past frames ours beats GP and "
-              "single-frame LiDiff (CD with paired 90 % CI below 0, and FS-0.5)", "-",
-              lambda g, n=name: _context(g, n, "gp_lidiff"),
-              lambda g, n=name: _all(g, "temporal_context_claims", (
-                  f"{n}, sparse: Ours + context beats GP in CD (90 % CI below 0) and FS",
-                  f"{n}, sparse: Ours + context beats single-frame LiDiff in CD (90 % CI below 0) and FS")),
-              "temporal_context"),
-        Claim("(beyond the paper)", f"{name[:2]}Terrain, 1,000 returns: ours with past frames gets >= 80 % of the "
-              "oracle's CD gain (LiDiff fed the 4 past frames)", "-", lambda g, n=name: _context(g, n, "oracle"),
-              _v("temporal_context_claims", f"{name}, sparse: Ours + context gets >= 80 % of the oracle's CD gain "
-                 "over LiDiff (or beats it)"), "temporal_context"),
-        Claim("(beyond the paper)", f"{name[:2]}Terrain, beam sectors missing from the current frame: ours with "
-              "past frames beats single-frame LiDiff in hole-region CD", "-", lambda g, n=name: _context(g, n, "holes"),
-              lambda g, n=name: _all(g, "temporal_context_claims", tuple(
-                  f"{n}, holes ({h}): Ours + context beats single-frame LiDiff in hole-region CD (90 % CI below 0)"
-                  for h in ("sector", "edge"))), "temporal_context"),
-        Claim("(beyond the paper)", f"{name[:2]}Terrain: the past frames matter (frames from elsewhere or none raise "
-              "ours' CD, 90 % CI above 0)", "-", lambda g, n=name: _context(g, n, "controls"),
-              _v("temporal_context_claims", f"{name}, sparse: frames from elsewhere or none raise Ours + context's CD "
-                 "(90 % CI above 0)"), "temporal_context"),
-        Claim("(beyond the paper)", f"{name[:2]}Terrain, the paper's density (4,000 returns): with 4 past frames ours "
-              "beats single-frame LiDiff and is no worse than the paper's Ours (paired 90 % CI)", "-",
-              lambda g, n=name: _context(g, n, "dense"),
-              lambda g, n=name: _all(g, "temporal_context_claims", (
-                  f"{n}, full frames: Ours + context is no worse than Ours (paper) (90 % CI upper end <= 0)",
-                  f"{n}, full frames: Ours + context beats single-frame LiDiff (90 % CI below 0)")),
-              "temporal_context"))],
+    *[c for name in ("URTerrain-like", "RMTerrain-like") for c in (
+        _context_claim(name, ", 1,000 returns: with 4 past frames ours beats GP and single-frame LiDiff (CD with "
+                       "paired 90 % CI below 0, and FS-0.5)", "gp_lidiff",
+                       ("sparse: Ours + context beats GP in CD (90 % CI below 0) and FS",
+                        "sparse: Ours + context beats single-frame LiDiff in CD (90 % CI below 0) and FS")),
+        _context_claim(name, ", 1,000 returns: ours with past frames gets >= 80 % of the oracle's CD gain (LiDiff "
+                       "fed the 4 past frames)", "oracle",
+                       ("sparse: Ours + context gets >= 80 % of the oracle's CD gain over LiDiff (or beats it)",)),
+        _context_claim(name, ", beam sectors missing from the current frame: ours with past frames beats "
+                       "single-frame LiDiff in hole-region CD", "holes",
+                       tuple(f"holes ({h}): Ours + context beats single-frame LiDiff in hole-region CD (90 % CI below 0)"
+                             for h in ("sector", "edge"))),
+        _context_claim(name, ": the past frames matter (frames from elsewhere or none raise ours' CD, 90 % CI "
+                       "above 0)", "controls",
+                       ("sparse: frames from elsewhere or none raise Ours + context's CD (90 % CI above 0)",)),
+        _context_claim(name, ", the paper's density (4,000 returns): with 4 past frames ours beats single-frame "
+                       "LiDiff and is no worse than the paper's Ours (paired 90 % CI)", "dense",
+                       ("full frames: Ours + context is no worse than Ours (paper) (90 % CI upper end <= 0)",
+                        "full frames: Ours + context beats single-frame LiDiff (90 % CI below 0)")))],
 ]
 
 
