@@ -61,16 +61,6 @@ def drop_sectors(points: np.ndarray, sectors_deg) -> np.ndarray:
     return p[keep]
 
 
-def relative(pose_to: np.ndarray, pose_from: np.ndarray) -> np.ndarray:
-    """(4, 4) transform of points from the sensor frame of ``pose_from`` into that of ``pose_to``."""
-    return np.linalg.inv(pose_to) @ pose_from
-
-
-def moved(points: np.ndarray, rel: np.ndarray) -> np.ndarray:
-    """Points (N, 3) under the (4, 4) transform ``rel``."""
-    return np.asarray(points, dtype=np.float64) @ rel[:3, :3].T + rel[:3, 3]
-
-
 def union(current: np.ndarray, past: list) -> np.ndarray:
     """The condition of the context mechanism: X_i and its past frames (each (M_k, 3), already
     in frame i's coordinates and cropped), stacked, with repeated points merged (a frame given
@@ -125,7 +115,6 @@ def region_scores(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray, tau_m: flo
 def vertical_error(points_world: np.ndarray, surface) -> dict:
     """|z - true depth(x, y)| of points in world NED (metres): median and 95th percentile."""
     p = as_cloud(points_world, "points")
-    x0, x1, y0, y1 = surface.extent
-    inside = (p[:, 0] >= x0) & (p[:, 0] <= x1) & (p[:, 1] >= y0) & (p[:, 1] <= y1)
+    inside = surface.contains(p[:, 0], p[:, 1])
     e = np.abs(p[inside, 2] - surface.depth_at(p[inside, 0], p[inside, 1]))
     return {"vertical_median_m": float(np.median(e)), "vertical_p95_m": float(np.percentile(e, 95))}
