@@ -39,11 +39,12 @@ def _one_line(err: BaseException) -> str:
     return text if isinstance(err, (UserError, ValueError)) else f"{text} ({type(err).__name__})"
 
 
-def _load_diffusion(path):
-    """A diffusion-model checkpoint (on the GPU when torch sees one); any other file is a ValueError."""
+def _load_diffusion(path, device: str | None = None):
+    """A diffusion-model checkpoint on ``device`` (default: the GPU when torch sees one); any other
+    file is a ValueError."""
     from studyutils.recon.train import load_checkpoint
 
-    return load_checkpoint(path)
+    return load_checkpoint(path, device=device)
 
 
 def _shared_datasets(quick: bool) -> None:
@@ -181,40 +182,100 @@ def _at_least_one(args) -> None:
             raise UserError(f"{flag} must be at least 1, got {value}")
 
 
+def _sampler(args) -> tuple[int | None, float | None, str]:
+    """(steps, guidance, words) of ``--setting`` with ``--steps`` / ``--guidance`` on top."""
+    from studyutils.study.config import SAMPLER_SETTINGS
+
+    base = SAMPLER_SETTINGS[args.setting]
+    steps = args.steps if args.steps is not None else base.get("steps")
+    guidance = args.guidance if args.guidance is not None else base.get("guidance")
+    return steps, guidance, f"sampler setting {args.setting}"
+
+
+def _device(args) -> str:
+    import torch
+
+    if args.device == "cuda" and not torch.cuda.is_available():
+        raise UserError("--device cuda: torch sees no CUDA GPU on this machine (use --device cpu)")
+    return args.device
+
+
+def _open_survey(args, recon_cfg=None, family="ur"):
+    from studyutils.io.framing import TrainingFrame
+    from studyutils.nav import mapfile
+    from studyutils.study.config import get_preset
+
+    train = TrainingFrame.of(recon_cfg or get_preset("full"), family)
+    survey = mapfile.open_survey(args.input, crs=args.crs, scale=args.scale, pings_per_frame=args.pings_per_frame,
+                                 train=train, max_frames=args.max_frames)
+    for src in survey.sources:
+        print(f"input {src.path}: {src.describe}")
+        for note in src.notes:
+            print(f"note: {note}")
+    if survey.crs is not None:
+        print(f"grid CRS: {survey.crs.crs.name}" + (f" (EPSG:{survey.crs.epsg})" if survey.crs.epsg else ""))
+    return survey
+
+
+def _load_for(args):
+    """(recon, cfg, payload, family) of ``--checkpoint`` on ``--device``."""
+    recon, cfg, payload = _load_diffusion(args.checkpoint, _device(args))
+    return recon, cfg, payload, payload["meta"].get("family", "ur")
+
+
 def _cmd_reconstruct(args) -> int:
     import time
-
-    import numpy as np
 
     from studyutils.io import frames as fio
     from studyutils.recon.survey import reconstruct_stream
 
     _at_least_one(args)
-    dest = fio.check_output(args.output)
-    source = fio.open_frames(args.input, pings_per_frame=args.pings_per_frame, scale=args.scale,
-                             max_frames=args.max_frames)
-    recon, cfg, payload = _load_diffusion(args.checkpoint)
+    dest = fio.check_output(args.output, suffixes=fio.OUTPUT_SUFFIXES + (".las", ".laz"))
+    recon, cfg, payload, family = _load_for(args)
+    survey = _open_survey(args, cfg, family)
+    if dest.suffix.lower() in (".las", ".laz") and survey.crs is None:
+        raise UserError(f"output {dest}: LAS/LAZ needs a CRS; frames in local metres have none (give --crs, or write "
+                        f"npz / PLY)")
+    steps, guidance, words = _sampler(args)
     n_out = args.points or recon.m
     print(f"checkpoint {args.checkpoint}: variant {cfg.model.variant}, {cfg.preset} preset, trained "
-          f"{payload['meta'].get('step')} steps; every gated input point conditions its frame; "
+          f"{payload['meta'].get('step')} steps on {family}; every gated input point conditions its frame; "
           f"{n_out} points out per frame")
-    print(f"input {args.input}: {source.describe}")
-    for note in source.notes:
-        print(f"note: {note}")
-    print(f"reconstructing {source.n_frames} frame(s) with {args.steps or cfg.model.sample_steps} solver steps, "
-          f"guidance {cfg.model.guidance if args.guidance is None else args.guidance}, seed {args.seed}"
+    print(f"reconstructing {survey.n_frames} frame(s) with {words}: {steps or cfg.model.sample_steps} solver steps, "
+          f"guidance {cfg.model.guidance if guidance is None else guidance}, seed {args.seed}"
           + (f", {args.samples} runs per frame (variance)" if args.samples > 1 else "")
           + (f", {args.workers} worker processes" if args.workers > 1 else ""))
     start = time.perf_counter()
-    res = reconstruct_stream(recon, source.frames(), checkpoint=args.checkpoint, workers=args.workers,
-                             total=source.n_frames, seed=args.seed, steps=args.steps, guidance=args.guidance,
+
+    def items():
+        for src in survey.sources:
+            yield from src.frames()
+
+    res = reconstruct_stream(recon, items(), checkpoint=args.checkpoint, workers=args.workers,
+                             total=survey.n_frames, seed=args.seed, steps=steps, guidance=guidance,
                              points=n_out, samples=args.samples, progress=True)
     took = time.perf_counter() - start
     out, n_in = res.points, res.points_in
-    fio.write_frames(dest, out, res.poses, res.times_s, to_world=source.kind in fio.SONAR_KINDS,
-                     variances=res.variances)
+    sonar = survey.sonar
+    if dest.suffix.lower() in (".las", ".laz"):
+        import numpy as np
+
+        from studyutils.io import rasters
+
+        n0, e0 = survey.origin_ne
+        world = [o @ p[:3, :3].T + p[:3, 3] for o, p in zip(out, res.poses)]
+        cloud = np.concatenate(world)
+        pts = np.column_stack([cloud[:, 1] + e0, cloud[:, 0] + n0, cloud[:, 2]])
+        rasters.write_points(dest, pts, crs=survey.crs.crs,
+                             variance=None if res.variances is None else np.concatenate(res.variances))
+    else:
+        fio.write_frames(dest, out, res.poses, res.times_s, to_world=sonar, variances=res.variances)
+    rate = ""
+    pings = sum(getattr(s, "geometry", None).pings for s in survey.sources) if sonar and args.max_frames is None else 0
+    if pings:
+        rate = f", {pings / took:.1f} pings per second"
     print(f"wrote {sum(len(o) for o in out)} points in {len(out)} frame(s) to {dest} "
-          f"({took / len(out):.2f} s per frame, {n_in / took:.0f} input points per second)")
+          f"({took / len(out):.2f} s per frame, {n_in / took:.0f} input points per second{rate})")
     return 0
 
 
@@ -222,6 +283,7 @@ def _cmd_map(args) -> int:
     import shlex
     import time
     from datetime import datetime, timezone
+    from pathlib import Path
 
     from studyutils.io import frames as fio
     from studyutils.nav import mapfile
@@ -232,36 +294,62 @@ def _cmd_map(args) -> int:
     _at_least_one(args)
     if raw and args.samples > 1:
         raise UserError("--samples needs a diffusion checkpoint (a raw map has no reverse runs)")
-    if not (args.resolution > 0 and args.resolution < float("inf")):
+    if args.resolution is not None and not (0 < args.resolution < float("inf")):
         raise UserError(f"--resolution must be a positive number of metres, got {args.resolution}")
     if not (0 <= args.margin < float("inf")):
         raise UserError(f"--margin must be a non-negative number of metres, got {args.margin}")
-    dest = fio.check_output(args.output, suffixes=(".nc",))
-    cloud = fio.check_output(args.cloud, suffixes=(".ply", ".pcd")) if args.cloud else None
-    source = fio.open_frames(args.input, pings_per_frame=args.pings_per_frame, scale=args.scale,
-                             max_frames=args.max_frames)
-    recon = None
+    suffixes = tuple(mapfile.FORMATS)
+    dest = fio.check_output(args.output, suffixes=suffixes)
+    fmt = mapfile.FORMATS[dest.suffix.lower()]
+    if args.format is not None and args.format != fmt:
+        raise UserError(f"--format {args.format} but the output {dest} is {fmt} by its suffix "
+                        f"({', '.join(f'{k} {v}' for k, v in mapfile.FORMATS.items())})")
+    cloud = fio.check_output(args.cloud, suffixes=(".las", ".laz", ".ply")) if args.cloud else None
+    recon = cfg = None
+    family = "ur"
     if raw and args.checkpoint is not None and str(args.checkpoint).lower() != "none":
         print(f"note: --method raw maps the input points; the checkpoint {args.checkpoint} is not used")
     if not raw:
-        recon, cfg, payload = _load_diffusion(args.checkpoint)
+        recon, cfg, payload, family = _load_for(args)
+    survey = _open_survey(args, cfg, family)
+    if fmt in ("geotiff", "bag") and survey.crs is None:
+        raise UserError(f"output {dest}: {fmt} needs a CRS; frames in local metres have none (give --crs, or write .nc)")
+    if cloud is not None and cloud.suffix.lower() in (".las", ".laz") and survey.crs is None:
+        raise UserError(f"cloud {cloud}: LAS/LAZ needs a CRS; frames in local metres have none (give --crs, or .ply)")
+    grid = mapfile.plan_grid(survey, args.resolution, args.margin)
+    print(f"grid: {grid.nx} x {grid.ny} cells of {grid.resolution_m:g} m"
+          + (" (from the depth)" if args.resolution is None else ""))
+    steps, guidance, words = _sampler(args)
+    if not raw:
         print(f"checkpoint {args.checkpoint}: variant {cfg.model.variant}, {cfg.preset} preset, trained "
-              f"{payload['meta'].get('step')} steps; {args.points or recon.m} points out per frame"
+              f"{payload['meta'].get('step')} steps on {family}; {args.points or recon.m} points out per frame; "
+              f"{words}: {steps or cfg.model.sample_steps} solver steps, guidance "
+              f"{cfg.model.guidance if guidance is None else guidance}"
               + (f", {args.samples} runs per frame (variance)" if args.samples > 1 else ""))
-    print(f"input {args.input}: {source.describe}")
-    for note in source.notes:
-        print(f"note: {note}")
+    parts = Path(str(dest) + ".parts")
+    if parts.is_dir():
+        print(f"resuming: {len(list(parts.glob('frame*.npz')))} finished frame(s) in {parts}")
     start = time.perf_counter()
-    smap = mapfile.survey_map(source, recon, checkpoint=None if raw else args.checkpoint, seed=args.seed,
-                              steps=args.steps, guidance=args.guidance, points=args.points, samples=args.samples,
-                              workers=args.workers, resolution_m=args.resolution, margin_m=args.margin,
-                              occupancy=args.occupancy, progress=True)
+    try:
+        smap = mapfile.survey_map(survey, recon, grid=grid, checkpoint=None if raw else args.checkpoint,
+                                  seed=args.seed, steps=steps, guidance=guidance, points=args.points,
+                                  samples=args.samples, occupancy=args.occupancy, parts=parts, workers=args.workers,
+                                  scheduler=args.scheduler, progress=True)
+    except KeyboardInterrupt:
+        done = len(list(parts.glob("frame*.npz"))) if parts.is_dir() else 0
+        print(f"interrupted: {done} of {survey.n_frames} frame(s) are kept in {parts}; run the same command again "
+              f"to resume", file=sys.stderr)
+        return 130
     stamp = datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
     history = f"{stamp}: python -m studyutils {shlex.join(args.argv)}"
     mapfile.write_map(smap, dest, attrs={"history": history}, cloud=cloud)
-    cfg = smap.tmap.config
-    print(f"wrote {dest}: {smap.n_frames} frame(s), {len(smap.cloud)} points on a {cfg.size_m:g} m tile at "
-          f"{cfg.resolution_m:g} m, {int((smap.hits > 0).sum())} cells hit ({time.perf_counter() - start:.1f} s)"
+    took = time.perf_counter() - start
+    lay = smap.layers
+    pings = sum(s.geometry.pings for s in survey.sources) if survey.sonar and args.max_frames is None else 0
+    print(f"wrote {dest} ({fmt}): {smap.n_frames} frame(s), {len(smap.cloud)} points on {grid.nx} x {grid.ny} cells "
+          f"of {grid.resolution_m:g} m; {int((lay.hits > 0).sum())} cells mapped ({int((lay.measured > 0).sum())} with "
+          f"soundings, {int(((lay.reconstructed > 0) & (lay.measured == 0)).sum())} from the reconstruction alone); "
+          f"{took:.1f} s" + (f", {pings / took:.1f} pings per second" if pings else "")
           + (f"; cloud {cloud}" if cloud else ""))
     return 0
 
@@ -322,53 +410,63 @@ def main(argv: list[str] | None = None) -> int:
                          "runtime choice)")
     va.set_defaults(func=_cmd_validate)
 
+    def survey_options(sp, what: str) -> None:
+        sp.add_argument("--input", required=True, nargs="+",
+                        help="sonar files (R2Sonic XTF, GSF, Kongsberg .all, recognised by content), folders of them, "
+                             "datalists (a text file of paths, one per line), or npz frames / a PLY/PCD cloud")
+        sp.add_argument("--checkpoint", default=None, required=what == "reconstruct",
+                        help="a diffusion checkpoint" + ("" if what == "reconstruct" else
+                                                         "; 'none' maps the soundings without reconstruction"))
+        sp.add_argument("--setting", choices=("fast", "study"), default="fast",
+                        help="sampler: fast (guidance 1, 3 solver steps; within 2 %% of the study setting's CD on "
+                             "validation frames, tab4_runtime) or study (the checkpoint's guidance and steps)")
+        sp.add_argument("--steps", type=int, default=None, help="solver steps (overrides --setting)")
+        sp.add_argument("--guidance", type=float, default=None, help="guidance weight (overrides --setting)")
+        sp.add_argument("--seed", type=int, default=0)
+        sp.add_argument("--points", type=int, default=None,
+                        help="output points per frame (default: the checkpoint preset's r x N)")
+        sp.add_argument("--pings-per-frame", type=int, default=None,
+                        help="sonar files: pings per frame (default: chosen from the survey so a frame covers the "
+                             "training footprint; printed)")
+        sp.add_argument("--scale", type=float, default=None,
+                        help="sonar files: model units per metre (default: training footprint / swath width; printed)")
+        sp.add_argument("--crs", default=None,
+                        help="the grid's projected CRS, e.g. EPSG:32610 (default: the UTM zone of the first position; "
+                             "for npz frames, the CRS their world coordinates are in)")
+        sp.add_argument("--max-frames", type=int, default=None, help="the survey's first frames only")
+        sp.add_argument("--samples", type=int, default=1,
+                        help="reverse runs per frame (default 1); S > 1 gives every point its depth variance over the "
+                             "S runs (m^2)")
+        sp.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where the network runs (default cpu)")
+
     rc = sub.add_parser("reconstruct", help="densify sonar frames with a checkpoint")
-    rc.add_argument("--checkpoint", required=True)
-    rc.add_argument("--input", required=True,
-                    help="npz with points (M,3), frame (M,), poses (F,4,4); a PLY/PCD cloud; or a sonar file "
-                         "(R2Sonic XTF, GSF, Kongsberg .all), recognised by content")
+    survey_options(rc, "reconstruct")
     rc.add_argument("--output", required=True,
-                    help="npz (points, frame, poses, time_s) or PLY/PCD; written only when every frame is done")
-    rc.add_argument("--steps", type=int, default=None)
-    rc.add_argument("--guidance", type=float, default=None)
-    rc.add_argument("--seed", type=int, default=0)
-    rc.add_argument("--points", type=int, default=None,
-                    help="output points per frame (default: the checkpoint preset's r x N)")
-    rc.add_argument("--pings-per-frame", type=int, default=10,
-                    help="sonar files: consecutive pings grouped into one frame (default 10)")
-    rc.add_argument("--scale", type=float, default=1.0,
-                    help="sonar files: model units per real metre, to bring a frame to the training footprint "
-                         "(default 1; fig05_realworld shows the effect)")
-    rc.add_argument("--max-frames", type=int, default=None, help="reconstruct the first frames only")
+                    help="npz (points, frame, poses, time_s), PLY/PCD, or LAS/LAZ (georeferenced, z up); written "
+                         "only when every frame is done")
     rc.add_argument("--workers", type=int, default=1,
                     help="processes for a long survey (one torch thread each; the output equals one worker's)")
-    rc.add_argument("--samples", type=int, default=1,
-                    help="reverse runs per frame (default 1); S > 1 keeps run 0's points and adds 'variance', each "
-                         "point's world-depth variance over the S runs (m^2; npz array, PLY/PCD vertex property)")
     rc.set_defaults(func=_cmd_reconstruct)
 
-    mp = sub.add_parser("map", help="the survey's terrain map as a CF netCDF grid (and the dense cloud)")
-    mp.add_argument("--input", required=True, help="any input of reconstruct (npz frames, PLY/PCD, XTF, GSF, .all)")
-    mp.add_argument("--checkpoint", default=None,
-                    help="a diffusion checkpoint; 'none' maps the input points without reconstruction")
+    mp = sub.add_parser("map", help="the survey's georeferenced grid (netCDF, GeoTIFF, BAG) and mapped points")
+    survey_options(mp, "map")
     mp.add_argument("--method", choices=("diffusion", "raw"), default="diffusion",
-                    help="diffusion (densify every frame, the default) or raw (the input points)")
-    mp.add_argument("--output", required=True, help="the netCDF grid (.nc, CF-1.8, netCDF-3)")
-    mp.add_argument("--cloud", default=None, help="also write the mapped cloud (.ply or .pcd, world metres)")
-    mp.add_argument("--resolution", type=float, default=0.5, help="cell size, m (default 0.5, the paper's)")
+                    help="diffusion (densify every frame, the default) or raw (the soundings)")
+    mp.add_argument("--output", required=True,
+                    help="the grid: .nc (CF-1.8 netCDF), .tif (GeoTIFF) or .bag (BAG); finished frames are kept in "
+                         "OUTPUT.parts until the end, so an interrupted run resumes")
+    mp.add_argument("--format", choices=("netcdf", "geotiff", "bag"), default=None,
+                    help="the grid's format (default: from the output's suffix, which must agree)")
+    mp.add_argument("--cloud", default=None, help="also write the mapped points (.las / .laz with the CRS, or .ply, z up)")
+    mp.add_argument("--resolution", type=float, default=None,
+                    help="cell size, m (default: from the depth, 5 %% of it on a 1-2-5 scale, at least 0.5 m)")
     mp.add_argument("--margin", type=float, default=2.0, help="free border around the data, m (default 2)")
     mp.add_argument("--occupancy", choices=("none", "octomap"), default="none",
-                    help="octomap adds the occupancy layer (its cost per frame: tab4_runtime's \"terrain (OctoMap)\" row)")
-    mp.add_argument("--samples", type=int, default=1,
-                    help="reverse runs per frame; S > 1 fuses each point with its spread over the runs as variance")
-    mp.add_argument("--steps", type=int, default=None)
-    mp.add_argument("--guidance", type=float, default=None)
-    mp.add_argument("--seed", type=int, default=0)
-    mp.add_argument("--points", type=int, default=None, help="output points per frame (default the checkpoint's)")
-    mp.add_argument("--pings-per-frame", type=int, default=10, help="sonar files: pings per frame (default 10)")
-    mp.add_argument("--scale", type=float, default=1.0, help="sonar files: model units per metre (default 1)")
-    mp.add_argument("--max-frames", type=int, default=None, help="map the first frames only")
-    mp.add_argument("--workers", type=int, default=1, help="reconstruction processes (one torch thread each)")
+                    help="octomap adds the navigation map's occupancy layer")
+    mp.add_argument("--workers", type=int, default=1,
+                    help="files mapped in parallel on a Dask LocalCluster of N processes (one torch thread each)")
+    mp.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="run the files on an existing Dask cluster (tcp://host:port) instead")
     mp.set_defaults(func=_cmd_map)
     for sp in (nb, data, tr, cl, va, rc, mp):
         sp.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
@@ -382,6 +480,11 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"error: {_one_line(err)}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        if args.debug:
+            raise
+        print("interrupted: nothing was written", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

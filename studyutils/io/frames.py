@@ -122,57 +122,99 @@ def _cloud_source(path: Path, kind: str) -> FrameSource:
     return FrameSource(path, kind, 1, f"{kind.upper()}, one frame of {len(points)} points", frames)
 
 
-def _swath_source(path: Path, kind: str, pings_per_frame: int, scale: float, min_points: int) -> FrameSource:
-    from studyutils.io import readers, realworld
+def _swath_source(path: Path, kind: str, pings_per_frame: int | None, scale: float | None, min_points: int,
+                  crs=None, origin_ne=None, train=None) -> FrameSource:
+    from studyutils.io import framing, readers, realworld
+    from studyutils.io.crs import GridProjection
 
     swath = readers.read(path)
-    ned = swath.georeference()  # (P, B, 3)
+    projection = crs
+    if swath.position_crs == "latlon" and (crs is None or not isinstance(crs, GridProjection)):
+        projection = GridProjection.for_positions(swath.position[:, 0], swath.position[:, 1], crs)
+    elif crs is not None and not isinstance(crs, GridProjection):
+        projection = GridProjection.for_positions(np.zeros(1), np.zeros(1), crs)
+    ned = swath.georeference(projection, origin_ne)  # (P, B, 3) grid north, east, down
     ok = swath.valid & np.isfinite(ned).all(axis=2) & np.isfinite(swath.attitude[:, 2])[:, None]
     n_p = swath.n_pings
     if not ok.any():
         raise ValueError(f"{path}: no accepted beam with a position and heading ({swath.source})")
+    geom = framing.survey_geometry(swath, ned, ok)
+    settings = framing.frame_settings(geom, train or framing.TrainingFrame.of(_default_config()), scale,
+                                      pings_per_frame)
+    scale, pings_per_frame = settings.scale, settings.pings_per_frame
     starts = np.arange(0, n_p, pings_per_frame)
     windows = [(int(a), int(min(a + pings_per_frame, n_p))) for a in starts]
     kept = [(a, b) for a, b in windows if ok[a:b].sum() >= min_points]
-    notes = []
+    notes = list(settings.notes)
     if len(kept) < len(windows):
         notes.append(f"{len(windows) - len(kept)} of {len(windows)} ping windows hold fewer than {min_points} "
                      f"accepted beams and are skipped")
     if not kept:
         raise ValueError(f"{path}: no window of {pings_per_frame} pings holds {min_points} accepted beams")
-    depth_below = swath.points[..., 2]  # (P, B) beam depth below the transducer, levelled frame
+    used = ned[ok]
+    extent = (float(used[:, 0].min()), float(used[:, 0].max()), float(used[:, 1].min()), float(used[:, 1].max()))
+    depth_median = float(np.median(used[:, 2]))
+    known = np.isfinite(swath.position[:, :2]).all(axis=1)  # the origin georeference() takes
+    first = int(np.argmax(known))
+    if origin_ne is None:
+        if projection is not None and swath.position_crs == "latlon":
+            e0, n0 = projection.project(swath.position[first:first + 1, 0], swath.position[first:first + 1, 1])
+            origin_ne = (float(n0[0]), float(e0[0]))
+        else:
+            origin_ne = (float(swath.position[first, 0]), float(swath.position[first, 1]))
+    del swath, ned, ok, used  # frames() reads the file again: one file's beams in memory at a time
 
     def frames():
+        sw = readers.read(path)
+        pts_ned = sw.georeference(projection, origin_ne)
+        good = sw.valid & np.isfinite(pts_ned).all(axis=2) & np.isfinite(sw.attitude[:, 2])[:, None]
+        depth_below = sw.points[..., 2]  # (P, B) beam depth below the transducer, levelled frame
         for a, b in kept:
-            sel = ok[a:b]
-            inp = ned[a:b][sel]
+            sel = good[a:b]
+            inp = pts_ned[a:b][sel]
             alt = float(np.median(depth_below[a:b][sel]))
-            place = realworld.place_frame(inp, swath.attitude[a:b, 2], scale, max(alt, 1e-3) * scale)
+            place = realworld.place_frame(inp, sw.attitude[a:b, 2], scale, max(alt, 1e-3) * scale)
             pose = np.eye(4)
             pose[:3, :3] = place.rotation / place.scale
             pose[:3, 3] = place.origin_ned
-            yield place.to_frame(inp), pose, float(np.mean(swath.time_s[a:b]))
+            yield place.to_frame(inp), pose, float(np.mean(sw.time_s[a:b]))
 
-    desc = (f"{kind} swath ({swath.source}): {n_p} pings x {swath.n_beams} beams, "
-            f"{100 * swath.valid_fraction:.1f} % accepted; {len(kept)} frame(s) of {pings_per_frame} pings, "
-            f"scale {scale:g}")
-    known = np.isfinite(swath.position[:, :2]).all(axis=1)  # the origin georeference() takes
-    ref = swath.position[int(np.argmax(known))]
-    attrs = ({"origin_latitude_deg": float(ref[0]), "origin_longitude_deg": float(ref[1])}
-             if swath.position_crs == "latlon" else {"origin_north_m": float(ref[0]), "origin_east_m": float(ref[1])})
-    return FrameSource(path, kind, len(kept), desc, frames, notes, attrs)
+    desc = (f"{kind} ({geom.pings} pings x {geom.returns_per_ping:.0f} accepted beams, ping period "
+            f"{1e3 * geom.ping_period_s:.0f} ms, depth about {depth_median:.0f} m); {len(kept)} frame(s): "
+            f"{settings.describe(geom)}")
+    ref = (known, first)
+    attrs = {"origin_northing_m": origin_ne[0], "origin_easting_m": origin_ne[1]}
+    if projection is not None:
+        attrs["crs_epsg"] = projection.epsg or 0
+    src = FrameSource(path, kind, len(kept), desc, frames, notes, attrs)
+    src.crs, src.origin_ne, src.extent_ne, src.depth_median_m = projection, origin_ne, extent, depth_median
+    src.geometry, src.settings, src.ping_period_s = geom, settings, geom.ping_period_s
+    del ref
+    return src
 
 
-def open_frames(path, pings_per_frame: int = 10, scale: float = 1.0, min_points: int = 16,
-                max_frames: int | None = None) -> FrameSource:
+def _default_config():
+    from studyutils.study.config import get_preset
+
+    return get_preset("full")
+
+
+def open_frames(path, pings_per_frame: int | None = None, scale: float | None = None, min_points: int = 16,
+                max_frames: int | None = None, crs=None, origin_ne=None, train=None) -> FrameSource:
     """The frames of ``path`` (npz, PLY/PCD, XTF, GSF or Kongsberg .all, by content).
 
-    ``pings_per_frame`` and ``scale`` apply to sonar files (see the module doc); a ping window
-    with fewer than ``min_points`` accepted beams is skipped (and said so in ``notes``);
-    ``max_frames`` keeps the first frames only. Raises FileNotFoundError or ValueError naming
-    the file.
+    ``pings_per_frame`` and ``scale`` apply to sonar files (see the module doc); None (the
+    default) lets the frame rule choose them from the survey (:mod:`studyutils.io.framing`,
+    against ``train``, a :class:`~studyutils.io.framing.TrainingFrame`; default the full
+    preset's URTerrain-like frame). ``crs``: the map grid of a sonar file (a
+    :class:`~studyutils.io.crs.GridProjection` or anything :func:`~studyutils.io.crs.parse_crs`
+    takes; default the UTM zone of its first position); ``origin_ne``: the (northing, easting)
+    its frames are relative to (default its first position; a survey of several files shares
+    the first file's). A ping window with fewer than ``min_points`` accepted beams is skipped
+    (and said so in ``notes``); ``max_frames`` keeps the first frames only. Raises
+    FileNotFoundError or ValueError naming the file.
     """
-    source = _open(path, pings_per_frame, scale, min_points)
+    source = _open(path, pings_per_frame, scale, min_points, crs, origin_ne, train)
     if max_frames is not None:
         if max_frames < 1:
             raise ValueError(f"max frames must be at least 1, got {max_frames}")
@@ -184,7 +226,8 @@ def open_frames(path, pings_per_frame: int = 10, scale: float = 1.0, min_points:
     return source
 
 
-def _open(path, pings_per_frame: int, scale: float, min_points: int) -> FrameSource:
+def _open(path, pings_per_frame: int | None, scale: float | None, min_points: int, crs=None, origin_ne=None,
+          train=None) -> FrameSource:
     from studyutils.io import readers
 
     path = Path(path)
@@ -192,16 +235,16 @@ def _open(path, pings_per_frame: int, scale: float, min_points: int) -> FrameSou
         raise ValueError(f"input {path} is a folder, not a file")
     if not path.is_file():
         raise FileNotFoundError(f"input {path} does not exist")
-    if pings_per_frame < 1:
+    if pings_per_frame is not None and pings_per_frame < 1:
         raise ValueError(f"pings per frame must be at least 1, got {pings_per_frame}")
-    if not (np.isfinite(scale) and scale > 0):
+    if scale is not None and not (np.isfinite(scale) and scale > 0):
         raise ValueError(f"scale must be a positive number, got {scale}")
     kind = readers.sniff(path)
     if kind == "npz":
         return _npz_source(path)
     if kind in CLOUD_KINDS:
         return _cloud_source(path, kind)
-    return _swath_source(path, kind, pings_per_frame, scale, min_points)
+    return _swath_source(path, kind, pings_per_frame, scale, min_points, crs, origin_ne, train)
 
 
 def check_output(dest, suffixes: tuple[str, ...] = OUTPUT_SUFFIXES) -> Path:

@@ -1,267 +1,654 @@
-"""A terrain map a hydrographer can open: a survey's multilayer map as a CF netCDF grid.
+"""A survey map a hydrographer can open: georeferenced grids from one or many sonar files.
 
-``python -m studyutils map`` reads a survey (any input of ``reconstruct``: npz frames with their
-poses, PLY/PCD, or a raw sonar file), densifies every frame with a diffusion checkpoint (or maps
-the input points as they are, ``method="raw"``), fuses the frames in order into the paper's
-probabilistic terrain map (Sec. V; :class:`studyutils.nav.ptm.TerrainMap`) and writes its
-layers as a CF-1.8 netCDF grid, plus the dense cloud as PLY/PCD::
+``python -m studyutils map`` reads a survey (one or more sonar files, a folder of them, a
+datalist, or npz / PLY frames), densifies every frame with a diffusion checkpoint (or maps the
+soundings as they are, ``method="raw"``), grids soundings and reconstruction with the robust
+cell rule of :mod:`studyutils.nav.gridding` and writes the grid as CF-1.8 netCDF, GeoTIFF or
+BAG, and the mapped points as LAS/LAZ or PLY::
 
-    smap = survey_map(open_frames("line.xtf"), recon, samples=4)   # SurveyMap: map, hits, cloud
-    ds = to_dataset(smap, {"history": "..."})                      # xarray.Dataset
-    write_map(smap, "map.nc", attrs={"history": "..."}, cloud="dense.ply")
+    survey = open_survey(["line1.xtf", "line2.xtf"])          # Survey: sources, CRS, extent
+    smap = survey_map(survey, recon, parts="map.nc.parts")    # SurveyMap: grid layers, cloud
+    write_map(smap, "map.nc")                                 # or .tif / .bag
 
-The tile. :class:`~studyutils.nav.ptm.PTMConfig` maps a square tile: here the smallest square on
-the ``resolution_m`` grid that holds every mapped point with ``margin_m`` to spare
-(:func:`tile_for`); the netCDF keeps the rows and columns that hold an observed cell or a hit.
+The survey (:func:`open_survey`). Every sonar file is drawn on one projected grid: the UTM zone
+of the first file's first position, or the CRS the user names (:mod:`studyutils.io.crs`), with
+the local frames relative to the first position, so the files of a survey mosaic into one
+map. Each file's frames are cut by the frame rule (:mod:`studyutils.io.framing`). The grid
+covers the survey's extent (a rectangle, not a square) at a cell size that follows the depth
+(:func:`resolution_for`) unless one is named; its size is checked before any reconstruction.
 
-Variances. With ``samples`` S > 1 every point carries the spread of its world depth over S
-reverse runs (:mod:`studyutils.recon.uncertainty`) plus the map's ``variance_floor_m2`` (the
-odometry and in-cell spread the floor stands for); otherwise the map's sonar model
-(:func:`~studyutils.nav.elevation.point_variance`).
+Streaming and resuming. Frames are read one file at a time and reconstructed one at a time;
+each finished frame's mapped points (cell, depth, variance, measured or not) go to a small
+file in the ``parts`` folder, so an interrupted run (Ctrl-C) resumes where it stopped and ends
+equal to an uninterrupted one; the grid is computed from the parts at the end. What stays in
+memory grows by 17 bytes per mapped point, not by the survey's beams.
 
-The grid (``to_dataset``). Dimensions ``x`` (north, m) and ``y`` (east, m) of the survey's local
-north-east-down frame, the package's convention (axis 0 north): ``x`` carries CF's
-``projection_y_coordinate`` and ``axis = "Y"``, ``y`` ``projection_x_coordinate`` and
-``axis = "X"``, so a CF reader (GMT, xarray, Panoply) draws east across and north up. Variables,
-float32 with ``_FillValue`` NaN on unobserved cells: ``depth`` (the elevation layer, m, positive
-down as the map stores it), ``depth_std`` (the square root of its Kalman variance, m), ``slope``
-(rad), ``roughness`` (the flatness layer: RMS plane-fit residual, m), ``hits`` (int32, points per
-cell, 0 unobserved) and, with the OctoMap backend, ``occupancy`` (the occupancy probability of
-the voxel at the cell's depth). For a sonar file the depth is below the transducer's vertical
-reference (the sea surface, no tide), and the frame's origin (latitude, longitude) is a global
-attribute.
+Variances. A sounding's variance is the study sonar's model at its depth below the sensor
+(:func:`studyutils.sim.sonar.range_sigma`, 1 cm + 0.15 % of range); a reconstructed point's is
+the spread of its depth over ``samples`` reverse runs where S > 1, else the same sonar model,
+plus the navigation map's ``variance_floor_m2`` (2.5e-3 m^2) either way.
+
+The grid (:func:`to_dataset`): dims ``y`` (northing, rows) and ``x`` (easting, columns) in the
+CRS's metres (``projection_y_coordinate`` / ``projection_x_coordinate``), a grid-mapping
+variable ``crs`` (``crs_wkt``, EPSG code) for sonar files, and float32 layers with NaN on empty
+cells: ``depth`` (``sea_floor_depth_below_sea_surface``, m, positive down), ``depth_std`` (its
+standard error, ``ancillary_variables``), ``slope`` (rad) and ``roughness`` (m) from a plane fit
+over 5 x 5 cells (:func:`studyutils.nav.elevation.plane_fit`, the navigation map's), and int32
+``hits`` (observations in the estimate), ``measured`` (sonar soundings in the cell),
+``reconstructed`` (reconstructed points kept), with the OctoMap backend also ``occupancy``.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
+import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from studyutils.nav.ptm import PTMConfig, TerrainMap
+from studyutils.nav import gridding
 
 METHODS = ("diffusion", "raw")
 MAX_CELLS = 4000 * 4000
-"""Largest tile (cells) a map may take: the map holds six float64 layers of this size (0.8 GB)."""
+"""Largest grid (cells) a map may take: about 16 bytes a cell in each of ten layers (2.6 GB)."""
+SONAR_SUFFIXES = (".xtf", ".gsf", ".all", ".mb121", ".npz", ".ply", ".pcd")
+"""File names a folder input picks up (each is then recognised by content)."""
+DATALIST_SUFFIXES = (".txt", ".datalist", ".mb-1", ".list")
+"""A text file of input paths, one per line (MB-System's datalist: a path, optionally a format
+and a weight after it; ``#`` starts a comment; relative paths are relative to the list)."""
+VARIANCE_FLOOR_M2 = 2.5e-3
+"""Added to every reconstructed point's variance (the navigation map's ``variance_floor_m2``)."""
 
 
-def tile_for(points_world: np.ndarray, resolution_m: float, margin_m: float) -> tuple[float, float, float]:
-    """(x0_m, y0_m, size_m) of the square tile on the ``resolution_m`` grid that holds every point.
+def resolution_for(depth_m: float) -> float:
+    """The default cell size for a survey at ``depth_m``: the largest of 1, 2 and 5 x 10^k that is
+    at most 5 % of the depth, and never below the paper's 0.5 m (10 m of water: 0.5 m; 200 m:
+    10 m; 1,700 m: 50 m). A multibeam's footprint grows with depth (about 1.7 % of the depth per
+    degree of beam width), and so must the cell for it to hold soundings."""
+    target = 0.05 * float(depth_m)
+    if not (target > 0.5):
+        return 0.5
+    k = math.floor(math.log10(target))
+    return float(max(m * 10.0 ** k for m in (1, 2, 5) if m * 10.0 ** k <= target + 1e-12))
 
-    ``points_world`` (N, 3) north-east-down metres. The tile's corner lies on a multiple of the
-    resolution and every point is at least ``margin_m`` from its edge.
+
+def expand_inputs(inputs) -> list[Path]:
+    """The files of ``inputs`` (paths of files, folders or datalists), in order, each once.
+
+    A folder gives its files with a :data:`SONAR_SUFFIXES` suffix, sorted by name; a datalist
+    (:data:`DATALIST_SUFFIXES`) its listed paths. Raises FileNotFoundError for a missing path
+    and ValueError for an empty folder or list.
     """
-    p = np.asarray(points_world, dtype=np.float64)
-    if p.ndim != 2 or p.shape[1] < 2 or len(p) == 0 or not np.isfinite(p[:, :2]).all():
-        raise ValueError(f"need a non-empty, finite (N, 3) cloud to place the tile, got shape {p.shape}")
-    if not (resolution_m > 0 and math.isfinite(resolution_m)):
+    out: list[Path] = []
+    for item in [inputs] if isinstance(inputs, (str, Path)) else inputs:
+        path = Path(item)
+        if path.is_dir():
+            found = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in SONAR_SUFFIXES)
+            if not found:
+                raise ValueError(f"input folder {path} holds no sonar or frame file ({', '.join(SONAR_SUFFIXES)})")
+            out.extend(found)
+        elif path.suffix.lower() in DATALIST_SUFFIXES and path.is_file():
+            listed = []
+            for line in path.read_text(errors="replace").splitlines():
+                text = line.split("#", 1)[0].strip()
+                if text:
+                    p = Path(text.split()[0])
+                    listed.append(p if p.is_absolute() else path.parent / p)
+            if not listed:
+                raise ValueError(f"datalist {path} lists no file")
+            out.extend(expand_inputs(listed))
+        elif not path.exists():
+            raise FileNotFoundError(f"input {path} does not exist")
+        else:
+            out.append(path)
+    seen, unique = set(), []
+    for p in out:
+        key = p.resolve()
+        if key not in seen:
+            seen.add(key)
+            unique.append(p)
+    return unique
+
+
+@dataclass
+class Survey:
+    """The files of a survey, opened on one grid.
+
+    ``sources``: one :class:`~studyutils.io.frames.FrameSource` per file; ``crs``: their
+    :class:`~studyutils.io.crs.GridProjection` (None for npz / PLY frames in local metres);
+    ``origin_ne``: the (northing, easting) the frames are relative to; ``extent_ne``: (north min,
+    north max, east min, east max) of every sounding, local metres; ``depth_m``: the median
+    sounding depth.
+    """
+
+    sources: list
+    crs: object
+    origin_ne: tuple
+    extent_ne: tuple
+    depth_m: float
+
+    @property
+    def n_frames(self) -> int:
+        return sum(s.n_frames for s in self.sources)
+
+    @property
+    def sonar(self) -> bool:
+        from studyutils.io.frames import SONAR_KINDS
+
+        return all(s.kind in SONAR_KINDS for s in self.sources)
+
+
+def _frames_extent(source) -> tuple[tuple, float]:
+    """Extent and median depth of an npz / cloud source, from its frames (held in memory)."""
+    lo, hi, depths = np.full(3, np.inf), np.full(3, -np.inf), []
+    for pts, pose, _ in source.frames():
+        w = pts @ pose[:3, :3].T + pose[:3, 3]
+        lo, hi = np.minimum(lo, w.min(0)), np.maximum(hi, w.max(0))
+        depths.append(np.median(w[:, 2]))
+    return (float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1])), float(np.median(depths))
+
+
+def open_survey(inputs, *, crs=None, scale: float | None = None, pings_per_frame: int | None = None,
+                train=None, max_frames: int | None = None, min_points: int = 16) -> Survey:
+    """Open every file of ``inputs`` (:func:`expand_inputs`) on one grid (see the module doc).
+
+    ``scale`` / ``pings_per_frame``: the frame rule's numbers for every file (None: chosen per
+    file from its own geometry); ``train``: the :class:`~studyutils.io.framing.TrainingFrame`
+    to match; ``max_frames``: the first frames of the survey only.
+    """
+    from studyutils.io import frames as fio
+
+    paths = expand_inputs(inputs)
+    sources, proj, origin = [], None, None
+    for path in paths:
+        src = fio.open_frames(path, pings_per_frame=pings_per_frame, scale=scale, min_points=min_points,
+                              crs=proj if proj is not None else crs, origin_ne=origin, train=train)
+        if src.kind in fio.SONAR_KINDS:
+            if proj is None:
+                proj, origin = src.crs, src.origin_ne
+        sources.append(src)
+    kinds = {s.kind in fio.SONAR_KINDS for s in sources}
+    if len(kinds) > 1:
+        raise ValueError("a survey mixes sonar files with npz / PLY frames; map them apart (their frames "
+                         "share no georeference)")
+    if max_frames is not None:
+        if max_frames < 1:
+            raise ValueError(f"max frames must be at least 1, got {max_frames}")
+        kept, left = [], max_frames
+        for src in sources:
+            if left <= 0:
+                break
+            if src.n_frames > left:
+                src = fio.open_frames(src.path, pings_per_frame=pings_per_frame, scale=scale, min_points=min_points,
+                                      max_frames=left, crs=proj if proj is not None else crs, origin_ne=origin,
+                                      train=train)
+            kept.append(src)
+            left -= src.n_frames
+        sources = kept
+    extents, depths = [], []
+    for src in sources:
+        if getattr(src, "extent_ne", None) is not None:
+            extents.append(src.extent_ne)
+            depths.append(src.depth_median_m)
+        else:
+            ext, dep = _frames_extent(src)
+            extents.append(ext)
+            depths.append(dep)
+    e = np.array(extents)
+    extent = (float(e[:, 0].min()), float(e[:, 1].max()), float(e[:, 2].min()), float(e[:, 3].max()))
+    if crs is not None and proj is None:
+        from studyutils.io.crs import GridProjection
+
+        proj = GridProjection.for_positions(np.zeros(1), np.zeros(1), crs)  # frames already in this CRS
+        origin = (0.0, 0.0)
+    return Survey(sources, proj, origin or (0.0, 0.0), extent, float(np.median(depths)))
+
+
+def plan_grid(survey: Survey, resolution_m: float | None = None, margin_m: float = 2.0) -> gridding.Grid:
+    """The grid of the survey's extent, on multiples of the cell size, in the CRS's coordinates
+    (easting, northing); refused (ValueError) over :data:`MAX_CELLS` cells, before any work."""
+    res = resolution_for(survey.depth_m) if resolution_m is None else float(resolution_m)
+    if not (res > 0 and math.isfinite(res)):
         raise ValueError(f"resolution must be a positive number of metres, got {resolution_m}")
     if not (margin_m >= 0 and math.isfinite(margin_m)):
         raise ValueError(f"margin must be a non-negative number of metres, got {margin_m}")
-    lo, hi = p[:, :2].min(0) - margin_m, p[:, :2].max(0) + margin_m  # (2,) north, east
-    corner = np.floor(lo / resolution_m)
-    n = int(np.max(np.floor(hi / resolution_m) - corner)) + 1  # cells per side
-    return float(corner[0] * resolution_m), float(corner[1] * resolution_m), n * resolution_m
+    n0, e0 = survey.origin_ne
+    ext = survey.extent_ne
+    grid = gridding.Grid.covering((ext[0] + n0, ext[1] + n0, ext[2] + e0, ext[3] + e0), res, margin_m)
+    if grid.nx * grid.ny > MAX_CELLS:
+        raise ValueError(f"the survey spans {grid.nx * res:.0f} m x {grid.ny * res:.0f} m: {grid.nx} x {grid.ny} cells "
+                         f"at {res:g} m is over {MAX_CELLS} cells; choose a coarser --resolution or fewer files")
+    return grid
+
+
+def sounding_variance(depth_below_m: np.ndarray) -> np.ndarray:
+    """Variance (m^2) of a sounding at ``depth_below_m`` under the sensor: the study sonar's range
+    std (:func:`studyutils.sim.sonar.range_sigma`) at that range (a flat-seabed nadir model)."""
+    from studyutils.sim.sonar import SonarConfig, range_sigma
+
+    return range_sigma(SonarConfig(), np.abs(np.asarray(depth_below_m, np.float64))) ** 2
 
 
 @dataclass
 class SurveyMap:
-    """A survey's terrain map and what went into it.
+    """A survey's grid and what went into it: ``grid`` (:class:`~studyutils.nav.gridding.Grid`),
+    ``layers`` (:class:`~studyutils.nav.gridding.CellLayers`), ``slope`` and ``roughness`` (ny, nx),
+    ``occupancy`` (ny, nx) or None, ``cloud`` (N, 3) the mapped points as (easting, northing,
+    depth), ``cloud_variance`` (N,), ``cloud_measured`` (N,) bool, ``crs`` (GridProjection or
+    None), ``attrs`` (what the file says of the map)."""
 
-    ``tmap``: the fused :class:`~studyutils.nav.ptm.TerrainMap`; ``hits`` (nx, ny) int64 points
-    per cell; ``cloud`` (N, 3) the mapped points in world NED metres, ``cloud_variance`` (N,)
-    their depth variance from the diffusion runs (m^2, None without ``samples``); ``attrs``:
-    what to say about the map in the file (method, checkpoint, settings, the input).
-    """
-
-    tmap: TerrainMap
-    hits: np.ndarray
+    grid: gridding.Grid
+    layers: gridding.CellLayers
+    slope: np.ndarray
+    roughness: np.ndarray
+    occupancy: np.ndarray | None
     cloud: np.ndarray
-    cloud_variance: np.ndarray | None
+    cloud_variance: np.ndarray
+    cloud_measured: np.ndarray
+    crs: object
     n_frames: int
     attrs: dict = field(default_factory=dict)
 
 
-def hit_counts(tmap: TerrainMap, points_world: np.ndarray) -> np.ndarray:
-    """(nx, ny) int64: how many of ``points_world`` (N, 3) fall in each cell (the update's rule)."""
-    cfg = tmap.config
-    i = np.floor((points_world[:, 0] - cfg.x0_m) / cfg.resolution_m)
-    j = np.floor((points_world[:, 1] - cfg.y0_m) / cfg.resolution_m)
-    inside = (i >= 0) & (i < tmap.nx) & (j >= 0) & (j < tmap.ny)
-    flat = i[inside].astype(np.int64) * tmap.ny + j[inside].astype(np.int64)
-    return np.bincount(flat, minlength=tmap.nx * tmap.ny).reshape(tmap.shape)
+class Parts:
+    """The finished frames of a map run, one small npz each, in a folder beside the output.
+
+    The folder's ``manifest.json`` records what the parts were made from (the inputs' names,
+    sizes and modification times, and every setting that changes a point); a run whose manifest
+    differs refuses to reuse them (ValueError: remove the folder or change the output).
+    """
+
+    def __init__(self, folder, manifest: dict):
+        self.folder = Path(folder)
+        self.manifest = manifest
+        mf = self.folder / "manifest.json"
+        if mf.is_file():
+            old = json.loads(mf.read_text())
+            if old != manifest:
+                raise ValueError(f"{self.folder} holds the finished frames of a run with other inputs or settings; "
+                                 f"remove it to start afresh")
+        else:
+            self.folder.mkdir(parents=True, exist_ok=True)
+            mf.write_text(json.dumps(manifest, indent=1, sort_keys=True))
+
+    def path(self, k: int) -> Path:
+        return self.folder / f"frame{k:06d}.npz"
+
+    def done(self, k: int) -> bool:
+        return self.path(k).is_file()
+
+    def save(self, k: int, arrays: dict) -> None:
+        tmp = self.folder / f".frame{k:06d}.tmp.npz"
+        np.savez(tmp, **arrays)
+        tmp.replace(self.path(k))
+
+    def load(self, k: int) -> dict:
+        with np.load(self.path(k)) as f:
+            return {name: f[name] for name in f.files}
+
+    def count(self) -> int:
+        return len(list(self.folder.glob("frame*.npz")))
+
+    def remove(self) -> None:
+        shutil.rmtree(self.folder, ignore_errors=True)
 
 
-def _reconstructed(source, recon, checkpoint, seed, steps, guidance, points, samples, workers, progress):
-    """(frames, poses, variances or None) of the densified survey, each frame in its coordinates."""
-    from studyutils.recon.survey import reconstruct_stream
+def manifest_for(survey: Survey, settings: dict) -> dict:
+    """What a run's parts depend on: each input's name, size and modification time, and ``settings``."""
+    files = []
+    for s in survey.sources:
+        st = Path(s.path).stat()
+        files.append([Path(s.path).name, st.st_size, int(st.st_mtime)])
+    blob = json.dumps({"files": files, "settings": settings}, sort_keys=True, default=str)
+    return {"files": files, "settings": json.loads(json.dumps(settings, default=str)),
+            "key": hashlib.sha256(blob.encode()).hexdigest()[:16]}
 
-    res = reconstruct_stream(recon, source.frames(), checkpoint=checkpoint, workers=workers, total=source.n_frames,
-                             seed=seed, steps=steps, guidance=guidance, points=points, samples=samples,
-                             progress=progress)
-    return res.points, res.poses, res.variances
+
+def _frame_points(grid, crs_origin, frame, pose, out, out_var, surface: bool):
+    """One frame's mapped points: measured soundings and gated reconstruction, as compact arrays."""
+    n0, e0 = crs_origin
+    world = frame @ pose[:3, :3].T + pose[:3, 3]  # (M, 3) local north, east, down
+    below = world[:, 2] - pose[2, 3]
+    cells_m = grid.cell_of(world[:, 1] + e0, world[:, 0] + n0)
+    var_m = sounding_variance(below)
+    parts = {"cell": [cells_m], "depth": [world[:, 2]], "var": [var_m], "measured": [np.ones(len(world), bool)],
+             "east": [world[:, 1] + e0], "north": [world[:, 0] + n0]}
+    if out is not None:
+        w = out @ pose[:3, :3].T + pose[:3, 3]
+        var = (sounding_variance(w[:, 2] - pose[2, 3]) if out_var is None else np.asarray(out_var, np.float64))
+        var = var + VARIANCE_FLOOR_M2
+        lo, hi = float(world[:, 2].min()), float(world[:, 2].max())
+        keep = gridding.gate_reconstruction(w[:, 2], np.sqrt(var), (lo, hi), surface=surface)
+        w, var = w[keep], var[keep]
+        parts["cell"].append(grid.cell_of(w[:, 1] + e0, w[:, 0] + n0))
+        parts["depth"].append(w[:, 2])
+        parts["var"].append(var)
+        parts["measured"].append(np.zeros(len(w), bool))
+        parts["east"].append(w[:, 1] + e0)
+        parts["north"].append(w[:, 0] + n0)
+        parts["gated"] = np.array(int((~keep).sum()))
+    arrays = {k: np.concatenate(v) for k, v in parts.items() if isinstance(v, list)}
+    arrays["gated"] = parts.get("gated", np.array(0))
+    arrays["depth"] = arrays["depth"].astype(np.float32)
+    arrays["var"] = arrays["var"].astype(np.float32)
+    return arrays
 
 
-def survey_map(source, recon=None, *, checkpoint=None, seed: int = 0, steps: int | None = None,
-               guidance: float | None = None, points: int | None = None, samples: int = 1, workers: int = 1,
-               resolution_m: float = PTMConfig.resolution_m, margin_m: float = 2.0, occupancy: str = "none",
-               progress: bool = False) -> SurveyMap:
-    """Densify a survey (or not) and fuse it into a terrain map on a tile that holds it.
+def _map_source(src, k0: int, grid, origin_ne, surface: bool, recon, sampler: dict, store, memory, occ, bar) -> int:
+    """Map the frames of one file (survey frames ``k0``, ``k0 + 1``, ...) into ``store`` (or
+    ``memory``), skipping the finished ones; returns the number of frames."""
+    previous, k = None, k0
+    for frame, pose, _t in src.frames():
+        if not (store is not None and store.done(k) and occ is None):
+            out = var = None
+            if recon is not None:
+                out = _reconstruct_one(recon, frame, pose, previous, k, **sampler)
+                if sampler["samples"] > 1:
+                    out, var = out
+            arrays = _frame_points(grid, origin_ne, frame, pose, out, var, surface)
+            if occ is not None:
+                loc = np.column_stack([arrays["north"] - origin_ne[0], arrays["east"] - origin_ne[1], arrays["depth"]])
+                occ.insert(loc, pose[:3, 3])
+            if store is not None:
+                store.save(k, arrays)
+            else:
+                memory[k] = arrays
+        if bar is not None:
+            bar.update(1)
+        previous = (frame, pose)
+        k += 1
+    return k - k0
+
+
+def _file_job(job: dict) -> int:
+    """One file of a survey on a Dask worker: reopen it as the main process did, load the
+    checkpoint (one torch thread), write its finished frames to the parts folder."""
+    import torch
+
+    from studyutils.io import frames as fio
+
+    torch.set_num_threads(1)
+    src = fio.open_frames(job["path"], pings_per_frame=job["pings_per_frame"], scale=job["scale"],
+                          max_frames=job["max_frames"], crs=job["crs"], origin_ne=job["origin_ne"],
+                          min_points=job["min_points"])
+    recon = None
+    if job["checkpoint"] is not None:
+        from studyutils.recon.train import load_checkpoint
+
+        recon = load_checkpoint(job["checkpoint"], device="cpu")[0]
+    store = Parts(job["parts"], job["manifest"])
+    return _map_source(src, job["k0"], job["grid"], job["origin_ne"], job["surface"], recon, job["sampler"], store,
+                       None, None, None)
+
+
+def _run_jobs(jobs: list[dict], workers: int, scheduler: str | None, progress: bool) -> None:
+    """Run the file jobs on Dask: an existing cluster at ``scheduler`` or a LocalCluster of
+    ``workers`` single-threaded processes."""
+    from dask.distributed import Client, LocalCluster, as_completed
+    from tqdm.auto import tqdm
+
+    cluster = None
+    if scheduler is None:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                               env={"OMP_NUM_THREADS": "1"})
+    try:
+        with Client(scheduler or cluster) as client:
+            futures = client.map(_file_job, jobs, pure=False)
+            bar = tqdm(total=sum(j["n_frames"] for j in jobs), desc="map (files on Dask)", disable=not progress)
+            for fut in as_completed(futures):
+                bar.update(fut.result())
+            bar.close()
+    finally:
+        if cluster is not None:
+            cluster.close()
+
+
+def survey_map(survey: Survey, recon=None, *, grid: gridding.Grid | None = None, seed: int = 0,
+               steps: int | None = None, guidance: float | None = None, points: int | None = None,
+               samples: int = 1, resolution_m: float | None = None, margin_m: float = 2.0,
+               occupancy: str = "none", parts=None, keep_parts: bool = False, checkpoint=None,
+               workers: int = 1, scheduler: str | None = None, progress: bool = False) -> SurveyMap:
+    """Densify a survey (or not) and grid it (see the module doc).
 
     Parameters
     ----------
-    source : a :class:`~studyutils.io.frames.FrameSource` (:func:`~studyutils.io.frames.open_frames`).
-    recon : a diffusion :class:`~studyutils.recon.pipeline.Reconstructor`, or None to map the
-        input points as they are (``method = "raw"``; no outlier gate: the map's Mahalanobis gate
-        is the only filter).
-    checkpoint : the checkpoint's path (the worker processes load it; named in ``attrs``).
-    seed, steps, guidance, points, samples, workers : as for ``reconstruct``
-        (:func:`studyutils.recon.survey.iter_survey`); ``samples`` S > 1 gives every point the
-        spread of S runs as its variance.
-    resolution_m : cell size (default the paper's 0.5 m). margin_m : free border around the data.
-    occupancy : ``"none"`` or ``"octomap"`` (adds the occupancy layer; its cost per
-        20,000-point frame is the "terrain (OctoMap)" row of ``figures/tab4_runtime.json``).
-
-    Returns
-    -------
-    :class:`SurveyMap`. Raises ValueError for a bad option, a raw map asked for samples, or a
-    tile over :data:`MAX_CELLS` cells (choose a coarser resolution or fewer frames).
+    survey : :func:`open_survey`'s :class:`Survey`.
+    recon : a diffusion :class:`~studyutils.recon.pipeline.Reconstructor`, or None for the raw map.
+    grid : the grid (default :func:`plan_grid` with ``resolution_m`` and ``margin_m``).
+    seed, steps, guidance, points, samples : the sampler's (as for ``reconstruct``); frame k of the
+        survey draws its noise from ``reconstruct/<k>/noise`` whatever file it is in, and its
+        X_{k-1} is the previous frame of the same file (none for a file's first), so the result
+        does not depend on how the files are shared out.
+    occupancy : ``"none"`` or ``"octomap"`` (the navigation map's occupancy layer at each cell's depth).
+    parts : a folder for the finished frames (resumable runs; default: none, all in memory);
+        removed at the end unless ``keep_parts``.
+    checkpoint : the checkpoint's path (named in ``attrs``; the Dask workers load it).
+    workers, scheduler : files in parallel on Dask (``workers`` > 1: a LocalCluster of that many
+        processes; ``scheduler``: the address of a running cluster); the result equals the serial one.
     """
+    import tempfile
+
+    from tqdm.auto import tqdm
+
     from studyutils.recon.uncertainty import check_samples
 
     samples = check_samples(samples)
     if occupancy not in ("none", "octomap"):
         raise ValueError(f"occupancy must be 'none' or 'octomap', got {occupancy!r}")
+    if recon is None and samples > 1:
+        raise ValueError("samples > 1 needs a diffusion checkpoint (a raw map has no reverse runs)")
     if workers < 1:
         raise ValueError(f"workers must be at least 1, got {workers}")
-    if recon is None:
-        if samples > 1:
-            raise ValueError("samples > 1 needs a diffusion checkpoint (a raw map has no reverse runs)")
-        items = list(source.frames())
-        frames, poses, spreads = [p for p, _, _ in items], np.stack([q for _, q, _ in items]), None
-    else:
-        frames, poses, spreads = _reconstructed(source, recon, checkpoint, seed, steps, guidance, points, samples,
-                                                workers, progress)
-    world = [f @ p[:3, :3].T + p[:3, 3] for f, p in zip(frames, poses)]  # (M_i, 3) NED
-    cloud = np.concatenate(world)
-    x0, y0, size = tile_for(cloud, resolution_m, margin_m)
-    n = round(size / resolution_m)
-    if n * n > MAX_CELLS:
-        raise ValueError(f"the survey spans a {size:.0f} m tile: {n} x {n} cells at {resolution_m:g} m is over "
-                         f"{MAX_CELLS} cells; choose a coarser --resolution or fewer frames (--max-frames)")
-    cfg = PTMConfig(x0_m=x0, y0_m=y0, size_m=size, resolution_m=resolution_m, occupancy_backend=occupancy)
-    variances = None if spreads is None else [v + cfg.variance_floor_m2 for v in spreads]
-    tmap = TerrainMap(cfg)
-    from tqdm.auto import tqdm
+    parallel = workers > 1 or scheduler is not None
+    if parallel and occupancy != "none":
+        raise ValueError("the occupancy layer is built in one process: map with --workers 1")
+    if parallel and recon is not None and checkpoint is None:
+        raise ValueError("parallel workers need the checkpoint's path (each loads it)")
+    grid = grid or plan_grid(survey, resolution_m, margin_m)
+    settings = {"method": "raw" if recon is None else "diffusion", "seed": seed, "steps": steps, "guidance": guidance,
+                "points": points, "samples": samples, "grid": [grid.x0_m, grid.y0_m, grid.resolution_m, grid.nx, grid.ny],
+                "checkpoint": Path(checkpoint).name if checkpoint else None,
+                "frames": [[Path(s.path).name, s.n_frames, s.describe] for s in survey.sources]}
+    scratch = None
+    if parallel and parts is None:
+        scratch = tempfile.mkdtemp(prefix="studyutils-map-")
+        parts = scratch
+    manifest = manifest_for(survey, settings)
+    store = Parts(parts, manifest) if parts is not None else None
+    memory: dict[int, dict] = {}
+    occ = None
+    if occupancy == "octomap":
+        from studyutils.nav.occupancy import OctoMapOccupancy
+        from studyutils.nav.ptm import PTMConfig
 
-    for k in tqdm(range(len(frames)), desc="terrain map", disable=not progress):
-        tmap.update(frames[k], poses[k], None if variances is None else variances[k])
-    attrs = {"method": "raw" if recon is None else "diffusion", "samples": samples,
-             "resolution_m": float(resolution_m), "occupancy_backend": occupancy, "frames": len(frames),
-             "points": int(len(cloud)), **source.attrs}
+        occ = OctoMapOccupancy(PTMConfig(occupancy_backend="octomap"))
+    sampler = {"seed": seed, "steps": steps, "guidance": guidance, "points": points, "samples": samples}
+    k = 0
+    if parallel:
+        jobs = []
+        for src in survey.sources:
+            st = getattr(src, "settings", None)
+            jobs.append({"path": str(src.path), "pings_per_frame": st.pings_per_frame if st else None,
+                         "scale": st.scale if st else None, "max_frames": src.n_frames,
+                         "crs": survey.crs.crs.to_wkt() if survey.crs is not None else None,
+                         "origin_ne": survey.origin_ne if survey.crs is not None else None, "min_points": 16,
+                         "checkpoint": None if recon is None else str(checkpoint), "parts": str(parts),
+                         "manifest": manifest, "k0": k, "grid": grid, "surface": survey.sonar, "sampler": sampler,
+                         "n_frames": src.n_frames})
+            k += src.n_frames
+        _run_jobs(jobs, workers, scheduler, progress)
+    else:
+        bar = tqdm(total=survey.n_frames, desc="map", disable=not progress)
+        try:
+            for src in survey.sources:
+                k += _map_source(src, k, grid, survey.origin_ne, survey.sonar, recon, sampler, store, memory, occ, bar)
+        finally:
+            bar.close()
+    load = (lambda i: memory[i]) if store is None else store.load
+    chunks = [load(i) for i in range(k)]
+    if not chunks:
+        raise ValueError("the survey holds no frame: nothing to map")
+    cat = {name: np.concatenate([c[name] for c in chunks]) for name in ("cell", "depth", "var", "measured", "east",
+                                                                         "north")}
+    gated = int(sum(int(c["gated"]) for c in chunks))
+    layers = gridding.grid_cells(grid, cat["cell"], cat["depth"], cat["var"], cat["measured"])
+    if not np.isfinite(layers.depth).any():
+        raise ValueError("no point of the survey fell on the grid: nothing to write")
+    slope, rough = _plane_layers(layers.depth, grid.resolution_m)
+    occ_layer = None
+    if occ is not None:
+        occ_layer = np.full(grid.shape, np.nan)
+        ok = np.isfinite(layers.depth)
+        gy, gx = np.meshgrid(grid.y, grid.x, indexing="ij")
+        n0, e0 = survey.origin_ne
+        occ_layer[ok] = occ.occupancy(np.column_stack([gy[ok] - n0, gx[ok] - e0, layers.depth[ok]]))
+    cloud = np.column_stack([cat["east"], cat["north"], cat["depth"].astype(np.float64)])
+    attrs = {"method": settings["method"], "samples": samples, "resolution_m": grid.resolution_m,
+             "frames": k, "points": int(len(cloud)), "reconstructed_points_gated": gated,
+             "cell_rule": (f"measured soundings alone where a cell holds >= {gridding.DENSE}, else with the "
+                           f"reconstruction; median with a {gridding.GATE_K:g}-sigma outlier gate; mean of the kept"),
+             "input": "; ".join(f"{Path(s.path).name}: {s.describe}" for s in survey.sources),
+             "vertical_reference": ("the transducer's vertical reference (sea surface, no tide correction)"
+                                    if survey.sonar else "z = 0 of the input's poses")}
     if recon is not None:
         attrs.update(checkpoint=Path(checkpoint).name if checkpoint else "", variant=recon.cfg.variant, seed=seed,
                      steps=int(steps or recon.cfg.sample_steps),
                      guidance=float(recon.cfg.guidance if guidance is None else guidance),
                      points_per_frame=int(points or recon.m))
-    attrs["input"] = f"{Path(source.path).name}: {source.describe}"
-    attrs["vertical_reference"] = ("the transducer's vertical reference (sea surface, no tide correction)"
-                                   if source.kind in ("xtf", "gsf", "all") else "z = 0 of the input's poses")
-    return SurveyMap(tmap, hit_counts(tmap, cloud), cloud, None if spreads is None else np.concatenate(spreads),
-                     len(frames), attrs)
+    smap = SurveyMap(grid, layers, slope, rough, occ_layer, cloud, cat["var"].astype(np.float64), cat["measured"],
+                     survey.crs, k, attrs)
+    if store is not None and (scratch is not None or not keep_parts):
+        store.remove()
+    return smap
+
+
+def _reconstruct_one(recon, frame, pose, previous, k, *, seed, steps, guidance, points, samples):
+    """Frame ``k`` of the survey through :func:`~studyutils.recon.survey.iter_survey` (X_{k-1} the
+    previous frame of the same file, none for a file's first), as a whole-survey run gives it."""
+    from studyutils.recon.survey import iter_survey
+
+    return next(iter_survey(recon, [frame], [pose], seed=seed, steps=steps, guidance=guidance, points=points,
+                            first=k, previous=previous, samples=samples))
+
+
+def _plane_layers(depth: np.ndarray, resolution_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Slope (rad) and roughness (m) of the depth grid: the navigation map's 5 x 5 plane fit."""
+    from studyutils.nav.elevation import plane_fit
+    from studyutils.nav.ptm import PTMConfig
+
+    cfg = PTMConfig()
+    valid = np.isfinite(depth)
+    z_ref = float(np.round(np.nanmedian(depth))) if valid.any() else 0.0
+    slope, _ = plane_fit(depth, valid, cfg.slope_window_cells, resolution_m, cfg.min_fit_cells, z_ref)
+    _, rough = plane_fit(depth, valid, cfg.flatness_window_cells, resolution_m, cfg.min_fit_cells, z_ref)
+    return slope, rough
 
 
 def _crop(smap: SurveyMap) -> tuple[slice, slice]:
-    """Rows and columns of the map that hold an observed cell or a hit."""
-    seen = np.isfinite(smap.tmap.height.reshape(smap.tmap.shape)) | (smap.hits > 0)
-    if not seen.any():
-        raise ValueError("no point of the survey fell on the map: nothing to write")
+    seen = np.isfinite(smap.layers.depth) | (smap.layers.measured > 0)
     rows, cols = np.flatnonzero(seen.any(1)), np.flatnonzero(seen.any(0))
     return slice(int(rows[0]), int(rows[-1]) + 1), slice(int(cols[0]), int(cols[-1]) + 1)
 
 
 def to_dataset(smap: SurveyMap, attrs: dict | None = None, crop: bool = True):
-    """The map as an :class:`xarray.Dataset` with CF-1.8 metadata (see the module doc).
-
-    ``attrs``: global attributes to add (``history``, ``title``, ...). ``crop``: keep only the rows
-    and columns holding data (else the whole tile).
-    """
+    """The map as an :class:`xarray.Dataset` with CF-1.8 metadata (see the module doc)."""
     import xarray as xr
 
-    tmap, cfg = smap.tmap, smap.tmap.config
-    layers = tmap.layers()
+    grid, lay = smap.grid, smap.layers
     rs, cs = _crop(smap) if crop else (slice(None), slice(None))
     f32 = lambda a: np.asarray(a[rs, cs], dtype=np.float32)  # noqa: E731
-    dims = ("x", "y")
-    sonar = "origin_latitude_deg" in smap.attrs
-    depth_attrs = {"long_name": "seabed depth (the map's elevation layer, Kalman mean)", "units": "m",
-                   "positive": "down", "comment": f"depth positive down below {smap.attrs.get('vertical_reference')}"}
-    if sonar:
-        depth_attrs["standard_name"] = "sea_floor_depth_below_sea_surface"
+    i32 = lambda a: np.asarray(a[rs, cs], dtype=np.int32)  # noqa: E731
+    dims = ("y", "x")
+    geo = {"grid_mapping": "crs"} if smap.crs is not None else {}
+    sea = str(smap.attrs.get("vertical_reference", "")).startswith("the transducer")
+    std_name = (lambda name, mod="": {"standard_name": f"{name} {mod}".strip()} if sea else {})  # noqa: E731
     data = {
-        "depth": (dims, f32(layers["depth"]), depth_attrs),
-        "depth_std": (dims, f32(np.sqrt(layers["variance"])),
-                      {"long_name": "standard deviation of the seabed depth (square root of the Kalman variance)",
-                       "units": "m"}),
-        "slope": (dims, f32(layers["slope"]),
-                  {"long_name": f"seabed slope, arctan of the plane-fit gradient over "
-                                f"{cfg.slope_window_cells} x {cfg.slope_window_cells} cells", "units": "rad"}),
-        "roughness": (dims, f32(layers["flatness"]),
-                      {"long_name": f"seabed roughness (the map's flatness layer): RMS vertical residual of the "
-                                    f"plane fit over {cfg.flatness_window_cells} x {cfg.flatness_window_cells} cells",
-                       "units": "m"}),
-        "hits": (dims, np.asarray(smap.hits[rs, cs], dtype=np.int32),
-                 {"long_name": "mapped points per cell (before the map's gate)", "units": "1"}),
+        "depth": (dims, f32(lay.depth), {**std_name("sea_floor_depth_below_sea_surface"),
+                                         "long_name": "seabed depth (robust cell estimate)", "units": "m",
+                                         "positive": "down", "ancillary_variables": "depth_std hits",
+                                         "comment": f"positive down below {smap.attrs.get('vertical_reference')}",
+                                         **geo}),
+        "depth_std": (dims, f32(lay.depth_std), {**std_name("sea_floor_depth_below_sea_surface", "standard_error"),
+                                                 "long_name": "standard error of the cell's depth", "units": "m",
+                                                 **geo}),
+        "hits": (dims, i32(lay.hits), {**std_name("sea_floor_depth_below_sea_surface", "number_of_observations"),
+                                       "long_name": "points in the cell's estimate (after the outlier gate)",
+                                       "units": "1", **geo}),
+        "measured": (dims, i32(lay.measured), {"long_name": "sonar soundings in the cell (before the gate)",
+                                               "units": "1", **geo}),
+        "reconstructed": (dims, i32(lay.reconstructed),
+                          {"long_name": "reconstructed points in the cell's estimate", "units": "1", **geo}),
+        "slope": (dims, f32(smap.slope), {"long_name": "seabed slope, arctan of the plane-fit gradient over 5 x 5 "
+                                                       "cells", "units": "rad", **geo}),
+        "roughness": (dims, f32(smap.roughness),
+                      {"long_name": "RMS vertical residual of the plane fit over 5 x 5 cells", "units": "m", **geo}),
     }
-    if tmap.occ is not None:
-        depth = layers["depth"][rs, cs]
-        gx, gy = np.meshgrid(tmap.x[rs], tmap.y[cs], indexing="ij")
-        occ = np.full(depth.shape, np.nan)
-        ok = np.isfinite(depth)
-        occ[ok] = tmap.occupancy(np.column_stack([gx[ok], gy[ok], depth[ok]]))
-        data["occupancy"] = (dims, occ.astype(np.float32),
+    if smap.occupancy is not None:
+        data["occupancy"] = (dims, f32(smap.occupancy),
                              {"long_name": "OctoMap occupancy probability of the voxel at the cell's depth",
-                              "units": "1", "valid_min": np.float32(0.0), "valid_max": np.float32(1.0)})
+                              "units": "1", "valid_min": np.float32(0.0), "valid_max": np.float32(1.0), **geo})
+    what = "in the CRS" if smap.crs is not None else "in the survey's local frame"
     coords = {
-        "x": ("x", tmap.x[rs], {"long_name": "northing of the cell centre in the survey's local frame",
-                                "standard_name": "projection_y_coordinate", "units": "m", "axis": "Y"}),
-        "y": ("y", tmap.y[cs], {"long_name": "easting of the cell centre in the survey's local frame",
+        "x": ("x", grid.x[cs], {"long_name": f"easting of the cell centre {what}",
                                 "standard_name": "projection_x_coordinate", "units": "m", "axis": "X"}),
+        "y": ("y", grid.y[rs], {"long_name": f"northing of the cell centre {what}",
+                                "standard_name": "projection_y_coordinate", "units": "m", "axis": "Y"}),
     }
     meta = {"Conventions": "CF-1.8",
-            "title": "Probabilistic terrain map (depth, depth std, slope, roughness, hits)",
+            "title": "Survey grid (depth, its standard error, hits, slope, roughness)",
             "source": "studyutils (reproduction of 'Spatial-temporal Diffusion Model for Underwater Scene "
-                      "Reconstruction with Application to AUV Navigation'), the map of Sec. V",
-            "references": "Fankhauser et al. 2018 (elevation mapping); Hornung et al. 2013 (OctoMap)",
-            "tile_x0_m": cfg.x0_m, "tile_y0_m": cfg.y0_m, "tile_size_m": cfg.size_m}
+                      "Reconstruction with Application to AUV Navigation')",
+            "resolution_m": grid.resolution_m}
     for key, value in {**smap.attrs, **(attrs or {})}.items():
         meta[key] = value if isinstance(value, (str, int, float, np.integer, np.floating)) else str(value)
     ds = xr.Dataset({k: xr.Variable(*v) for k, v in data.items()},
                     coords={k: xr.Variable(*v) for k, v in coords.items()}, attrs=meta)
+    if smap.crs is not None:
+        ds["crs"] = xr.Variable((), np.int32(0), smap.crs.cf_attrs())
     return ds
 
 
-def write_map(smap: SurveyMap, dest, attrs: dict | None = None, cloud=None) -> Path:
-    """Write the map to ``dest`` (netCDF-3, xarray's scipy engine) and optionally the dense cloud
-    to ``cloud`` (PLY/PCD, world NED metres, with a per-vertex ``variance`` when the map has one).
+FORMATS = {".nc": "netcdf", ".tif": "geotiff", ".tiff": "geotiff", ".bag": "bag"}
+"""Grid formats by suffix."""
 
-    Both are written to temporary names and renamed at the end: an error leaves no file.
-    """
-    from studyutils.io.frames import write_cloud
+
+def write_map(smap: SurveyMap, dest, attrs: dict | None = None, cloud=None) -> Path:
+    """Write the grid to ``dest`` (format by suffix: :data:`FORMATS`) and optionally the mapped
+    points to ``cloud`` (.las / .laz / .ply: :func:`studyutils.io.rasters.write_points`, z up, the
+    CRS inside or beside). Both go to temporary names first: an error leaves no file."""
+    from studyutils.io import rasters
     from studyutils.study.paths import atomic_path
 
-    ds = to_dataset(smap, attrs)
-    encoding = {name: {"_FillValue": np.float32(np.nan)} for name in ds.data_vars if name != "hits"}
-    encoding["hits"] = {"_FillValue": None}
-    encoding.update({c: {"_FillValue": None} for c in ds.coords})
     dest = Path(dest)
-    with atomic_path(dest) as tmp:
-        if cloud is None:
-            ds.to_netcdf(tmp, engine="scipy", encoding=encoding)
+    fmt = FORMATS.get(dest.suffix.lower())
+    if fmt is None:
+        raise ValueError(f"output {dest}: the suffix must be one of {', '.join(FORMATS)}")
+    ds = to_dataset(smap, attrs)
+
+    def grid_file():
+        if fmt == "geotiff":
+            rasters.write_geotiff(ds, dest)
+        elif fmt == "bag":
+            rasters.write_bag(ds, dest)
         else:
-            with atomic_path(cloud) as tmp_cloud:
-                write_cloud(tmp_cloud, smap.cloud, smap.cloud_variance)
+            encoding = {name: {"_FillValue": np.float32(np.nan)} for name in ds.data_vars
+                        if ds[name].dtype == np.float32}
+            encoding.update({name: {"_FillValue": None} for name in ds.data_vars if ds[name].dtype != np.float32})
+            encoding.update({c: {"_FillValue": None} for c in ds.coords})
+            with atomic_path(dest) as tmp:
                 ds.to_netcdf(tmp, engine="scipy", encoding=encoding)
+
+    if cloud is None:
+        grid_file()
+    else:
+        crs = smap.crs.crs if smap.crs is not None else None
+        rasters.write_points(cloud, smap.cloud, crs=crs, variance=smap.cloud_variance)
+        try:
+            grid_file()
+        except BaseException:
+            Path(cloud).unlink(missing_ok=True)
+            raise
     return dest

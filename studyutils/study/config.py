@@ -53,6 +53,10 @@ UPSAMPLERS = ("gradpu", "pointr")
 SAMPLING_FIELDS = ("guidance", "sample_steps", "start", "merge", "surface_k", "surface_weight")
 """ModelConfig settings that need no retraining: a checkpoint takes them from the code's preset,
 and a run may resume with other values."""
+SAMPLER_SETTINGS = {"fast": {"guidance": 1.0, "steps": 3}, "study": {}}
+"""The command line's sampler settings: ``fast`` (guidance 1, so one network pass per step, and 3
+DPM-Solver steps: ``tab4_runtime`` measures it within 2 % of the study setting's CD on validation
+frames at about a fifth of its time) and ``study`` (the checkpoint's own guidance and steps)."""
 """The point-upsampling baselines (Grad-PU, PoinTr) trained by :mod:`studyutils.recon.upsamplers`."""
 
 

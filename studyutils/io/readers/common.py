@@ -105,7 +105,7 @@ class Swath:
         """Fraction of beam slots holding an accepted detection."""
         return float(self.valid.mean())
 
-    def georeference(self) -> np.ndarray:
+    def georeference(self, projection=None, origin_ne: tuple[float, float] | None = None) -> np.ndarray:
         """Beam points in a local north-east-down frame, metres.
 
         The origin is the horizontal position of the first ping with a known position (and
@@ -114,6 +114,13 @@ class Swath:
         flat-earth projection, good to about 1e-3 relative over a few kilometres); the
         heading rotates the vessel frame: ``N = n0 + x cos(psi) - y sin(psi)``,
         ``E = e0 + x sin(psi) + y cos(psi)``, ``D = z + position[:, 2]``.
+
+        With ``projection`` (a :class:`studyutils.io.crs.GridProjection`) north and east are
+        the grid's northing and easting less ``origin_ne`` (default: the first known
+        position's), and the heading is turned into a grid heading by the meridian
+        convergence: exact on the grid, so a map written in that CRS needs no resampling.
+        For a swath whose positions are already projected (``position_crs = "projected"``)
+        ``projection`` is taken to be their CRS.
 
         Returns
         -------
@@ -126,7 +133,16 @@ class Swath:
         if not known.any():
             raise ValueError(f"swath {self.source!r}: no ping has a position, cannot georeference")
         ref = pos[np.argmax(known)]
-        if self.position_crs == "latlon":
+        psi = self.attitude[:, 2][:, None]  # (P, 1)
+        if projection is not None and self.position_crs == "latlon":
+            e_all, n_all = projection.project(pos[:, 0], pos[:, 1])
+            n0, e0 = origin_ne if origin_ne is not None else (n_all[np.argmax(known)], e_all[np.argmax(known)])
+            north, east = n_all - n0, e_all - e0
+            psi = psi + projection.convergence_rad(pos[:, 0], pos[:, 1])[:, None]
+        elif projection is not None:
+            n0, e0 = origin_ne if origin_ne is not None else (ref[0], ref[1])
+            north, east = pos[:, 0] - n0, pos[:, 1] - e0
+        elif self.position_crs == "latlon":
             lat0 = np.deg2rad(ref[0])
             w = np.sqrt(1.0 - WGS84_E2 * np.sin(lat0) ** 2)
             r_meridian = WGS84_A_M * (1.0 - WGS84_E2) / w**3
@@ -136,7 +152,6 @@ class Swath:
             east = np.deg2rad(dlon) * r_normal * np.cos(lat0)  # (P,)
         else:
             north, east = pos[:, 0] - ref[0], pos[:, 1] - ref[1]
-        psi = self.attitude[:, 2][:, None]  # (P, 1)
         x, y, z = self.points[..., 0], self.points[..., 1], self.points[..., 2]  # (P, B)
         n = north[:, None] + np.cos(psi) * x - np.sin(psi) * y
         e = east[:, None] + np.sin(psi) * x + np.cos(psi) * y
