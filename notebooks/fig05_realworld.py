@@ -21,7 +21,7 @@
 #
 # **Deviations from the paper:** the paper's Antarctic EM2040 survey (100 m altitude) is not
 # reachable offline; we use a real R2Sonic 2026 swath from San Francisco Bay (923 pings x 256
-# beams, about 10 m depth, 38 m swath, one 36 m line). Its footprint is about 4.4x smaller than a
+# beams, about 10 m depth, 38 m swath, one 36 m line). Its footprint is about 4.5x smaller than a
 # training frame's, so each real frame is scaled isotropically about a sensor-like origin until
 # its across-track footprint matches the training footprint (slopes kept), reconstructed, and
 # scaled back; the model is never fine-tuned on real data. A frame is a window of consecutive
@@ -51,7 +51,7 @@ SEED: int = 0
 import matplotlib.pyplot as plt
 import numpy as np
 
-from studyutils.io import readers, realworld, registry
+from studyutils.io import framing, readers, realworld, registry
 from studyutils.recon import baselines, gate, metrics, train
 from studyutils.sim import dataset as dsm
 from studyutils.sim import sonar
@@ -101,11 +101,12 @@ for k, v in real.items():
 # %% [markdown]
 # ## Adapting the real frames to the training geometry
 # The model was trained on URTerrain-like frames: one ping of a 120 deg x 40 deg fan 50 m above
-# the seabed, N points over a footprint of about 170 m x 39 m. The real swath is 38 m wide at
-# 10 m depth. We scale each real frame isotropically by `s` = (training across-track footprint) /
-# (real swath width), so that the across-track footprints match; a frame is the window of
-# consecutive pings whose along-track length, times `s`, equals the training along-track
-# footprint; and X_{i-1} is the window moved back by the distance the simulated AUV travels
+# the seabed, N points over a footprint of about 173 m x 36 m. The real swath is 38 m wide at
+# 10 m depth. The frame rule that `reconstruct` and `map` apply to every survey
+# (`studyutils.io.framing`) sets both numbers from the swath itself: the scale `s` = (training
+# across-track footprint) / (real swath width), so that the across-track footprints match, and
+# the pings per frame, the window of consecutive pings whose along-track length, times `s`,
+# equals the training along-track footprint. X_{i-1} is the window moved back by the distance the simulated AUV travels
 # between two frames (1 s at its survey speed), divided by `s`. Each frame is expressed in a
 # sensor-like frame: x forward along the window's mean heading, y starboard, z down, origin
 # above the centroid of the input soundings, at 50 m / `s` (so 50 m after scaling, the
@@ -115,14 +116,16 @@ for k, v in real.items():
 sim_ds = dsm.build_dataset(CFG, "ur")
 sim_stats = dsm.frame_statistics(sim_ds)
 ALTITUDE_M = CFG.data.ur_altitude_m
-SCALE = sim_stats["footprint_across_m"] / width_m
-PINGS_PER_FRAME = int(round(sim_stats["footprint_along_m"] / SCALE / ping_step_m))
+TRAIN_FRAME = framing.TrainingFrame.of(CFG, "ur")
+RULE = framing.frame_settings(framing.survey_geometry(swath, ned, valid), TRAIN_FRAME)
+SCALE, PINGS_PER_FRAME = RULE.scale, RULE.pings_per_frame
+print("frame rule:", RULE.describe(framing.survey_geometry(swath, ned, valid)), *RULE.notes)
 sonar_cfg = dsm.sonar_config(CFG.data)
 SHIFT = max(1, int(round(sim_stats["speed_mps_mean"] / sonar_cfg.rate_hz / SCALE / ping_step_m)))
 geometry = {
     "scale": SCALE, "pings_per_frame": PINGS_PER_FRAME, "previous_shift_pings": SHIFT,
-    "train_footprint_along_m": sim_stats["footprint_along_m"],
-    "train_footprint_across_m": sim_stats["footprint_across_m"],
+    "train_footprint_along_m": TRAIN_FRAME.along_m, "train_footprint_across_m": TRAIN_FRAME.across_m,
+    "train_footprint_measured_along_across_m": [sim_stats["footprint_along_m"], sim_stats["footprint_across_m"]],
     "real_frame_along_m": PINGS_PER_FRAME * ping_step_m, "real_frame_across_m": width_m,
     "train_speed_mps": sim_stats["speed_mps_mean"], "train_altitude_m": ALTITUDE_M,
     "real_altitude_m": float(real["depth_below_sonar_m_p1_p50_p99"][1]),
@@ -195,7 +198,8 @@ def swept_extent(p):
 swept = np.array([swept_extent(fr.placement.to_frame(fr.footprint_ned)) for fr in frames])
 geometry["frame_footprint_scaled_along_across_m"] = swept.mean(axis=0).tolist()
 print("scaled frame footprint (along, across):", np.round(swept.mean(axis=0), 1), "m; training:",
-      round(sim_stats["footprint_along_m"], 1), round(sim_stats["footprint_across_m"], 1), "m")
+      round(TRAIN_FRAME.along_m, 1), round(TRAIN_FRAME.across_m, 1), "m (flat seabed);",
+      round(sim_stats["footprint_along_m"], 1), round(sim_stats["footprint_across_m"], 1), "m measured on the frames")
 # no input sounding of any frame is a sounding of a ground-truth (even) ping
 as_rows = lambda a: np.ascontiguousarray(a).view(np.dtype((np.void, 24))).ravel()  # noqa: E731
 even_rows = as_rows(ned[valid & ~odd[:, None]])
