@@ -132,7 +132,7 @@ geometry = {
     "origin_altitude_real_m": ALTITUDE_M / SCALE,
 }
 for k, v in geometry.items():
-    print(f"{k:28s} {v:.4g}")
+    print(f"{k:40s} {np.round(v, 4)}")
 
 # %% [markdown]
 # ## Protocol: input from the odd pings, ground truth held out (even pings only)
