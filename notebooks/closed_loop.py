@@ -12,7 +12,7 @@
 # # Closed loop: sonar -> reconstruction -> terrain map -> MPPI while the AUV flies (beyond the paper)
 #
 # **Reproduces:** nothing in the paper, which builds its maps first and plans on them offline
-# (Sec. V-VI, VII-D). Issue 14's closed loop: the REMUS 100 model (the truth model with actuator
+# (Sec. V-VI, VII-D). Here the loop is closed: the REMUS 100 model (the truth model with actuator
 # lags) flies from a start to a goal over the held-out navigation tile, which it has never
 # mapped. Every simulated second it pings the sonar simulator at its true pose, reconstructs the
 # frame (raw input, gated Mid-I or Ours with the shipped checkpoint at `tab4_runtime`'s fast

@@ -24,7 +24,7 @@
 # points, the paper's real-world density; widths 16-128, 2.9 M parameters, voxel 0.5 m, 10 solver
 # steps; the paper: 40,000 points, LiDiff's widths, 50 steps); guidance w = 4, chosen on the validation split (paper: 6). The
 # sampler runs DPM-Solver on the VP twin of the local process (DESIGN.md sec. 11). Beyond the
-# paper (issue 13): the whole gated frame conditions the network whatever its size, the start is
+# paper: the whole gated frame conditions the network whatever its size, the start is
 # spread evenly over it, a point branch gives each noisy point sub-voxel features, and the noise
 # regulariser is off (gamma = 0); the last two sections show these.
 #

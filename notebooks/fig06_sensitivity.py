@@ -24,8 +24,8 @@
 # and 1.0 m. Every depth and voxel model changes one setting of the shipped Ours (`ur_ours_full`,
 # depth 1, 0.5 m) and is trained from scratch for the same steps with the same seed
 # (`ur_ours_full_sweep_*`, `scripts/train_checkpoints.sh`; the shipped Ours is the reference of
-# both sweeps and the model of the guidance sweep). At the 4,000-point preset of issue 13, session
-# 6 trained the voxel 1.0 m and the depth 2 models, session 7 the depth 3 and voxel 0.35 m ones
+# both sweeps and the model of the guidance sweep). The voxel 1.0 m, depth 2, depth 3 and voxel
+# 0.35 m models are all trained at the 4,000-point preset
 # (the steps of each model are printed beside its score: a model whose time budget ran out
 # before the reference's steps is marked; a setting whose checkpoint is absent is left out, and
 # a claim that needs it reads "not checked"). The evaluation uses every second URTerrain-like test frame (21 frames) to bound the runtime; the

@@ -164,8 +164,8 @@ layers_identical = all(np.array_equal(octo_layers[k], same_layers[k], equal_nan=
 
 # the occupancy tree at work: at 500 observed cells, the voxel at the mapped depth should be
 # occupied and the voxel 2 m above it free (shares over the voxels the tree knows). The map
-# carves free space along the last PTMConfig.occupancy_free_depth_m = 5 m of each ray only
-# (issue 15), which reaches about 5 m cos(theta) above the seabed on a slant ray: 2 m lies
+# carves free space along the last PTMConfig.occupancy_free_depth_m = 5 m of each ray only,
+# which reaches about 5 m cos(theta) above the seabed on a slant ray: 2 m lies
 # inside that band on every beam of the fan.
 obs_cells = np.argwhere(octo_layers["valid"])
 probe = obs_cells[stream(SEED, "fig07/probe").choice(len(obs_cells), min(500, len(obs_cells)), replace=False)]

@@ -22,7 +22,7 @@
 # share of cells has a depth error under 1 m (74.23 %) and a slope error under 0.25 rad (66 %).
 # The verdict is measured and printed in the last cells (asserted in full mode); note that the
 # bound does not single out Ours: the table shows Mid-I's and LiDiff's maps against it too.
-# Beyond the paper (issue 14, printed and stored, not asserted): Ours' map, its points fused
+# Beyond the paper (printed and stored, not asserted): Ours' map, its points fused
 # with their diffusion spread as variance, is calibrated (the true depth within 1 map std in
 # 68.3 % +- 10 points of the cells, within 2 std in 95.4 % +- 5) and has a lower depth error
 # than the same points fused with one common variance.
@@ -207,7 +207,7 @@ for r in rows:
 print(verdict)
 
 # %% [markdown]
-# ## Beyond the paper (issue 14): where can the map be trusted?
+# ## Beyond the paper: where can the map be trusted?
 # Each map cell carries the standard deviation of its Kalman fusion. Here every point enters
 # the fusion with a variance of its own: for LiDiff and Ours the spread of its world depth over
 # S reverse runs of the diffusion model (`recon.uncertainty`, run 0's points are mapped; plus the

@@ -27,7 +27,7 @@
 # steps and guidance w = 4 (the paper: 6),
 # chosen on the validation split). Every method is
 # conditioned on the whole gated frame; the diffusion models start from replicas spread evenly
-# over its footprint and keep the measured points in their output (issue 13; both chosen on
+# over its footprint and keep the measured points in their output (both chosen on
 # validation frames below). Grad-PU and PoinTr are compact pure-PyTorch versions
 # (`studyutils/recon/gradpu.py`, `pointr.py`); PUDM is a variant of our network with a global
 # (unit-sphere) diffusion, not the authors' PointNet++ (`studyutils/recon/model.py`). Which
@@ -338,9 +338,9 @@ if rows_v:
 # `surface_weight`) is checked against it. The same blend on the start x_T (replicas plus unit
 # noise, no reverse process) shows what the reverse process adds beyond where it starts.
 #
-# The settings were chosen one after the other: the blend (6 / 0.75) at the guidance of the time
-# (w = 6, session 6), then the guidance (w = 4, `python -m studyutils validate`, session 7) with
-# that blend. At w = 4 the grid below may prefer a neighbouring blend; the margin is printed in
+# The settings were chosen one after the other: the blend (6 / 0.75) first at w = 6,
+# then the guidance re-chosen (w = 4, `python -m studyutils validate`) with that blend. At w = 4
+# the grid below may prefer a neighbouring blend; the margin is printed in
 # metres, and the preset keeps its blend while that margin is below a millimetre (a new blend
 # changes every reconstruction of every notebook).
 
@@ -391,7 +391,7 @@ if ratio:
 # as unit noise independent of the true one. The first release's networks (voxel-only head,
 # LiDiff's std regulariser) sat at 1.2-1.45 below t of about 100, so the last solver steps added
 # noise (DESIGN.md sec. 12); the point branch and the plain MSE loss are meant to bring every t
-# below 1 (issue 13's target, checked below).
+# below 1 (the target, checked below).
 #
 # The dashed line is a yardstick for what can be undone at all: each point's depth predicted by the
 # least-squares plane through its 16 nearest *noisy* neighbours, its implied normal noise scaled
@@ -604,7 +604,7 @@ for fam in FAMILIES:
     if "ours" in res and "x_t" in res:  # not a paper claim: a sanity check of the reverse process
         verdicts[f"{fam}: (sanity, not in the paper) ours beats its start x_T in CD"] = bool(
             res["ours"]["cd_mean"] < res["x_t"]["cd_mean"])
-    if "ours" in res:  # issue 13's target: ours has the lowest CD and the highest FS of every method
+    if "ours" in res:  # the target: ours has the lowest CD and the highest FS of every method
         others = [m for m in res if m not in ("ours", "gt_clean")]
         best_cd = min(others, key=lambda m: res[m]["cd_mean"])
         best_fs = max(others, key=lambda m: res[m]["fscore_mean"])
@@ -638,7 +638,7 @@ if ft and "gp" in results["rm"]:
 else:
     verdicts["rm: (beyond the paper) pre-trained on URTerrain and fine-tuned, ours best of every method (CD and FS)"] = (
         "not checked (no fine-tuned checkpoints)")
-if "ours" in denoise:  # (sanity, issue 13's target) the network removes noise at every step
+if "ours" in denoise:  # (sanity, a target) the network removes noise at every step
     verdicts["ur: (sanity) ours' one-step denoising ratio below 1 at every t (validation)"] = bool(
         max(r["ratio"] for r in denoise["ours"]) < 1.0)
     called = [r for r in denoise["ours"] if r["t"] >= min(visited[CFG.model.sample_steps])]

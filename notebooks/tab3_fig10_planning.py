@@ -53,7 +53,7 @@
 #   sum |d2p/dt2|^2 over the path sampled at the 0.5 s replanning instants (m^2/s^4; the last,
 #   shorter interval at the goal enters with its true dt); the paper gives no units or dt.
 # * Timing is on 2 CPU cores (numpy), not a GPU.
-# * Beyond the paper (issue 14): the runs on the LiDiff and Ours maps are repeated with the
+# * Beyond the paper: the runs on the LiDiff and Ours maps are repeated with the
 #   clearance cost on the map's lower confidence bound, depth - k std with k = 2
 #   (`CostWeights.depth_sigma_k`; the paper's runs are k = 0). The std is that of the map's
 #   Kalman fusion (each point's variance from the sonar noise model); the per-point diffusion

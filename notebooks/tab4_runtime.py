@@ -50,7 +50,7 @@ from studyutils.study import config, figures, plots, seeding
 
 CFG = config.preset_for(QUICK, SEED)
 PAPER = {"encoder": (5.31, 12), "sampler": (847, 840), "terrain": (34, 124), "mppi": (42, 431)}
-TARGET_MS = {"encoder": 5.0, "sampler": 1000.0, "terrain": 34.0, "mppi": 42.0, "loop": 1000.0}  # issue 15
+TARGET_MS = {"encoder": 5.0, "sampler": 1000.0, "terrain": 34.0, "mppi": 42.0, "loop": 1000.0}  # speed targets, this CPU
 FREE_DEPTH_M = ptm.PTMConfig.occupancy_free_depth_m  # the map's default ray truncation, m
 STEP_SWEEP = [2, 4, 8] if QUICK else [3, 5, 10, 20, 50]
 N_FRAMES = 2 if QUICK else 6
@@ -135,7 +135,7 @@ print("seabed voxel occupied:", agree["seabed_voxel_occupied"])
 # %% [markdown]
 # ## Table IV: each module in its own process
 # Wall time per call (median, with the 10th-90th percentile) after warm-up, and the peak resident
-# memory the module adds, against the paper (RTX 4090) and the targets of issue 15 (this CPU).
+# memory the module adds, against the paper (RTX 4090) and the speed targets `TARGET_MS` (this CPU).
 # The sampler runs at the chosen step count and guidance; the terrain update includes reading
 # the layers.
 

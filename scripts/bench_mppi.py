@@ -1,4 +1,4 @@
-"""Time one MPPI planning cycle (issue 15) against a baseline revision, interleaved.
+"""Time one MPPI planning cycle against a baseline revision, interleaved.
 
 The same map, state and goal as ``studyutils.bench.bench_mppi`` (tab4_runtime's "mppi" rows:
 the full preset's ground-truth map of the "ur" navigation tile, K samples, seed 0). The

@@ -1,4 +1,4 @@
-"""Issue 15: where the sampler's time goes, and what the speed-ups buy (CPU, one thread).
+"""Where the sampler's time goes, and what the speed-ups buy (CPU, one thread).
 
     .venv/bin/python scripts/bench_sampler.py profile            # ms per part: encoder, one step
     .venv/bin/python scripts/bench_sampler.py compare [--base REV] # old (git REV) vs new, interleaved

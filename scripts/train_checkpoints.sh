@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
-# Every full-preset training run behind the shipped checkpoints of data/checkpoints/ (issue 13's
-# preset: 4,000 points in, 20,000 out), in two lanes of one-thread runs (two one-thread runs use
+# Every full-preset training run behind the shipped checkpoints of data/checkpoints/ (the
+# preset of 4,000 points in, 20,000 out), in two lanes of one-thread runs (two one-thread runs use
 # 2 cores better than one two-thread run). Each run resumes from build/train/<name>/last.pt and
 # is skipped when its checkpoint exists, so the script can be stopped and restarted.
 # Usage: scripts/train_checkpoints.sh [A|B|longer|pretrained|context] (default: both; context: the
-# temporal-context models; longer: session 8's
-# continued runs; pretrained: session 9's RMTerrain-like fine-tunings of the URTerrain-like models
-# and its RMTerrain-like PUDM with validation, the second runs of Ours-S and Ours-T).
+# temporal-context models; longer: the
+# continued runs; pretrained: the RMTerrain-like fine-tunings of the URTerrain-like models,
+# the RMTerrain-like PUDM with validation and the second runs of Ours-S and Ours-T).
 # After a diffusion model of Table I is (re)trained, choose its sampling settings on the
 # validation split: .venv/bin/python -m studyutils validate --dataset ur --variant ours
 set -euo pipefail
@@ -23,7 +23,7 @@ run() {  # run <dataset> <variant> <checkpoint stem> [train args...]
     echo "$(date +%T) done  $stem"
 }
 
-longer() {  # longer <dataset> <variant> <checkpoint stem> [train args...]: session 8's continued runs
+longer() {  # longer <dataset> <variant> <checkpoint stem> [train args...]: the continued runs
     # resume build/train/<stem>/last.pt (or start afresh) with validation; the export goes to
     # build/export and replaces the shipped checkpoint only when its validation CD is lower
     # (scripts/validation_score.py prints the shipped one's). Always runs (no skip).
@@ -39,30 +39,30 @@ ours_steps() {  # the step count of the shipped Ours: Table II and Fig. 6 train 
 }
 
 lane_a() {
-    run ur ours ur_ours_full --minutes 40           # shipped in session 3
-    run rm ours rm_ours_full --minutes 30           # shipped in session 3
-    run ur gradpu ur_gradpu_full --minutes 12       # shipped in session 3
+    run ur ours ur_ours_full --minutes 40
+    run rm ours rm_ours_full --minutes 30
+    run ur gradpu ur_gradpu_full --minutes 12
     local s; s=$(ours_steps)
-    run ur ours_s ur_ours_s_full --steps "$s" --minutes 60      # Table II: shipped in session 4 (41 min)
-    run ur pudm ur_pudm_full --minutes 30                       # shipped in session 4 (shared core)
-    run ur pointr ur_pointr_full --minutes 15                   # shipped in session 4 (shared core)
-    run ur ours ur_ours_full_sweep_depth3 --steps "$s" --minutes 60 --tag sweep_depth3 --set model.attention_depth=3   # shipped in session 7 (29 min, shared core)
-    run ur ours ur_ours_full_sweep_voxel1.0 --steps "$s" --minutes 60 --tag sweep_voxel1.0 --set model.voxel_m=1.0   # shipped in session 6 (35 min, shared core)
+    run ur ours_s ur_ours_s_full --steps "$s" --minutes 60      # Table II (took 41 min)
+    run ur pudm ur_pudm_full --minutes 30                       # trained on a shared core
+    run ur pointr ur_pointr_full --minutes 15                   # trained on a shared core
+    run ur ours ur_ours_full_sweep_depth3 --steps "$s" --minutes 60 --tag sweep_depth3 --set model.attention_depth=3   # took 29 min on a shared core
+    run ur ours ur_ours_full_sweep_voxel1.0 --steps "$s" --minutes 60 --tag sweep_voxel1.0 --set model.voxel_m=1.0   # took 35 min on a shared core
 }
 
 lane_b() {
-    run ur lidiff ur_lidiff_full --minutes 40       # shipped in session 3
-    run rm lidiff rm_lidiff_full --minutes 30       # shipped in session 3
-    run rm gradpu rm_gradpu_full --minutes 12       # shipped in session 3
+    run ur lidiff ur_lidiff_full --minutes 40
+    run rm lidiff rm_lidiff_full --minutes 30
+    run rm gradpu rm_gradpu_full --minutes 12
     local s; s=$(ours_steps)
-    run ur ours_t ur_ours_t_full --steps "$s" --minutes 60      # Table II: shipped in session 4
-    run rm pudm rm_pudm_full --minutes 30                       # shipped in session 5 (shared core)
-    run rm pointr rm_pointr_full --minutes 12                   # shipped in session 4 (shared core)
-    run ur ours ur_ours_full_sweep_depth2 --steps "$s" --minutes 60 --tag sweep_depth2 --set model.attention_depth=2   # shipped in session 6 (33 min, shared core)
-    run ur ours ur_ours_full_sweep_voxel0.35 --steps "$s" --minutes 75 --tag sweep_voxel0.35 --set model.voxel_m=0.35   # shipped in session 7 (55 min, shared core)
+    run ur ours_t ur_ours_t_full --steps "$s" --minutes 60      # Table II
+    run rm pudm rm_pudm_full --minutes 30                       # trained on a shared core
+    run rm pointr rm_pointr_full --minutes 12                   # trained on a shared core
+    run ur ours ur_ours_full_sweep_depth2 --steps "$s" --minutes 60 --tag sweep_depth2 --set model.attention_depth=2   # took 33 min on a shared core
+    run ur ours ur_ours_full_sweep_voxel0.35 --steps "$s" --minutes 75 --tag sweep_voxel0.35 --set model.voxel_m=0.35   # took 55 min on a shared core
 }
 
-lane_longer() {  # session 8 (validation every 1000 / 500 steps, patience 3)
+lane_longer() {  # the continued runs (validation every 1000 / 500 steps, patience 3)
     # each RM run's export scored above the shipped run's on validation: it ships as <stem>_run2
     # (a second run, to measure the spread of training; tab1 "A second training run")
     { longer rm ours rm_ours_full --minutes 120    # from scratch (its first run kept no last.pt)
@@ -76,11 +76,11 @@ lane_longer() {  # session 8 (validation every 1000 / 500 steps, patience 3)
     wait
 }
 
-lane_pretrained() {  # session 9: the URTerrain-like Ours and LiDiff fine-tuned on RMTerrain-like
+lane_pretrained() {  # the URTerrain-like Ours and LiDiff fine-tuned on RMTerrain-like
     # (tab1 "Pre-trained on URTerrain-like"): the UR checkpoint's weights, the lr at its floor
     # (1e-4, where the UR runs ended), validation every 500 steps from step 0 (the start competes)
     longer rm pudm rm_pudm_full --no-resume --minutes 55 --validate-every 500 &  # from scratch (no last.pt
-    # of its session-5 run); ships only if its validation CD beats the shipped one's
+    # of its lane-B run); ships only if its validation CD beats the shipped one's
     for v in ours_s ours_t; do  # tab2's second runs: the same steps as the shipped Ours, no validation
         run ur $v ur_${v}_full_run2 --tag run2 --steps "$(ours_steps)" --minutes 120 --validate-every 0 &
     done

@@ -1,4 +1,4 @@
-"""Any density in (issue 13): whole pings, thinned inputs, and sampling settings chosen on validation."""
+"""Any density in: whole pings, thinned inputs, and sampling settings chosen on validation."""
 
 import numpy as np
 import pytest
@@ -77,7 +77,7 @@ def test_full_preset_samples_as_its_validation_chose(family):
 
 
 def test_ours_improves_on_its_gated_input_on_every_test_frame_at_every_density(quick_ur):
-    """Issue 13, quick preset (the full-preset version is tab1's density table): on every test
+    """Quick preset (the full-preset version is tab1's density table): on every test
     frame, thinned to a quarter of N, as the dataset holds it and as the whole ping, the shipped
     Ours' output has a lower CD than its own gated input."""
     cfg, ds = quick_ur
@@ -92,7 +92,7 @@ def test_ours_improves_on_its_gated_input_on_every_test_frame_at_every_density(q
 
 
 def test_a_whole_ping_reconstructs_in_bounded_memory():
-    """Issue 13: 16,000 input points through the shipped full-preset Ours (20,000 out, guidance on)
+    """16,000 input points through the shipped full-preset Ours (20,000 out, guidance on)
     stay within 512 MiB above the process's resident memory: no step holds an input-by-input or
     output-by-input dense array (a 16,000 x 16,000 float32 distance matrix alone is 1 GiB)."""
     import torch

@@ -1,5 +1,5 @@
 """The committed figures are tied to a commit: every JSON in figures/ names a commit in the
-history and was made from a clean tree (issue 16: a reproducible study promises this)."""
+history and was made from a clean tree (a reproducible study promises this)."""
 
 import json
 import shutil

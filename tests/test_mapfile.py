@@ -290,3 +290,21 @@ def test_size_checks_run_before_any_work(tmp_path, capsys, monkeypatch):
     assert cli.main(["map", "--input", str(npz), str(_real("belgica_em2040_all")), "--checkpoint", "none",
                      "--output", str(tmp_path / "m.nc")]) == 2
     assert "mixes sonar files" in capsys.readouterr().err
+
+
+@needs_ckpt
+def test_the_cuda_path_runs_where_a_gpu_is_present(tmp_path, capsys):
+    import torch
+
+    path = _real("belgica_em2040_all")
+    argv = ["map", "--input", str(path), "--checkpoint", str(CKPT)]
+    if not torch.cuda.is_available():
+        assert cli.main(argv + ["--output", str(tmp_path / "g.nc"), "--device", "cuda"]) == 2
+        assert "torch sees no CUDA GPU" in capsys.readouterr().err and not (tmp_path / "g.nc").exists()
+        return
+    assert cli.main(argv + ["--output", str(tmp_path / "c.nc")]) == 0
+    assert cli.main(argv + ["--output", str(tmp_path / "g.nc"), "--device", "cuda"]) == 0
+    a, b = _layers(tmp_path / "c.nc"), _layers(tmp_path / "g.nc")
+    np.testing.assert_array_equal(a["measured"], b["measured"])  # the soundings do not depend on the device
+    both = np.isfinite(a["depth"]) & np.isfinite(b["depth"])
+    assert np.nanmedian(np.abs(a["depth"] - b["depth"])[both]) < 0.05

@@ -205,7 +205,7 @@ def test_lookup_depth_errors_hand_case():
         mapstats.lookup_depth_errors(_PlaneMap(), xy[3:], np.array([0.0]))
 
 
-# ---------------------------------------------------- calibration and weighted fusion (issue 14)
+# ------------------------------------------------------------- calibration and weighted fusion
 def _unc_layers(depth, variance):
     return {"depth": depth, "variance": variance, "valid": np.isfinite(depth)}
 

@@ -262,7 +262,7 @@ def test_fine_tuning_starts_from_another_checkpoint_scores_it_first_and_records_
 
 
 def test_any_density_in_the_requested_size_out_and_every_input_point_used():
-    """Issue 13: the whole gated frame conditions the output (no random subset), of any size."""
+    """The whole gated frame conditions the output (no random subset), of any size."""
     rec, _ = _tiny("ours")
     rng = np.random.default_rng(0)
     for n_in, n_out in ((30, 100), (200, 1000), (900, 700)):
@@ -394,8 +394,9 @@ def test_the_point_branch_sees_offsets_below_the_voxel_size():
     assert not torch.allclose(knn[0], knn[1]) and not torch.allclose(eps[0], eps[1])
 
 
-def _pre_issue15_cond_for(self, x, level, cond_state, origin, voxel_m, keep, cache=None):
-    """The condition matching before issue 15: every call matched every voxel of every item."""
+def _reference_cond_for(self, x, level, cond_state, origin, voxel_m, keep, cache=None):
+    """The condition matching as first written (the reference the memo must equal): every call
+    matched every voxel of every item."""
     from studyutils.recon.model import OFFSET_CLAMP, DiffusionNet
 
     src = level if self.cfg.cond_match == "per_level" else 4
@@ -410,7 +411,7 @@ def _pre_issue15_cond_for(self, x, level, cond_state, origin, voxel_m, keep, cac
 
 @pytest.mark.parametrize("cond_match", ["per_level", "coarse"])
 def test_the_match_memo_and_level_cache_leave_the_samples_bit_for_bit(monkeypatch, cond_match):
-    """Issue 15: the memo of matched voxels (kept with the condition state across solver steps),
+    """The memo of matched voxels (kept with the condition state across solver steps),
     the per-pass cache of the decoder's levels and skipping dropped items change no bit of the
     reverse process, with every weight random (the zero-initialised Film outputs included)."""
     from studyutils.recon.model import DiffusionNet
@@ -426,7 +427,7 @@ def test_the_match_memo_and_level_cache_leave_the_samples_bit_for_bit(monkeypatc
     rng = np.random.default_rng(0)
     c, p = rec.prepare(_surface(rng, 200)), rec.prepare(_surface(rng, 200))
     new = rec.generate(c, p, steps=4, guidance=3.0, generator=torch.Generator().manual_seed(0))
-    monkeypatch.setattr(DiffusionNet, "_cond_for", _pre_issue15_cond_for)
+    monkeypatch.setattr(DiffusionNet, "_cond_for", _reference_cond_for)
     old = rec.generate(c, p, steps=4, guidance=3.0, generator=torch.Generator().manual_seed(0))
     assert np.isfinite(new).all() and np.array_equal(new, old)
 

@@ -326,7 +326,7 @@ def test_core_matches_pytorch_mppi_on_double_integrator():
     assert 0.8 < q_ours.sum() / q_ref.sum() < 1.25                  # ... about equally fast
 
 
-# ---------------------------------------------------------------------------- fast path (issue 15)
+# --------------------------------------------------------------------------------------- fast path
 # MPPI's default rollout (planner.fast_rollout), TerrainCost's look-up (TerrainMap.lookup_layers)
 # and command's sums are restated for speed; these tests hold them to the straightforward code:
 # auv.rollout, TerrainMap.lookup and the cost terms as first written (_reference_terms below).
@@ -334,7 +334,8 @@ RTOL = 1e-9                                                         # the fast p
 
 
 def _reference_terms(w: CostWeights, states, terrain_map, goal) -> dict:
-    """TerrainCost.terms before issue 15 (states (K, T + 1, 12), one lookup, sums over axis 1)."""
+    """TerrainCost.terms as first written, the reference the fast path must equal (states
+    (K, T + 1, 12), one lookup, sums over axis 1)."""
     relu = lambda a: np.maximum(a, 0.0)                             # noqa: E731
     X = states[:, 1:]
     K, T = X.shape[:2]

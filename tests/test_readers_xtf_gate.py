@@ -1,4 +1,4 @@
-"""R2Sonic validity (issue 16): the median residual gate on synthetic swaths with injected outliers,
+"""R2Sonic validity: the median residual gate on synthetic swaths with injected outliers,
 and on the real XTF file against an independent outlier measure (the local-plane residuals of
 ``realworld``, the statistic the real-data notebook reports)."""
 

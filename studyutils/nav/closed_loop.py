@@ -1,4 +1,4 @@
-"""The closed loop: sonar -> reconstruction -> terrain map -> MPPI while the AUV flies (issue 14).
+"""The closed loop: sonar -> reconstruction -> terrain map -> MPPI while the AUV flies.
 
 Beyond the paper, which maps and plans offline (Sec. V-VI, VII-D). The REMUS 100 model
 (:class:`studyutils.sim.auv.TorpedoAUV`, actuator lags on) flies from a start to a goal over a

@@ -250,7 +250,7 @@ def lookup_depth_errors(tmap: TerrainMap, xy: np.ndarray, true_depth: np.ndarray
             "depth_error_abs_p99_m": float(np.percentile(np.abs(err), 99))}
 
 
-# ------------------------------------------ uncertainty: calibration and weighted fusion (issue 14)
+# -------------------------------------------------- uncertainty: calibration and weighted fusion
 def _gaussian_coverage(k: np.ndarray) -> np.ndarray:
     """P(|Z| <= k) for a standard normal Z: erf(k / sqrt 2)."""
     from scipy.special import erf

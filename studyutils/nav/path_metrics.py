@@ -17,7 +17,7 @@ For a path p_i (T, 3) in NED (z positive down, metres) sampled at times t_i (T,)
       res / sqrt(2) on a flat seabed);
   (b) against a planning map (``lookup(x, y)['depth']``): the vertical clearance, with points on
       invalid cells left out and counted.
-* share below the bound (beyond the paper, issue 14): the share of the path's length flown over
+* share below the bound (beyond the paper): the share of the path's length flown over
   cells whose true depth is shallower than the map's lower confidence bound depth - k std, the
   bound the planner's clearance cost uses (``CostWeights.depth_sigma_k``); the two-sided share
   outside [depth - k std, depth + k std] is given beside it.

@@ -21,12 +21,12 @@ The core takes any ``dynamics(x0 (nx,), V (K, T, nu)) -> (K, T + 1, nx)`` and
 ``cost(states, V, terrain_map, goal) -> (K,)``; the AUV and :class:`TerrainCost` are the
 defaults (the tests run a double integrator through the same core).
 
-Speed (issue 15, one thread): the default dynamics are :func:`fast_rollout`, ``auv.rollout``
+Speed (one thread): the default dynamics are :func:`fast_rollout`, ``auv.rollout``
 restated in fewer numpy operations (the same states to 1e-9 relative; the simulator's code,
 which keys the cached datasets, is untouched), the cost reads a ``ptm.TerrainMap`` through
 ``lookup_layers`` (the same numbers as ``lookup``, faster) and works on (T, K) arrays, and the
 noise is scaled and clipped on (K, T nu) rows. ``scripts/bench_mppi.py`` times a cycle against
-the code before and splits it into its parts; tests/test_planner.py holds the fast path to the
+a baseline revision and splits it into its parts; tests/test_planner.py holds the fast path to the
 straightforward one.
 """
 
@@ -157,7 +157,7 @@ def _sumsq(a):
 
 
 # ----------------------------------------------------------------------------------------------
-# The AUV rollout restated for speed (issue 15): the same model as auv.rollout, fewer operations
+# The AUV rollout restated for speed: the same model as auv.rollout, fewer operations
 # ----------------------------------------------------------------------------------------------
 # Rows of the feature matrix F (_NF, K) of one substep: nu, then the factors the forces of eq. 7
 # are linear in; nu+ = G @ F folds M^-1, the step h and the Euler update into one product.

@@ -1,7 +1,7 @@
 """Per-point uncertainty of a reconstruction from S reverse runs of the diffusion model.
 
 The paper names the model's probabilistic nature as a strength and uses one sample per frame
-(Sec. IV); issue 14 turns the spread of several samples into a per-point variance the terrain
+(Sec. IV); this module turns the spread of several samples into a per-point variance the terrain
 map can fuse (:meth:`studyutils.nav.ptm.TerrainMap.update` with ``variances``).
 
 Correspondence. :meth:`~studyutils.recon.pipeline.Reconstructor.reconstruct` starts replica k

@@ -1,8 +1,8 @@
 """The whole pings behind a survey dataset: every return of every frame, not only the N kept.
 
 A dataset frame X_i holds N returns drawn at random from its ping (:mod:`studyutils.sim.dataset`);
-a real MBES ping holds them all (about 16,000 at the paper's 0.5 deg beams). The density study
-of Table I (issue 13: "any density in") needs the whole pings, so :func:`survey_pings` flies the
+a real MBES ping holds them all (about 16,000 at the paper's 0.5 deg beams). Table I's
+any-density-in study needs the whole pings, so :func:`survey_pings` flies the
 same survey with the same seeds again and returns every ping: the N points of frame i are a
 subset of ping i (a test checks it). Cached in ``<cache>/datasets/`` beside the dataset, under
 the dataset's own key, so a change to the simulation rebuilds both.

@@ -206,11 +206,11 @@ CLAIMS = [
     Claim("Table I", "URTerrain: ours beats Mid-I (gated input)", "CD Mid-I 0.823 (FS out of range)",
           lambda g: _cd(g, "ur", ["ours", "mid_i"]), _v("tab1_reconstruction_claims", "ur: ours beats gated Mid-I (CD and FS)"),
           "tab1_reconstruction"),
-    Claim("Table I (issue 13's target)", "URTerrain: ours is the best method (lowest CD, highest FS-0.5; GP and Grad-PU included)",
+    Claim("Table I", "URTerrain: ours is the best method (lowest CD, highest FS-0.5; GP and Grad-PU included)",
           "CD/FS ours 0.718/0.900, best other 0.823 (Mid-I) / 0.871 (LiDiff)",
           lambda g: _cd(g, "ur", ["ours", "gp", "gradpu", "mid_i", "lidiff", "gt_clean"]),
           _v("tab1_reconstruction_claims", "ur: ours best of every method run (CD and FS)"), "tab1_reconstruction"),
-    Claim("Table I (issue 13's target)", "RMTerrain: ours is the best method (lowest CD, highest FS-0.5; GP and Grad-PU included)",
+    Claim("Table I", "RMTerrain: ours is the best method (lowest CD, highest FS-0.5; GP and Grad-PU included)",
           "CD/FS ours 1.281/0.897; Mid-I's CD 1.103 is lower in the paper itself, best other FS 0.889 (PUDM)",
           lambda g: _cd(g, "rm", ["ours", "gp", "gradpu", "mid_i", "lidiff", "gt_clean"]),
           _v("tab1_reconstruction_claims", "rm: ours best of every method run (CD and FS)"), "tab1_reconstruction"),
@@ -309,26 +309,26 @@ CLAIMS = [
           lambda g: ", ".join(f"{m} {g('tab3_fig10_planning')['table'][m]['length_m']:.1f} m / "
                               f"{g('tab3_fig10_planning')['table'][m]['smoothness']:.2f}" for m in ("ours", "lidiff", "mid_i")),
           lambda g: g("tab3_fig10_planning")["claim_holds"], "tab3_fig10_planning"),
-    Claim("(beyond the paper, issue 14)", "Ours' terrain map, fused with the diffusion spread, is calibrated: the true "
+    Claim("(beyond the paper)", "Ours' terrain map, fused with the diffusion spread, is calibrated: the true "
           "depth lies within 1 / 2 map std in 68.3 / 95.4 % (+- 10 / 5 points) of the cells", "-",
           lambda g: ", ".join(f"{m} {100 * f['weighted']['calibration']['within_1sigma']:.1f} / "
                               f"{100 * f['weighted']['calibration']['within_2sigma']:.1f} %"
                               for m, f in g("fig09_layer_errors_calibration")["fusion"].items() if m != "ours_sonar"),
           _v("fig09_layer_errors_calibration",
              "ours: map std calibrated (68.3 % +- 10 within 1 std, 95.4 % +- 5 within 2 std)"), "fig09_layer_errors"),
-    Claim("(beyond the paper, issue 14)", "weighting Ours' points by their diffusion spread lowers the map's depth "
+    Claim("(beyond the paper)", "weighting Ours' points by their diffusion spread lowers the map's depth "
           "error (against one common variance)", "-",
           lambda g: ", ".join(f"{m} {f['weighted']['depth']['mean_abs_m']:.3f} vs {f['unweighted']['depth']['mean_abs_m']:.3f} m"
                               for m, f in g("fig09_layer_errors_calibration")["fusion"].items()
                               if m in ("ours", "lidiff")),
           _v("fig09_layer_errors_calibration", "ours: fusing with the diffusion spread lowers the map's depth error"),
           "fig09_layer_errors"),
-    Claim("(beyond the paper, issue 14)", "closed loop (sonar -> Ours -> map -> MPPI, unmapped tile): every run "
+    Claim("(beyond the paper)", "closed loop (sonar -> Ours -> map -> MPPI, unmapped tile): every run "
           "reaches the goal without a collision", "-",
           lambda g: ", ".join(f"{m} {s['n_reached']}/{s['n_runs']}" for m, s in g("closed_loop")["table"].items())
           + f"; Ours {g('closed_loop')['table']['ours']['period_ms_median']:.0f} ms per 1 s period",
           _v("closed_loop", "ours: every run reaches the goal without a collision"), "closed_loop"),
-    Claim("(beyond the paper, issue 14)", "closed loop: Ours' runs keep the planner's hard clearance (1 m) above the "
+    Claim("(beyond the paper)", "closed loop: Ours' runs keep the planner's hard clearance (1 m) above the "
           "true seabed", "-",
           lambda g: ", ".join(f"{m} min {s['min_clearance_m']:.2f} m" for m, s in g("closed_loop")["table"].items()),
           _v("closed_loop", "ours: true clearance never below the hard clearance"), "closed_loop"),

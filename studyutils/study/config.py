@@ -215,7 +215,7 @@ def _full() -> StudyConfig:
     # scales to ~0.3-0.5 m; 0.5 m keeps a training step near 1 s on one core.
     # guidance and solver steps: chosen for ur_ours_full on 14 URTerrain-like validation frames
     # (`python -m studyutils validate`, data/checkpoints/ur_ours_full.sampling.json; a test checks);
-    # session 7 re-chose them with the surface blend: w = 4 (w = 3-5 within 0.0003 m; 6: +0.0008 m);
+    # re-chosen with the surface blend: w = 4 (w = 3-5 within 0.0003 m; 6: +0.0008 m);
     # the RMTerrain-like validation frames choose the same w = 4 (rm_ours_full.sampling.json)
     return StudyConfig(preset="full", data=DataConfig(points_per_frame=4000, gt_ratio=5, map_voxel_m=0.5),
                        model=ModelConfig(widths=(16, 16, 32, 64, 128), voxel_m=0.5, reg_weight=0.0,

@@ -101,7 +101,7 @@ COST_HINT_S = {
     "fig05_realworld": 281, "fig04_qualitative": 159, "tab3_fig10_planning": 113, "fig02_local_diffusion": 64,
     "fig00_dataset": 39, "fig00_seabed_sources": 18, "temporal_context": 2400,
 }
-"""Full-mode seconds of each notebook run alone (session 5, README); only their order matters:
+"""Full-mode seconds of each notebook run alone (measured, README); only their order matters:
 a parallel run starts the longest ready notebook first."""
 
 

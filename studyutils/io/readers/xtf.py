@@ -321,7 +321,7 @@ def read_r2sonic_xtf(path, *, gate_sd: float | None = GATE_SD) -> Swath:
     path : str or Path
     gate_sd : float or None
         Threshold of the residual gate in robust std (default 5); None leaves the gate out
-        (validity from the format's own fields only, as before issue 16).
+        (validity from the format's own fields only, no residual gate).
 
     Returns
     -------
