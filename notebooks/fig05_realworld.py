@@ -516,7 +516,7 @@ scores = [v for k in METHODS for v in results["gt"][k]["cd_m"] + results["gt"][k
 assert all(np.isfinite(v) for v in scores) and min(results["gt"]["raw"]["cd_m"]) > 0, "non-finite scores"
 assert all(c["gt"].shape == (M, 3) and c["gt_available"] >= M // 2 for c in cases), "ground truths too small"
 assert input_in_gt == 0, "input soundings found in the ground-truth pings"
-train_footprint = [sim_stats["footprint_along_m"], sim_stats["footprint_across_m"]]
+train_footprint = [TRAIN_FRAME.along_m, TRAIN_FRAME.across_m]  # what the frame rule matches (flat seabed)
 assert np.allclose(swept.mean(axis=0), train_footprint, rtol=0.1), (swept.mean(axis=0), train_footprint)
 assert s["dense_input"]["cd_m"] < s["raw"]["cd_m"], "the metric does not rank a dense input above the sparse one"
 if holds:

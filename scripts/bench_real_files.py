@@ -96,6 +96,89 @@ def agreement(raw: Path, rec: Path) -> dict:
     return out
 
 
+def rule_comparison(path: Path, checkpoint: str) -> dict:
+    """The cell rule against its alternatives on one file (in this process, the defaults of
+    ``map``): each map of the same soundings and reconstructed points against the raw map."""
+    from studyutils.nav import gridding, mapfile
+    from studyutils.nav.ptm import PTMConfig, TerrainMap
+    from studyutils.recon.train import load_checkpoint
+    from studyutils.study.config import SAMPLER_SETTINGS
+
+    recon = load_checkpoint(checkpoint, device="cpu")[0]
+    survey = mapfile.open_survey([path])
+    grid = mapfile.plan_grid(survey)
+    fast = SAMPLER_SETTINGS["fast"]
+    smap = mapfile.survey_map(survey, recon, grid=grid, steps=fast["steps"], guidance=fast["guidance"])
+    pts, var, meas = smap.cloud, smap.cloud_variance, smap.cloud_measured
+    cells = grid.cell_of(pts[:, 0], pts[:, 1])
+    raw = gridding.grid_cells(grid, cells[meas], pts[meas, 2], var[meas], meas[meas]).depth
+    maps = {"measured first, median + gate (the rule)": smap.layers.depth,
+            "median + gate over all points": gridding.grid_cells(grid, cells, pts[:, 2], var, meas,
+                                                                 dense=len(pts) + 1).depth}
+    side = max(grid.nx, grid.ny) * grid.resolution_m  # the navigation map: a square tile, x north
+    tmap = TerrainMap(PTMConfig(x0_m=grid.y0_m, y0_m=grid.x0_m, size_m=side, resolution_m=grid.resolution_m,
+                                occupancy_backend="none"))
+    n0, e0 = survey.origin_ne
+    local = np.column_stack([pts[:, 1], pts[:, 0], pts[:, 2]])  # (north, east, depth) absolute
+    tmap.update(local, np.eye(4), np.maximum(var, 1e-4))
+    maps["navigation map (Kalman, shallowest wins)"] = tmap.layers()["depth"][:grid.ny, :grid.nx]
+    out = {}
+    for name, depth in maps.items():
+        both = np.isfinite(raw) & np.isfinite(depth)
+        d = np.abs(raw - depth)[both]
+        out[name] = {"median_abs_diff_m": float(np.median(d)), "p99_abs_diff_m": float(np.percentile(d, 99)),
+                     "cells": int(np.isfinite(depth).sum()), "cells_raw": int(np.isfinite(raw).sum()),
+                     "above_surface": int((depth[np.isfinite(depth)] <= 0).sum())}
+    return out
+
+
+def sparse_comparison(path: Path, checkpoint: str, keep: float = 0.02, seed: int = 0) -> dict:
+    """What the reconstruction buys where soundings are few: the file thinned to ``keep`` of its
+    soundings (each frame its own seeded draw), mapped raw and with the model, each map against
+    the raw map of the whole file (the reference: every sounding) on the reference's cells."""
+    from studyutils.nav import mapfile
+    from studyutils.recon.train import load_checkpoint
+    from studyutils.study.config import SAMPLER_SETTINGS
+    from studyutils.study.seeding import stream
+
+    recon = load_checkpoint(checkpoint, device="cpu")[0]
+    fast = SAMPLER_SETTINGS["fast"]
+    full = mapfile.open_survey([path])
+    grid = mapfile.plan_grid(full)
+    ref = mapfile.survey_map(full, None, grid=grid).layers.depth
+
+    def thinned():
+        survey = mapfile.open_survey([path])
+        src = survey.sources[0]
+        whole = src.frames
+
+        def frames():
+            for k, (pts, pose, t) in enumerate(whole()):
+                rng = stream(seed, f"bench/thin/{k}")
+                yield pts[rng.random(len(pts)) < keep], pose, t
+
+        src.frames = frames
+        return survey
+
+    out = {"keep": keep, "reference_cells": int(np.isfinite(ref).sum())}
+    depth = {}
+    for name, model in (("raw", None), ("ours", recon)):
+        smap = mapfile.survey_map(thinned(), model, grid=grid, steps=fast["steps"], guidance=fast["guidance"])
+        depth[name] = smap.layers.depth
+        both = np.isfinite(ref) & np.isfinite(depth[name])
+        d = np.abs(ref - depth[name])[both]
+        out[name] = {"cells_of_the_reference": int(both.sum()),
+                     "coverage": float(both.sum() / np.isfinite(ref).sum()),
+                     "median_abs_diff_m": float(np.median(d)), "p99_abs_diff_m": float(np.percentile(d, 99)),
+                     "soundings": int(smap.cloud_measured.sum())}
+    new = np.isfinite(ref) & np.isfinite(depth["ours"]) & ~np.isfinite(depth["raw"])
+    d = np.abs(ref - depth["ours"])[new]
+    out["ours_on_cells_the_thinned_raw_map_lacks"] = {
+        "cells": int(new.sum()), "median_abs_diff_m": float(np.median(d)) if len(d) else None,
+        "p99_abs_diff_m": float(np.percentile(d, 99)) if len(d) else None}
+    return out
+
+
 def said(pattern: str, text: str) -> float | None:
     m = re.search(pattern, text)
     return float(m.group(1)) if m else None
@@ -126,6 +209,8 @@ def main() -> int:
                    "reconstruct": {"wall_s": r["wall_s"], "peak_mb": r["peak_mb"],
                                    "pings_per_s": said(r"([0-9.]+) pings per second", r["stdout"])}}
             row["faster_than_the_sonar"] = (row["reconstruct"]["pings_per_s"] or 0) >= row["ping_rate_hz"]
+            row["cell_rules"] = rule_comparison(path, args.checkpoint)
+            row["sparse"] = sparse_comparison(path, args.checkpoint)
             result["files"][name] = row
             print(name, json.dumps({k: v for k, v in row.items() if k != "notes"}, default=float), flush=True)
         xtf = registry.fetch("r2sonic_xtf")
