@@ -334,7 +334,7 @@ def _cmd_map(args) -> int:
         smap = mapfile.survey_map(survey, recon, grid=grid, checkpoint=None if raw else args.checkpoint,
                                   seed=args.seed, steps=steps, guidance=guidance, points=args.points,
                                   samples=args.samples, occupancy=args.occupancy, parts=parts, workers=args.workers,
-                                  scheduler=args.scheduler, progress=True)
+                                  scheduler=args.scheduler, keep_cloud=cloud is not None, progress=True)
     except KeyboardInterrupt:
         done = len(list(parts.glob("frame*.npz"))) if parts.is_dir() else 0
         print(f"interrupted: {done} of {survey.n_frames} frame(s) are kept in {parts}; run the same command again "
@@ -346,7 +346,7 @@ def _cmd_map(args) -> int:
     took = time.perf_counter() - start
     lay = smap.layers
     pings = sum(s.geometry.pings for s in survey.sources) if survey.sonar and args.max_frames is None else 0
-    print(f"wrote {dest} ({fmt}): {smap.n_frames} frame(s), {len(smap.cloud)} points on {grid.nx} x {grid.ny} cells "
+    print(f"wrote {dest} ({fmt}): {smap.n_frames} frame(s), {smap.attrs['points']} points on {grid.nx} x {grid.ny} cells "
           f"of {grid.resolution_m:g} m; {int((lay.hits > 0).sum())} cells mapped ({int((lay.measured > 0).sum())} with "
           f"soundings, {int(((lay.reconstructed > 0) & (lay.measured == 0)).sum())} from the reconstruction alone); "
           f"{took:.1f} s" + (f", {pings / took:.1f} pings per second" if pings else "")

@@ -237,7 +237,7 @@ class SurveyMap:
     """A survey's grid and what went into it: ``grid`` (:class:`~studyutils.nav.gridding.Grid`),
     ``layers`` (:class:`~studyutils.nav.gridding.CellLayers`), ``slope`` and ``roughness`` (ny, nx),
     ``occupancy`` (ny, nx) or None, ``cloud`` (N, 3) the mapped points as (easting, northing,
-    depth), ``cloud_variance`` (N,), ``cloud_measured`` (N,) bool, ``crs`` (GridProjection or
+    depth), ``cloud_variance`` (N,) m^2, ``cloud_measured`` (N,) bool (all three None unless kept), ``crs`` (GridProjection or
     None), ``attrs`` (what the file says of the map)."""
 
     grid: gridding.Grid
@@ -245,9 +245,9 @@ class SurveyMap:
     slope: np.ndarray
     roughness: np.ndarray
     occupancy: np.ndarray | None
-    cloud: np.ndarray
-    cloud_variance: np.ndarray
-    cloud_measured: np.ndarray
+    cloud: np.ndarray | None
+    cloud_variance: np.ndarray | None
+    cloud_measured: np.ndarray | None
     crs: object
     n_frames: int
     attrs: dict = field(default_factory=dict)
@@ -410,7 +410,8 @@ def survey_map(survey: Survey, recon=None, *, grid: gridding.Grid | None = None,
                steps: int | None = None, guidance: float | None = None, points: int | None = None,
                samples: int = 1, resolution_m: float | None = None, margin_m: float = 2.0,
                occupancy: str = "none", parts=None, keep_parts: bool = False, checkpoint=None,
-               workers: int = 1, scheduler: str | None = None, progress: bool = False) -> SurveyMap:
+               workers: int = 1, scheduler: str | None = None, keep_cloud: bool = True,
+               progress: bool = False) -> SurveyMap:
     """Densify a survey (or not) and grid it (see the module doc).
 
     Parameters
@@ -428,6 +429,8 @@ def survey_map(survey: Survey, recon=None, *, grid: gridding.Grid | None = None,
     checkpoint : the checkpoint's path (named in ``attrs``; the Dask workers load it).
     workers, scheduler : files in parallel on Dask (``workers`` > 1: a LocalCluster of that many
         processes; ``scheduler``: the address of a running cluster); the result equals the serial one.
+    keep_cloud : keep the mapped points (``cloud``, ``cloud_variance``, ``cloud_measured``; else
+        None): 16 more bytes per point in memory.
     """
     import tempfile
 
@@ -488,12 +491,17 @@ def survey_map(survey: Survey, recon=None, *, grid: gridding.Grid | None = None,
         finally:
             bar.close()
     load = (lambda i: memory[i]) if store is None else store.load
-    chunks = [load(i) for i in range(k)]
-    if not chunks:
+    if k == 0:
         raise ValueError("the survey holds no frame: nothing to map")
-    cat = {name: np.concatenate([c[name] for c in chunks]) for name in ("cell", "depth", "var", "measured", "east",
-                                                                         "north")}
-    gated = int(sum(int(c["gated"]) for c in chunks))
+    names = ("cell", "depth", "var", "measured") + (("east", "north") if keep_cloud else ())
+    cat, gated = {name: [] for name in names}, 0
+    for i in range(k):  # one frame's arrays at a time: the grid needs 17 bytes per point, the cloud 16 more
+        c = load(i)
+        for name in names:
+            cat[name].append(c[name])
+        gated += int(c["gated"])
+        del c
+    cat = {name: np.concatenate(v) for name, v in cat.items()}
     layers = gridding.grid_cells(grid, cat["cell"], cat["depth"], cat["var"], cat["measured"])
     if not np.isfinite(layers.depth).any():
         raise ValueError("no point of the survey fell on the grid: nothing to write")
@@ -505,9 +513,9 @@ def survey_map(survey: Survey, recon=None, *, grid: gridding.Grid | None = None,
         gy, gx = np.meshgrid(grid.y, grid.x, indexing="ij")
         n0, e0 = survey.origin_ne
         occ_layer[ok] = occ.occupancy(np.column_stack([gy[ok] - n0, gx[ok] - e0, layers.depth[ok]]))
-    cloud = np.column_stack([cat["east"], cat["north"], cat["depth"].astype(np.float64)])
+    cloud = np.column_stack([cat["east"], cat["north"], cat["depth"].astype(np.float64)]) if keep_cloud else None
     attrs = {"method": settings["method"], "samples": samples, "resolution_m": grid.resolution_m,
-             "frames": k, "points": int(len(cloud)), "reconstructed_points_gated": gated,
+             "frames": k, "points": int(len(cat["depth"])), "reconstructed_points_gated": gated,
              "cell_rule": (f"measured soundings alone where a cell holds >= {gridding.DENSE}, else with the "
                            f"reconstruction; median with a {gridding.GATE_K:g}-sigma outlier gate; mean of the kept"),
              "input": "; ".join(f"{Path(s.path).name}: {s.describe}" for s in survey.sources),
@@ -518,7 +526,8 @@ def survey_map(survey: Survey, recon=None, *, grid: gridding.Grid | None = None,
                      steps=int(steps or recon.cfg.sample_steps),
                      guidance=float(recon.cfg.guidance if guidance is None else guidance),
                      points_per_frame=int(points or recon.m))
-    smap = SurveyMap(grid, layers, slope, rough, occ_layer, cloud, cat["var"].astype(np.float64), cat["measured"],
+    smap = SurveyMap(grid, layers, slope, rough, occ_layer, cloud, cat["var"] if keep_cloud else None,
+                     cat["measured"] if keep_cloud else None,
                      survey.crs, k, attrs)
     if store is not None and (scratch is not None or not keep_parts):
         store.remove()
@@ -644,6 +653,8 @@ def write_map(smap: SurveyMap, dest, attrs: dict | None = None, cloud=None) -> P
     if cloud is None:
         grid_file()
     else:
+        if smap.cloud is None:
+            raise ValueError("the map kept no points (survey_map(keep_cloud=False)): no cloud to write")
         crs = smap.crs.crs if smap.crs is not None else None
         rasters.write_points(cloud, smap.cloud, crs=crs, variance=smap.cloud_variance)
         try:
