@@ -412,6 +412,29 @@ def markdown(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def verdict(notebook: str, folder: Path | None = None) -> str:
+    """The claims ``notebook`` checks, as Markdown: one line per claim with its verdict, our numbers
+    and the paper's, from the figure JSONs in ``folder`` (default: this run's figures folder).
+    Empty when the notebook checks no claim of the table."""
+    rows = [r for r in summary(folder) if r["notebook"] == notebook]
+    if not rows:
+        return ""
+    lines = [f"**Verdict** ({sum(r['holds'] is True for r in rows)} of {len(rows)} claims hold; the numbers are "
+             f"this package's own simulation and sonar, so compare orderings with the paper, not absolute values):", ""]
+    for r in rows:
+        lines.append(f"- {_mark(r['holds'])}: {r['claim']}. Ours: {r['ours']}. Paper: {r['paper']}.")
+    return "\n".join(lines)
+
+
+def show_verdict(notebook: str, folder: Path | None = None) -> str:
+    """Display :func:`verdict` in a notebook (and return it)."""
+    from IPython.display import Markdown, display
+
+    text = verdict(notebook, folder) or f"*`{notebook}` checks no claim of the claims table.*"
+    display(Markdown(text))
+    return text
+
+
 def _preset(path: Path) -> str | None:
     """The preset a figure JSON was made with (from its provenance), if the file exists."""
     for p in (path, *sorted(path.parent.glob(path.stem + "_*.json"))):
