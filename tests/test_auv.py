@@ -1,7 +1,7 @@
 """Tests of studyutils.sim.auv: the REMUS 100 / torpedo model (paper eqs. 7-10).
 
 Each test checks against something independent of the module's code: the numbers of Fossen's
-reference implementation (reference/nav-anchors.md sec. 4.2), elementary rotations, finite
+reference implementation (docs/navigation.md, "Vehicle model"), elementary rotations, finite
 differences, the explicit m2c matrix, a fine-step integration, or plain physics.
 """
 

@@ -212,6 +212,7 @@ def test_scale_two_and_point_outputs_with_the_crs(tmp_path):
     las = laspy.read(cloud)
     assert las.header.parse_crs().to_epsg() == 32631
     assert -20 < float(np.median(las.z)) < -10  # z up: the ~15 m seabed is at about -15 m
+    assert 0 < int(np.sum(las.measured)) < len(las.points)  # soundings and reconstructed points, flagged
     rec = tmp_path / "r.las"
     assert cli.main(["reconstruct", "--input", str(path), "--checkpoint", str(CKPT), "--output", str(rec)]) == 0
     assert laspy.read(rec).header.parse_crs().to_epsg() == 32631

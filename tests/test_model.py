@@ -30,9 +30,10 @@ def test_sampler_recovers_a_known_offset_field_with_an_exact_oracle(schedule, st
 
 
 def test_the_literal_scheduler_leaves_the_training_distribution_and_the_twin_does_not():
-    # DESIGN.md sec. 11: DPM-Solver built from the raw cosine betas and stepped on the offsets
-    # divides by sqrt(abar_t): even with an exact oracle its intermediate offsets jump to tens of
-    # metres, where a learned net has never been trained (sigma_t <= 1 m), so a real model diverges.
+    # docs/model.md, "Sampler: DPM-Solver on the VP twin": DPM-Solver built from the raw cosine
+    # betas and stepped on the offsets divides by sqrt(abar_t): even with an exact oracle its
+    # intermediate offsets jump to tens of metres, where a learned net has never been trained
+    # (sigma_t <= 1 m), so a real model diverges.
     sch = diffusion.Schedule("cosine")
     g = torch.Generator().manual_seed(1)
     x_init, d = torch.zeros(200, 3), torch.randn(200, 3, generator=g) * 0.5

@@ -213,7 +213,7 @@ def _as_points(points, variance, dest: Path) -> tuple[np.ndarray, np.ndarray | N
     return pts, var
 
 
-def write_points(path, points, crs=None, variance=None) -> Path:
+def write_points(path, points, crs=None, variance=None, measured=None) -> Path:
     """Write a georeferenced point cloud as LAS, LAZ or PLY, chosen by the suffix.
 
     Parameters
@@ -228,6 +228,9 @@ def write_points(path, points, crs=None, variance=None) -> Path:
     variance : array_like, shape (N,), optional
         Per-point depth variance (m^2): a float32 extra dimension ``variance`` in LAS/LAZ, a
         float32 vertex property ``variance`` in PLY.
+    measured : array_like of bool, shape (N,), optional
+        LAS/LAZ only: a uint8 extra dimension ``measured`` (1 for a sonar sounding, 0 for a
+        reconstructed point).
 
     Returns
     -------
@@ -247,16 +250,20 @@ def write_points(path, points, crs=None, variance=None) -> Path:
     if suffix not in POINT_SUFFIXES:
         raise ValueError(f"{dest}: the suffix must be one of {', '.join(POINT_SUFFIXES)}")
     pts, var = _as_points(points, variance, dest)
+    if measured is not None:
+        measured = np.asarray(measured, dtype=bool)
+        if measured.shape != (len(pts),):
+            raise ValueError(f"{dest}: measured must be ({len(pts)},), got {measured.shape}")
     crs = None if crs is None else pyproj.CRS.from_user_input(crs)
     up = pts * np.array([1.0, 1.0, -1.0])
     if suffix == ".ply":
         return _write_ply(dest, up, crs, var)
     if crs is None:
         raise ValueError(f"{dest}: the point cloud has no CRS: give one (crs=EPSG code or pyproj.CRS)")
-    return _write_las(dest, up, crs, var)
+    return _write_las(dest, up, crs, var, measured)
 
 
-def _write_las(dest: Path, up: np.ndarray, crs, var: np.ndarray | None) -> Path:
+def _write_las(dest: Path, up: np.ndarray, crs, var: np.ndarray | None, measured: np.ndarray | None = None) -> Path:
     import laspy
 
     header = laspy.LasHeader(point_format=6, version="1.4")
@@ -266,10 +273,15 @@ def _write_las(dest: Path, up: np.ndarray, crs, var: np.ndarray | None) -> Path:
     if var is not None:
         header.add_extra_dim(laspy.ExtraBytesParams(name="variance", type=np.float32,
                                                     description="depth variance m^2"))
+    if measured is not None:
+        header.add_extra_dim(laspy.ExtraBytesParams(name="measured", type=np.uint8,
+                                                    description="1 sounding, 0 reconstructed"))
     las = laspy.LasData(header)
     las.x, las.y, las.z = up[:, 0], up[:, 1], up[:, 2]
     if var is not None:
         las.variance = var
+    if measured is not None:
+        las.measured = measured.astype(np.uint8)
     with atomic_path(dest) as tmp:
         las.write(tmp, do_compress=dest.suffix.lower() == ".laz")
     return dest

@@ -2,9 +2,10 @@
 
 The paper feeds raw EM2040 frames of its real dataset to the model trained in simulation and
 reports CD 0.8094 m against a ground truth stitched from the same survey. That dataset is not
-reachable offline; DESIGN.md sec. 6.3 substitutes the R2Sonic XTF file (923 pings x 256 beams,
-about 10 m depth) and takes real noise and outlier statistics from the NOAA EM302 GSF file.
-This module holds the geometry and statistics that the real-data notebook needs:
+reachable offline; the package substitutes the R2Sonic XTF file (923 pings x 256 beams,
+about 10 m depth; docs/data.md, "Real multibeam files") and takes real noise and outlier
+statistics from the NOAA EM302 GSF file. This module holds the geometry and statistics that
+the real-data notebook needs:
 
 * :func:`stitch_map`        all (georeferenced) soundings of a survey -> one map: a robust
   per-column depth gate, then voxel averaging (the rule the simulated datasets use, written
@@ -17,7 +18,7 @@ This module holds the geometry and statistics that the real-data notebook needs:
 * :class:`SwathFrame` / :func:`swath_frames`  the input, previous-frame and footprint
   soundings of each window, split into input pings and held-out pings.
 * :func:`local_plane_residuals` / :func:`beam_angle_statistics`  depth noise as a robust
-  std in % of depth and rejected-beam rates, per beam-angle bin (reference/data.md sec. 4).
+  std in % of depth and rejected-beam rates, per beam-angle bin (docs/data.md, "Sonar noise model").
 * :func:`timed`             a call and its wall-clock seconds (per-frame runtimes).
 
 Arrays are NED (x north, y east, z down), metres, unless a docstring says otherwise.
@@ -36,7 +37,7 @@ from studyutils.study.checks import as_cloud
 MAD_TO_STD = 1.482_602_218_505_602
 """std / median absolute deviation for a Gaussian."""
 ANGLE_BINS_DEG = (0.0, 30.0, 40.0, 50.0, 60.0)
-"""|beam angle| bin edges of the EX1811 reject statistics (reference/data.md sec. 4)."""
+"""|beam angle| bin edges of the EX1811 reject statistics (docs/data.md, "Sonar noise model")."""
 
 
 # ------------------------------------------------------------------------------------ stitching

@@ -656,7 +656,9 @@ def write_map(smap: SurveyMap, dest, attrs: dict | None = None, cloud=None) -> P
         if smap.cloud is None:
             raise ValueError("the map kept no points (survey_map(keep_cloud=False)): no cloud to write")
         crs = smap.crs.crs if smap.crs is not None else None
-        rasters.write_points(cloud, smap.cloud, crs=crs, variance=smap.cloud_variance)
+        las = Path(cloud).suffix.lower() in (".las", ".laz")
+        rasters.write_points(cloud, smap.cloud, crs=crs, variance=smap.cloud_variance,
+                             measured=smap.cloud_measured if las else None)
         try:
             grid_file()
         except BaseException:

@@ -12,7 +12,7 @@ One MPPI iteration (:meth:`MPPI.command`), controls U (T, nu) centred at trim:
 2. Roll out x_{t+1} = F(x_t, v_{k,t}) (``auv.rollout``, zero-order hold, 5 substeps of 0.1 s) and
    cost S_k = phi(x_T) + sum_t q(x_t) + gamma sum_t (u_t - trim)^T Sigma^-1 eps_{k,t}; gamma = 0
    (alpha = 1): the importance term drives the rpm to zero unless controls sit at trim
-   (reference/nav-anchors.md sec. 3.2, trap 3).
+   (docs/navigation.md, "MPPI settings").
 3. w_k = exp(-(S_k - min S) / lambda) / sum_j (...)        (log-sum-exp, never overflows).
 4. U <- clip(U + SG(sum_k w_k eps_k)), a Savitzky-Golay filter along time on the update.
 5. Apply u_0; warm start: shift U left by one step and append trim.
@@ -54,12 +54,12 @@ class CostWeights:
     alt = depth(x, y) - z is the altitude above the map's seabed (m, NED), reduced by
     ``depth_sigma_k`` standard deviations of the map's variance (0: the mean surface).
 
-    The paper gives no weights. These follow the reference's quick closed-loop check
-    (reference/nav-anchors.md sec. 6b), retuned here with lambda = 3 on a 12 m ridge and a flat
+    The paper gives no weights. These follow a first quick closed-loop check
+    (docs/navigation.md, "Cost weights"), retuned here with lambda = 3 on a 12 m ridge and a flat
     seabed (tests/test_planner.py): altitude 6.0 +- 0.05 m in cruise, ESS about 50-120 of 512.
-    Two changes from the reference: the crash penalty is paid once per rollout, not per step
+    Two changes from that check: the crash penalty is paid once per rollout, not per step
     (per step, a crash later in the horizon is cheaper, so the planner slowed down in front of
-    the ridge and then lacked the speed to climb), and progress is 50x the reference's
+    the ridge and then lacked the speed to climb), and progress is 50x that check's
     w_g = 0.02, plus a terminal distance (otherwise a 15-20 m lateral drift costs less than
     lambda and goes uncorrected), with the minimum-speed bound raised to 1 m/s at weight 200.
     """
@@ -100,7 +100,8 @@ class CostWeights:
 
 @dataclass(frozen=True)
 class MPPIConfig:
-    """MPPI settings (DESIGN.md sec. 8): 20 steps of 0.5 s (10 s at 2 Hz), K = 512, gamma = 0.
+    """MPPI settings (docs/navigation.md, "MPPI settings"): 20 steps of 0.5 s (10 s at 2 Hz),
+    K = 512, gamma = 0.
 
     Controls are (rudder rad, stern plane rad, rpm); Sigma = diag(noise_std^2). ``u_min`` /
     ``u_max`` default to the vehicle's saturation, rpm in [0, n_max].

@@ -1,14 +1,14 @@
 """The training loop shared by the diffusion model and the upsampling baselines.
 
-Every method trains the same way (DESIGN.md sec. 5): one frame per step in a random order redrawn
-each epoch, the lr set per epoch, a wall-time and a step budget (whichever is spent first), a CSV
-loss log, a resumable ``last.pt`` (weights, optimiser, step, random states) every
+Every method trains the same way (docs/model.md, "Training recipe"): one frame per step in a random
+order redrawn each epoch, the lr set per epoch, a wall-time and a step budget (whichever is spent
+first), a CSV loss log, a resumable ``last.pt`` (weights, optimiser, step, random states) every
 ``checkpoint_every_steps`` steps, and at the end an exported checkpoint (fp16 weights, no
 optimiser) with a JSON sidecar. With a validation score (``Recipe.validate``) and
 ``validate_every_steps`` > 0, the run trains as long as the validation score still improves: it
 scores the network every that many steps, keeps the best weights in ``best.pt``, stops once
-``patience`` validations in a row have not improved on the best by ``min_improvement``
-(relative), and exports the best weights. What differs between methods -- the network, how a step draws its
+``patience`` validations in a row have not improved on the best by ``min_improvement`` (relative),
+and exports the best weights. What differs between methods -- the network, how a step draws its
 input and computes the loss, the lr, what the checkpoint holds besides the weights -- comes in a
 :class:`Recipe`; :func:`run` does the rest::
 

@@ -5,9 +5,10 @@ that frame's sensor coordinates. Methods:
 
 * ``raw``        the input frame itself (N points, not gated): the reference "do nothing";
 * ``gated``      the outlier-gated input itself: what every method starts from, and what a
-  reconstruction must beat (DESIGN.md sec. 5);
+  reconstruction must beat (docs/decisions.md, "The gated input as yardstick");
 * ``mid_i_raw``  Mid-I on the raw (ungated) input;
-* ``mid_i``      Mid-I on the outlier-gated input (the baseline to beat, DESIGN.md sec. 11);
+* ``mid_i``      Mid-I on the outlier-gated input (the baseline to beat; docs/model.md,
+  "Outlier gate");
 * ``gp``         the sparse GP on the gated input;
 * ``x_t``        the local diffusion's starting point x_T (gated input spread to r x N + N(0, 1 m^2)):
   not a paper method, the yardstick of what the reverse process adds;

@@ -1,4 +1,4 @@
-"""Reconstruction metrics: Chamfer distance (paper eq. 11) and F-score (DESIGN.md sec. 7).
+"""Reconstruction metrics: Chamfer distance (paper eq. 11) and F-score (docs/metrics.md, "F-score").
 
 * ``chamfer_distance``: CD = mean_y min_g |y - g| + mean_g min_y |g - y|, Euclidean distances
   (not squared), the *sum* of the two means, in metres, as paper eq. 11. LiDiff reports half of

@@ -1,12 +1,13 @@
 """Training and checkpoints of the diffusion model.
 
-``python -m studyutils train --dataset ur --variant ours --preset full`` runs :func:`train`:
-Adam, batch 1, the lr halved every 5 epochs down to a floor (DESIGN.md sec. 5), a progress bar,
-a CSV loss log, and a resumable checkpoint (model, optimiser, step, random states) every few
-hundred steps -- the loop of :mod:`studyutils.recon.loop`, shared with the upsampling baselines.
-At the end the model is exported (fp16 weights, no optimiser) with its config, variant, dataset
-key, code version and log, which is what ships in ``data/checkpoints/``; :func:`load_checkpoint`
-reads it back. Whole surveys are reconstructed frame by frame by :mod:`studyutils.recon.survey`.
+``python -m studyutils train --dataset ur --variant ours --preset full`` runs :func:`train`: Adam,
+batch 1, the lr halved every 5 epochs down to a floor (docs/model.md, "Training recipe"), a
+progress bar, a CSV loss log, and a resumable checkpoint (model, optimiser, step, random states)
+every few hundred steps -- the loop of :mod:`studyutils.recon.loop`, shared with the upsampling
+baselines. At the end the model is exported (fp16 weights, no optimiser) with its config, variant,
+dataset key, code version and log, which is what ships in ``data/checkpoints/``;
+:func:`load_checkpoint` reads it back. Whole surveys are reconstructed frame by frame by
+:mod:`studyutils.recon.survey`.
 
 Under ``torchrun`` (``WORLD_SIZE`` > 1) the same command trains with DistributedDataParallel
 (nccl on GPUs, gloo on CPUs): each rank takes every WORLD_SIZE-th frame and rank 0 writes the

@@ -1,4 +1,4 @@
-"""Sampling settings chosen on the validation split (DESIGN.md sec. 5: validation chooses, test reports).
+"""Sampling settings chosen on the validation split (docs/decisions.md, "Validation chooses, test reports").
 
 The guidance weight w (eq. 6) and the number of solver steps need no retraining, so they are
 picked after training, on validation frames only: :func:`sampling_sweep` scores a grid of (w,

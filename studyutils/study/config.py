@@ -1,6 +1,6 @@
 """Study configuration: frozen dataclasses with the paper's values as defaults, and presets.
 
-Three presets share one set of fields (DESIGN.md sec. 4):
+Three presets share one set of fields (docs/architecture.md, "Presets"):
 
 * ``paper`` -- the paper's sizes; meant for a GPU.
 * ``full``  -- the study default on 2 CPU cores (the shipped checkpoints and ``figures/``).
@@ -62,7 +62,7 @@ frames at about a fifth of its time) and ``study`` (the checkpoint's own guidanc
 
 @dataclass(frozen=True)
 class ModelConfig:
-    """The reconstruction network and its diffusion process (paper Sec. IV; DESIGN.md sec. 5)."""
+    """The reconstruction network and its diffusion process (paper Sec. IV; docs/model.md)."""
 
     variant: str = "ours"
     """``lidiff`` | ``ours_s`` (spatial attention) | ``ours_t`` (temporal) | ``ours`` (both) | ``pudm``."""
@@ -85,7 +85,8 @@ class ModelConfig:
     """gamma of the noise regulariser (mean^2 + (std - 1)^2 over every predicted scalar; paper and
     LiDiff: 5). On a seabed the tangential noise cannot be predicted from a surface sample, so the
     regulariser pushes the normal component to std 1.3-2.0 at every t and the denoiser injects
-    noise at small t (DESIGN.md sec. 12); the CPU presets use 0 (plain eps-prediction MSE)."""
+    noise at small t (docs/decisions.md, "No noise regulariser on the CPU presets"); the CPU
+    presets use 0 (plain eps-prediction MSE)."""
     point_knn: int = 8
     """k: every noisy point sees the offsets to its k nearest input points (the point branch,
     SPVConv-style, fused with the voxel features before the head); 0 = LiDiff's head only."""
@@ -116,7 +117,7 @@ class ModelConfig:
     """The plane's weight in that blend, in [0, 1] (1: the plane's depth, 0: the generated)."""
     gate_m: float = 1.0
     """Input outlier gate: drop points whose depth is farther than this from the median of their
-    16 horizontal neighbours (DESIGN.md sec. 11)."""
+    16 horizontal neighbours (docs/model.md, "Outlier gate")."""
     past_frames: int = 0
     """K: the largest number of past frames whose returns, moved into frame i's coordinates by
     the odometry and cropped to its footprint, join the condition X_i in training
@@ -157,7 +158,8 @@ class ModelConfig:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Optimisation (DESIGN.md sec. 5): Adam 1e-3, batch 1, lr halved every 5 epochs, floor 1e-4."""
+    """Optimisation (docs/model.md, "Training recipe"): Adam 1e-3, batch 1, lr halved every 5
+    epochs, floor 1e-4."""
 
     lr: float = 1e-3
     lr_floor: float = 1e-4
@@ -183,7 +185,7 @@ class TrainConfig:
     min_points_per_frame: int = 1000
     """Input density varied per step: each training frame keeps n input points, n drawn
     log-uniformly from [min_points_per_frame, N] (every point of a smaller frame), so that one
-    checkpoint serves sparse and dense frames alike (DESIGN.md sec. 5, "any density in")."""
+    checkpoint serves sparse and dense frames alike (docs/model.md, "Any density in")."""
 
 
 @dataclass(frozen=True)

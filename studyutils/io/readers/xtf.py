@@ -11,14 +11,14 @@ read through a read-only memory map.
 
 Q0 quality nibble (one per beam, 8 per big-endian u32, the first beam in the high nibble), bits
 from high to low: 3 phase detect, 2 magnitude detect, 1 colinearity filter passed, 0 brightness
-filter passed. Sources: ``../shared/reference/`` holds no BTH0 bit definitions (``data.md`` only
-says BTH0 needs its own decoder); CIDCO-dev/MBES-lib (the repository the R2Sonic test file comes
-from), ``src/datagrams/xtf/vendors/QuinsyR2Sonic.hpp`` @ e5bb2bf, documents Q0 as "8 groups of 4
-flags bits (phase detect, magnitude detect, reserved, reserved), packed left-to-right"; other
-public R2Sonic decoders quote R2Sonic's later text "(phase detect, magnitude detect,
-colinearity, brightness)". On the San Francisco Bay file every beam is 0b1011 (phase) or 0b0111
-(magnitude): the nibble says which detector was used and rejects nothing, so the beams that are
-outliers have to be found from the data (:func:`median_residual_gate`).
+filter passed. Sources: the project's notes hold no BTH0 bit definitions (docs/data.md, "Real
+multibeam files", says only that this reader decodes BTH0 itself); CIDCO-dev/MBES-lib (the
+repository the R2Sonic test file comes from), ``src/datagrams/xtf/vendors/QuinsyR2Sonic.hpp`` @
+e5bb2bf, documents Q0 as "8 groups of 4 flags bits (phase detect, magnitude detect, reserved,
+reserved), packed left-to-right"; other public R2Sonic decoders quote R2Sonic's later text "(phase
+detect, magnitude detect, colinearity, brightness)". On the San Francisco Bay file every beam is
+0b1011 (phase) or 0b0111 (magnitude): the nibble says which detector was used and rejects nothing,
+so the beams that are outliers have to be found from the data (:func:`median_residual_gate`).
 """
 
 from __future__ import annotations
