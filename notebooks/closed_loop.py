@@ -35,7 +35,8 @@
 # for the computer: the time per sonar period is measured against the 1 s budget but a slow
 # reconstruction does not delay the map. The route is Table III's (150 m across three ridges,
 # start and goal 15 m above the seabed; quick mode: its first 45 m), 3 seeds per method (quick:
-# 1), K = 512 (quick: 128), 1 m map cells (quick: 2 m, the quick preset's 600-point frames).
+# 1), K = 512 (quick: 128), 1 m map cells (quick: 2 m, the quick preset's 600-point frames);
+# the parameters `N_SEEDS`, `NUM_SAMPLES` and `MAP_RESOLUTION_M` change them.
 #
 # **Outputs:** `closed_loop.png` (the paths over the true seabed and each method's final map),
 # `closed_loop_clearance.png` (true clearance over time), `closed_loop_table.png` (the table)
@@ -48,6 +49,17 @@
 # %% tags=["parameters"]
 QUICK: bool = False
 SEED: int = 0
+N_SEEDS: int = 0  # runs per method (seeds); 0: 1 in quick mode, 3 in full mode
+NUM_SAMPLES: int = 0  # MPPI samples K; 0: 128 in quick mode, 512 in full mode
+MAP_RESOLUTION_M: float = 0.0  # map cell size (m); 0: 2.0 in quick mode, 1.0 in full mode
+
+# %% [markdown]
+# ## The committed results
+# What `make figures` gave at the commit named below; every cell after this one recomputes it.
+
+# %%
+from studyutils.study import figures
+figures.show_committed("closed_loop");  # the semicolon: show the figures, not the list of their paths
 
 # %%
 import matplotlib.pyplot as plt
@@ -61,6 +73,9 @@ from studyutils.study import config, figures, plots
 CFG = config.preset_for(QUICK, SEED)
 METHODS = {"raw": "raw input", "mid_i": "Mid-I (gated)", "ours": "Ours"}
 COLOURS = {"raw": "0.35", "mid_i": "tab:orange", "ours": "tab:red"}
+# paths that overlap stay separable: the thickest below, the thinnest on top, each its own line style
+STYLES = {"raw": {"ls": "-", "lw": 4.0, "zorder": 2}, "mid_i": {"ls": "--", "lw": 2.4, "zorder": 3},
+          "ours": {"ls": "-", "lw": 1.1, "zorder": 4}}
 # the fast sampler: tab4_runtime's choice, the cheapest (guidance, steps) whose CD on validation
 # frames lies within 2 % of 50 steps at the preset's guidance (`tab4_runtime_steps.json` in this
 # mode's figures folder; the committed one in full mode). Where tab4_runtime has not run in this
@@ -75,9 +90,10 @@ except FileNotFoundError:
 START_XY = np.array([310.0, 520.0])               # Table III's route (north, east), m
 GOAL_FULL_XY = np.array([385.0, 650.0])
 GOAL_XY = START_XY + (45.0 / 150.0) * (GOAL_FULL_XY - START_XY) if QUICK else GOAL_FULL_XY
-N_SEEDS = 1 if QUICK else 3
+N_SEEDS = N_SEEDS or (1 if QUICK else 3)
 LOOP = cl.ClosedLoopConfig(beam_resolution_deg=CFG.data.beam_resolution_deg, points_per_frame=CFG.data.points_per_frame,
-                           num_samples=128 if QUICK else 512, map_resolution_m=2.0 if QUICK else 1.0,
+                           num_samples=NUM_SAMPLES or (128 if QUICK else 512),
+                           map_resolution_m=MAP_RESOLUTION_M or (2.0 if QUICK else 1.0),
                            duration_s=80.0 if QUICK else 200.0)
 print(CFG.preset, LOOP, f"route {np.linalg.norm(GOAL_XY - START_XY):.0f} m, {N_SEEDS} seed(s)")
 
@@ -142,8 +158,11 @@ for r in rows:
 
 # %% [markdown]
 # ## The paths over the true seabed, and each method's final map
-# Left: the true seabed around the route with every run's path (seed 0 thick). Right: the
-# final map of each method's seed-0 run (white: never observed), its path on top.
+# Left: the true seabed around the route with every run's path (seed 0 at full width, the
+# other seeds at half width). The paths of the three maps often run on top of each other, so
+# each method has its own colour, line style and width (raw input: wide grey, below; Mid-I:
+# dashed orange; Ours: thin red, on top). Right: the final map of each method's seed-0 run
+# (white: never observed), its path on top.
 
 # %%
 margin = 30.0
@@ -157,7 +176,9 @@ im = axes[0].imshow(-true_crop, origin="lower", extent=(surface.y[iy][0], surfac
                     surface.x[ix][-1]), cmap="viridis", vmin=vmin, vmax=vmax)
 for m in METHODS:
     for k, r in enumerate(runs[m]):
-        axes[0].plot(r.states[:, 1], r.states[:, 0], color=COLOURS[m], lw=2 if k == 0 else 0.8,
+        st = STYLES[m]
+        axes[0].plot(r.states[:, 1], r.states[:, 0], color=COLOURS[m], ls=st["ls"], zorder=st["zorder"] + (0 if k == 0 else 0.5),
+                     lw=st["lw"] if k == 0 else 0.5 * st["lw"], alpha=1.0 if k == 0 else 0.7,
                      label=f"{METHODS[m]}: {table[m]['n_reached']}/{N_SEEDS} reached" if k == 0 else None)
 axes[0].set(title="true seabed and every run", xlabel="east (m)", ylabel="north (m)")
 cmap = plt.get_cmap("viridis").copy(); cmap.set_bad("white")
@@ -170,7 +191,7 @@ for ax, m in zip(axes[1:], METHODS):
     ax.plot(r.states[:, 1], r.states[:, 0], color="r", lw=1.5)
     ax.set(title=f"{METHODS[m]}: final map, seed 0 ({r.stop_reason}, {r.t[-1]:.0f} s)", xlabel="east (m)")
 for ax in axes:
-    ax.plot(*START_XY[::-1], "wo", ms=8, mec="k"); ax.plot(*GOAL_XY[::-1], "w*", ms=14, mec="k")
+    ax.plot(*START_XY[::-1], "wo", ms=8, mec="k", zorder=6); ax.plot(*GOAL_XY[::-1], "w*", ms=14, mec="k", zorder=6)
     ax.set(xlim=ext[:2], ylim=ext[2:], aspect="equal")
 axes[0].legend(loc="upper left", fontsize=8)
 fig.colorbar(im, ax=axes, label="seabed height (m, -depth)", shrink=0.8)
@@ -184,7 +205,9 @@ figures.save_figure(fig, "closed_loop", {"paths": {m: [r.states[:, :3] for r in 
 fig, ax = plt.subplots(figsize=(11, 4), layout="constrained")
 for m in METHODS:
     for k, r in enumerate(runs[m]):
-        ax.plot(r.clearance_t, r.clearance, color=COLOURS[m], lw=1.5 if k == 0 else 0.7, alpha=1 if k == 0 else 0.6,
+        st = STYLES[m]
+        ax.plot(r.clearance_t, r.clearance, color=COLOURS[m], ls=st["ls"], zorder=st["zorder"],
+                lw=0.6 * st["lw"] if k == 0 else 0.3 * st["lw"], alpha=1 if k == 0 else 0.6,
                 label=f"{METHODS[m]} (min {table[m]['min_clearance_m']:.2f} m)" if k == 0 else None)
 ax.axhline(LOOP.cost_weights.hard_clearance_m, color="r", ls=":", lw=1, label="planner's hard clearance")
 ax.axhline(LOOP.altitude_m, color="k", ls="--", lw=0.8, label="target altitude")
@@ -258,5 +281,12 @@ meaningful = {"mid_i_runs_reach_goal_without_collision": table["mid_i"]["n_reach
 print(meaningful)
 assert all(meaningful.values()), meaningful
 
+# %% [markdown]
+# ## Verdict
+# The lines below are generated from this run's figure JSONs (`claims.show_verdict`), so they
+# never go stale; the package versions of this run follow them.
+
 # %%
+from studyutils.study import claims
+claims.show_verdict("closed_loop")
 figures.provenance(CFG)["packages"]

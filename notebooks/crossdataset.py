@@ -29,6 +29,16 @@
 # %% tags=["parameters"]
 QUICK: bool = False
 SEED: int = 0
+TEST_EVERY: int = 1  # score every TEST_EVERY-th RMTerrain-like test frame (1: all of them)
+BOOTSTRAP_RESAMPLES: int = 2000  # resamples of the paired bootstrap interval
+
+# %% [markdown]
+# ## The committed results
+# What `make figures` gave at the commit named below; every cell after this one recomputes it.
+
+# %%
+from studyutils.study import figures
+figures.show_committed("crossdataset");  # the semicolon: show the figures, not the list of their paths
 
 # %%
 import matplotlib.pyplot as plt
@@ -41,7 +51,7 @@ from studyutils.study import config, figures, stats
 CFG = config.preset_for(QUICK, SEED)
 PAPER = {"ur->rm": 1.9081, "rm->rm": 1.2808, "gp": 4.8034}
 ds = dsm.build_dataset(CFG, "rm", progress=False)
-idx = ds.indices("test")
+idx = ds.indices("test")[::TEST_EVERY]
 
 # %% [markdown]
 # ## The same RMTerrain test frames, three ways
@@ -62,7 +72,8 @@ for k, r in runs.items():
 fig, ax = plt.subplots(figsize=(9, 3.8), layout="constrained")
 for k, r in runs.items():
     ax.plot(r["frames"], r["cd_m"], ".-", label=f"{k}: mean {r['cd_mean']:.3f} m")
-ax.set(xlabel="RMTerrain-like test frame", ylabel="CD (m)", title="Cross-dataset test (model: ours)")
+ax.set(xlabel="RMTerrain-like test frame", ylabel="CD (m)",
+       title="Cross-dataset test (model: ours)\norderings, not absolute values, compare with the paper (own simulation)")
 ax.legend()
 summary = {k: {"cd_mean": r["cd_mean"], "cd_std": r["cd_std"], "fscore_mean": r["fscore_mean"]} for k, r in runs.items()}
 figures.save_figure(fig, "crossdataset", {"summary": summary, "per_frame": runs, "paper": PAPER}, CFG)
@@ -72,14 +83,15 @@ figures.save_figure(fig, "crossdataset", {"summary": summary, "per_frame": runs,
 # Verdicts printed and stored (CLAIM NOT REPRODUCED where one fails); the asserts check that
 # each run covered every test frame with finite scores. "Transfer costs accuracy" is read as in
 # `fig06_sensitivity`: the paired bootstrap 90 % interval of the per-frame CD difference (UR-trained
-# minus RM-trained, `stats.paired_bootstrap`, 2,000 resamples) lies wholly above zero; a difference
-# of means alone could be noise.
+# minus RM-trained, `stats.paired_bootstrap`, `BOOTSTRAP_RESAMPLES` = 2,000 resamples by
+# default) lies wholly above zero; a difference of means alone could be noise.
 
 # %%
 verdicts = {"UR-trained beats GP on RM": bool(runs["ur->rm"]["cd_mean"] < runs["gp"]["cd_mean"])}
 interval = None
 if "rm->rm" in runs:
-    interval = stats.paired_bootstrap(runs["ur->rm"]["cd_m"], runs["rm->rm"]["cd_m"], np.random.default_rng(0))
+    interval = stats.paired_bootstrap(runs["ur->rm"]["cd_m"], runs["rm->rm"]["cd_m"], np.random.default_rng(0),
+                                      n_boot=BOOTSTRAP_RESAMPLES)
     print(f"CD UR-trained - RM-trained: {interval[0]:+.4f} m (90 % CI {interval[1]:+.4f} .. {interval[2]:+.4f})")
     verdicts["transfer costs accuracy (UR->RM worse than RM->RM)"] = bool(interval[1] > 0)
 for k, v in verdicts.items():
@@ -88,5 +100,12 @@ figures.save_numbers("crossdataset_claims", {"verdicts": verdicts, "summary": su
 assert all(len(r["cd_m"]) == len(idx) and np.isfinite(r["cd_m"]).all() for r in runs.values())
 assert "ur->rm" in runs and "gp" in runs
 
+# %% [markdown]
+# ## Verdict
+# The lines below are generated from this run's figure JSONs (`claims.show_verdict`), so they
+# never go stale; the package versions of this run follow them.
+
 # %%
+from studyutils.study import claims
+claims.show_verdict("crossdataset")
 figures.provenance(CFG)["packages"]

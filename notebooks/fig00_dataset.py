@@ -39,6 +39,16 @@
 # %% tags=["parameters"]
 QUICK: bool = False
 SEED: int = 0
+FOOTPRINT_EVERY: int = 10  # draw the footprint of one frame in FOOTPRINT_EVERY on the split map
+ALTITUDE_TOL_M: float = 1.0  # the check: mean altitude within this of the preset's 50 m / 35 m
+
+# %% [markdown]
+# ## The committed results
+# What `make figures` gave at the commit named below; every cell after this one recomputes it.
+
+# %%
+from studyutils.study import figures
+figures.show_committed("fig00_dataset");  # the semicolon: show the figures, not the list of their paths
 
 # %%
 import matplotlib.pyplot as plt
@@ -73,9 +83,9 @@ for fam, ds in data.items():
 
 # %% [markdown]
 # ## The terrains, the tracks and the split footprints
-# Each dot cloud is the footprint of one frame in ten (its noise-free ground truth), coloured by
-# split; grey frames are the ones the guard gaps drop. Right: the navigation tile (black square)
-# with its lawn-mower track.
+# Each dot cloud is the footprint of one frame in `FOOTPRINT_EVERY` (ten by default; its
+# noise-free ground truth), coloured by split; grey frames are the ones the guard gaps drop.
+# Right: the navigation tile (black square) with its lawn-mower track.
 
 # %%
 SPLIT_COLOURS = {0: "tab:blue", 1: "tab:orange", 2: "tab:red", -1: "0.6"}
@@ -83,7 +93,7 @@ fig, axes = plt.subplots(1, 3, figsize=(15, 9), layout="constrained")
 for ax, (fam, name) in zip(axes, FAMILIES.items()):
     s, ds = surfaces[fam], data[fam]
     ax.imshow(-s.depth, origin="lower", cmap="viridis", extent=(s.y[0], s.y[-1], s.x[0], s.x[-1]))
-    for i in range(0, len(ds), 10):
+    for i in range(0, len(ds), FOOTPRINT_EVERY):
         w = ds.to_world(i, "gt_clean")[::20]
         ax.scatter(w[:, 1], w[:, 0], s=1, color=SPLIT_COLOURS[int(ds.split[i])], alpha=0.5)
     track = ds.true_poses[:, :3, 3]
@@ -181,9 +191,10 @@ for r in rows:
 # %% [markdown]
 # ## Check: the paper's set-up holds
 # Frame counts are the preset's (the paper's 420 and 220 in full mode), the mean altitude is
-# within 1 m of 50 m and 35 m, and the split footprints are pairwise disjoint (an independent
-# 1 m raster of the noise-free footprints, not the code's own 2 m cells). Where we differ from the
-# paper (returns per ping, track length, GT size, stitching error) the table above says so.
+# within `ALTITUDE_TOL_M` (1 m by default) of 50 m and 35 m, and the split footprints are
+# pairwise disjoint (an independent 1 m raster of the noise-free footprints, not the code's own
+# 2 m cells). Where we differ from the paper (returns per ping, track length, GT size, stitching
+# error) the table above says so.
 
 # %%
 checks = {}
@@ -194,7 +205,7 @@ for fam, want_alt in (("ur", CFG.data.ur_altitude_m), ("rm", CFG.data.rm_altitud
     split_cells = {k: set().union(*(cells[i] for i in ds.indices(k))) for k in dsm.SPLITS}
     checks[fam] = {
         "frames": len(ds) == want_frames,
-        "altitude": abs(auv_stats[fam]["altitude_mean_m"] - want_alt) < 1.0,
+        "altitude": abs(auv_stats[fam]["altitude_mean_m"] - want_alt) < ALTITUDE_TOL_M,
         "train/val disjoint": not split_cells["train"] & split_cells["val"],
         "train/test disjoint": not split_cells["train"] & split_cells["test"],
         "val/test disjoint": not split_cells["val"] & split_cells["test"],
@@ -204,5 +215,12 @@ if not QUICK:
     assert (CFG.data.ur_frames, CFG.data.rm_frames) == (PAPER["ur"]["frames"], PAPER["rm"]["frames"])
 assert all(all(c.values()) for c in checks.values()), checks
 
+# %% [markdown]
+# ## Verdict
+# The lines below are generated from this run's figure JSONs (`claims.show_verdict`), so they
+# never go stale; the package versions of this run follow them.
+
 # %%
+from studyutils.study import claims
+claims.show_verdict("fig00_dataset")
 figures.provenance(CFG)["packages"]

@@ -13,7 +13,7 @@
 #
 # **Reproduces:** no figure of the paper directly. It shows the real bathymetry that gives the
 # simulated URTerrain-like and RMTerrain-like seabeds (paper Sec. VII-A) their macro shape
-# (DESIGN.md sec. 6.2).
+# (docs/data.md, "Real seabed grids").
 #
 # **Claim checked:** each grid, read through the data registry, has the resolution and the depth
 # range its source documents (the registry's stated values).
@@ -29,6 +29,17 @@
 # %% tags=["parameters"]
 QUICK: bool = False
 SEED: int = 0
+STRIDE: int = 0  # render every STRIDE-th cell; 0: 4 in quick mode, 1 in full mode (statistics use the whole grid)
+JD211_EXAGGERATION: float = 50.0  # vertical exaggeration of the JD211 block (2 m of relief)
+SEAMOUNT_EXAGGERATION: float = 3.0  # vertical exaggeration of the seamount window
+
+# %% [markdown]
+# ## The committed results
+# What `make figures` gave at the commit named below; every cell after this one recomputes it.
+
+# %%
+from studyutils.study import figures
+figures.show_committed("fig00_seabed_sources");  # the semicolon: show the figures, not the list of their paths
 
 # %%
 from studyutils.io import grids
@@ -36,7 +47,7 @@ from studyutils.study import config, figures, plots, render
 
 CFG = config.preset_for(QUICK, SEED)
 # in quick mode render coarser (every 4th cell); the statistics always use the whole grid
-STRIDE = 4 if QUICK else 1
+STRIDE = STRIDE or (4 if QUICK else 1)
 
 # %% [markdown]
 # ## Load every grid through the registry
@@ -70,8 +81,8 @@ figures.save_figure(fig, "fig00_seabed_sources", {"grids": stats}, CFG)
 # %% [markdown]
 # ## 3-D views (pyvista, off-screen)
 # An 800 m x 800 m fully valid block of JD211 (rows 600:1000, cols 500:900; vertical
-# exaggeration 50x, its relief is 2 m) and a 128 x 128-cell seamount window of `data_w_nans`
-# (true slopes).
+# exaggeration `JD211_EXAGGERATION`, 50x by default: its relief is 2 m) and a 128 x 128-cell
+# seamount window of `data_w_nans` (true slopes; vertical exaggeration `SEAMOUNT_EXAGGERATION`, 3x by default).
 
 # %%
 import numpy as np
@@ -80,7 +91,7 @@ jd = loaded["navo_jd211"].window(slice(600, 1000, STRIDE), slice(500, 900, STRID
 sm = loaded["gmt_seamounts"].window(slice(198, 326, max(1, STRIDE // 2)), slice(772, 900, max(1, STRIDE // 2)),
                                     "seamount window")
 views = []
-for g, exaggeration in ((jd, 50.0), (sm, 3.0)):
+for g, exaggeration in ((jd, JD211_EXAGGERATION), (sm, SEAMOUNT_EXAGGERATION)):
     ny, nx = g.heights.shape
     north = np.arange(ny) * g.resolution_m[1]
     east = np.arange(nx) * g.resolution_m[0]
@@ -126,5 +137,12 @@ for r in rows:
     print(f"{r[0]:14s} {r[1]:10g} {r[2]:8g} {str(r[3]):>10s} {r[4]:9.2f} {str(r[5]):>10s} {r[6]:9.2f} {r[7]}")
 assert all(r[-1] for r in rows), "a grid does not match its documented resolution, shape or depth range"
 
+# %% [markdown]
+# ## Verdict
+# The lines below are generated from this run's figure JSONs (`claims.show_verdict`), so they
+# never go stale; the package versions of this run follow them.
+
 # %%
+from studyutils.study import claims
+claims.show_verdict("fig00_seabed_sources")
 figures.provenance(CFG)["packages"]

@@ -23,7 +23,7 @@
 # **Deviations from the paper:** CPU sizes (full preset: N = 4,000 input points, 20,000 output
 # points, the paper's real-world density; widths 16-128, 2.9 M parameters, voxel 0.5 m, 10 solver
 # steps; the paper: 40,000 points, LiDiff's widths, 50 steps); guidance w = 4, chosen on the validation split (paper: 6). The
-# sampler runs DPM-Solver on the VP twin of the local process (DESIGN.md sec. 11). Beyond the
+# sampler runs DPM-Solver on the VP twin of the local process (docs/model.md, "Sampler: DPM-Solver on the VP twin"). Beyond the
 # paper: the whole gated frame conditions the network whatever its size, the start is
 # spread evenly over it, a point branch gives each noisy point sub-voxel features, and the noise
 # regulariser is off (gamma = 0); the last two sections show these.
@@ -36,6 +36,17 @@
 # %% tags=["parameters"]
 QUICK: bool = False
 SEED: int = 0
+GUIDANCE_SWEEP: list = []  # guidance weights w of the sweep; []: [1, 2, 4] in quick mode, [1, 2, 3, 4, 6] in full mode
+FORWARD_STEPS: list = [0, 250, 500, 750, 999]  # diffusion steps t shown in the forward-process figure
+STRIP_HALF_WIDTH_M: float = 5.0  # the side views show the points with |y| below this (m)
+
+# %% [markdown]
+# ## The committed results
+# What `make figures` gave at the commit named below; every cell after this one recomputes it.
+
+# %%
+from studyutils.study import figures
+figures.show_committed("fig02_local_diffusion");  # the semicolon: show the figures, not the list of their paths
 
 # %%
 import matplotlib.pyplot as plt
@@ -47,7 +58,7 @@ from studyutils.study import config, figures, seeding
 
 CFG = config.preset_for(QUICK, SEED)
 CKPT = train.shipped_checkpoint("ur", "ours", CFG.preset)
-GUIDANCE_SWEEP = [1.0, 2.0, 4.0] if QUICK else [1.0, 2.0, 3.0, 4.0, 6.0]
+GUIDANCE_SWEEP = GUIDANCE_SWEEP or ([1.0, 2.0, 4.0] if QUICK else [1.0, 2.0, 3.0, 4.0, 6.0])
 recon, ckpt_cfg, payload = train.load_checkpoint(CKPT, expect=CFG, fields=("data.points_per_frame", "data.gt_ratio"))
 print(f"{CKPT.name}: variant {ckpt_cfg.model.variant}, {payload['meta']['step']} steps, "
       f"{payload['meta']['train_s'] / 60:.1f} min of training")
@@ -56,14 +67,15 @@ print(f"{CKPT.name}: variant {ckpt_cfg.model.variant}, {payload['meta']['step']}
 # ## One validation frame
 # X_i (the sparse frame), X_{i-1} moved into frame i's coordinates with the odometry, and the
 # ground truth G_i cropped from the stitched map. The side view (along-track x against depth z)
-# of a 10 m strip across the swath centre shows the sonar noise and the outliers.
+# of a strip across the swath centre (2 x `STRIP_HALF_WIDTH_M`, 10 m by default) shows the sonar
+# noise and the outliers.
 
 # %%
 ds = dsm.build_dataset(CFG, "ur", progress=False)
 i = int(ds.indices("val")[len(ds.indices("val")) // 2])
 x_i, x_prev, g_i = ds.points[i].astype(float), ds.previous_in_frame(i).astype(float), ds.gt[i].astype(float)
 cond, prev = recon.prepare(x_i), recon.prepare(x_prev)  # every point that passes the outlier gate
-strip = lambda p: p[np.abs(p[:, 1]) < 5.0]  # noqa: E731
+strip = lambda p: p[np.abs(p[:, 1]) < STRIP_HALF_WIDTH_M]  # noqa: E731
 print(f"frame {i}: {len(x_i)} input points, {len(g_i)} GT points; the gate kept {len(cond)} of them")
 
 # %% [markdown]
@@ -77,7 +89,7 @@ print(f"frame {i}: {len(x_i)} input points, {len(g_i)} GT points; the gate kept 
 # %%
 sched = recon.schedule
 gen = seeding.torch_generator(SEED, "fig02/forward")
-steps_shown = [0, 250, 500, 750, 999]
+steps_shown = FORWARD_STEPS
 fig, axes = plt.subplots(1, len(steps_shown) + 1, figsize=(20, 3.6), layout="constrained")
 for ax, t in zip(axes, steps_shown):
     s = strip(recon.noised(g_i, t, gen))
@@ -151,10 +163,10 @@ attn_numbers
 
 # %% [markdown]
 # ## The guidance weight (eq. 6)
-# eps = eps_u + w (eps_c - eps_u); w = 1 is the purely conditional model. The paper uses w = 6;
-# the CPU prototype found w = 1-2 best. The full preset's w and step count are chosen on the
-# validation split for the shipped Ours (`python -m studyutils validate`, recorded in
-# `data/checkpoints/ur_ours_full.sampling.json`). The same frame, the same noise seed, several w:
+# eps = eps_u + w (eps_c - eps_u); w = 1 is the purely conditional model. The paper uses w = 6.
+# The full preset's w and step count are chosen on the validation split for the shipped Ours
+# (`python -m studyutils validate`, recorded in `data/checkpoints/ur_ours_full.sampling.json`).
+# The same frame, the same noise seed, the weights of `GUIDANCE_SWEEP`:
 
 # %%
 guid = {}
@@ -204,8 +216,8 @@ figures.save_figure(fig, "fig02_local_diffusion_training", {"log": log, "checkpo
 # per noisy point, SPVConv's point-voxel idea) adds what the voxel cannot see: the point's offset
 # inside its voxel and the offsets to its 8 nearest input points, with the timestep embedding;
 # its output is added to the voxel feature before the head. And the loss is plain MSE: LiDiff's
-# std regulariser forced the unpredictable tangential noise into the normal component (DESIGN.md
-# sec. 12). The same frame at three densities, against its own gated input:
+# std regulariser forced the unpredictable tangential noise into the normal component
+# (docs/decisions.md, "No noise regulariser on the CPU presets"). The same frame at three densities, against its own gated input:
 
 # %%
 from studyutils.recon import methods
@@ -256,5 +268,12 @@ if not QUICK:
     for name, d in dens.items():  # (beyond the paper) never worse than its own gated input
         print(f"{name}: ours beats its gated input: {d['output']['cd_m'] < d['gated']['cd_m']}")
 
+# %% [markdown]
+# ## Verdict
+# The lines below are generated from this run's figure JSONs (`claims.show_verdict`), so they
+# never go stale; the package versions of this run follow them.
+
 # %%
+from studyutils.study import claims
+claims.show_verdict("fig02_local_diffusion")
 figures.provenance(CFG)["packages"]

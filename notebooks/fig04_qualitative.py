@@ -22,9 +22,10 @@
 #
 # **Deviations from the paper:** the paper picks its frames by hand; here they are the two test
 # frames of each dataset with the most relief (5-95 % depth range of the ground truth, at least
-# 10 frames apart). Colours: height normalised per row on the ground truth's range (the paper: per
-# cloud), so that one row's clouds can be compared. One camera per frame (fixed on the ground
-# truth's bounds), vertical exaggeration x2. Methods without a checkpoint are left blank and listed.
+# 10 frames apart; `FRAMES_PER_DATASET` and `MIN_APART_FRAMES` in the parameters). Colours:
+# height normalised per row on the ground truth's range (the paper: per cloud), so that one
+# row's clouds can be compared. One camera per frame (fixed on the ground truth's bounds),
+# vertical exaggeration x2. Methods without a checkpoint are left blank and listed.
 #
 # **Outputs:** `fig04_qualitative.png` (4 frames x every method), `fig04_qualitative_obstacles.png`
 # (top-down: points off the seabed in relief areas, Mid-I against ours and GP), their JSON and
@@ -36,6 +37,16 @@
 # %% tags=["parameters"]
 QUICK: bool = False
 SEED: int = 0
+FRAMES_PER_DATASET: int = 2  # test frames per dataset, those with the most relief
+MIN_APART_FRAMES: int = 10  # the chosen frames lie at least this many frames apart (closer on a short quick split)
+
+# %% [markdown]
+# ## The committed results
+# What `make figures` gave at the commit named below; every cell after this one recomputes it.
+
+# %%
+from studyutils.study import figures
+figures.show_committed("fig04_qualitative");  # the semicolon: show the figures, not the list of their paths
 
 # %%
 import matplotlib.pyplot as plt
@@ -57,7 +68,7 @@ def relief(gt):
     return float(np.subtract(*np.percentile(gt[:, 2], [95, 5])))
 
 
-def pick_frames(ds, n=2, apart=10):
+def pick_frames(ds, n=FRAMES_PER_DATASET, apart=MIN_APART_FRAMES):
     """The n test frames with the most relief, at least ``apart`` frames from each other."""
     idx = ds.indices("test")
     apart = max(1, min(apart, len(idx) // (2 * n)))  # a short (quick) test split: closer frames
@@ -125,7 +136,7 @@ render.show_layers([{"points": recons.get(key, gt), "point_size": 2.0}], camera=
 # %% [markdown]
 # ## Where the reconstructions leave the seabed near obstacles
 # Top-down view of each frame: ground truth in grey, each method's points that lie farther than
-# 0.5 m from it in relief areas in red. Mid-I's straight segments bridge the cliffs and boulders.
+# 0.5 m from it in relief areas in red (Mid-I's straight segments can bridge cliffs and boulders).
 
 # %%
 SHOW = [m for m in ("mid_i", "gp", "ours") if all((fam, i, m) in recons for fam, i in frames)]
@@ -174,8 +185,15 @@ figures.save_numbers("fig04_qualitative_claims", {"verdicts": verdicts, "share_o
                                                   "frames": frames}, CFG)
 n_out = CFG.data.points_per_frame * CFG.data.gt_ratio
 assert all(p.shape == (n_out, 3) and np.isfinite(p).all() for (_, _, m), p in recons.items() if m != "raw")
-assert len(frames) == 4 and all(relief(data[fam].gt[i]) > 0 for fam, i in frames)
+assert len(frames) == len(FAMILIES) * FRAMES_PER_DATASET and all(relief(data[fam].gt[i]) > 0 for fam, i in frames)
 assert {"mid_i", "ours"} <= set(shares)
 
+# %% [markdown]
+# ## Verdict
+# The lines below are generated from this run's figure JSONs (`claims.show_verdict`), so they
+# never go stale; the package versions of this run follow them.
+
 # %%
+from studyutils.study import claims
+claims.show_verdict("fig04_qualitative")
 figures.provenance(CFG)["packages"]

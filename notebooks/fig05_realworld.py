@@ -46,6 +46,17 @@
 # %% tags=["parameters"]
 QUICK: bool = False
 SEED: int = 0
+N_FRAMES: int = 0  # real frames along the line; 0: 4 in quick mode, 16 in full mode
+GP_FRAMES: int = 0  # the GP runs on the first GP_FRAMES frames (about 4 s each); 0: 2 in quick mode, every frame in full mode
+SIM_PINGS: int = 0  # simulated pings over a flat seabed for the noise check; 0: 4 in quick mode, 12 in full mode
+
+# %% [markdown]
+# ## The committed results
+# What `make figures` gave at the commit named below; every cell after this one recomputes it.
+
+# %%
+from studyutils.study import figures
+figures.show_committed("fig05_realworld");  # the semicolon: show the figures, not the list of their paths
 
 # %%
 import matplotlib.pyplot as plt
@@ -60,9 +71,9 @@ from studyutils.study import config, figures, plots, render
 from studyutils.study.seeding import stream, torch_generator
 
 CFG = config.preset_for(QUICK, SEED)
-N_FRAMES = 4 if QUICK else 16
-GP_FRAMES = 2 if QUICK else N_FRAMES  # GP costs about 4 s per frame
-SIM_PINGS = 4 if QUICK else 12  # simulated pings over a flat seabed for the noise check
+N_FRAMES = N_FRAMES or (4 if QUICK else 16)
+GP_FRAMES = GP_FRAMES or (2 if QUICK else N_FRAMES)  # GP costs about 4 s per frame
+SIM_PINGS = SIM_PINGS or (4 if QUICK else 12)  # simulated pings over a flat seabed for the noise check
 PAPER = {"cd_ours_m": 0.8094, "points_in": 4000, "points_out": 20000, "altitude_m": 100.0,
          "sonar": "Kongsberg EM2040, 400 beams, 120 deg", "gt": "stitched from the same survey (input included)"}
 print(CFG.preset, CFG.data.points_per_frame, CFG.data.gt_ratio)
@@ -238,7 +249,7 @@ render.show_layers([{"points": show_map, "point_size": 2.0},
 # %% [markdown]
 # ## Reconstruct every frame with the shipped checkpoint and the baselines
 # All methods see the same X_i (N points in the scaled frame). The raw input is X_i itself;
-# Mid-I and GP run on X_i after the outlier gate (like every method, DESIGN.md sec. 11); ours
+# Mid-I and GP run on X_i after the outlier gate (like every method, docs/decisions.md, "Outlier gate on every input"); ours
 # is the shipped `ur_ours_<preset>` checkpoint (no fine-tuning), with X_{i-1} from the earlier
 # window. "Ours, not rescaled" feeds the same frame at its real size (no adaptation), to show
 # what the rescaling does. "input soundings (r x N)" is a reference, not a method: r x N real
@@ -471,7 +482,7 @@ figures.save_figure(fig, "fig05_realworld_noise", {"noise": noise, "em302_window
 # %% [markdown]
 # ## The paper's number beside ours, and the claim
 # The full run's numbers are in `figures/fig05_realworld_claim.json` and printed below: CD and F of
-# the rescaled model against the raw input, Mid-I and the GP (strong on a smooth, gently sloping
+# the rescaled model against the raw input, Mid-I and the GP (suited to a smooth, gently sloping
 # bay floor), the r x N input soundings as the reference no method should need to beat, and the
 # model without the rescaling (it has learnt the training geometry). Our CD is in real metres at
 # 10 m depth and cannot be set against the paper's 0.8094 m at 100 m altitude with 4,000 -> 20,000
@@ -522,5 +533,12 @@ assert s["dense_input"]["cd_m"] < s["raw"]["cd_m"], "the metric does not rank a 
 if holds:
     assert ours < raw and ours < mid, claim
 
+# %% [markdown]
+# ## Verdict
+# The lines below are generated from this run's figure JSONs (`claims.show_verdict`), so they
+# never go stale; the package versions of this run follow them.
+
 # %%
+from studyutils.study import claims
+claims.show_verdict("fig05_realworld")
 figures.provenance(CFG)["packages"]

@@ -20,17 +20,18 @@
 #
 # **Deviations from the paper:** the paper's text gives no numbers for Fig. 6, only its reading of
 # the curves, so only the claims are compared. CPU sizes: the voxel is 0.5 m at 20,000 output
-# points (the paper's 0.2 m at 40,000 scaled, DESIGN.md sec. 5); the swept voxels are 0.35, 0.5
+# points (the paper's 0.2 m at 40,000 scaled, docs/decisions.md, "CPU sizes"); the swept voxels are 0.35, 0.5
 # and 1.0 m. Every depth and voxel model changes one setting of the shipped Ours (`ur_ours_full`,
 # depth 1, 0.5 m) and is trained from scratch for the same steps with the same seed
 # (`ur_ours_full_sweep_*`, `scripts/train_checkpoints.sh`; the shipped Ours is the reference of
 # both sweeps and the model of the guidance sweep). The voxel 1.0 m, depth 2, depth 3 and voxel
-# 0.35 m models are all trained at the 4,000-point preset
-# (the steps of each model are printed beside its score: a model whose time budget ran out
-# before the reference's steps is marked; a setting whose checkpoint is absent is left out, and
-# a claim that needs it reads "not checked"). The evaluation uses every second URTerrain-like test frame (21 frames) to bound the runtime; the
-# statistical claims use a paired bootstrap on those frames. Cost is the measured time per frame
-# (10 steps, one thread, its own process) and the parameter count.
+# 0.35 m models are all trained at the 4,000-point preset (the steps of each model are printed
+# beside its score: a model whose time budget ran out before the reference's steps is marked; a
+# setting whose checkpoint is absent is left out, and a claim that needs it reads "not
+# checked"). The evaluation uses every second URTerrain-like test frame (21 frames;
+# `TEST_EVERY`) to bound the runtime; the statistical claims use a paired bootstrap on those
+# frames. Cost is the measured time per frame (10 steps, one thread, its own process) and the
+# parameter count.
 #
 # **Outputs:** `fig06_sensitivity.png` (three curves with cost), `fig06_sensitivity.json`,
 # `fig06_sensitivity_claims.json`.
@@ -41,6 +42,17 @@
 # %% tags=["parameters"]
 QUICK: bool = False
 SEED: int = 0
+GUIDANCE: list = []  # guidance weights of the sweep; []: [1, 3, 6] in quick mode, [1, 2, 3, 4, 6, 8, 10] in full mode
+TEST_EVERY: int = 2  # evaluate every TEST_EVERY-th URTerrain-like test frame
+TIMING_REPEATS: int = 2  # repeats of each isolated sampling-time measurement
+
+# %% [markdown]
+# ## The committed results
+# What `make figures` gave at the commit named below; every cell after this one recomputes it.
+
+# %%
+from studyutils.study import figures
+figures.show_committed("fig06_sensitivity");  # the semicolon: show the figures, not the list of their paths
 
 # %%
 import matplotlib.pyplot as plt
@@ -54,9 +66,9 @@ from studyutils.study import config, figures, stats
 CFG = config.preset_for(QUICK, SEED)
 REF_VOXEL = CFG.model.voxel_m
 if QUICK:
-    DEPTHS, VOXELS, GUIDANCE = [1, 2], [REF_VOXEL, 2.0], [1.0, 3.0, 6.0]
+    DEPTHS, VOXELS, GUIDANCE = [1, 2], [REF_VOXEL, 2.0], GUIDANCE or [1.0, 3.0, 6.0]
 else:
-    DEPTHS, VOXELS, GUIDANCE = [1, 2, 3], [0.35, REF_VOXEL, 1.0], [1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 10.0]
+    DEPTHS, VOXELS, GUIDANCE = [1, 2, 3], [0.35, REF_VOXEL, 1.0], GUIDANCE or [1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 10.0]
 
 
 def tag(depth=1, voxel=REF_VOXEL):
@@ -67,7 +79,7 @@ def tag(depth=1, voxel=REF_VOXEL):
 
 
 ds = dsm.build_dataset(CFG, "ur", progress=False)
-idx = ds.indices("test")[::2]
+idx = ds.indices("test")[::TEST_EVERY]
 print(f"{len(idx)} test frames; depths {DEPTHS}, voxels {VOXELS} m, guidance {GUIDANCE}")
 
 # %% [markdown]
@@ -86,7 +98,7 @@ for kind, value, t in settings:
         continue
     info = train.checkpoint_meta(train.shipped_checkpoint("ur", "ours", CFG.preset, t))
     r = methods.evaluate("ours", ds, idx, CFG, train_family="ur", seed=SEED, tag=t, progress=True)
-    timing = bench.run_isolated("sampler", preset=CFG.preset, seed=SEED, repeats=2, tag=t)
+    timing = bench.run_isolated("sampler", preset=CFG.preset, seed=SEED, repeats=TIMING_REPEATS, tag=t)
     runs[t] = {**r, "checkpoint": info["file"], "steps": info["steps"], "train_min": info["train_min"],
                "parameters": info["parameters"], "ms_per_frame": timing["median_ms"]}
     short = t and info["steps"] < runs.get("", {}).get("steps", info["steps"])
@@ -121,6 +133,8 @@ ax = axes[2]
 ax.errorbar(GUIDANCE, [guid[w]["cd_mean"] for w in GUIDANCE],
             yerr=[guid[w]["cd_std"] / np.sqrt(len(idx)) for w in GUIDANCE], color="tab:red", marker="o", capsize=3)
 ax.set(xlabel="guidance weight w", ylabel="CD (m)", title=f"guidance weight: shipped Ours ({runs['']['steps']} steps)")
+fig.suptitle(f"Fig. 6 sensitivity, URTerrain-like, {len(idx)} test frames ({CFG.preset} preset): orderings, not "
+             "absolute values, compare with the paper (own simulation)", fontsize=10)
 summary = {"depth": {d: {k: runs[tag(depth=d)][k] for k in ("cd_mean", "cd_std", "fscore_mean", "ms_per_frame", "parameters", "steps")}
                      for d in DEPTHS},
            "voxel_m": {v: {k: runs[tag(voxel=v)][k] for k in ("cd_mean", "cd_std", "fscore_mean", "ms_per_frame", "parameters", "steps")}
@@ -167,5 +181,12 @@ figures.save_numbers("fig06_sensitivity_claims", {"verdicts": verdicts, "interva
 assert all(len(r["cd_m"]) == len(idx) and np.isfinite(r["cd_m"]).all() for r in [*runs.values(), *guid.values()])
 assert {tag(depth=d) for d in DEPTHS} | {tag(voxel=v) for v in VOXELS} <= set(runs) and "" in runs
 
+# %% [markdown]
+# ## Verdict
+# The lines below are generated from this run's figure JSONs (`claims.show_verdict`), so they
+# never go stale; the package versions of this run follow them.
+
 # %%
+from studyutils.study import claims
+claims.show_verdict("fig06_sensitivity")
 figures.provenance(CFG)["packages"]

@@ -22,7 +22,7 @@
 # share of cells has a depth error under 1 m (74.23 %) and a slope error under 0.25 rad (66 %).
 # The verdict is measured and printed in the last cells (asserted in full mode); note that the
 # bound does not single out Ours: the table shows Mid-I's and LiDiff's maps against it too.
-# Beyond the paper (printed and stored, not asserted): Ours' map, its points fused
+# Beyond the paper (printed and stored, not asserted): whether Ours' map, its points fused
 # with their diffusion spread as variance, is calibrated (the true depth within 1 map std in
 # 68.3 % +- 10 points of the cells, within 2 std in 95.4 % +- 5) and has a lower depth error
 # than the same points fused with one common variance.
@@ -53,6 +53,17 @@
 # %% tags=["parameters"]
 QUICK: bool = False
 SEED: int = 0
+FOOTPRINT_BIN_CELLS: int = 0  # footprint raster bin in 0.5 m cells; 0: 6 (3 m) in quick mode, 4 (2 m) in full mode
+N_UNC_FRAMES: int = 0  # mapped frames near the footprint fused for the uncertainty maps; 0: 6 in quick mode, 12 in full mode
+N_RUNS: int = 4  # S, reverse runs per frame for the diffusion spread
+
+# %% [markdown]
+# ## The committed results
+# What `make figures` gave at the commit named below; every cell after this one recomputes it.
+
+# %%
+from studyutils.study import figures
+figures.show_committed("fig09_layer_errors");  # the semicolon: show the figures, not the list of their paths
 
 # %%
 import matplotlib.pyplot as plt
@@ -66,7 +77,7 @@ from studyutils.study import config, figures, plots
 CFG = config.preset_for(QUICK, SEED)
 METHODS = ("gt", "mid_i", "lidiff", "ours")
 LABELS = {"gt": "GT (stitched frames)", **{m: methods.LABELS[m] for m in METHODS[1:]}}
-FOOTPRINT_BIN_CELLS = 6 if QUICK else 4  # footprint raster: 3 m / 2 m bins of 0.5 m cells
+FOOTPRINT_BIN_CELLS = FOOTPRINT_BIN_CELLS or (6 if QUICK else 4)  # footprint raster: 3 m / 2 m bins of 0.5 m cells
 TOLERANCES = {"depth_tol_m": 1.0, "flat_tol_m": 0.25, "slope_tol_rad": 0.25, "slope_tol_deg": 5.0}  # shares under these
 PAPER = {"depth_mean_m": 1.74, "depth_share_under_1m": 0.7423, "flatness_mean": 2.31,
          "flatness_share_under_5": 0.90, "slope_mean": 0.31, "slope_share_under_0.25": 0.66}
@@ -185,7 +196,8 @@ rows.append(row("Ours (GT-frames map)", stats_vs_gt_map["ours"]))
 rows.append(row("Ours, whole tile (true seabed)", stats_tile["ours"]))
 fig = plots.table_figure(rows, header, col_width=1.7,
                          title=f"Fig. 9 statistics over the footprint of frame {frame} "
-                               f"({region_info['area_m2']:.0f} m^2, {CFG.preset} preset)")
+                               f"({region_info['area_m2']:.0f} m^2, {CFG.preset} preset); orderings, not absolute "
+                               "values, compare with the paper (own simulation)")
 
 o = stats["ours"]
 claim = {"depth_share_under_1m_at_least_paper": o["depth_share_under_1m"] >= PAPER["depth_share_under_1m"],
@@ -221,8 +233,7 @@ print(verdict)
 # there), so the S-run reconstructions stay affordable (`mapstats.spread_frames`, cached).
 
 # %%
-N_UNC_FRAMES = 6 if QUICK else 12
-N_RUNS = 4  # S reverse runs per frame
+N_UNC_FRAMES = N_UNC_FRAMES or (6 if QUICK else 12)
 near = np.sort(np.argsort(np.linalg.norm(poses[:, :2, 3] - poses[k, :2, 3], axis=1))[:N_UNC_FRAMES])
 unc_idx, unc_poses = idx[near], poses[near]
 truth_depth = truth["depth"]
@@ -298,8 +309,8 @@ print(unc_verdicts)
 # The table above gives each map's mean error and the shares under the paper's bounds. Our
 # simulated seabed is smooth at the scale of a cell (the statistics of `fig00_dataset`), so every
 # map may clear the paper's bounds by far; the comparison that tells is between the maps, and
-# Ours' depth bias is the one of Fig. 8. Our flatness errors cannot be set beside the paper's
-# 2.31: its unit is not stated.
+# each map's depth bias is the one of its Fig. 8 map. Our flatness errors cannot be set beside
+# the paper's 2.31: its unit is not stated.
 # %%
 checks = {
     "footprint_cells": region_info["cells"] >= 2000,
@@ -312,5 +323,12 @@ assert all(checks.values()), checks
 if not QUICK:
     assert claim_holds, verdict
 
+# %% [markdown]
+# ## Verdict
+# The lines below are generated from this run's figure JSONs (`claims.show_verdict`), so they
+# never go stale; the package versions of this run follow them.
+
 # %%
+from studyutils.study import claims
+claims.show_verdict("fig09_layer_errors")
 figures.provenance(CFG)["packages"]

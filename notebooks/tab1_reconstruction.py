@@ -55,6 +55,16 @@
 # %% tags=["parameters"]
 QUICK: bool = False
 SEED: int = 0
+GRADPU_ETAS: tuple = (0.0, 0.01, 0.05)  # Grad-PU descent steps eta tried on validation frames (0: the interpolation alone)
+DENOISE_TS: list = [5, 20, 50, 100, 200, 400, 700, 900]  # diffusion steps t of the one-step denoising diagnostic
+
+# %% [markdown]
+# ## The committed results
+# What `make figures` gave at the commit named below; every cell after this one recomputes it.
+
+# %%
+from studyutils.study import figures
+figures.show_committed("tab1_reconstruction");  # the semicolon: show the figures, not the list of their paths
 
 # %%
 import matplotlib.pyplot as plt
@@ -115,7 +125,8 @@ for m in ORDER:
 header = ["method"] + [f"{f.upper()} {k}" for f in FAMILIES
                        for k in ("CD paper", "CD ours", "acc / comp", "FS paper", "FS ours")]
 fig = plots.table_figure(rows, header, title=f"Table I ({CFG.preset} preset; UR = URTerrain, RM = RMTerrain; CD = paper "
-                         "eq. 11 = accuracy + completeness, metres)", col_width=1.3)
+                         "eq. 11 = accuracy + completeness, metres)\norderings, not absolute values, compare with the "
+                         "paper (own simulation)", col_width=1.3)
 summary = {fam: {m: {**{k: results[fam][m][k] for k in ("cd_mean", "cd_std", "fscore_mean", "fscore_std")},
                      "accuracy_mean": float(np.mean(results[fam][m]["accuracy_m"])),
                      "completeness_mean": float(np.mean(results[fam][m]["completeness_m"]))}
@@ -179,15 +190,27 @@ else:
 
 # %% [markdown]
 # ## CD per frame along the test line
-# Where along the line each method does well or badly (the test frames are consecutive).
+# Where along the line each method does well or badly (the test frames are consecutive). Every
+# series has its own colour; the reference rows (the raw and gated input, the start x_T and the
+# floor) also have their own line style (dotted, dashed, dash-dot) and marker, the methods are
+# solid lines.
 
 # %%
+FRAME_STYLES = {  # colour, line style, marker, width
+    "raw": ("0.6", ":", "x", 1.0), "gated": ("0.35", "--", "+", 1.0), "x_t": ("tab:blue", "-.", "v", 1.0),
+    "gt_clean": ("black", "--", "s", 1.4),
+    "mid_i_raw": ("tab:olive", "-", ".", 1.0), "mid_i": ("tab:orange", "-", ".", 1.0), "gp": ("tab:green", "-", ".", 1.0),
+    "gradpu": ("tab:purple", "-", ".", 1.0), "pointr": ("tab:brown", "-", ".", 1.0), "pudm": ("tab:pink", "-", ".", 1.0),
+    "lidiff": ("tab:cyan", "-", ".", 1.2), "ours": ("tab:red", "-", "o", 1.6),
+}
+spare = iter(plt.get_cmap("tab20").colors)  # a method not in the table above still gets its own colour
 fig, axes = plt.subplots(1, 2, figsize=(14, 3.8), layout="constrained")
 for ax, fam in zip(axes, FAMILIES):
     for m, r in results[fam].items():
-        ax.plot(r["frames"], r["cd_m"], ".-", label=LABELS[m])
+        colour, ls, marker, lw = FRAME_STYLES.get(m) or FRAME_STYLES.setdefault(m, (next(spare), "-", ".", 1.0))
+        ax.plot(r["frames"], r["cd_m"], color=colour, ls=ls, marker=marker, ms=3.5, lw=lw, label=LABELS[m])
     ax.set(title=FAMILIES[fam] + "-like", xlabel="frame", ylabel="CD (m)")
-axes[0].legend(fontsize=8)
+axes[0].legend(fontsize=7, ncol=2)
 figures.save_figure(fig, "tab1_reconstruction_frames", {"summary": summary}, CFG)
 
 # %% [markdown]
@@ -234,13 +257,13 @@ for d, b in beats_input.items():
 # ## Grad-PU's descent step, on the validation split
 # Table I runs Grad-PU as specified: 10 steps of x <- x - eta grad d(x) with eta = 0.05 (in patch
 # units) after the midpoint interpolation. Here the same URTerrain-like checkpoint runs on every
-# third validation frame with other steps; eta = 0 is the interpolation alone.
+# third validation frame with the steps of `GRADPU_ETAS`; eta = 0 is the interpolation alone.
 
 # %%
 from studyutils.recon import gate, gradpu, upsamplers
 
 val_idx = ds_ur.indices("val")[::3]
-eta_sweep, ETAS = {}, (0.0, 0.01, 0.05)
+eta_sweep, ETAS = {}, GRADPU_ETAS
 if methods.available("gradpu", CFG, "ur"):
     gp_net, _, _ = upsamplers.load(methods.checkpoint_path("gradpu", CFG, "ur"), expect=CFG)
 else:
@@ -390,7 +413,7 @@ if ratio:
 # over the frames: below 1 the network removes noise at step t; at sqrt(2) its output is as good
 # as unit noise independent of the true one. The first release's networks (voxel-only head,
 # LiDiff's std regulariser) sat at 1.2-1.45 below t of about 100, so the last solver steps added
-# noise (DESIGN.md sec. 12); the point branch and the plain MSE loss are meant to bring every t
+# noise (docs/decisions.md, "No noise regulariser on the CPU presets"); the point branch and the plain MSE loss are meant to bring every t
 # below 1 (the target, checked below).
 #
 # The dashed line is a yardstick for what can be undone at all: each point's depth predicted by the
@@ -399,14 +422,15 @@ if ratio:
 # as it is (`diagnostics.local_plane_bound`). Where it sits at 1, the noise is smaller than the
 # seabed's own relief between neighbouring ground-truth points, and nothing local is left to
 # remove; a network's ratio above 1 there means it adds noise. Which steps a sampler evaluates
-# is printed below it: the study's 10 steps and the fast 3 never call the network below t = 100.
+# is printed below it (for the study's step count, the fast 3 and 50), and the grey band marks the
+# steps the study's sampler never calls. The steps t of the plot are `DENOISE_TS`.
 
 # %%
 from studyutils.recon import diagnostics
 
 val_all = ds_ur.indices("val")
 diag_frames = [int(i) for i in val_all[:: max(1, len(val_all) // 3)][:3]]
-TS = [5, 20, 50, 100, 200, 400, 700, 900]
+TS = DENOISE_TS
 denoise = {}
 fig, ax = plt.subplots(figsize=(7, 3.8), layout="constrained")
 for m in [m for m in ("lidiff", "ours", "pudm") if m in results["ur"]]:
@@ -443,8 +467,8 @@ figures.save_figure(fig, "tab1_reconstruction_denoising", {"frames": diag_frames
 
 # %% [markdown]
 # ## A second training run: how far apart two runs of one recipe land
-# The margins between Ours and LiDiff here (and between the variants of Table II) are a few
-# millimetres. A second training run of a model (tag `run2`:
+# The margins between Ours and LiDiff here (and between the variants of Table II) may be of the
+# order of what training itself moves a model. A second training run of a model (tag `run2`:
 # `data/checkpoints/<family>_<method>_<preset>_run2.pt`; the same data, config and code, another
 # initial draw or epoch order, and for the RMTerrain-like pair another training length: each
 # JSON and `scripts/train_checkpoints.sh` say how it was made) measures how far training itself
@@ -481,10 +505,10 @@ for fam in FAMILIES:  # the comparison of Table I between the two second runs
 
 # %% [markdown]
 # ## Beyond the paper: pre-trained on URTerrain-like, fine-tuned on RMTerrain-like
-# On RMTerrain-like Ours and LiDiff land level. That split has fewer training frames than
-# URTerrain-like (printed below), and on its own validation frames the URTerrain-trained models,
-# never shown an RMTerrain-like frame, score better than the RMTerrain-trained ones: what the
-# RMTerrain-like models lack is data, not steps (their runs stopped on validation). So the
+# The RMTerrain-like split has fewer training frames than URTerrain-like (printed below), and
+# its models' runs stopped on validation; if the URTerrain-trained models, never shown an
+# RMTerrain-like frame, score as well on RMTerrain-like validation frames as the RMTerrain-trained
+# ones (printed below), what the RMTerrain-like models lack is data, not steps. So the
 # URTerrain-like checkpoint of each method, trained on with the RMTerrain-like training frames
 # (tag `ftur`: `scripts/train_checkpoints.sh pretrained`; the same recipe for both methods: the
 # lr at its floor, 1e-4, where the URTerrain runs ended; validation every 500 steps from step 0,
@@ -660,5 +684,12 @@ for fam in FAMILIES:
 assert {"raw", "gated", "mid_i", "gp", "gt_clean"} <= set(results["ur"]) and {"raw", "mid_i", "gp"} <= set(results["rm"])
 assert all(len(density[d][m]["cd_m"]) == len(den_idx) for d in density for m in den_methods)
 
+# %% [markdown]
+# ## Verdict
+# The lines below are generated from this run's figure JSONs (`claims.show_verdict`), so they
+# never go stale; the package versions of this run follow them.
+
 # %%
+from studyutils.study import claims
+claims.show_verdict("tab1_reconstruction")
 figures.provenance(CFG)["packages"]

@@ -40,6 +40,16 @@
 # %% tags=["parameters"]
 QUICK: bool = False
 SEED: int = 0
+BOOTSTRAP_RESAMPLES: int = 2000  # resamples of every paired bootstrap interval
+SWITCHED_OFF_EVERY: int = 2  # the switched-off runs use every SWITCHED_OFF_EVERY-th test frame
+
+# %% [markdown]
+# ## The committed results
+# What `make figures` gave at the commit named below; every cell after this one recomputes it.
+
+# %%
+from studyutils.study import figures
+figures.show_committed("tab2_ablation");  # the semicolon: show the figures, not the list of their paths
 
 # %%
 import matplotlib.pyplot as plt
@@ -91,8 +101,8 @@ for m in ORDER:
     rows.append([methods.LABELS[m], f"{p[0]:.4f}", f"{r['cd_mean']:.4f}", f"{p[1]:.4f}", f"{r['cd_std']:.4f}",
                  f"{p[2]:.4f}", f"{r['fscore_mean']:.4f}", str(ckpts[m]["steps"])])
 header = ["method", "CD mean paper", "CD mean ours", "CD std paper", "CD std ours", "FS paper", "FS ours", "train steps"]
-fig = plots.table_figure(rows, header, title=f"Table II, URTerrain-like ({CFG.preset} preset; CD = eq. 11, m)",
-                         col_width=1.35)
+fig = plots.table_figure(rows, header, title=f"Table II, URTerrain-like ({CFG.preset} preset; CD = eq. 11, m)\n"
+                         "orderings, not absolute values, compare with the paper (own simulation)", col_width=1.35)
 summary = {m: {k: results[m][k] for k in ("cd_mean", "cd_std", "fscore_mean", "fscore_std")} for m in RUN}
 figures.save_figure(fig, "tab2_ablation", {"summary": summary, "per_frame": results, "paper": PAPER,
                                            "checkpoints": ckpts}, CFG)
@@ -103,8 +113,9 @@ for r in rows:
 # ## Paired differences against LiDiff, frame by frame
 # A mean difference of a few centimetres means little if it flips sign from frame to frame: the
 # share of frames where each variant beats LiDiff, and a paired bootstrap 90 % interval of the
-# mean CD difference (`stats.paired_bootstrap`, 2,000 resamples, one generator seeded with `SEED`
-# for the variants in turn), say how firm each ordering is.
+# mean CD difference (`stats.paired_bootstrap`, `BOOTSTRAP_RESAMPLES` = 2,000 resamples by
+# default, one generator seeded with `SEED` for the variants in turn), say how firm each ordering
+# is.
 
 # %%
 rng = np.random.default_rng(SEED)
@@ -113,7 +124,7 @@ fig, ax = plt.subplots(figsize=(9, 3.6), layout="constrained")
 base = np.array(results["lidiff"]["cd_m"])
 for m in [m for m in RUN if m != "lidiff"]:
     d = np.array(results[m]["cd_m"]) - base
-    mean_diff, lo, hi = stats.paired_bootstrap(results[m]["cd_m"], base, rng)
+    mean_diff, lo, hi = stats.paired_bootstrap(results[m]["cd_m"], base, rng, n_boot=BOOTSTRAP_RESAMPLES)
     paired[m] = {"mean_diff_m": mean_diff, "ci90_m": [lo, hi], "share_better": float((d < 0).mean())}
     ax.plot(results[m]["frames"], d, ".-", label=f"{methods.LABELS[m]} - LiDiff: mean {d.mean():+.3f} m")
     print(f"{methods.LABELS[m]:7s} - LiDiff: {d.mean():+.4f} m (90 % CI {paired[m]['ci90_m'][0]:+.4f} .. "
@@ -128,20 +139,20 @@ figures.save_figure(fig, "tab2_ablation_frames", {"paired": paired}, CFG)
 # Table II compares models trained apart, so a difference mixes what the attention adds with how
 # each training run went. Here each trained model runs again with its attention module switched
 # off (`methods.reconstruct_frames(..., ablate=...)`: the module is skipped and its input passes
-# on unchanged; every other weight is the trained one), on every second test frame, paired with
-# the same model as trained. A CD rise means the trained network relies on the attention; no
-# change means it learnt to do without it, which would explain a variant that does not beat
-# LiDiff.
+# on unchanged; every other weight is the trained one), on every second test frame
+# (`SWITCHED_OFF_EVERY`), paired with the same model as trained. A CD rise means the trained
+# network relies on the attention; no change means it learnt to do without it, which would
+# explain a variant that does not beat LiDiff.
 
 # %%
 ABLATIONS = [(m, off) for m, off in (("ours_s", ("spatial",)), ("ours_t", ("temporal",)), ("ours", ("spatial",)),
                                      ("ours", ("temporal",)), ("ours", ("spatial", "temporal"))) if m in RUN]
-sub = list(range(0, len(idx), 2))
+sub = list(range(0, len(idx), SWITCHED_OFF_EVERY))
 switched = {}
 for m, off in ABLATIONS:
     r = methods.evaluate(m, ds, [idx[k] for k in sub], CFG, train_family="ur", seed=SEED, ablate=off)
     on = [results[m]["cd_m"][k] for k in sub]
-    mean_diff, lo, hi = stats.paired_bootstrap(r["cd_m"], on, rng)
+    mean_diff, lo, hi = stats.paired_bootstrap(r["cd_m"], on, rng, n_boot=BOOTSTRAP_RESAMPLES)
     name = f"{methods.LABELS[m]} without {' and '.join(off)}"
     switched[name] = {"model": m, "off": list(off), "cd_mean": r["cd_mean"], "cd_mean_as_trained": float(np.mean(on)),
                       "fscore_mean": r["fscore_mean"], "mean_diff_m": mean_diff, "ci90_m": [lo, hi],
@@ -163,12 +174,15 @@ if switched:
 
 # %% [markdown]
 # ## Beyond the paper: a second training run of every variant
-# The four rows above are one training run each, and the margins between them are millimetres.
-# A second run of each variant (tag `run2`: the same data, config, code and steps, another
-# initial draw and epoch order; `scripts/train_checkpoints.sh`) measures how far training itself
-# moves a row. Each variant's two runs are scored on the same test frames, and the per-frame mean
-# of its two runs is compared with LiDiff's two-run mean (paired bootstrap, as above): an ordering
-# that holds for the mean of two runs is less a matter of one run's luck.
+# The four rows above are one training run each, and the margins between them may be smaller
+# than what training itself moves. A second run of each variant (tag `run2`: the same data,
+# config, code and steps, another initial draw and epoch order; `scripts/train_checkpoints.sh`)
+# measures how far training itself moves a row. Each variant's two runs are scored on the same
+# test frames, and the per-frame mean of its two runs is compared with LiDiff's two-run mean
+# (paired bootstrap, as above): an ordering that holds for the mean of two runs is less a matter
+# of one run's luck. The figure shows each variant's two runs with their range (left; the CD axis
+# is truncated, its label gives the range) and each two-run mean minus LiDiff's with its paired
+# 90 % interval (right, on an axis through 0).
 
 # %%
 RUN2 = [m for m in RUN if methods.available(m, CFG, "ur", tag="run2")]
@@ -187,26 +201,49 @@ for m in RUN2:
           f"{two_run[m]['cd_mean']:.4f} / {two_run[m]['fscore_mean']:.4f}")
 if "lidiff" in two_run:
     for m in [m for m in two_run if m != "lidiff"]:
-        d = stats.paired_bootstrap(two_run[m]["cd_m"], two_run["lidiff"]["cd_m"], rng)
+        d = stats.paired_bootstrap(two_run[m]["cd_m"], two_run["lidiff"]["cd_m"], rng, n_boot=BOOTSTRAP_RESAMPLES)
         two_run[m]["minus_lidiff_cd_m"], two_run[m]["minus_lidiff_ci90_m"] = d[0], [d[1], d[2]]
         print(f"two-run mean, {methods.LABELS[m]:7s} - LiDiff: CD {d[0]:+.4f} m (90 % CI {d[1]:+.4f} .. {d[2]:+.4f}), "
               f"FS {two_run[m]['fscore_mean'] - two_run['lidiff']['fscore_mean']:+.4f}")
 if two_run:
-    fig, ax = plt.subplots(figsize=(7, 3.4), layout="constrained")
+    # left: each variant's two runs (points) and their range (line), the mean of the two (tick); the CD
+    # axis is truncated (the runs differ by far less than CD itself), and its label says so. Right: the
+    # two-run mean minus LiDiff's with its paired 90 % interval, on an axis through 0
     names = list(two_run)
-    for k, (key, label) in enumerate((("run1_cd_mean", "run 1 (Table II)"), ("run2_cd_mean", "run 2"),
-                                      ("cd_mean", "mean of the two"))):
-        ax.bar(np.arange(len(names)) + (k - 1) * 0.27, [two_run[m][key] for m in names], 0.27, label=label)
-    vals = [two_run[m][k] for m in names for k in ("run1_cd_mean", "run2_cd_mean")]
-    ax.set(xticks=np.arange(len(names)), xticklabels=[methods.LABELS[m] for m in names], ylabel="test CD (m)",
-           ylim=(min(vals) - 0.01, max(vals) + 0.005), title="Table II's variants, two training runs each")
+    vs = [m for m in names if "minus_lidiff_cd_m" in two_run[m]]
+    fig, axes = plt.subplots(1, 2 if vs else 1, figsize=(12 if vs else 7, 3.8), layout="constrained", squeeze=False)
+    ax = axes[0, 0]
+    x = np.arange(len(names))
+    r1 = np.array([two_run[m]["run1_cd_mean"] for m in names])
+    r2 = np.array([two_run[m]["run2_cd_mean"] for m in names])
+    ax.vlines(x, np.minimum(r1, r2), np.maximum(r1, r2), color="0.5", lw=2, label="run-to-run range")
+    ax.plot(x - 0.06, r1, "o", color="tab:blue", ms=7, label="run 1 (Table II)")
+    ax.plot(x + 0.06, r2, "s", color="tab:orange", ms=7, label="run 2")
+    ax.plot(x, [two_run[m]["cd_mean"] for m in names], "_", color="k", ms=22, mew=2, label="mean of the two")
+    lo_y, hi_y = min(r1.min(), r2.min()), max(r1.max(), r2.max())
+    pad = max(0.25 * (hi_y - lo_y), 1e-4)
+    ax.set(xticks=x, xticklabels=[methods.LABELS[m] for m in names], xlim=(-0.5, len(names) - 0.5),
+           ylim=(lo_y - pad, hi_y + pad),
+           ylabel=f"test CD (m); axis truncated to {lo_y - pad:.4f}-{hi_y + pad:.4f}",
+           title=f"Table II's variants, two training runs each ({len(idx)} test frames)")
     ax.legend(fontsize=8)
+    if vs:
+        ax = axes[0, 1]
+        d = np.array([two_run[m]["minus_lidiff_cd_m"] for m in vs])
+        ci = np.array([two_run[m]["minus_lidiff_ci90_m"] for m in vs])
+        ax.errorbar(np.arange(len(vs)), d, yerr=[np.clip(d - ci[:, 0], 0, None), np.clip(ci[:, 1] - d, 0, None)],
+                    fmt="o", color="tab:purple", capsize=5, label="two-run mean - LiDiff's (paired 90 % CI)")
+        ax.axhline(0.0, color="k", lw=0.8)
+        ax.set(xticks=np.arange(len(vs)), xticklabels=[methods.LABELS[m] for m in vs], xlim=(-0.5, len(vs) - 0.5),
+               ylabel="CD difference to LiDiff (m)", title="negative = better than LiDiff (both two-run means)")
+        ax.legend(fontsize=8)
     figures.save_figure(fig, "tab2_ablation_two_runs", {"two_runs": two_run}, CFG)
 
 # %% [markdown]
 # ## Beyond the paper: the temporal mechanisms where the current frame lacks data
-# At the test density above the previous frame has little to add. Here every frame (the current
-# one and its past frames alike) is thinned to N / 4 returns (1,000 at the full preset), on the
+# At the test density above the current frame may leave the previous one little to add. Here
+# every frame (the current one and its past frames alike) is thinned to N / 4 returns (1,000 at
+# the full preset), on the
 # test frames of the `temporal_context` notebook (every third): LiDiff, the paper's temporal
 # attention alone (Ours-T) and with the spatial one (Ours), and Ours with its 4 past frames in
 # the condition (`model.past_frames = 4`, checkpoint tag `ctx4`; docs/temporal_context.md). The
@@ -230,7 +267,7 @@ base_label = methods.LABELS["lidiff"]
 sparse_paired = {}
 for label, r in sparse.items():
     if label != base_label and base_label in sparse:
-        d, lo, hi = stats.paired_bootstrap(r["cd_m"], sparse[base_label]["cd_m"], rng)
+        d, lo, hi = stats.paired_bootstrap(r["cd_m"], sparse[base_label]["cd_m"], rng, n_boot=BOOTSTRAP_RESAMPLES)
         sparse_paired[label] = {"mean_diff_m": d, "ci90_m": [lo, hi]}
     print(f"{label:45s} CD {r['cd_mean']:.4f}  FS {r['fscore_mean']:.4f}" + (
         f"  - LiDiff {sparse_paired[label]['mean_diff_m']:+.4f} m (90 % CI {sparse_paired[label]['ci90_m'][0]:+.4f} .. "
@@ -299,5 +336,12 @@ assert {"lidiff", "ours"} <= set(RUN), "Table II needs at least LiDiff and Ours"
 assert all(len(results[m]["cd_m"]) == len(idx) and np.isfinite(results[m]["cd_m"]).all() for m in RUN)
 assert all(0 <= fs[m] <= 1 for m in RUN)
 
+# %% [markdown]
+# ## Verdict
+# The lines below are generated from this run's figure JSONs (`claims.show_verdict`), so they
+# never go stale; the package versions of this run follow them.
+
 # %%
+from studyutils.study import claims
+claims.show_verdict("tab2_ablation")
 figures.provenance(CFG)["packages"]

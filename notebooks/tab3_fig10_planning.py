@@ -43,8 +43,8 @@
 # * The AUV is flown by the full truth model (actuator lags) and every 0.1 s step is checked
 #   against the TRUE seabed; the planner sees only its map. The paper does not say how it
 #   checked collisions.
-# * Each map is planned on with 3 MPPI seeds (the paper: one run); the table gives the mean
-#   and the JSON every run. Fig. 10 shows seed 0. The GT map is the paper's: the stitched
+# * Each map is planned on with 3 MPPI seeds (`N_SEEDS`; the paper: one run); the table gives
+#   the mean and the JSON every run. Fig. 10 shows seed 0. The GT map is the paper's: the stitched
 #   ground truth of each map frame fused like the reconstructions; a run on the exact true
 #   seabed ("oracle", beyond the paper) is added as a reference.
 # * Distances to the terrain are measured against the true seabed (vertical clearance and 3-D
@@ -55,7 +55,7 @@
 # * Timing is on 2 CPU cores (numpy), not a GPU.
 # * Beyond the paper: the runs on the LiDiff and Ours maps are repeated with the
 #   clearance cost on the map's lower confidence bound, depth - k std with k = 2
-#   (`CostWeights.depth_sigma_k`; the paper's runs are k = 0). The std is that of the map's
+#   (`LCB_SIGMAS`, `CostWeights.depth_sigma_k`; the paper's runs are k = 0). The std is that of the map's
 #   Kalman fusion (each point's variance from the sonar noise model); the per-point diffusion
 #   uncertainty of `studyutils.recon.uncertainty` is not yet fed into these maps. Table III gains
 #   the minimum true clearance of each map's runs and the share of the path's length flown over
@@ -74,6 +74,17 @@
 # %% tags=["parameters"]
 QUICK: bool = False
 SEED: int = 0
+K_RUNS: int = 0  # MPPI samples K of the comparison runs (paper: K >= 512); 0: 128 in quick mode, 512 in full mode
+N_SEEDS: int = 0  # MPPI seeds per map; 0: 1 in quick mode, 3 in full mode
+LCB_SIGMAS: float = 2.0  # k of the lower-confidence-bound runs (beyond the paper): clearance to depth - k std
+
+# %% [markdown]
+# ## The committed results
+# What `make figures` gave at the commit named below; every cell after this one recomputes it.
+
+# %%
+from studyutils.study import figures
+figures.show_committed("tab3_fig10_planning");  # the semicolon: show the figures, not the list of their paths
 
 # %%
 import matplotlib.pyplot as plt
@@ -105,13 +116,12 @@ PAPER = {  # Table III: length (m), smoothness, depth variation (m), min / mean 
 START_XY = np.array([310.0, 520.0])               # north, east (m), inside the navigation tile
 GOAL_XY = np.array([385.0, 650.0])                # 150 m away, across the ridges
 WEIGHTS = mppi.CostWeights()                      # target altitude 6 m, hard clearance 1 m; k = 0
-LCB_SIGMAS = 2.0                                  # k of the lower-confidence-bound runs (beyond the paper)
 LCB_METHODS = ("lidiff", "ours")                  # the learned maps, planned on again at k = LCB_SIGMAS
 ALTITUDE_M = WEIGHTS.target_altitude_m
 SPEED_MPS = 1000.0 * auv.RPM_TO_SPEED             # trim: 1000 rpm
 MAP_RES_M = 2.0 if QUICK else 1.0                 # budget: the points per frame set the cell size
-K_RUNS = 128 if QUICK else 512                    # MPPI samples of the comparison runs (paper: K >= 512)
-N_SEEDS = 1 if QUICK else 3
+K_RUNS = K_RUNS or (128 if QUICK else 512)        # MPPI samples of the comparison runs (paper: K >= 512)
+N_SEEDS = N_SEEDS or (1 if QUICK else 3)
 DURATION_S = 200.0                                # the longest run (the straight line takes 90 s)
 TIMING_S = 10.0 if QUICK else DURATION_S          # the K = 512 / 1024 timing runs
 print(CFG.preset, f"map cells {MAP_RES_M} m, K = {K_RUNS}, {N_SEEDS} seed(s)")
@@ -303,7 +313,8 @@ for m in (*METHODS, *(lcb_key(b) for b in LCB_METHODS), ORACLE):
                  f"{s['n_reached']}/{s['n_runs']}"])
 fig = plots.table_figure(rows, header, title=f"Table III: path planner performance ({CFG.preset} preset, "
                          f"K = {K_RUNS}, {N_SEEDS} seed(s); ours: mean +- std over all runs, [mean over the runs that reached the "
-                         "goal]; smoothness in m^2/s^4 at 0.5 s)",
+                         "goal]; smoothness in m^2/s^4 at 0.5 s)\norderings, not absolute values, compare with the paper "
+                         "(own simulation)",
                          col_width=2.1)
 figures.save_figure(fig, "tab3_fig10_planning_table", {"rows": rows, "table": table, "table_lcb": table_lcb,
                                                       "lcb_sigmas": LCB_SIGMAS, "paper": PAPER}, CFG)
@@ -439,5 +450,12 @@ figures.save_numbers("tab3_fig10_planning", {
 }, CFG)
 assert all(meaningful.values()), meaningful
 
+# %% [markdown]
+# ## Verdict
+# The lines below are generated from this run's figure JSONs (`claims.show_verdict`), so they
+# never go stale; the package versions of this run follow them.
+
 # %%
+from studyutils.study import claims
+claims.show_verdict("tab3_fig10_planning")
 figures.provenance(CFG)["packages"]

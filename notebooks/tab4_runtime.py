@@ -37,6 +37,16 @@
 # %% tags=["parameters"]
 QUICK: bool = False
 SEED: int = 0
+STEP_SWEEP: list = []  # solver step counts of the sweep; []: [2, 4, 8] in quick mode, [3, 5, 10, 20, 50] in full mode
+N_FRAMES: int = 0  # validation frames of the step sweep; 0: 2 in quick mode, 6 in full mode
+
+# %% [markdown]
+# ## The committed results
+# What `make figures` gave at the commit named below; every cell after this one recomputes it.
+
+# %%
+from studyutils.study import figures
+figures.show_committed("tab4_runtime");  # the semicolon: show the figures, not the list of their paths
 
 # %%
 import matplotlib.pyplot as plt
@@ -52,8 +62,8 @@ CFG = config.preset_for(QUICK, SEED)
 PAPER = {"encoder": (5.31, 12), "sampler": (847, 840), "terrain": (34, 124), "mppi": (42, 431)}
 TARGET_MS = {"encoder": 5.0, "sampler": 1000.0, "terrain": 34.0, "mppi": 42.0, "loop": 1000.0}  # speed targets, this CPU
 FREE_DEPTH_M = ptm.PTMConfig.occupancy_free_depth_m  # the map's default ray truncation, m
-STEP_SWEEP = [2, 4, 8] if QUICK else [3, 5, 10, 20, 50]
-N_FRAMES = 2 if QUICK else 6
+STEP_SWEEP = STEP_SWEEP or ([2, 4, 8] if QUICK else [3, 5, 10, 20, 50])  # the largest is the reference
+N_FRAMES = N_FRAMES or (2 if QUICK else 6)
 REPEATS = {"encoder": 5 if QUICK else 20, "sampler": 1 if QUICK else 3, "terrain": 3 if QUICK else 10,
            "mppi": 5 if QUICK else 20}
 print(bench.machine())
@@ -204,5 +214,12 @@ assert all(np.isfinite(b["median_ms"]) and b["median_ms"] > 0 for b in measured.
 assert agree["bands"]["2"]["other_label"] < 1e-3  # truncated rays change no known label near the seabed
 assert chosen[1]["cd_m"] <= 1.02 * sweep[ref_key]["cd_m"]
 
+# %% [markdown]
+# ## Verdict
+# The lines below are generated from this run's figure JSONs (`claims.show_verdict`), so they
+# never go stale; the package versions of this run follow them.
+
 # %%
+from studyutils.study import claims
+claims.show_verdict("tab4_runtime")
 figures.provenance(CFG)["packages"]

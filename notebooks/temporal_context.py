@@ -13,9 +13,10 @@
 #
 # **Reproduces:** beyond the paper: a benchmark of the paper's central idea (Sec. IV, eq. 4),
 # that past sonar frames guide the reconstruction of the current one. The paper's contribution is that the previous sonar frame, fused by attention
-# (eq. 4), guides the reconstruction of the current one. At the paper's density every good
-# method sits within a few per cent of Table I's floor, so that claim has no room to show.
-# Here the current frame lacks something the past frames saw:
+# (eq. 4), guides the reconstruction of the current one. At the paper's density the current
+# frame may leave the past ones little to add (compare Table I's methods with its floor row),
+# so that claim may have no room to show. Here the current frame lacks something the past
+# frames saw:
 #
 # * **sparse**: every frame thinned to N / 4 returns (1,000 at the full preset), the current
 #   frame and its past frames alike, and a sweep over N / 4, N / 2 and N returns;
@@ -58,6 +59,15 @@
 # %% tags=["parameters"]
 QUICK: bool = False
 SEED: int = 0
+BOOTSTRAP_RESAMPLES: int = 2000  # resamples of every paired bootstrap interval
+
+# %% [markdown]
+# ## The committed results
+# What `make figures` gave at the commit named below; every cell after this one recomputes it.
+
+# %%
+from studyutils.study import figures
+figures.show_committed("temporal_context");  # the semicolon: show the figures, not the list of their paths
 
 # %%
 import matplotlib.pyplot as plt
@@ -156,7 +166,7 @@ figures.save_figure(fig, "temporal_context", {"frames": {f: [int(i) for i in tes
 # %% [markdown]
 # ## The table, with paired intervals
 # Every row against single-frame LiDiff on the same frames (paired bootstrap of the per-frame
-# CD difference, 90 %, 2,000 resamples).
+# CD difference, 90 %, `BOOTSTRAP_RESAMPLES` = 2,000 resamples by default).
 
 # %%
 rng = np.random.default_rng(SEED)
@@ -165,7 +175,7 @@ rng = np.random.default_rng(SEED)
 def paired(res, a, b, key="cd_m"):
     x, y = np.asarray(res[a][key], float), np.asarray(res[b][key], float)
     ok = np.isfinite(x) & np.isfinite(y)
-    d, lo, hi = stats.paired_bootstrap(x[ok], y[ok], rng)
+    d, lo, hi = stats.paired_bootstrap(x[ok], y[ok], rng, n_boot=BOOTSTRAP_RESAMPLES)
     return {"mean_diff_m": d, "ci90_m": [lo, hi]}
 
 
@@ -260,5 +270,12 @@ unscored = [(f, bench, key) for f in FAMILIES for bench, res in results[f].items
 assert not unscored, f"rows without a finite CD on every frame: {unscored}"
 assert all(isinstance(v, (bool, str)) for v in verdicts.values())
 
+# %% [markdown]
+# ## Verdict
+# The lines below are generated from this run's figure JSONs (`claims.show_verdict`), so they
+# never go stale; the package versions of this run follow them.
+
 # %%
+from studyutils.study import claims
+claims.show_verdict("temporal_context")
 figures.provenance(CFG)["packages"]
