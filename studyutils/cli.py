@@ -271,7 +271,7 @@ def _cmd_reconstruct(args) -> int:
     else:
         fio.write_frames(dest, out, res.poses, res.times_s, to_world=sonar, variances=res.variances)
     rate = ""
-    pings = sum(getattr(s, "geometry", None).pings for s in survey.sources) if sonar and args.max_frames is None else 0
+    pings = sum(s.geometry.pings for s in survey.sources) if sonar and args.max_frames is None else 0
     if pings:
         rate = f", {pings / took:.1f} pings per second"
     print(f"wrote {sum(len(o) for o in out)} points in {len(out)} frame(s) to {dest} "

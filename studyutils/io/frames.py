@@ -61,6 +61,19 @@ class FrameSource:
     frames: Callable[[], Iterator[tuple[np.ndarray, np.ndarray, float]]]
     notes: list[str] = field(default_factory=list)
     attrs: dict = field(default_factory=dict)
+    crs: object = None
+    """Sonar files: the :class:`~studyutils.io.crs.GridProjection` of the frames' world (None:
+    local metres)."""
+    origin_ne: tuple | None = None
+    """Sonar files: the (northing, easting) on that grid the world frame is relative to."""
+    extent_ne: tuple | None = None
+    """Sonar files: (north min, north max, east min, east max) of the used soundings, world metres."""
+    depth_median_m: float | None = None
+    """Sonar files: the median sounding depth."""
+    geometry: object = None
+    """Sonar files: the :class:`~studyutils.io.framing.SurveyGeometry` the frame rule measured."""
+    settings: object = None
+    """Sonar files: the frame rule's :class:`~studyutils.io.framing.FrameSettings`."""
 
 
 def _check_points(path: Path, points: np.ndarray, what: str = "points") -> np.ndarray:
@@ -182,15 +195,11 @@ def _swath_source(path: Path, kind: str, pings_per_frame: int | None, scale: flo
     desc = (f"{kind} ({geom.pings} pings x {geom.returns_per_ping:.0f} accepted beams, ping period "
             f"{1e3 * geom.ping_period_s:.0f} ms, depth about {depth_median:.0f} m); {len(kept)} frame(s): "
             f"{settings.describe(geom)}")
-    ref = (known, first)
     attrs = {"origin_northing_m": origin_ne[0], "origin_easting_m": origin_ne[1]}
     if projection is not None:
         attrs["crs_epsg"] = projection.epsg or 0
-    src = FrameSource(path, kind, len(kept), desc, frames, notes, attrs)
-    src.crs, src.origin_ne, src.extent_ne, src.depth_median_m = projection, origin_ne, extent, depth_median
-    src.geometry, src.settings, src.ping_period_s = geom, settings, geom.ping_period_s
-    del ref
-    return src
+    return FrameSource(path, kind, len(kept), desc, frames, notes, attrs, crs=projection, origin_ne=origin_ne,
+                       extent_ne=extent, depth_median_m=depth_median, geometry=geom, settings=settings)
 
 
 def _default_config():

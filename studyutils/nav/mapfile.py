@@ -190,7 +190,7 @@ def open_survey(inputs, *, crs=None, scale: float | None = None, pings_per_frame
         sources = kept
     extents, depths = [], []
     for src in sources:
-        if getattr(src, "extent_ne", None) is not None:
+        if src.extent_ne is not None:
             extents.append(src.extent_ne)
             depths.append(src.depth_median_m)
         else:
@@ -473,7 +473,7 @@ def survey_map(survey: Survey, recon=None, *, grid: gridding.Grid | None = None,
     if parallel:
         jobs = []
         for src in survey.sources:
-            st = getattr(src, "settings", None)
+            st = src.settings
             jobs.append({"path": str(src.path), "pings_per_frame": st.pings_per_frame if st else None,
                          "scale": st.scale if st else None, "max_frames": src.n_frames,
                          "crs": survey.crs.crs.to_wkt() if survey.crs is not None else None,
