@@ -20,8 +20,9 @@ covers the survey's extent (a rectangle, not a square) at a cell size that follo
 Streaming and resuming. Frames are read one file at a time and reconstructed one at a time;
 each finished frame's mapped points (cell, depth, variance, measured or not) go to a small
 file in the ``parts`` folder, so an interrupted run (Ctrl-C) resumes where it stopped and ends
-equal to an uninterrupted one; the grid is computed from the parts at the end. What stays in
-memory grows by 17 bytes per mapped point, not by the survey's beams.
+equal to an uninterrupted one; the grid is computed from the parts at the end, one frame's
+arrays at a time. What stays in memory grows by 17 bytes per mapped point (33 when the points
+are kept for a cloud output), not by the survey's beams.
 
 Variances. A sounding's variance is the study sonar's model at its depth below the sensor
 (:func:`studyutils.sim.sonar.range_sigma`, 1 cm + 0.15 % of range); a reconstructed point's is
