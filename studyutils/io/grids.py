@@ -1,6 +1,6 @@
 """Loaders for the real seabed grids, all returning one :class:`Grid` type.
 
-Sources (DESIGN.md sec. 6.2, ``../shared/data/real/README.md``):
+Sources (docs/data.md, "Real seabed grids"; the registry entries of studyutils/io/registry.py):
 
 * ``navo_jd211``   NAVO JD211 BAG, 2 m cells, flat seabed with real micro-roughness (HDF5, h5py)
 * ``gmt_seamounts`` GMT ``data_w_nans.nc``, 0.001 deg, seamounts and abyssal hills, 51 % NaN

@@ -8,8 +8,8 @@ in metres, without the sqrt(abar) scaling of a DDPM::
 Loss: ``MSE(eps, eps_hat) + gamma (mean(eps_hat)^2 + (std(eps_hat) - 1)^2)``, gamma = 5.
 
 Sampling (eq. 3): the input frame replicated r times is ``x_init``; the solver runs on the offsets
-``u = x_t - x_init`` from ``u_T = sigma_T eps``. The trap (DESIGN.md sec. 11): DPM-Solver is a VP
-solver (``x_t = alpha_t x_0 + sigma_t eps``), while ``u_t = d + sigma_t eps`` is variance
+``u = x_t - x_init`` from ``u_T = sigma_T eps``. The trap (docs/model.md, "Sampler: DPM-Solver
+on the VP twin"): DPM-Solver is a VP solver (``x_t = alpha_t x_0 + sigma_t eps``), while ``u_t = d + sigma_t eps`` is variance
 exploding. Built from the training betas it divides by sqrt(abar_t) (4.9e-5 at t = 999 under the
 cosine schedule) and diverges. The exact fix keeps eps prediction: the VP twin of the same process
 has ``abar'_t = 1 / (2 - abar_t)``, because then ``sqrt(abar'_t) u_t = sqrt(abar'_t) d +

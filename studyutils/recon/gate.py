@@ -1,4 +1,4 @@
-"""The input outlier gate every method's input passes (DESIGN.md sec. 11), the diffusion's start
+"""The input outlier gate every method's input passes (docs/model.md, "Outlier gate"), the diffusion's start
 spread over the gated frame, and the merge that keeps the measured points in the output.
 
 Farthest-point sampling and midpoint interpolation both favour isolated points, and the sonar's
@@ -57,7 +57,7 @@ def spread(points: np.ndarray, m: int, weighting: str = "area", k: int = 8) -> n
       the footprint it stands for (:func:`footprint_weights`, largest-remainder rounding), so the
       start is even over the seabed where the input is not: a sonar frame is dense at nadir and
       sparse at the swath edges and in shadows, and an input point alone in a gap gets more
-      replicas to fill it (issue 13: completeness on URTerrain-like validation frames 0.41 ->
+      replicas to fill it (completeness on URTerrain-like validation frames 0.41 ->
       0.36 m at 4,000 points). For m < K the points with the smallest shares get none.
     * ``"count"`` (the first release): each of the K points is replicated ``m // K`` times and
       the remaining ``m % K`` replicas go to a farthest-point sample (open3d); for ``m < K`` the

@@ -1,6 +1,6 @@
 """Grad-PU (He et al., CVPR 2023), compact and in pure PyTorch: a Table I baseline.
 
-The algorithm, as in the authors' code (reference/anchors-model.md sec. 4):
+The algorithm, as in the authors' code (docs/model.md, "Upsampling baselines"):
 
 1. **Midpoint interpolation** (:func:`midpoint_interpolation`): the midpoints between every input
    point and its k = 2r nearest neighbours, farthest-point sampled down to r x N points.

@@ -20,10 +20,10 @@ pudm     nearest condition voxel   -                     -   (global DDPM, norma
   sinusoidal timestep embedding and the matched condition feature modulate every one of the 8
   stages (LiDiff's fusion, ``x * (1 + MLP([tau, c]))``). With ``cond_match="per_level"`` each voxel
   takes the condition voxel of its own stride (plus the relative offset) instead of LiDiff's
-  bottleneck feature: the prototype's main lever (DESIGN.md sec. 11).
+  bottleneck feature: the prototype's main lever (docs/model.md, "Per-level condition match").
 * Spatial attention (eq. 5) after the encoder: Q from the noisy bottleneck F_n, K and V from F_c;
   F_f = F_n + MLP(attn) goes to the decoder.
-* Point branch (beyond the paper, DESIGN.md sec. 5 "point-level precision"; SPVConv's
+* Point branch (beyond the paper, docs/model.md, "Point branch"; SPVConv's
   point-voxel design): the voxel U-Net gives every point of a voxel the same feature, which is
   coarse against the small-t noise. Each noisy point also sees its offset inside its voxel and
   the offsets to its ``point_knn`` nearest input points (in voxel units, nearest first), with the

@@ -6,7 +6,7 @@
 * input: frame X_i (any number of points, sensor coordinates, metres) and, for the temporal
   variants, X_{i-1} already moved into frame i's coordinates. Both pass the outlier gate
   (:mod:`studyutils.recon.gate`); every point that passes conditions the network, whatever the
-  frame's size (1,000 points or a whole 16,000-return ping: any density in, DESIGN.md sec. 5).
+  frame's size (1,000 points or a whole 16,000-return ping: any density in, docs/model.md, "Any density in").
 * training loss (:meth:`Reconstructor.loss`): eq. 2 on the ground truth, condition dropped with
   probability ``cond_dropout`` for every item, whatever the batch size.
 * reconstruction (:meth:`Reconstructor.reconstruct`): ``points`` output points (default r x N),

@@ -2,7 +2,7 @@
 
 A frame is completed as a whole, in its unit sphere (centred on the input centroid, scaled by the
 farthest input point; the ground truth uses the same transform), following the authors' design
-(reference/anchors-model.md sec. 4):
+(docs/model.md, "Upsampling baselines"):
 
 1. **Point proxies** (:class:`Grouper`): DGCNN-style k-NN edge convolutions (k = 16) while farthest
    point sampling shrinks the frame N -> N/4 -> ``proxies`` points; each proxy carries its feature

@@ -1,7 +1,7 @@
 """Sparse 3-D convolutions on spconv: voxelisation, the MinkUNet-style blocks, slicing.
 
 LiDiff builds on MinkowskiEngine, which no longer builds; spconv's layers map onto it one to
-one (reference/anchors-model.md secs. 2.3, 5):
+one (docs/model.md, "Sparse U-Net"):
 
 * ``SubMConv3d(k=3)``          ME's stride-1 conv (output sites = input sites, "submanifold");
 * ``SparseConv3d(k=2, s=2)``   ME's strided conv: site ``c -> floor(c / 2)``;
