@@ -12,10 +12,11 @@
 # # Fig. 2: local diffusion with spatial-temporal attention, step by step
 #
 # **Reproduces:** the method figure of the paper (Fig. 2, Sec. IV) as a teaching walkthrough on
-# one validation frame of the URTerrain-like dataset, with the shipped `ours` checkpoint: the
-# local forward process (eq. 2), the denoising trajectory (eq. 3), what the temporal (eq. 4) and
-# spatial (eq. 5) attention look at, and the effect of the guidance weight (eq. 6). Also the
-# training curve of the shipped checkpoint.
+# one validation frame of the URTerrain-like dataset, with the paper's model as trained here
+# (`ours_paper`; the study's Ours is the same network with past frames joined to its condition,
+# `temporal_context`): the local forward process (eq. 2), the denoising trajectory (eq. 3), what
+# the temporal (eq. 4) and spatial (eq. 5) attention look at, and the effect of the guidance
+# weight (eq. 6). Also the training curve of that checkpoint.
 #
 # **Claim checked:** the reverse process turns the replicated sparse frame plus unit noise into a
 # reconstruction that is closer to the ground truth than the sparse input (CD, paper eq. 11).
@@ -57,7 +58,7 @@ from studyutils.sim import dataset as dsm
 from studyutils.study import config, figures, seeding
 
 CFG = config.preset_for(QUICK, SEED)
-CKPT = train.shipped_checkpoint("ur", "ours", CFG.preset)
+CKPT = train.shipped_checkpoint("ur", "ours_paper", CFG.preset)
 GUIDANCE_SWEEP = GUIDANCE_SWEEP or ([1.0, 2.0, 4.0] if QUICK else [1.0, 2.0, 3.0, 4.0, 6.0])
 recon, ckpt_cfg, payload = train.load_checkpoint(CKPT, expect=CFG, fields=("data.points_per_frame", "data.gt_ratio"))
 print(f"{CKPT.name}: variant {ckpt_cfg.model.variant}, {payload['meta']['step']} steps, "
@@ -164,8 +165,8 @@ attn_numbers
 # %% [markdown]
 # ## The guidance weight (eq. 6)
 # eps = eps_u + w (eps_c - eps_u); w = 1 is the purely conditional model. The paper uses w = 6.
-# The full preset's w and step count are chosen on the validation split for the shipped Ours
-# (`python -m studyutils validate`, recorded in `data/checkpoints/ur_ours_full.sampling.json`).
+# The full preset's w and step count are chosen on the validation split for this model
+# (`python -m studyutils validate`, recorded in `data/checkpoints/ur_ours_paper_full.sampling.json`).
 # The same frame, the same noise seed, the weights of `GUIDANCE_SWEEP`:
 
 # %%

@@ -63,7 +63,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from studyutils.io import framing, readers, realworld, registry
-from studyutils.recon import baselines, gate, metrics, train
+from studyutils.recon import baselines, context, gate, metrics, train
 from studyutils.sim import dataset as dsm
 from studyutils.sim import sonar
 from studyutils.sim.terrain import Surface
@@ -251,7 +251,9 @@ render.show_layers([{"points": show_map, "point_size": 2.0},
 # All methods see the same X_i (N points in the scaled frame). The raw input is X_i itself;
 # Mid-I and GP run on X_i after the outlier gate (like every method, docs/decisions.md, "Outlier gate on every input"); ours
 # is the shipped `ur_ours_<preset>` checkpoint (no fine-tuning), with X_{i-1} from the earlier
-# window. "Ours, not rescaled" feeds the same frame at its real size (no adaptation), to show
+# window and, as on the simulated surveys, its K past frames (the earlier windows' inputs, moved
+# into frame i's coordinates and cropped to its footprint) joined to its condition; where the
+# windows do not overlap, the crop keeps little of them. "Ours, not rescaled" feeds the same frame at its real size (no adaptation), to show
 # what the rescaling does. "input soundings (r x N)" is a reference, not a method: r x N real
 # soundings of the input pings, i.e. a perfect densification that keeps the sensor noise.
 
@@ -263,6 +265,13 @@ METHODS = {"raw": "raw input", "mid_i": "Mid-I", "gp": "GP", "ours": "Ours", "ou
 outputs = {k: [] for k in METHODS}
 timing = {k: [] for k in METHODS}
 gated = []
+K_PAST = recon.cfg.past_frames  # the checkpoint's temporal context (0: the paper's X_{i-1} alone)
+for i, c in enumerate(cases):  # frame j's own input X_j, moved into frame i's coordinates, nearest first
+    moved = [frames[i].placement.to_frame(frames[j].placement.to_ned(cases[j]["x"]))
+             for j in range(i - 1, max(i - K_PAST, 0) - 1, -1)]
+    c["x_past"] = [q[dsm.in_aperture(q, dsm.sonar_config(CFG.data))] for q in moved]
+print(f"past frames joined to Ours' condition: {K_PAST}; returns they add inside each footprint: "
+      f"{[sum(len(q) for q in c['x_past']) for c in cases]}")
 
 
 def run_method(key, i, c, rng):
@@ -277,9 +286,9 @@ def run_method(key, i, c, rng):
     if key == "gp":
         return baselines.gp_reconstruction(kept, M, rng) if i < GP_FRAMES else None
     if key == "ours_unscaled":  # the real frame at its own size (origin 50 m / s above it), for comparison
-        cond, prev = recon.prepare(c["x"] / SCALE), recon.prepare(c["x_prev"] / SCALE)
+        cond, prev = recon.prepare(context.union(c["x"], c["x_past"]) / SCALE), recon.prepare(c["x_prev"] / SCALE)
         return SCALE * recon.reconstruct(cond, prev, None, None, torch_generator(SEED, f"fig05/ours_unscaled/{i}"))
-    cond, prev = recon.prepare(c["x"]), recon.prepare(c["x_prev"])
+    cond, prev = recon.prepare(context.union(c["x"], c["x_past"])), recon.prepare(c["x_prev"])
     return recon.reconstruct(cond, prev, None, None, torch_generator(SEED, f"fig05/ours/{i}"))
 
 

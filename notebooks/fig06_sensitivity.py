@@ -21,10 +21,11 @@
 # **Deviations from the paper:** the paper's text gives no numbers for Fig. 6, only its reading of
 # the curves, so only the claims are compared. CPU sizes: the voxel is 0.5 m at 20,000 output
 # points (the paper's 0.2 m at 40,000 scaled, docs/decisions.md, "CPU sizes"); the swept voxels are 0.35, 0.5
-# and 1.0 m. Every depth and voxel model changes one setting of the shipped Ours (`ur_ours_full`,
-# depth 1, 0.5 m) and is trained from scratch for the same steps with the same seed
-# (`ur_ours_full_sweep_*`, `scripts/train_checkpoints.sh`; the shipped Ours is the reference of
-# both sweeps and the model of the guidance sweep). The voxel 1.0 m, depth 2, depth 3 and voxel
+# and 1.0 m. Every depth and voxel model changes one setting of the paper's Ours (`ur_ours_paper_full`,
+# depth 1, 0.5 m; the study's Ours adds past frames to it, docs/temporal_context.md) and is
+# trained from scratch for the same steps with the same seed (`ur_ours_paper_full_sweep_*`,
+# `scripts/train_checkpoints.sh`; Ours (paper) is the reference of both sweeps and the model of
+# the guidance sweep). The voxel 1.0 m, depth 2, depth 3 and voxel
 # 0.35 m models are all trained at the 4,000-point preset (the steps of each model are printed
 # beside its score: a model whose time budget ran out before the reference's steps is marked; a
 # setting whose checkpoint is absent is left out, and a claim that needs it reads "not
@@ -87,18 +88,19 @@ print(f"{len(idx)} test frames; depths {DEPTHS}, voxels {VOXELS} m, guidance {GU
 
 # %%
 settings = [("depth", d, tag(depth=d)) for d in DEPTHS] + [("voxel", v, tag(voxel=v)) for v in VOXELS]
-missing = [t for _, _, t in settings if not methods.available("ours", CFG, "ur", tag=t)]
+missing = [t for _, _, t in settings if not methods.available("ours_paper", CFG, "ur", tag=t)]
 for t in missing:
-    print(f"{t}: no checkpoint ur_ours_{CFG.preset}_{t}.pt (scripts/train_checkpoints.sh trains it): left out")
+    print(f"{t}: no checkpoint ur_ours_paper_{CFG.preset}_{t}.pt (scripts/train_checkpoints.sh trains it): left out")
 DEPTHS = [d for d in DEPTHS if tag(depth=d) not in missing]
 VOXELS = [v for v in VOXELS if tag(voxel=v) not in missing]
 runs = {}
 for kind, value, t in settings:
     if t in runs or t in missing:
         continue
-    info = train.checkpoint_meta(train.shipped_checkpoint("ur", "ours", CFG.preset, t))
-    r = methods.evaluate("ours", ds, idx, CFG, train_family="ur", seed=SEED, tag=t, progress=True)
-    timing = bench.run_isolated("sampler", preset=CFG.preset, seed=SEED, repeats=TIMING_REPEATS, tag=t)
+    info = train.checkpoint_meta(train.shipped_checkpoint("ur", "ours_paper", CFG.preset, t))
+    r = methods.evaluate("ours_paper", ds, idx, CFG, train_family="ur", seed=SEED, tag=t, progress=True)
+    timing = bench.run_isolated("sampler", preset=CFG.preset, seed=SEED, repeats=TIMING_REPEATS, tag=t,
+                                 variant="ours_paper")
     runs[t] = {**r, "checkpoint": info["file"], "steps": info["steps"], "train_min": info["train_min"],
                "parameters": info["parameters"], "ms_per_frame": timing["median_ms"]}
     short = t and info["steps"] < runs.get("", {}).get("steps", info["steps"])
@@ -107,12 +109,12 @@ for kind, value, t in settings:
           + ("   (FEWER TRAINING STEPS THAN THE REFERENCE: not a like-for-like comparison)" if short else ""))
 
 # %% [markdown]
-# ## Guidance weight: the shipped Ours, sampled at each w
+# ## Guidance weight: Ours (paper), sampled at each w
 
 # %%
 guid = {}
 for w in GUIDANCE:
-    guid[w] = methods.evaluate("ours", ds, idx, CFG, train_family="ur", seed=SEED, guidance=w, progress=True)
+    guid[w] = methods.evaluate("ours_paper", ds, idx, CFG, train_family="ur", seed=SEED, guidance=w, progress=True)
     print(f"w = {w:4.1f}  CD {guid[w]['cd_mean']:.4f} m  FS {guid[w]['fscore_mean']:.4f}")
 
 # %%

@@ -76,7 +76,8 @@ from studyutils.study import config, figures, plots
 
 CFG = config.preset_for(QUICK, SEED)
 FAMILIES = {"ur": "URTerrain", "rm": "RMTerrain"}
-ORDER = ["raw", "gated", "mid_i_raw", "mid_i", "gp", "x_t", "gradpu", "pointr", "pudm", "lidiff", "ours", "gt_clean"]
+ORDER = ["raw", "gated", "mid_i_raw", "mid_i", "gp", "x_t", "gradpu", "pointr", "pudm", "lidiff", "ours_paper", "ours",
+         "gt_clean"]
 LABELS = methods.LABELS
 PAPER = {  # Table I: (CD m, FS-0.5) per dataset; Mid-I's FS is blank in the paper
     "mid_i": {"ur": (0.8232, None), "rm": (1.1033, None)},
@@ -85,7 +86,8 @@ PAPER = {  # Table I: (CD m, FS-0.5) per dataset; Mid-I's FS is blank in the pap
     "pointr": {"ur": (15.2360, 0.5229), "rm": (30.8864, 0.3025)},
     "pudm": {"ur": (1.0091, 0.8629), "rm": (1.3196, 0.8887)},
     "lidiff": {"ur": (0.8451, 0.8709), "rm": (1.3751, 0.8493)},
-    "ours": {"ur": (0.7180, 0.9002), "rm": (1.2808, 0.8970)},
+    "ours_paper": {"ur": (0.7180, 0.9002), "rm": (1.2808, 0.8970)},
+    "ours": {"ur": (0.7180, 0.9002), "rm": (1.2808, 0.8970)},  # the paper's Ours: the row the claims compare
 }
 
 # %% [markdown]
@@ -513,19 +515,21 @@ for fam in FAMILIES:  # the comparison of Table I between the two second runs
 # (tag `ftur`: `scripts/train_checkpoints.sh pretrained`; the same recipe for both methods: the
 # lr at its floor, 1e-4, where the URTerrain runs ended; validation every 500 steps from step 0,
 # so the starting weights compete for the export). The paper trains each dataset from scratch, so
-# Table I above keeps that protocol; this section asks whether Ours' attention pays on
-# RMTerrain-like once the model has seen enough terrain. The validation scores say which
+# Table I above keeps that protocol; this section asks whether the paper's attention (Ours
+# (paper), `PRE`; the fine-tuned checkpoints are of that model) pays on RMTerrain-like once the
+# model has seen enough terrain. The validation scores say which
 # training a user should take for RMTerrain-like frames; the test frames score all three once.
 
 # %%
 pre = {}
+PRE = "ours_paper"  # the model the fine-tuning recipe starts from
 fam = "rm"
 ds = dsm.build_dataset(CFG, fam, progress=False)
 n_train = {f: len(dsm.build_dataset(CFG, f, progress=False).indices("train")) for f in FAMILIES}
 print("training frames: " + ", ".join(f"{FAMILIES[f]}-like {n}" for f, n in n_train.items()))
 settings = {"RM-trained (Table I)": ("rm", ""), "UR-trained": ("ur", ""), "UR-trained, RM fine-tuned": ("rm", "ftur")}
 val_frames = methods.validation_frames(ds, CFG.train.validate_frames)
-for m in ("ours", "lidiff"):
+for m in (PRE, "lidiff"):
     if m not in results[fam] or not methods.available(m, CFG, train_family="rm", tag="ftur"):
         print(f"{fam}: no fine-tuned {LABELS[m]} (rm_{m}_{CFG.preset}_ftur.pt) at the {CFG.preset} preset")
         continue
@@ -547,19 +551,19 @@ for m in ("ours", "lidiff"):
                   + f"; exported step {info['steps']} of {info['run_steps']}")
 pre_pair = {}
 for name in settings:
-    if ("ours", name) in pre and ("lidiff", name) in pre:
-        a, b = pre["ours", name], pre["lidiff", name]
+    if (PRE, name) in pre and ("lidiff", name) in pre:
+        a, b = pre[PRE, name], pre["lidiff", name]
         d = stats.paired_bootstrap(a["cd_m"], b["cd_m"], np.random.default_rng(SEED))
         pre_pair[name] = {"cd_diff_m": d[0], "cd_ci90_m": [d[1], d[2]], "fs_diff": a["fscore_mean"] - b["fscore_mean"],
                           "validation_diff_m": a["validation_cd_m"] - b["validation_cd_m"]}
-        print(f"{fam}: {name:26s} ours - LiDiff: test CD {d[0]:+.4f} m (90 % CI {d[1]:+.4f} .. {d[2]:+.4f}), FS "
+        print(f"{fam}: {name:26s} Ours (paper) - LiDiff: test CD {d[0]:+.4f} m (90 % CI {d[1]:+.4f} .. {d[2]:+.4f}), FS "
               f"{pre_pair[name]['fs_diff']:+.4f}; validation CD {pre_pair[name]['validation_diff_m']:+.4f} m")
 if pre:
     chosen = {m: min((k for k in pre if k[0] == m), key=lambda k: pre[k]["validation_cd_m"])[1]
-              for m in ("ours", "lidiff") if any(k[0] == m for k in pre)}
+              for m in (PRE, "lidiff") if any(k[0] == m for k in pre)}
     print("chosen on validation: " + ", ".join(f"{LABELS[m]} {c}" for m, c in chosen.items()))
     fig, axes = plt.subplots(1, 2, figsize=(12, 3.6), layout="constrained")
-    for m, colour in (("ours", "C0"), ("lidiff", "C1")):
+    for m, colour in ((PRE, "C0"), ("lidiff", "C1")):
         v = pre.get((m, "UR-trained, RM fine-tuned"))
         if v is None:
             continue
@@ -571,13 +575,13 @@ if pre:
     axes[0].set(xlabel="fine-tuning step", ylabel="validation CD (m)", title="RMTerrain-like validation frames")
     axes[0].legend(fontsize=7)
     x = np.arange(len(settings))
-    for k, (m, colour) in enumerate((("ours", "C0"), ("lidiff", "C1"))):
+    for k, (m, colour) in enumerate(((PRE, "C0"), ("lidiff", "C1"))):
         got = [pre.get((m, name)) for name in settings]
         axes[1].bar(x + (k - 0.5) * 0.38, [g["cd_mean"] if g else np.nan for g in got], 0.38, color=colour,
                     label=LABELS[m])
     lo, hi = min(v["cd_mean"] for v in pre.values()), max(v["cd_mean"] for v in pre.values())
     for (m, name), v in pre.items():
-        k, j = ("ours", "lidiff").index(m), list(settings).index(name)
+        k, j = (PRE, "lidiff").index(m), list(settings).index(name)
         axes[1].text(j + (k - 0.5) * 0.38, v["cd_mean"], f"{v['cd_mean']:.4f}" + (" *" if chosen.get(m) == name else ""),
                      ha="center", va="bottom", fontsize=7)
     axes[1].set(xticks=x, xticklabels=list(settings), ylabel="test CD (m)", ylim=(lo - 2 * (hi - lo) - 0.002, hi + 0.4 * (hi - lo) + 0.001),
@@ -585,7 +589,7 @@ if pre:
     axes[1].legend(fontsize=8)
     figures.save_figure(fig, "tab1_reconstruction_pretraining",
                         {"training_frames": n_train, "runs": {f"{m}/{name}": v for (m, name), v in pre.items()},
-                         "ours_minus_lidiff": pre_pair, "chosen_on_validation": chosen}, CFG)
+                         "ours_paper_minus_lidiff": pre_pair, "chosen_on_validation": chosen}, CFG)
 
 # %% [markdown]
 # ## Check: the paper's claims
@@ -651,16 +655,16 @@ for fam in FAMILIES:
     else:
         verdicts[f"{fam}: local diffusion beats normalising"] = "not checked (normalising methods not run)"
 ft = pre_pair.get("UR-trained, RM fine-tuned")  # (beyond the paper) with UR pre-training, does the attention pay on RM?
-verdicts["rm: (beyond the paper) pre-trained on URTerrain and fine-tuned, ours beats LiDiff (CD, paired CI below 0, and FS)"] = (
+verdicts["rm: (beyond the paper) pre-trained on URTerrain and fine-tuned, Ours (paper) beats LiDiff (CD, paired CI below 0, and FS)"] = (
     bool(ft["cd_ci90_m"][1] < 0 and ft["fs_diff"] > 0) if ft else "not checked (no fine-tuned checkpoints)")
 if ft and "gp" in results["rm"]:
-    others = {m: results["rm"][m] for m in results["rm"] if m not in ("ours", "lidiff", "gt_clean")}
+    others = {m: results["rm"][m] for m in results["rm"] if m not in (PRE, "lidiff", "gt_clean")}
     others["lidiff fine-tuned"] = pre["lidiff", "UR-trained, RM fine-tuned"]  # beside Table I's LiDiff
-    o = pre["ours", "UR-trained, RM fine-tuned"]
-    verdicts["rm: (beyond the paper) pre-trained on URTerrain and fine-tuned, ours best of every method (CD and FS)"] = bool(
+    o = pre[PRE, "UR-trained, RM fine-tuned"]
+    verdicts["rm: (beyond the paper) pre-trained on URTerrain and fine-tuned, Ours (paper) best of every method (CD and FS)"] = bool(
         o["cd_mean"] < min(v["cd_mean"] for v in others.values()) and o["fscore_mean"] > max(v["fscore_mean"] for v in others.values()))
 else:
-    verdicts["rm: (beyond the paper) pre-trained on URTerrain and fine-tuned, ours best of every method (CD and FS)"] = (
+    verdicts["rm: (beyond the paper) pre-trained on URTerrain and fine-tuned, Ours (paper) best of every method (CD and FS)"] = (
         "not checked (no fine-tuned checkpoints)")
 if "ours" in denoise:  # (sanity, a target) the network removes noise at every step
     verdicts["ur: (sanity) ours' one-step denoising ratio below 1 at every t (validation)"] = bool(

@@ -13,10 +13,12 @@
 #
 # **Reproduces:** paper Table II (Sec. VII-B(4)): CD mean, CD std (metres, paper eq. 11) and
 # FS-0.5 on the URTerrain-like test set for LiDiff (closest-point linear fusion only), Ours-S
-# (+ spatial attention, eq. 5), Ours-T (+ temporal attention, eq. 4) and Ours (both).
+# (+ spatial attention, eq. 5), Ours-T (+ temporal attention, eq. 4) and Ours (paper) (both).
+# Beside them, beyond the paper, the study's Ours: the same network with its 4 past frames
+# joined to the condition (docs/temporal_context.md), and the switched-off test for it.
 #
 # **Claim checked:** each attention helps (Ours-S and Ours-T beat LiDiff) and both together help
-# most (Ours beats Ours-S and Ours-T), in CD mean and FS-0.5.
+# most (Ours (paper) beats Ours-S and Ours-T), in CD mean and FS-0.5.
 #
 # **Deviations from the paper:** CPU sizes (N = 4,000 in, 20,000 out; widths 16-128). Ours and
 # LiDiff are trained for the same wall time on one core each; Ours-S and Ours-T for the same
@@ -60,24 +62,25 @@ from studyutils.sim import dataset as dsm
 from studyutils.study import config, figures, plots, stats
 
 CFG = config.preset_for(QUICK, SEED)
-ORDER = ["lidiff", "ours_s", "ours_t", "ours"]
+ORDER = ["lidiff", "ours_s", "ours_t", "ours_paper"]  # the paper's four
+STUDY = ["ours"]  # beyond the paper: the study's Ours, the paper's attention and 4 past frames in the condition
 PAPER = {  # Table II: CD mean (m), CD std (m), FS-0.5
     "lidiff": (0.8451, 0.1937, 0.8709),
     "ours_s": (0.7238, 0.1398, 0.8770),
     "ours_t": (0.7291, 0.1447, 0.8747),
-    "ours": (0.7180, 0.1294, 0.9002),
+    "ours_paper": (0.7180, 0.1294, 0.9002),
 }
 ds = dsm.build_dataset(CFG, "ur", progress=False)
 idx = ds.indices("test")
 
 # %% [markdown]
-# ## The four checkpoints
+# ## The checkpoints
 # Which file produced each number, with its training budget.
 
 # %%
 ckpts = {}
-RUN = [m for m in ORDER if methods.available(m, CFG, "ur")]
-for m in ORDER:
+RUN = [m for m in ORDER + STUDY if methods.available(m, CFG, "ur")]
+for m in ORDER + STUDY:
     if m not in RUN:
         print(f"{methods.LABELS[m]:8s} not run: no checkpoint ur_{m}_{CFG.preset}.pt at this preset "
               "(scripts/train_checkpoints.sh lists the run)")
@@ -92,14 +95,14 @@ for m in ORDER:
 # %%
 results = {m: methods.evaluate(m, ds, idx, CFG, train_family="ur", seed=SEED, progress=True) for m in RUN}
 rows = []
-for m in ORDER:
-    p = PAPER[m]
+for m in ORDER + STUDY:
+    p = PAPER.get(m, ("-",) * 3)
     if m not in RUN:
-        rows.append([methods.LABELS[m], f"{p[0]:.4f}", "not run", f"{p[1]:.4f}", "not run", f"{p[2]:.4f}", "not run", "-"])
+        rows.append([methods.LABELS[m], f"{p[0]}", "not run", f"{p[1]}", "not run", f"{p[2]}", "not run", "-"])
         continue
     r = results[m]
-    rows.append([methods.LABELS[m], f"{p[0]:.4f}", f"{r['cd_mean']:.4f}", f"{p[1]:.4f}", f"{r['cd_std']:.4f}",
-                 f"{p[2]:.4f}", f"{r['fscore_mean']:.4f}", str(ckpts[m]["steps"])])
+    rows.append([methods.LABELS[m] + (" + 4 past" if m in STUDY else ""), f"{p[0]}", f"{r['cd_mean']:.4f}", f"{p[1]}",
+                 f"{r['cd_std']:.4f}", f"{p[2]}", f"{r['fscore_mean']:.4f}", str(ckpts[m]["steps"])])
 header = ["method", "CD mean paper", "CD mean ours", "CD std paper", "CD std ours", "FS paper", "FS ours", "train steps"]
 fig = plots.table_figure(rows, header, title=f"Table II, URTerrain-like ({CFG.preset} preset; CD = eq. 11, m)\n"
                          "orderings, not absolute values, compare with the paper (own simulation)", col_width=1.35)
@@ -145,7 +148,8 @@ figures.save_figure(fig, "tab2_ablation_frames", {"paired": paired}, CFG)
 # explain a variant that does not beat LiDiff.
 
 # %%
-ABLATIONS = [(m, off) for m, off in (("ours_s", ("spatial",)), ("ours_t", ("temporal",)), ("ours", ("spatial",)),
+ABLATIONS = [(m, off) for m, off in (("ours_s", ("spatial",)), ("ours_t", ("temporal",)), ("ours_paper", ("spatial",)),
+                                     ("ours_paper", ("temporal",)), ("ours_paper", ("spatial", "temporal")),
                                      ("ours", ("temporal",)), ("ours", ("spatial", "temporal"))) if m in RUN]
 sub = list(range(0, len(idx), SWITCHED_OFF_EVERY))
 switched = {}
@@ -174,7 +178,7 @@ if switched:
 
 # %% [markdown]
 # ## Beyond the paper: a second training run of every variant
-# The four rows above are one training run each, and the margins between them may be smaller
+# The rows above are one training run each, and the margins between them may be smaller
 # than what training itself moves. A second run of each variant (tag `run2`: the same data,
 # config, code and steps, another initial draw and epoch order; `scripts/train_checkpoints.sh`)
 # measures how far training itself moves a row. Each variant's two runs are scored on the same
@@ -245,23 +249,21 @@ if two_run:
 # every frame (the current one and its past frames alike) is thinned to N / 4 returns (1,000 at
 # the full preset), on the
 # test frames of the `temporal_context` notebook (every third): LiDiff, the paper's temporal
-# attention alone (Ours-T) and with the spatial one (Ours), and Ours with its 4 past frames in
-# the condition (`model.past_frames = 4`, checkpoint tag `ctx4`; docs/temporal_context.md). The
+# attention alone (Ours-T) and with the spatial one (Ours (paper)), and the study's Ours with its 4
+# past frames in the condition (`model.past_frames = 4`; docs/temporal_context.md). The
 # switched-off test is repeated for each mechanism of that model: the past frames left out
 # (k = 0), and the paper's temporal attention skipped with the past frames kept.
 
 # %%
 sparse_idx = context_bench.test_frames(ds, "ur", QUICK)
 n_sparse = CFG.data.points_per_frame // 4
-ctx_tag = context_bench.CONTEXT_TAG
-SPARSE_ROWS = [(m, 0, "", ()) for m in ("lidiff", "ours_t", "ours") if m in RUN]
-if methods.available("ours", CFG, "ur", tag=ctx_tag):
-    SPARSE_ROWS += [("ours", 4, ctx_tag, ()), ("ours", 0, ctx_tag, ()), ("ours", 4, ctx_tag, ("temporal",))]
+SPARSE_ROWS = [(m, 0, ()) for m in ("lidiff", "ours_t", "ours_paper") if m in RUN]
+if "ours" in RUN and methods.default_past("ours", CFG, "ur") >= 4:
+    SPARSE_ROWS += [("ours", 4, ()), ("ours", 0, ()), ("ours", 4, ("temporal",))]
 sparse = {}
-for m, k, tag, off in SPARSE_ROWS:
-    label = ("Ours + context" if tag else methods.LABELS[m]) + (f", {k} past" if tag else "") + (
-        " without temporal attention" if off else "")
-    sparse[label] = methods.evaluate(m, ds, sparse_idx, CFG, train_family="ur", seed=SEED, tag=tag, density=n_sparse,
+for m, k, off in SPARSE_ROWS:
+    label = methods.LABELS[m] + (f", {k} past" if m in STUDY else "") + (" without temporal attention" if off else "")
+    sparse[label] = methods.evaluate(m, ds, sparse_idx, CFG, train_family="ur", seed=SEED, density=n_sparse,
                                      past=k, ablate=off)
 base_label = methods.LABELS["lidiff"]
 sparse_paired = {}
@@ -288,8 +290,8 @@ figures.save_figure(fig, "tab2_ablation_sparse", {"frames": [int(i) for i in spa
 # models were evaluated on every test frame with finite scores.
 
 # %%
-cd = {m: results[m]["cd_mean"] for m in RUN}
-fs = {m: results[m]["fscore_mean"] for m in RUN}
+cd = {m: results[m]["cd_mean"] for m in RUN if m in ORDER}  # the paper's four
+fs = {m: results[m]["fscore_mean"] for m in RUN if m in ORDER}
 NOT_RUN = "not checked (a variant has no checkpoint at this preset)"
 
 
@@ -302,13 +304,16 @@ verdicts = {
         check(("ours_s", "lidiff"), lambda: cd["ours_s"] < cd["lidiff"] and fs["ours_s"] > fs["lidiff"]),
     "temporal attention helps (Ours-T beats LiDiff, CD and FS)":
         check(("ours_t", "lidiff"), lambda: cd["ours_t"] < cd["lidiff"] and fs["ours_t"] > fs["lidiff"]),
-    "both help most (Ours best in CD and FS)":
-        check(ORDER, lambda: cd["ours"] == min(cd.values()) and fs["ours"] == max(fs.values())),
+    "both help most (Ours (paper) best in CD and FS)":
+        check(ORDER, lambda: cd["ours_paper"] == min(cd.values()) and fs["ours_paper"] == max(fs.values())),
     # the same claims in CD alone, with the paired interval: the two metrics can disagree
     "CD alone: Ours-S below LiDiff (90 % CI below 0)": check(("ours_s", "lidiff"), lambda: paired["ours_s"]["ci90_m"][1] < 0),
     "CD alone: Ours-T below LiDiff (90 % CI below 0)": check(("ours_t", "lidiff"), lambda: paired["ours_t"]["ci90_m"][1] < 0),
-    "CD alone: Ours below Ours-S and Ours-T": check(ORDER, lambda: cd["ours"] < min(cd["ours_s"], cd["ours_t"])),
-    "CD alone: Ours below LiDiff (90 % CI below 0)": check(("ours", "lidiff"), lambda: paired["ours"]["ci90_m"][1] < 0),
+    "CD alone: Ours (paper) below Ours-S and Ours-T": check(ORDER, lambda: cd["ours_paper"] < min(cd["ours_s"], cd["ours_t"])),
+    "CD alone: Ours (paper) below LiDiff (90 % CI below 0)": check(("ours_paper", "lidiff"),
+                                                                   lambda: paired["ours_paper"]["ci90_m"][1] < 0),
+    "(beyond the paper) Ours (4 past frames) below LiDiff (90 % CI below 0)": check(
+        ("ours", "lidiff"), lambda: paired["ours"]["ci90_m"][1] < 0),
 }
 TWO = "not checked (no second run of every variant needed)"
 two_ok = lambda needed: set(needed) <= set(two_run) and all("minus_lidiff_ci90_m" in two_run[m] for m in needed if m != "lidiff")  # noqa: E731
@@ -316,15 +321,16 @@ verdicts["(beyond the paper) two runs each: Ours-S below LiDiff in mean CD (90 %
     bool(two_run["ours_s"]["minus_lidiff_ci90_m"][1] < 0) if two_ok(("ours_s", "lidiff")) else TWO)
 verdicts["(beyond the paper) two runs each: Ours-T below LiDiff in mean CD (90 % CI below 0)"] = (
     bool(two_run["ours_t"]["minus_lidiff_ci90_m"][1] < 0) if two_ok(("ours_t", "lidiff")) else TWO)
-verdicts["(beyond the paper) two runs each: Ours lowest mean CD of the four"] = (
-    bool(two_run["ours"]["cd_mean"] == min(v["cd_mean"] for v in two_run.values())) if set(ORDER) <= set(two_run) else TWO)
-both_off = "Ours without spatial and temporal"
-verdicts["(beyond the paper) the trained Ours relies on its attention (CD rises with both off, 90 % CI above 0)"] = (
+verdicts["(beyond the paper) two runs each: Ours (paper) lowest mean CD of the four"] = (
+    bool(two_run["ours_paper"]["cd_mean"] == min(two_run[m]["cd_mean"] for m in ORDER)) if set(ORDER) <= set(two_run)
+    else TWO)
+both_off = "Ours (paper) without spatial and temporal"
+verdicts["(beyond the paper) the trained Ours (paper) relies on its attention (CD rises with both off, 90 % CI above 0)"] = (
     bool(switched[both_off]["ci90_m"][0] > 0) if both_off in switched else NOT_RUN)
-ctx4 = "Ours + context, 4 past"
+ctx4 = "Ours, 4 past"
 verdicts["(beyond the paper) at 1,000 returns the paper's temporal attention helps (Ours-T below LiDiff, 90 % CI below 0)"] = (
     bool(sparse_paired["Ours-T"]["ci90_m"][1] < 0) if "Ours-T" in sparse_paired else NOT_RUN)
-verdicts["(beyond the paper) at 1,000 returns past frames in the condition help (Ours + context below LiDiff, 90 % CI below 0)"] = (
+verdicts["(beyond the paper) at 1,000 returns past frames in the condition help (Ours below LiDiff, 90 % CI below 0)"] = (
     bool(sparse_paired[ctx4]["ci90_m"][1] < 0) if ctx4 in sparse_paired else NOT_RUN)
 for k, v in verdicts.items():
     print(f"{k:60s} {v}{'   <- CLAIM NOT REPRODUCED' if v is False else ''}")
@@ -332,7 +338,7 @@ figures.save_numbers("tab2_ablation_claims", {"verdicts": verdicts, "summary": s
                                               "switched_off": switched, "checkpoints": ckpts, "two_runs": two_run,
                                               "sparse": {k: {"cd_mean": v["cd_mean"], "fscore_mean": v["fscore_mean"]}
                                                          for k, v in sparse.items()}, "sparse_paired": sparse_paired}, CFG)
-assert {"lidiff", "ours"} <= set(RUN), "Table II needs at least LiDiff and Ours"
+assert {"lidiff", "ours_paper"} <= set(RUN), "Table II needs at least LiDiff and Ours (paper)"
 assert all(len(results[m]["cd_m"]) == len(idx) and np.isfinite(results[m]["cd_m"]).all() for m in RUN)
 assert all(0 <= fs[m] <= 1 for m in RUN)
 

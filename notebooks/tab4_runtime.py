@@ -54,7 +54,7 @@ import numpy as np
 
 from studyutils import bench
 from studyutils.nav import ptm
-from studyutils.recon import metrics, train
+from studyutils.recon import methods, metrics, train
 from studyutils.sim import dataset as dsm
 from studyutils.study import config, figures, plots, seeding
 
@@ -98,7 +98,8 @@ for w in (recon.cfg.guidance, 1.0):
     for steps in STEP_SWEEP:
         cds, secs = [], []
         for i in frames:
-            c, p = recon.prepare(ds.points[i].astype(float)), recon.prepare(ds.previous_in_frame(int(i)).astype(float))
+            frame, prev = methods.model_inputs(ds, int(i), CFG, past=recon.cfg.past_frames)  # with its past frames
+            c, p = recon.prepare(frame), recon.prepare(prev)
             out, sec = bench.timed(recon.reconstruct, c, p, steps, w, seeding.torch_generator(SEED, f"tab4/{i}/noise"))
             secs.append(sec)
             cds.append(metrics.chamfer_distance(out, ds.gt[i]))

@@ -28,9 +28,10 @@
 # **Rows.** GP and single-frame LiDiff; the **oracle**: the same trained LiDiff, and GP, fed the
 # union of the current frame and its k past frames (moved into the current frame's coordinates
 # by the odometry, cropped to its footprint; k = 1, 2, 4), which says how much the past frames
-# can give; **Ours (paper)**: the paper's model, temporal attention on X_{i-1} at the bottleneck;
-# **Ours + context**: the same network trained with k ~ U{0..4} past frames in its condition
-# (`model.past_frames = 4`, checkpoint tag `ctx4`, fine-tuned from Ours (paper)), so that past
+# can give; **Ours (paper)**: the paper's model, temporal attention on X_{i-1} at the bottleneck
+# (`ours_paper`); **Ours**, the study's model: the same network trained with k ~ U{0..4} past
+# frames in its condition (`model.past_frames = 4`, `data/checkpoints/<set>_ours_<preset>.pt`,
+# fine-tuned from Ours (paper)), so that past
 # returns enter every level of the condition match and the point branch and generated points can
 # start where only a past frame saw the seabed (`studyutils.recon.context`). Its **controls**:
 # the past frames replaced by the current frame k times (no new information), by frames from
@@ -82,22 +83,21 @@ CFG = config.preset_for(QUICK, SEED)
 N = CFG.data.points_per_frame
 SPARSE = N // 4
 DENSITIES = (N // 4, N // 2, N)
-TAG = context_bench.CONTEXT_TAG
 FAMILIES = {"ur": "URTerrain-like", "rm": "RMTerrain-like"}
-LABELS = dict(methods.LABELS, ours="Ours (paper)", **{f"ours_{TAG}": "Ours + context"})
+LABELS = methods.LABELS
 data = {f: dsm.build_dataset(CFG, f, progress=False) for f in FAMILIES}
 test = {f: context_bench.test_frames(data[f], f, QUICK) for f in FAMILIES}
 surfaces = {f: dsm.survey_surface(CFG, f) for f in FAMILIES}
-have_ctx = {f: methods.available("ours", CFG, f, tag=TAG) for f in FAMILIES}
-have_run2 = {f: methods.available("ours", CFG, f, tag=f"{TAG}_run2") for f in FAMILIES}
+have_ctx = {f: methods.available("ours", CFG, f) and methods.default_past("ours", CFG, f) > 0 for f in FAMILIES}
+have_run2 = {f: methods.available("ours", CFG, f, tag="run2") for f in FAMILIES}
 for f, name in FAMILIES.items():
     line = f"{name}: {len(test[f])} test frames"
     if have_ctx[f]:
-        info = train.checkpoint_meta(methods.checkpoint_path("ours", CFG, f, TAG))
-        line += (f"; Ours + context: {info['file']}, {info['steps']} steps ({info['train_min']} min) of "
+        info = train.checkpoint_meta(methods.checkpoint_path("ours", CFG, f))
+        line += (f"; Ours: {info['file']}, {info['steps']} steps ({info['train_min']} min) of "
                  f"{info['run_steps']} from {info['init']['file']}, the steps validation kept")
     else:
-        line += f"; no {f}_ours_{CFG.preset}_{TAG}.pt: the context model's rows are not run"
+        line += f"; {f}_ours_{CFG.preset}.pt has no past frames: the context model's rows are not run"
     print(line)
 
 # %% [markdown]
@@ -130,18 +130,18 @@ fig, axes = plt.subplots(2, 3, figsize=(14, 7.5), layout="constrained")
 for r, f in enumerate(FAMILIES):
     sp = results[f][f"density_{SPARSE}"]
     ax = axes[r, 0]
-    for method, tag, style in (("gp", "", "s--"), ("lidiff", "", "o-"), ("ours", TAG, "D-")):
+    for method, tag, style in (("gp", "", "s--"), ("lidiff", "", "o-"), ("ours", "", "D-")):
         keys = [Row(method, k, tag=tag).name for k in (0,) + context_bench.PAST]
         if all(k in sp for k in keys):
             ax.plot((0,) + context_bench.PAST, [mean(sp[k]["cd_m"]) for k in keys], style,
-                    label=LABELS[method + (f"_{tag}" if tag else "")] + (" (k > 0: oracle)" if not tag else ""))
-    if Row("ours").name in sp:
-        ax.axhline(mean(sp[Row("ours").name]["cd_m"]), color="tab:red", ls=":", label="Ours (paper), X_{i-1} by attention")
+                    label=LABELS[method + (f"_{tag}" if tag else "")] + (" (k > 0: oracle)" if method != "ours" else ""))
+    if Row("ours_paper").name in sp:
+        ax.axhline(mean(sp[Row("ours_paper").name]["cd_m"]), color="tab:red", ls=":", label="Ours (paper), X_{i-1} by attention")
     ax.set(xlabel="past frames k in the input", ylabel="test CD (m)", title=f"{FAMILIES[f]}: {SPARSE} returns per frame")
     ax.legend(fontsize=7)
     ax = axes[r, 1]
     for method, tag, k, style in (("gp", "", 0, "s--"), ("gp", "", 4, "s-"), ("lidiff", "", 0, "o--"),
-                                  ("lidiff", "", 4, "o-"), ("ours", TAG, 0, "D--"), ("ours", TAG, 4, "D-")):
+                                  ("lidiff", "", 4, "o-"), ("ours", "", 0, "D--"), ("ours", "", 4, "D-")):
         key = Row(method, k, tag=tag).name
         if all(key in results[f][f"density_{d}"] for d in DENSITIES):
             ax.plot(DENSITIES, [mean(results[f][f"density_{d}"][key]["cd_m"]) for d in DENSITIES], style,
@@ -210,7 +210,7 @@ NOT_RUN = "not checked (no context model at this preset)"
 verdicts, explain = {}, {}
 for f in FAMILIES:
     sp, tag = results[f][f"density_{SPARSE}"], FAMILIES[f]
-    ours4, lid0, lid4, gp0 = Row("ours", 4, tag=TAG).name, Row("lidiff").name, Row("lidiff", 4).name, Row("gp").name
+    ours4, lid0, lid4, gp0 = Row("ours", 4).name, Row("lidiff").name, Row("lidiff", 4).name, Row("gp").name
     if not have_ctx[f]:
         verdicts[f"{tag}: context model checks"] = NOT_RUN
         continue
@@ -220,48 +220,48 @@ for f in FAMILIES:
     gain_ours = mean(sp[lid0]["cd_m"]) - mean(sp[ours4]["cd_m"])
     explain[tag] = {"ours_vs_gp": vs_gp, "ours_vs_lidiff": vs_lid, "fscore": fs, "oracle_gain_m": gain_oracle,
                     "ours_gain_m": gain_ours}
-    verdicts[f"{tag}, sparse: Ours + context beats GP in CD (90 % CI below 0) and FS"] = bool(
+    verdicts[f"{tag}, sparse: Ours beats GP in CD (90 % CI below 0) and FS"] = bool(
         vs_gp["ci90_m"][1] < 0 and fs[ours4] > fs[gp0])
-    verdicts[f"{tag}, sparse: Ours + context beats single-frame LiDiff in CD (90 % CI below 0) and FS"] = bool(
+    verdicts[f"{tag}, sparse: Ours beats single-frame LiDiff in CD (90 % CI below 0) and FS"] = bool(
         vs_lid["ci90_m"][1] < 0 and fs[ours4] > fs[lid0])
-    verdicts[f"{tag}, sparse: Ours + context gets >= 80 % of the oracle's CD gain over LiDiff (or beats it)"] = bool(
+    verdicts[f"{tag}, sparse: Ours gets >= 80 % of the oracle's CD gain over LiDiff (or beats it)"] = bool(
         gain_ours >= 0.8 * gain_oracle)
     for h in context.HOLES:
         p = paired(results[f][f"holes_{h}"], ours4, lid0, "hole_cd_m")
         explain[tag][f"holes_{h}"] = p
-        verdicts[f"{tag}, holes ({h}): Ours + context beats single-frame LiDiff in hole-region CD (90 % CI below 0)"] = bool(
+        verdicts[f"{tag}, holes ({h}): Ours beats single-frame LiDiff in hole-region CD (90 % CI below 0)"] = bool(
             p["ci90_m"][1] < 0)
     for ctrl in ("elsewhere", "current"):
-        p = paired(sp, Row("ours", 4, ctrl, TAG).name, ours4)
+        p = paired(sp, Row("ours", 4, ctrl).name, ours4)
         explain[tag][f"control_{ctrl}"] = p
-    off = paired(sp, Row("ours", 0, tag=TAG).name, ours4)
+    off = paired(sp, Row("ours", 0).name, ours4)
     explain[tag]["switched_off"] = off
     if have_run2[f]:
-        run2 = methods.evaluate("ours", data[f], test[f], CFG, train_family=f, seed=SEED, tag=f"{TAG}_run2",
+        run2 = methods.evaluate("ours", data[f], test[f], CFG, train_family=f, seed=SEED, tag="run2",
                                 density=SPARSE, past=4)
         spread = abs(run2["cd_mean"] - mean(sp[ours4]["cd_m"]))
         explain[tag]["run_spread_m"] = spread
-        verdicts[f"{tag}, sparse: frames from elsewhere or none raise Ours + context's CD by > 2x the two-run spread"] = bool(
+        verdicts[f"{tag}, sparse: frames from elsewhere or none raise Ours's CD by > 2x the two-run spread"] = bool(
             max(explain[tag]["control_elsewhere"]["mean_diff_m"], off["mean_diff_m"]) > 2 * spread)
     else:
-        verdicts[f"{tag}, sparse: frames from elsewhere or none raise Ours + context's CD by > 2x the two-run spread"] = (
+        verdicts[f"{tag}, sparse: frames from elsewhere or none raise Ours's CD by > 2x the two-run spread"] = (
             "not checked (no second training run of the context model)")
-    verdicts[f"{tag}, sparse: frames from elsewhere or none raise Ours + context's CD (90 % CI above 0)"] = bool(
+    verdicts[f"{tag}, sparse: frames from elsewhere or none raise Ours's CD (90 % CI above 0)"] = bool(
         max(explain[tag]["control_elsewhere"]["ci90_m"][0], off["ci90_m"][0]) > 0)
     dense = results[f][f"density_{N}"]  # the paper's density: nothing may get worse
-    explain[tag]["dense_vs_ours_paper"] = paired(dense, ours4, Row("ours").name)
+    explain[tag]["dense_vs_ours_paper"] = paired(dense, ours4, Row("ours_paper").name)
     explain[tag]["dense_vs_lidiff"] = paired(dense, ours4, lid0)
     explain[tag]["dense_vs_lidiff_4_past"] = paired(dense, ours4, lid4)
-    explain[tag]["dense_cd_m"] = {k: mean(dense[k]["cd_m"]) for k in (ours4, Row("ours").name, lid0, lid4)}
-    verdicts[f"{tag}, full frames: Ours + context is no worse than Ours (paper) (90 % CI upper end <= 0)"] = bool(
+    explain[tag]["dense_cd_m"] = {k: mean(dense[k]["cd_m"]) for k in (ours4, Row("ours_paper").name, lid0, lid4)}
+    verdicts[f"{tag}, full frames: Ours is no worse than Ours (paper) (90 % CI upper end <= 0)"] = bool(
         explain[tag]["dense_vs_ours_paper"]["ci90_m"][1] <= 0)
-    verdicts[f"{tag}, full frames: Ours + context beats single-frame LiDiff (90 % CI below 0)"] = bool(
+    verdicts[f"{tag}, full frames: Ours beats single-frame LiDiff (90 % CI below 0)"] = bool(
         explain[tag]["dense_vs_lidiff"]["ci90_m"][1] < 0)
 for k, v in verdicts.items():
     print(f"{k:100s} {v}{'   <- TARGET NOT MET' if v is False else ''}")
 for tag, e in explain.items():
     print(f"{tag}: oracle (LiDiff + 4 past) gains {e['oracle_gain_m']:+.3f} m over single-frame LiDiff, "
-          f"Ours + context {e['ours_gain_m']:+.3f} m; elsewhere {e['control_elsewhere']['mean_diff_m']:+.3f} m, "
+          f"Ours {e['ours_gain_m']:+.3f} m; elsewhere {e['control_elsewhere']['mean_diff_m']:+.3f} m, "
           f"current as past {e['control_current']['mean_diff_m']:+.3f} m, none {e['switched_off']['mean_diff_m']:+.3f} m "
           "(CD change against Ours + 4 past)")
 figures.save_numbers("temporal_context_claims", {"verdicts": verdicts, "explain": explain}, CFG)

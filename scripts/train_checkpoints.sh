@@ -35,19 +35,19 @@ longer() {  # longer <dataset> <variant> <checkpoint stem> [train args...]: the 
 }
 
 ours_steps() {  # the step count of the shipped Ours: Table II and Fig. 6 train to the same
-    $PY -c "import json; print(json.load(open('data/checkpoints/ur_ours_full.json'))['meta']['step'])"
+    $PY -c "import json; print(json.load(open('data/checkpoints/ur_ours_paper_full.json'))['meta']['step'])"
 }
 
 lane_a() {
-    run ur ours ur_ours_full --minutes 40
-    run rm ours rm_ours_full --minutes 30
+    run ur ours ur_ours_paper_full --name ur_ours_paper_full --minutes 40   # Ours (paper): no past frames
+    run rm ours rm_ours_paper_full --name rm_ours_paper_full --minutes 30
     run ur gradpu ur_gradpu_full --minutes 12
     local s; s=$(ours_steps)
     run ur ours_s ur_ours_s_full --steps "$s" --minutes 60      # Table II (took 41 min)
     run ur pudm ur_pudm_full --minutes 30                       # trained on a shared core
     run ur pointr ur_pointr_full --minutes 15                   # trained on a shared core
-    run ur ours ur_ours_full_sweep_depth3 --steps "$s" --minutes 60 --tag sweep_depth3 --set model.attention_depth=3   # took 29 min on a shared core
-    run ur ours ur_ours_full_sweep_voxel1.0 --steps "$s" --minutes 60 --tag sweep_voxel1.0 --set model.voxel_m=1.0   # took 35 min on a shared core
+    run ur ours ur_ours_paper_full_sweep_depth3 --name ur_ours_paper_full_sweep_depth3 --steps "$s" --minutes 60 --tag sweep_depth3 --set model.attention_depth=3   # took 29 min on a shared core
+    run ur ours ur_ours_paper_full_sweep_voxel1.0 --name ur_ours_paper_full_sweep_voxel1.0 --steps "$s" --minutes 60 --tag sweep_voxel1.0 --set model.voxel_m=1.0   # took 35 min on a shared core
 }
 
 lane_b() {
@@ -58,15 +58,15 @@ lane_b() {
     run ur ours_t ur_ours_t_full --steps "$s" --minutes 60      # Table II
     run rm pudm rm_pudm_full --minutes 30                       # trained on a shared core
     run rm pointr rm_pointr_full --minutes 12                   # trained on a shared core
-    run ur ours ur_ours_full_sweep_depth2 --steps "$s" --minutes 60 --tag sweep_depth2 --set model.attention_depth=2   # took 33 min on a shared core
-    run ur ours ur_ours_full_sweep_voxel0.35 --steps "$s" --minutes 75 --tag sweep_voxel0.35 --set model.voxel_m=0.35   # took 55 min on a shared core
+    run ur ours ur_ours_paper_full_sweep_depth2 --name ur_ours_paper_full_sweep_depth2 --steps "$s" --minutes 60 --tag sweep_depth2 --set model.attention_depth=2   # took 33 min on a shared core
+    run ur ours ur_ours_paper_full_sweep_voxel0.35 --name ur_ours_paper_full_sweep_voxel0.35 --steps "$s" --minutes 75 --tag sweep_voxel0.35 --set model.voxel_m=0.35   # took 55 min on a shared core
 }
 
 lane_longer() {  # the continued runs (validation every 1000 / 500 steps, patience 3)
     # each RM run's export scored above the shipped run's on validation: it ships as <stem>_run2
     # (a second run, to measure the spread of training; tab1 "A second training run")
-    { longer rm ours rm_ours_full --minutes 120    # from scratch (its first run kept no last.pt)
-      longer ur ours ur_ours_full_run2 --steps "$(ours_steps)" --minutes 120 --validate-every 0 --tag run2
+    { longer rm ours rm_ours_paper_full --name rm_ours_paper_full --minutes 120    # from scratch (its first run kept no last.pt)
+      longer ur ours ur_ours_paper_full_run2 --name ur_ours_paper_full_run2 --steps "$(ours_steps)" --minutes 120 --validate-every 0 --tag run2
       longer rm pointr rm_pointr_full --minutes 32 --validate-every 500; } &   # from its 810 steps
     { longer ur pointr ur_pointr_full --minutes 39.4 --validate-every 500   # from its 775 steps; stopped at
                                                    # 39.4 min to free the core for the RM LiDiff
@@ -84,31 +84,29 @@ lane_pretrained() {  # the URTerrain-like Ours and LiDiff fine-tuned on RMTerrai
     for v in ours_s ours_t; do  # tab2's second runs: the same steps as the shipped Ours, no validation
         run ur $v ur_${v}_full_run2 --tag run2 --steps "$(ours_steps)" --minutes 120 --validate-every 0 &
     done
-    for v in ours lidiff; do
-        run rm $v rm_${v}_full_ftur --tag ftur --init data/checkpoints/ur_${v}_full.pt --set train.lr=0.0001 \
-            --validate-every 500 --minutes 35 &
-    done
+    run rm ours rm_ours_paper_full_ftur --name rm_ours_paper_full_ftur --tag ftur \
+        --init data/checkpoints/ur_ours_paper_full.pt --set train.lr=0.0001 --validate-every 500 --minutes 35 &
+    run rm lidiff rm_lidiff_full_ftur --tag ftur --init data/checkpoints/ur_lidiff_full.pt --set train.lr=0.0001 \
+        --validate-every 500 --minutes 35 &
     wait
 }
 
-lane_context() {  # temporal context (notebooks/temporal_context.py): Ours fine-tuned with k ~ U{0..4}
+lane_context() {  # the study's Ours (docs/temporal_context.md): Ours (paper) fine-tuned with k ~ U{0..4}
     # past frames joined to its condition (model.past_frames=4), validated every 500 steps from
-    # step 0 on 1,000-return validation frames with their 4 past frames
+    # step 0 on 1,000-return validation frames with their 4 past frames (tag ctx4: the run's
+    # random streams; the checkpoint ships as <set>_ours_full)
     for fam in ur rm; do
-        run $fam ours ${fam}_ours_full_ctx4 --tag ctx4 --set model.past_frames=4 --set train.validate_density=1000 \
-            --set train.lr=0.0003 --init data/checkpoints/${fam}_ours_full.pt --validate-every 500 --minutes 50 &
+        run $fam ours ${fam}_ours_full --name ${fam}_ours_full --tag ctx4 --set model.past_frames=4 \
+            --set train.validate_density=1000 --set train.lr=0.0003 --init data/checkpoints/${fam}_ours_paper_full.pt \
+            --validate-every 500 --minutes 50 &
     done
     wait
-    for fam in ur rm; do  # second runs: the same fine-tuning of Ours' second training run
-        run $fam ours ${fam}_ours_full_ctx4_run2 --tag ctx4_run2 --set model.past_frames=4 --set train.validate_density=1000 \
-            --set train.lr=0.0003 --init data/checkpoints/${fam}_ours_full_run2.pt --validate-every 500 \
-            --minutes "$([[ $fam == ur ]] && echo 50 || echo 30)" &   # as run: UR 50 min, RM 30 min at most
+    for fam in ur rm; do  # second runs: the same fine-tuning of Ours (paper)'s second training run
+        run $fam ours ${fam}_ours_full_run2 --name ${fam}_ours_full_run2 --tag ctx4_run2 --set model.past_frames=4 \
+            --set train.validate_density=1000 --set train.lr=0.0003 --init data/checkpoints/${fam}_ours_paper_full_run2.pt \
+            --validate-every 500 --minutes "$([[ $fam == ur ]] && echo 50 || echo 30)" &   # as run: UR 50, RM 30 min at most
     done
     wait
-    for fam in ur rm; do  # the quick checkpoints of the CI run
-        $PY -m studyutils train --dataset $fam --variant ours --preset quick --tag ctx4 --set model.past_frames=4 \
-            --init data/checkpoints/${fam}_ours_quick.pt --out build/train/${fam}_ours_quick_ctx4 --no-resume
-    done
 }
 
 case "${1:-both}" in

@@ -13,6 +13,6 @@ quick = "--quick" in sys.argv
 cfg = config.preset_for(quick)
 ds = dsm.build_dataset(cfg, family, progress=False)
 idx = context_bench.test_frames(ds, family, quick)
-with_ctx = methods.available("ours", cfg, family, tag=context_bench.CONTEXT_TAG)
+with_ctx = methods.available("ours", cfg, family) and methods.default_past("ours", cfg, family) > 0
 context_bench.run_family(ds, cfg, family, idx, with_ctx, surface=dsm.survey_surface(cfg, family))
 print(f"{family}: {len(idx)} frames scored")

@@ -118,6 +118,14 @@ def _setup_frame(preset: str, seed: int):
     return cfg, ds, i
 
 
+def _condition(ds, i: int, cfg, recon) -> tuple[np.ndarray, np.ndarray]:
+    """Frame i's condition as the study feeds the model (its checkpoint's past frames joined,
+    :func:`studyutils.recon.methods.model_inputs`) and X_{i-1}."""
+    from studyutils.recon import methods
+
+    return methods.model_inputs(ds, i, cfg, past=recon.cfg.past_frames)
+
+
 def bench_encoder(preset="full", seed=0, repeats=20, variant="ours"):
     import torch
 
@@ -126,8 +134,9 @@ def bench_encoder(preset="full", seed=0, repeats=20, variant="ours"):
 
     cfg, ds, i = _setup_frame(preset, seed)
     recon, mcfg, _ = load_checkpoint(shipped_checkpoint("ur", variant, preset))
-    c = torch.as_tensor(recon.prepare(ds.points[i].astype(float)), dtype=torch.float32)
-    p = torch.as_tensor(recon.prepare(ds.previous_in_frame(i).astype(float)), dtype=torch.float32)
+    frame, prev = _condition(ds, i, cfg, recon)
+    c = torch.as_tensor(recon.prepare(frame), dtype=torch.float32)
+    p = torch.as_tensor(recon.prepare(prev), dtype=torch.float32)
     net = recon.net
     base = _rss_mb()
 
@@ -149,8 +158,9 @@ def bench_encoder(preset="full", seed=0, repeats=20, variant="ours"):
 
 
 def bench_sampler(preset="full", seed=0, repeats=3, variant="ours", steps=None, guidance=None, tag="", ping=False):
-    """One frame's reconstruction; ``ping``: conditioned on the whole ping (~16,000 returns) instead
-    of the dataset's N, with the same output size."""
+    """One frame's reconstruction, conditioned as the study feeds the model (the dataset's N returns
+    joined with the checkpoint's past frames); ``ping``: on the whole ping (~16,000 returns)
+    instead, with the same output size."""
     import torch
 
     from studyutils.recon.train import load_checkpoint, shipped_checkpoint
@@ -160,11 +170,11 @@ def bench_sampler(preset="full", seed=0, repeats=3, variant="ours", steps=None, 
     if ping:
         from studyutils.sim.pings import survey_pings
 
-        frame = survey_pings(cfg, "ur")[i]
+        frame, prev = survey_pings(cfg, "ur")[i], ds.previous_in_frame(i).astype(float)
     else:
-        frame = ds.points[i].astype(float)
+        frame, prev = _condition(ds, i, cfg, recon)
     c = recon.prepare(frame)
-    p = recon.prepare(ds.previous_in_frame(i).astype(float))
+    p = recon.prepare(prev)
     base = _rss_mb()
     out = time_repeats(lambda: recon.reconstruct(c, p, steps, guidance, torch.Generator().manual_seed(0)),
                        repeats, warmup=1)
@@ -297,8 +307,8 @@ def profile_sampler(preset="full", seed=0, variant="ours", steps=None, guidance=
 
     cfg, ds, i = _setup_frame(preset, seed)
     recon, _, _ = load_checkpoint(shipped_checkpoint("ur", variant, preset))
-    c = recon.prepare(ds.points[i].astype(float))
-    p = recon.prepare(ds.previous_in_frame(i).astype(float))
+    frame, prev = _condition(ds, i, cfg, recon)
+    c, p = recon.prepare(frame), recon.prepare(prev)
     recon.reconstruct(c, p, 2, guidance, torch.Generator().manual_seed(0))  # warm-up
     prof = cProfile.Profile()
     prof.enable()

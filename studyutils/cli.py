@@ -113,11 +113,14 @@ def _cmd_train(args) -> int:
         raise UserError("--validate-every must be >= 0 (0: no validation) and --patience >= 1")
     if overrides:
         cfg = replace(cfg, train=replace(cfg.train, **overrides))
-    if args.init and not args.tag:
-        raise UserError("--init fine-tunes another checkpoint: give the run a --tag so it does not overwrite the "
+    if args.init and not (args.tag or args.name):
+        raise UserError("--init fine-tunes another checkpoint: give the run a --tag or --name so it does not "
+                        "overwrite the preset's checkpoint")
+    if args.set and not (args.tag or args.name):
+        raise UserError("--set changes the model: give the run a --tag or --name so it does not overwrite the "
                         "preset's checkpoint")
-    if args.set and not args.tag:
-        raise UserError("--set changes the model: give the run a --tag so it does not overwrite the preset's checkpoint")
+    if args.name and (upsampler or not args.name.replace("_", "").replace(".", "").isalnum()):
+        raise UserError("--name applies to the diffusion variants and takes letters, digits, '.' and '_' only")
     cfg = override(cfg, args.set or [])
     print(f"training variant {args.variant} on {args.dataset} ({args.preset} preset, seed {args.seed}); "
           f"at most {cfg.train.max_minutes} min / {cfg.train.max_steps} steps"
@@ -134,7 +137,7 @@ def _cmd_train(args) -> int:
                          export_dir=args.export_dir)
         return 0
     train(cfg, args.dataset, out_dir=args.out, resume=not args.no_resume, export_dir=args.export_dir,
-          tag=args.tag or "", init=args.init)
+          tag=args.tag or "", init=args.init, name=args.name)
     return 0
 
 
@@ -388,6 +391,9 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE",
                     help="override one config field, e.g. model.attention_depth=2 (repeatable; needs --tag)")
     tr.add_argument("--tag", default=None, help="suffix of the run and checkpoint name, e.g. depth2")
+    tr.add_argument("--name", default=None, metavar="STEM",
+                    help="the checkpoint's file stem instead of <dataset>_<variant>_<preset>[_<tag>], e.g. "
+                         "ur_ours_paper_full (the random streams stay the default name's)")
     tr.add_argument("--init", default=None, metavar="CHECKPOINT",
                     help="start from this diffusion checkpoint's weights (fine-tuning, e.g. a model trained on "
                          "the other dataset; needs --tag)")

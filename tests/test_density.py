@@ -63,17 +63,24 @@ def test_choose_takes_the_fewest_steps_within_tolerance():
         validation.choose({"best_guidance": 9.0, "grid": sweep["grid"]})
 
 
-@pytest.mark.parametrize("family", ["ur", "rm"])
-def test_full_preset_samples_as_its_validation_chose(family):
-    """The full preset's guidance and steps are the ones `python -m studyutils validate` chose for
-    the shipped Ours on its validation split; one setting serves every model, so where the
-    RMTerrain-like Ours was validated too, its choice must agree."""
-    record = validation.read(shipped_checkpoint(family, "ours", "full"))
+@pytest.mark.parametrize("stem", ["ur_ours_paper", "ur_ours", "rm_ours_paper", "rm_ours"])
+def test_full_preset_samples_within_tolerance_of_what_validation_chose(stem):
+    """One sampling setting (the full preset's guidance and steps) serves every model. It is the
+    choice `python -m studyutils validate` made for the URTerrain-like Ours (paper); for every
+    other validated model the preset's setting must be in its sweep and score within the sweep's
+    tolerance of its own choice on its validation frames."""
+    family, method = stem.split("_", 1)
+    record = validation.read(shipped_checkpoint(family, method, "full"))
     if record is None:
-        pytest.skip(f"{family}_ours_full has not been validated")
+        pytest.skip(f"{stem}_full has not been validated")
     full = config.get_preset("full").model
     assert record["split"] == "val" and record["preset"] == "full" and record["dataset"] == family
-    assert (full.guidance, full.sample_steps) == (record["chosen"]["guidance"], record["chosen"]["steps"])
+    if stem == "ur_ours_paper":
+        assert (full.guidance, full.sample_steps) == (record["chosen"]["guidance"], record["chosen"]["steps"])
+    key = f"w={full.guidance:g},steps={full.sample_steps}"
+    assert key in record["grid"], f"the preset's {key} is not in {stem}'s sweep"
+    tol = record["chosen"]["tolerance"]
+    assert record["grid"][key]["cd_mean"] <= record["chosen"]["cd_mean"] * (1 + tol)
 
 
 def test_ours_improves_on_its_gated_input_on_every_test_frame_at_every_density(quick_ur):

@@ -1,4 +1,6 @@
-"""Survey reconstruction: the streaming iter_survey against the former list-based loop, on the quick checkpoint."""
+"""Survey reconstruction: the streaming iter_survey against the former list-based loop (the
+paper's X_{i-1} alone) and against the dataset harness (past frames joined to the condition),
+on the quick checkpoint."""
 
 import numpy as np
 import pytest
@@ -51,20 +53,47 @@ def test_iter_survey_equals_the_former_loop_bit_for_bit_and_reads_one_frame_per_
             pulled.append(k)
             yield f
 
-    it = iter_survey(recon, source(), iter(poses), seed=3, steps=2, points=200)
+    it = iter_survey(recon, source(), iter(poses), seed=3, steps=2, points=200, past=0)
     got = []
     for k in range(len(frames)):
         got.append(next(it))
         assert pulled == list(range(k + 1))  # frame k+1 is not read before output k is out
     assert next(it, None) is None
-    listed = reconstruct_survey(recon, frames, poses, seed=3, steps=2, points=200)
+    listed = list(iter_survey(recon, frames, poses, seed=3, steps=2, points=200, past=0))
     for a, b, c in zip(want, got, listed):
         assert a.shape == (200, 3)
         np.testing.assert_array_equal(a, b)
         np.testing.assert_array_equal(a, c)
     # another seed gives other points: the seed reaches the sampler
-    assert not np.array_equal(want[1], reconstruct_survey(recon, frames[:2], poses[:2], seed=4, steps=2,
-                                                          points=200)[1])
+    assert not np.array_equal(want[1], list(iter_survey(recon, frames[:2], poses[:2], seed=4, steps=2,
+                                                        points=200, past=0))[1])
+
+
+def test_iter_survey_conditions_on_the_past_frames_as_the_dataset_harness_does(monkeypatch):
+    """A context model's condition in the stream (frames and poses only) equals
+    methods.model_inputs' on the dataset: the past frames moved by the odometry, cropped to the
+    footprint and joined; the default is the checkpoint's past_frames."""
+    from studyutils.recon import methods
+    from studyutils.sim import dataset as dsm
+    from studyutils.study.config import get_preset
+
+    cfg = get_preset("quick")
+    ds = dsm.build_dataset(cfg, "ur", progress=False)
+    model = load_checkpoint(shipped_checkpoint("ur", "ours", "quick"), device="cpu")[0]
+    k = 2
+    seen = []
+    monkeypatch.setattr(model, "reconstruct", lambda cond, prev, *a, **kw: seen.append((cond, prev)) or cond)
+    frames = [ds.points[i].astype(np.float64) for i in range(5)]
+    list(iter_survey(model, frames, ds.poses[:5], past=k))
+    for i in range(5):
+        cur, prev = methods.model_inputs(ds, i, cfg, past=k)
+        np.testing.assert_allclose(seen[i][0], model.prepare(cur), atol=1e-9)
+        np.testing.assert_allclose(seen[i][1], model.prepare(prev), atol=1e-9)
+    assert len(seen[4][0]) > len(model.prepare(frames[4]))  # the past frames add returns
+    seen.clear()
+    list(iter_survey(model, frames[:3], ds.poses[:3]))  # default: the checkpoint's K
+    want = methods.model_inputs(ds, 2, cfg, past=model.cfg.past_frames)[0]
+    np.testing.assert_allclose(seen[2][0], model.prepare(want), atol=1e-9)
 
 
 def test_survey_inputs_are_checked(recon):

@@ -135,8 +135,8 @@ def _survey(n=3, m=200):
 @needs_ckpt
 def test_survey_samples_keep_the_points_and_add_the_world_depth_variance(recon):
     frames, poses = _survey()
-    one = list(iter_survey(recon, frames, poses, seed=2, steps=2, points=300))
-    three = list(iter_survey(recon, frames, poses, seed=2, steps=2, points=300, samples=3))
+    one = list(iter_survey(recon, frames, poses, seed=2, steps=2, points=300, past=0))  # X_{i-1} only, as below
+    three = list(iter_survey(recon, frames, poses, seed=2, steps=2, points=300, samples=3, past=0))
     for i, (pts, (p3, var)) in enumerate(zip(one, three)):
         np.testing.assert_array_equal(pts, p3)  # run 0 is the samples = 1 output, bit for bit
         cond = recon.prepare(frames[i])

@@ -7,8 +7,9 @@ tile it has never mapped. One simulated run (:func:`run`):
 * every ``ping_period_s`` (1 s, the sonar's 1 Hz) the sonar simulator
   (:class:`studyutils.sim.sonar.MBESSonar`) pings at the vehicle's TRUE pose; ``N`` returns are
   drawn from the ping (as the dataset's frames), the frame is reconstructed by a
-  ``reconstruct(frame, prev, i)`` callable (:func:`frame_reconstructor`: raw, gated Mid-I or a
-  diffusion checkpoint, X_{i-1} moved into frame i by the odometry), and fused into a
+  ``reconstruct(frame, prev, i, past=...)`` callable (:func:`frame_reconstructor`: raw, gated
+  Mid-I or a diffusion checkpoint, X_{i-1} and the earlier frames moved into frame i by the
+  odometry and cropped to its footprint, which a context model joins to its condition), and fused into a
   :class:`~studyutils.nav.ptm.TerrainMap` with the ODOMETRY pose (an INS random walk, the
   error model of :class:`studyutils.sim.auv.INSNoise`, drawn step by step);
 * every ``replan_dt_s`` (0.5 s, 2 Hz) MPPI (:class:`~studyutils.nav.planner.MPPI`) plans from
@@ -33,6 +34,7 @@ down; these frames lie outside that distribution (say so in the results).
 
 from __future__ import annotations
 
+import inspect
 import math
 import time
 from dataclasses import dataclass, field
@@ -45,9 +47,12 @@ from studyutils.nav.planner import MPPI, CostWeights, MPPIConfig, TerrainCost
 from studyutils.nav.ptm import PTMConfig, TerrainMap
 from studyutils.sim import sonar as sonar_mod
 from studyutils.sim.auv import RPM_TO_SPEED, INSNoise, TorpedoAUV, pose_matrix
+from studyutils.sim.dataset import in_aperture
 from studyutils.study.seeding import stream
 
 STOP_REASONS = ("goal", "collision", "left_map", "unreachable", "time")
+PAST_KEPT = 8
+"""Earlier frames the loop keeps for the reconstructor (X_{i-1} and a context model's past)."""
 
 
 @dataclass(frozen=True)
@@ -213,11 +218,13 @@ class _CrashCountingCost(TerrainCost):
 
 def frame_reconstructor(method: str, cfg, steps: int | None = None, guidance: float | None = None,
                         seed: int = 0, train_family: str = "ur") -> Callable:
-    """``f(frame (N, 3), prev (N', 3) or None, i) -> (M, 3)``, sensor frame, for one method.
+    """``f(frame (N, 3), prev (N', 3) or None, i, past=()) -> (M, 3)``, sensor frame, for one method.
 
     ``raw``: the frame itself; ``mid_i``: Mid-I on the outlier-gated frame (r x N points);
     a diffusion variant (``ours``, ``lidiff``, ...): its shipped checkpoint for ``cfg``'s preset,
-    conditioned on the gated frame and the gated X_{i-1}, ``steps`` solver steps at guidance
+    conditioned on the gated frame joined with the first ``past_frames`` of ``past`` (the earlier
+    frames in frame i's coordinates, cropped to its footprint, nearest first: the checkpoint's
+    temporal context, none for a model trained without) and the gated X_{i-1}, ``steps`` solver steps at guidance
     ``guidance`` (default the checkpoint's), the noise of frame i from stream
     ``closed_loop/<method>/<seed>/<i>``. ``cfg`` is the preset's :class:`StudyConfig`.
     """
@@ -227,9 +234,9 @@ def frame_reconstructor(method: str, cfg, steps: int | None = None, guidance: fl
         raise ValueError(f"unknown method {method!r}: choose raw, mid_i or one of {', '.join(methods.DIFFUSION)}")
     m = cfg.data.points_per_frame * cfg.data.gt_ratio
     if method == "raw":
-        return lambda frame, prev, i: frame
+        return lambda frame, prev, i, past=(): frame
     if method == "mid_i":
-        def mid_i(frame, prev, i):
+        def mid_i(frame, prev, i, past=()):
             kept = frame[gate.outlier_gate(frame, cfg.model.gate_m)]
             return baselines.mid_interpolation(kept, m, stream(seed, f"closed_loop/mid_i/{i}"))
         return mid_i
@@ -238,8 +245,12 @@ def frame_reconstructor(method: str, cfg, steps: int | None = None, guidance: fl
 
     recon, _, _ = load_checkpoint(methods.checkpoint_path(method, cfg, train_family))
 
-    def diffusion(frame, prev, i):
-        cond = recon.prepare(frame)
+    from studyutils.recon import context
+
+    k = recon.cfg.past_frames
+
+    def diffusion(frame, prev, i, past=()):
+        cond = recon.prepare(context.union(frame, list(past)[:k]) if k else frame)
         p = recon.prepare(prev) if prev is not None and len(prev) > 2 else cond
         return recon.reconstruct(cond, p, steps, guidance, torch_generator(seed, f"closed_loop/{method}/{i}"), points=m)
     return diffusion
@@ -252,7 +263,8 @@ def run(reconstruct: Callable, surface, tile, start_xy, goal_xy, config: ClosedL
 
     Parameters
     ----------
-    reconstruct : ``f(frame, prev, i) -> (M, 3)`` (:func:`frame_reconstructor`).
+    reconstruct : ``f(frame, prev, i, past=()) -> (M, 3)`` (:func:`frame_reconstructor`); a
+        callable without ``past`` is called as ``f(frame, prev, i)``.
     surface : the true seabed (:class:`~studyutils.sim.terrain.Surface`), for the sonar, the
         start and goal depths and the collision checks.
     tile : (x0, x1, y0, y1) square tile of the map (m); start and goal must lie inside it.
@@ -287,7 +299,8 @@ def run(reconstruct: Callable, surface, tile, start_xy, goal_xy, config: ClosedL
     est = odo.estimate(x, 0.0)
     ts, xs, es, plan_ms, clear_t, clear = [0.0], [x], [est], [], [], []
     ping_t, n_ret, n_pts, rec_ms, map_ms, period_ms, snaps = [], [], [], [], [], [], []
-    prev = None                                                       # (points, odometry pose) of the last frame
+    history: list = []                                                # (points, odometry pose) of the last frames, nearest first
+    takes_past = "past" in inspect.signature(reconstruct).parameters
     reached = collided = False
     reason, message, crashed_cycles, k = "time", "", 0, 0
     cycles = range(n_cycles)
@@ -307,12 +320,15 @@ def run(reconstruct: Callable, surface, tile, start_xy, goal_xy, config: ClosedL
             r_ms = m_ms = 0.0
             n_out = 0
             if len(pts) >= 3:
-                prev_in = None
-                if prev is not None:
-                    rel = np.linalg.inv(odo_pose) @ prev[1]
-                    prev_in = prev[0] @ rel[:3, :3].T + rel[:3, 3]
                 t0 = time.perf_counter()
-                rec = np.asarray(reconstruct(pts, prev_in, i), dtype=np.float64)
+                inv = np.linalg.inv(odo_pose)
+                moved = [q @ rel[:3, :3].T + rel[:3, 3] for q, rel in ((q, inv @ pose_q) for q, pose_q in history)]
+                prev_in = moved[0] if moved else None
+                if takes_past:
+                    past_in = [q[in_aperture(q, mbes.config)] for q in moved]
+                    rec = np.asarray(reconstruct(pts, prev_in, i, past=past_in), dtype=np.float64)
+                else:
+                    rec = np.asarray(reconstruct(pts, prev_in, i), dtype=np.float64)
                 r_ms = 1e3 * (time.perf_counter() - t0)
                 rec = rec[np.isfinite(rec).all(axis=1)]
                 n_out = len(rec)
@@ -320,7 +336,7 @@ def run(reconstruct: Callable, surface, tile, start_xy, goal_xy, config: ClosedL
                     t0 = time.perf_counter()
                     tmap.update(rec, odo_pose)
                     m_ms = 1e3 * (time.perf_counter() - t0)
-                prev = (pts, odo_pose)
+                history = [(pts, odo_pose)] + history[:PAST_KEPT - 1]
             ping_t.append(t_now)
             n_ret.append(len(pts))
             n_pts.append(n_out)

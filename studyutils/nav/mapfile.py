@@ -341,12 +341,12 @@ def _frame_points(grid, crs_origin, frame, pose, out, out_var, surface: bool):
 def _map_source(src, k0: int, grid, origin_ne, surface: bool, recon, sampler: dict, store, memory, occ, bar) -> int:
     """Map the frames of one file (survey frames ``k0``, ``k0 + 1``, ...) into ``store`` (or
     ``memory``), skipping the finished ones; returns the number of frames."""
-    previous, k = None, k0
+    previous, k = [], k0  # the file's earlier frames, oldest first (X_{k-1} and a context model's past)
     for frame, pose, _t in src.frames():
         if not (store is not None and store.done(k) and occ is None):
             out = var = None
             if recon is not None:
-                out = _reconstruct_one(recon, frame, pose, previous, k, **sampler)
+                out = _reconstruct_one(recon, frame, pose, previous or None, k, **sampler)
                 if sampler["samples"] > 1:
                     out, var = out
             arrays = _frame_points(grid, origin_ne, frame, pose, out, var, surface)
@@ -359,7 +359,7 @@ def _map_source(src, k0: int, grid, origin_ne, surface: bool, recon, sampler: di
                 memory[k] = arrays
         if bar is not None:
             bar.update(1)
-        previous = (frame, pose)
+        previous = (previous + [(frame, pose)])[-max(recon.cfg.past_frames, 1) if recon is not None else -1:]
         k += 1
     return k - k0
 
@@ -537,7 +537,8 @@ def survey_map(survey: Survey, recon=None, *, grid: gridding.Grid | None = None,
 
 def _reconstruct_one(recon, frame, pose, previous, k, *, seed, steps, guidance, points, samples):
     """Frame ``k`` of the survey through :func:`~studyutils.recon.survey.iter_survey` (X_{k-1} the
-    previous frame of the same file, none for a file's first), as a whole-survey run gives it."""
+    previous frame of the same file, none for a file's first; a context model's past frames the
+    file's earlier frames), as a whole-survey run gives it."""
     from studyutils.recon.survey import iter_survey
 
     return next(iter_survey(recon, [frame], [pose], seed=seed, steps=steps, guidance=guidance, points=points,

@@ -400,8 +400,9 @@ def spread_frames(method: str, ds, indices, cfg, samples: int, train_family: str
     ckpt = methods.checkpoint_path(method, cfg, train_family)
     if not ckpt.is_file():
         load_checkpoint(ckpt)  # the clear "no checkpoint" error
+    past = methods.default_past(method, cfg, train_family)
     key = methods.cache_key(method, ds, indices, cfg, train_family, seed, steps, guidance, "", None, cfg.model.start,
-                            cfg.model.merge, extra={"samples": samples})
+                            cfg.model.merge, extra={"samples": samples}, past=past)
     path = paths.cache_dir() / "recon" / f"{method}_spread{samples}_{key}.npz"
     if cache and path.is_file():
         return methods.load_clouds(path, "points", "variance")
@@ -409,7 +410,7 @@ def spread_frames(method: str, ds, indices, cfg, samples: int, train_family: str
     m = cfg.data.points_per_frame * cfg.data.gt_ratio
     pts, var = [], []
     for i in tqdm(indices, desc=f"{methods.LABELS[method]} x {samples} runs", disable=not progress):
-        frame, prev = methods.input_frames(ds, i, cfg)
+        frame, prev = methods.model_inputs(ds, i, cfg, past=past)  # with the checkpoint's past frames
         unc = sample_runs(recon, recon.prepare(frame), recon.prepare(prev),
                           run_generators(seed, f"mapstats/spread/{method}/{i}", samples), steps, guidance, points=m)
         pts.append(unc.first)

@@ -12,8 +12,8 @@ simulated survey:
 
 Each row is one method with a number of past frames (:class:`Row`): GP and single-frame LiDiff
 (k = 0), the *oracle* (the same methods fed the union of the current and k past frames), the
-paper's Ours (temporal attention on X_{i-1}), and a model trained with past frames in its
-condition (``past_frames`` > 0), with its controls (the past replaced by the current frame or
+paper's Ours (``ours_paper``: temporal attention on X_{i-1}), and the study's Ours, trained with
+past frames in its condition (``past_frames`` > 0), with its controls (the past replaced by the current frame or
 by frames from elsewhere, or left out). :func:`score_rows` returns per-frame CD (eq. 11),
 FS-0.5, the hole-region CD and the vertical error against the true surface; the notebook
 ``temporal_context`` tabulates them with paired intervals.
@@ -94,29 +94,25 @@ def score_rows(rows, ds, cfg, family: str, indices, density=None, holes: str | N
     return out
 
 
-CONTEXT_TAG = "ctx4"
-"""The checkpoint tag of the model trained with past frames (``model.past_frames = 4``)."""
-
-
 def context_rows(ks, controls: bool = True) -> list:
     """The context model with k past frames for each k of ``ks`` (k = 0: switched off) and, with
     ``controls``, the past replaced by the current frame and by frames from elsewhere."""
-    rows = [Row("ours", k, tag=CONTEXT_TAG) for k in ks]
+    rows = [Row("ours", k) for k in ks]
     if controls:
-        rows += [Row("ours", max(ks), "current", CONTEXT_TAG), Row("ours", max(ks), "elsewhere", CONTEXT_TAG)]
+        rows += [Row("ours", max(ks), "current"), Row("ours", max(ks), "elsewhere")]
     return rows
 
 
 def rows_for(bench: str, with_context: bool) -> list:
     """The rows of benchmark ``sparse``, ``sweep`` (the other densities) or ``holes``."""
     if bench == "sparse":
-        return ([Row("gp", k) for k in (0,) + PAST] + [Row("lidiff", k) for k in (0,) + PAST] + [Row("ours")]
+        return ([Row("gp", k) for k in (0,) + PAST] + [Row("lidiff", k) for k in (0,) + PAST] + [Row("ours_paper")]
                 + (context_rows((0,) + PAST) if with_context else []))
     if bench == "sweep":
-        return ([Row("gp"), Row("gp", 4), Row("lidiff"), Row("lidiff", 4), Row("ours")]
+        return ([Row("gp"), Row("gp", 4), Row("lidiff"), Row("lidiff", 4), Row("ours_paper")]
                 + (context_rows((0, 4), False) if with_context else []))
     if bench == "holes":
-        return ([Row("gp"), Row("gp", 4), Row("lidiff"), Row("lidiff", 1), Row("lidiff", 4), Row("ours")]
+        return ([Row("gp"), Row("gp", 4), Row("lidiff"), Row("lidiff", 1), Row("lidiff", 4), Row("ours_paper")]
                 + (context_rows((1, 4), False) if with_context else []))
     raise ValueError(f"unknown benchmark {bench!r}; choose sparse, sweep or holes")
 

@@ -12,8 +12,12 @@ that frame's sensor coordinates. Methods:
 * ``gp``         the sparse GP on the gated input;
 * ``x_t``        the local diffusion's starting point x_T (gated input spread to r x N + N(0, 1 m^2)):
   not a paper method, the yardstick of what the reverse process adds;
-* ``lidiff``, ``ours``, ``ours_s``, ``ours_t``, ``pudm``: a trained checkpoint
-  (``data/checkpoints/<train_family>_<variant>_<preset>[_<tag>].pt``), X_{i-1} from the survey;
+* ``lidiff``, ``ours``, ``ours_s``, ``ours_t``, ``pudm``, ``ours_paper``: a trained checkpoint
+  (``data/checkpoints/<train_family>_<method>_<preset>[_<tag>].pt``), X_{i-1} from the survey.
+  ``ours`` is the study's model: the paper's attention plus its ``past_frames`` K past frames in
+  the condition (temporal context, :mod:`studyutils.recon.context`; docs/temporal_context.md),
+  fed them by default; ``ours_paper`` the same network with the paper's attention alone (no past
+  frames in the condition), trained as the paper describes;
 * ``gradpu``, ``pointr``: the trained upsampling baselines (:mod:`studyutils.recon.upsamplers`) on
   the gated input;
 * ``gt_clean``   the floor: r x N samples of the true surface over the frame's footprint (not a
@@ -43,11 +47,11 @@ from studyutils.study.config import UPSAMPLERS, VARIANTS, StudyConfig
 from studyutils.study.seeding import stream
 
 BASELINES = ("raw", "gated", "mid_i_raw", "mid_i", "gp", "x_t", "gt_clean")
-DIFFUSION = VARIANTS
+DIFFUSION = VARIANTS + ("ours_paper",)
 LEARNED = DIFFUSION + UPSAMPLERS
 METHODS = BASELINES + LEARNED
 LABELS = {"raw": "raw input", "gated": "gated input", "mid_i_raw": "Mid-I (raw input)", "mid_i": "Mid-I", "gp": "GP", "x_t": "x_T (start)",
-          "lidiff": "LiDiff", "ours_s": "Ours-S", "ours_t": "Ours-T", "ours": "Ours", "pudm": "PUDM",
+          "lidiff": "LiDiff", "ours_s": "Ours-S", "ours_t": "Ours-T", "ours": "Ours", "ours_paper": "Ours (paper)", "pudm": "PUDM",
           "gradpu": "Grad-PU", "pointr": "PoinTr", "gt_clean": "true surface (floor)"}
 
 
@@ -62,6 +66,16 @@ def checkpoint_path(method: str, cfg: StudyConfig, train_family: str, tag: str =
 def available(method: str, cfg: StudyConfig, train_family: str = "ur", tag: str = "") -> bool:
     """Whether ``method`` can run: baselines always, learned ones when their checkpoint exists."""
     return method in BASELINES or checkpoint_path(method, cfg, train_family, tag).is_file()
+
+
+def default_past(method: str, cfg: StudyConfig, train_family: str = "ur", tag: str = "") -> int:
+    """The number of past frames ``method`` is fed when the caller does not say: a diffusion
+    checkpoint's ``model.past_frames`` (the K it was trained with), 0 for every other method."""
+    if method not in DIFFUSION:
+        return 0
+    from studyutils.recon.train import checkpoint_past_frames
+
+    return checkpoint_past_frames(checkpoint_path(method, cfg, train_family, tag))
 
 
 ATTENTIONS = ("spatial", "temporal")
@@ -135,7 +149,8 @@ def input_frames(ds, i: int, cfg: StudyConfig, density=None, seed: int = 0) -> t
 def context_frames(ds, i: int, cfg: StudyConfig, past: int, density=None, seed: int = 0, control: str = "past",
                    current: np.ndarray | None = None) -> list[np.ndarray]:
     """The ``past`` frames before frame ``i`` in its coordinates, cropped to its footprint
-    (:mod:`studyutils.recon.context`): list of (M_k, 3), nearest first.
+    (:mod:`studyutils.recon.context`): list of (M_k, 3), nearest first; fewer near the start of
+    the survey (frame i has i predecessors), as a vehicle has them.
 
     ``control`` (:data:`~studyutils.recon.context.CONTROLS`): ``past`` the frames i-1 .. i-k;
     ``current`` the current frame (``current``, default X_i) k times; ``elsewhere`` the frames half
@@ -153,8 +168,8 @@ def context_frames(ds, i: int, cfg: StudyConfig, past: int, density=None, seed: 
         return [np.asarray(cur, dtype=np.float64)] * int(past)
     sonar_cfg = sonar_config(cfg.data)
     out = []
-    for k in range(1, int(past) + 1):
-        j = max(int(i) - k, 0)
+    for k in range(1, min(int(past), int(i)) + 1):
+        j = int(i) - k
         src = (j + len(ds) // 2) % len(ds) if control == "elsewhere" else j
         pts = ds.past_in_frame(int(i), k, _frame_at(ds, src, cfg, density, seed)).astype(np.float64)
         out.append(pts[in_aperture(pts, sonar_cfg)])
@@ -164,8 +179,8 @@ def context_frames(ds, i: int, cfg: StudyConfig, past: int, density=None, seed: 
 def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family: str = "ur", seed: int = 0,
                        steps: int | None = None, guidance: float | None = None, progress: bool = False,
                        cache: bool = True, tag: str = "", density=None, start: str | None = None,
-                       merge: str | None = None, ablate: tuple = (), past: int = 0, control: str = "past",
-                       holes: str | None = None) -> list[np.ndarray]:
+                       merge: str | None = None, ablate: tuple = (), past: int | None = None,
+                       control: str = "past", holes: str | None = None) -> list[np.ndarray]:
     """Reconstructions of frames ``indices`` of dataset ``ds`` by ``method``: list of (rN, 3).
 
     ``tag`` picks a diffusion checkpoint trained with overridden settings (e.g. ``sweep_depth2``);
@@ -179,7 +194,8 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
 
     ``past`` (temporal context, :mod:`studyutils.recon.context`): the k past frames, in frame i's
     coordinates and cropped to its footprint, join every method's input (for a model trained
-    without them, and for GP, this is the oracle of what the past frames hold); ``control``
+    without them, and for GP, this is the oracle of what the past frames hold); default
+    (``None``): :func:`default_past`, the K a diffusion checkpoint was trained with, else 0; ``control``
     replaces them (:func:`context_frames`). ``holes``: a beam-sector pattern of
     :data:`~studyutils.recon.context.HOLES` removed from the current frame only.
     """
@@ -204,6 +220,7 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
         from studyutils.recon import train, upsamplers
 
         (upsamplers.load if method in UPSAMPLERS else train.load_checkpoint)(ckpt)  # the clear "no checkpoint" error
+    past = default_past(method, cfg, train_family, tag) if past is None else past
     if method == "gt_clean":
         return [ds.gt_clean[i].astype(np.float64) for i in indices]
     key = cache_key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag, density, start, merge,
@@ -251,7 +268,7 @@ def model_inputs(ds, i: int, cfg: StudyConfig, density=None, seed: int = 0, past
     ctx = context_frames(ds, i, cfg, past, density, seed, control, current=frame)
     if control == "current":
         prev_frame = frame
-    elif control == "elsewhere":
+    elif control == "elsewhere" and ctx:
         prev_frame = ctx[0]
     return context.union(frame, ctx), prev_frame
 

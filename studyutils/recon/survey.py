@@ -1,14 +1,16 @@
 """Frame-by-frame reconstruction of a whole survey with a trained diffusion model.
 
 Each frame i is densified with its predecessor as X_{i-1} (the first frame is its own
-predecessor), the predecessor moved into frame i's sensor coordinates by the two poses::
+predecessor), the predecessor moved into frame i's sensor coordinates by the two poses, and, for
+a model trained with temporal context (``past_frames`` K > 0), with its K predecessors joined to
+its condition, moved and cropped to its footprint (:func:`studyutils.recon.context.condition`)::
 
     for dense in iter_survey(recon, frames, poses, seed=0):   # one output per frame, as it comes
         ...
     outputs = reconstruct_survey(recon, frames, poses)        # the same, as a list
 
 :func:`iter_survey` reads frames and poses one at a time and holds only the previous frame, so a
-long survey streams from disk; frame i's noise is the stream ``reconstruct/<i>/noise`` of
+long survey streams from disk (the K previous frames for a context model); frame i's noise is the stream ``reconstruct/<i>/noise`` of
 ``seed`` whatever the frames around it, so a frame's output does not depend on how the survey is
 consumed.
 
@@ -22,12 +24,13 @@ run 0 and the variance (M,) of their world depth across the runs (m^2, see
 from __future__ import annotations
 
 import itertools
+from collections import deque
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
 
-from studyutils.recon import pipeline
+from studyutils.recon import context, pipeline
 from studyutils.recon.uncertainty import check_samples, run_generators, sample_runs
 from studyutils.study.seeding import torch_generator
 
@@ -35,9 +38,10 @@ from studyutils.study.seeding import torch_generator
 def iter_survey(recon: pipeline.Reconstructor, frames: Iterable[np.ndarray], poses: Iterable[np.ndarray],
                 seed: int = 0, steps: int | None = None, guidance: float | None = None,
                 points: int | None = None, *, progress: bool = False, total: int | None = None,
-                first: int = 0, previous: tuple[np.ndarray, np.ndarray] | None = None,
-                samples: int = 1) -> Iterator[np.ndarray | tuple[np.ndarray, np.ndarray]]:
-    """Reconstruct the frames of a sequence one by one, each with its predecessor as X_{i-1}.
+                first: int = 0, previous=None, samples: int = 1,
+                past: int | None = None) -> Iterator[np.ndarray | tuple[np.ndarray, np.ndarray]]:
+    """Reconstruct the frames of a sequence one by one, each with its predecessor as X_{i-1}
+    and its ``past`` predecessors in its condition.
 
     Parameters
     ----------
@@ -49,11 +53,13 @@ def iter_survey(recon: pipeline.Reconstructor, frames: Iterable[np.ndarray], pos
     steps, guidance : solver steps and guidance weight (default: the checkpoint's).
     points : output points per frame (default r x N of the checkpoint's preset).
     progress, total : a progress bar, of ``total`` frames when known.
-    first, previous : the index in the survey of the first frame given, and (frame, pose) of the
-        frame before it (a part of a longer survey, as :func:`reconstruct_parallel` hands out):
-        the outputs equal those of the whole survey.
+    first, previous : the index in the survey of the first frame given, and the frames before
+        it: one ``(frame, pose)`` tuple or a list of them, oldest first (a part of a longer survey, as
+        :func:`reconstruct_parallel` hands out): the outputs equal those of the whole survey.
     samples : reverse runs per frame (S); for S > 1 run s > 0 draws from the stream
         ``reconstruct/<i>/noise/run<s>``.
+    past : how many previous frames join each condition (default the checkpoint's
+        ``past_frames``; 0 for the paper's model, which sees X_{i-1} through its attention only).
 
     Yields
     ------
@@ -65,11 +71,17 @@ def iter_survey(recon: pipeline.Reconstructor, frames: Iterable[np.ndarray], pos
     samples = check_samples(samples)  # refused before any frame is read
     from tqdm.auto import tqdm
 
+    past = recon.cfg.past_frames if past is None else int(past)
+    if past < 0:
+        raise ValueError(f"past must be an integer >= 0, got {past}")
     bar = tqdm(total=total, desc="reconstruct", disable=not progress)
     frames, poses = iter(frames), iter(poses)
-    prev_frame = prev_pose = None  # (M_{i-1}, 3) and (4, 4) of frame i - 1
+    history: deque = deque(maxlen=max(past, 1))  # (frame, pose) of frames i - 1, i - 2, ..., oldest first
     if previous is not None:
-        prev_frame, prev_pose = np.asarray(previous[0], np.float64), np.asarray(previous[1], np.float64)
+        if isinstance(previous, tuple):
+            previous = [previous]  # one (frame, pose)
+        for f, p in previous:
+            history.append((np.asarray(f, np.float64), np.asarray(p, np.float64)))
     i = int(first)
     try:
         while True:
@@ -84,9 +96,8 @@ def iter_survey(recon: pipeline.Reconstructor, frames: Iterable[np.ndarray], pos
             if pose.shape != (4, 4):
                 raise ValueError(f"pose {i} must be (4, 4), got {pose.shape}")
             frame = np.asarray(frame, np.float64)
-            if prev_frame is None:
-                prev_frame, prev_pose = frame, pose
-            cond = recon.prepare(frame)
+            prev_frame, prev_pose = history[-1] if history else (frame, pose)
+            cond = recon.prepare(context.condition(frame, pose, list(history)[::-1][:past]) if past else frame)
             rel = np.linalg.inv(pose) @ prev_pose  # frame i-1's sensor coordinates -> frame i's
             prev = recon.prepare(prev_frame @ rel[:3, :3].T + rel[:3, 3])
             name = f"reconstruct/{i}/noise"
@@ -95,7 +106,7 @@ def iter_survey(recon: pipeline.Reconstructor, frames: Iterable[np.ndarray], pos
             else:
                 unc = sample_runs(recon, cond, prev, run_generators(seed, name, samples), steps, guidance, points)
                 out = (unc.first, unc.vertical_variance(pose[:3, :3]))
-            prev_frame, prev_pose = frame, pose
+            history.append((frame, pose))
             bar.update(1)
             i += 1
             yield out
@@ -138,8 +149,8 @@ def reconstruct_parallel(checkpoint, frames: list[np.ndarray], poses: np.ndarray
     """:func:`reconstruct_survey` in ``workers`` processes (one torch thread each).
 
     The survey is cut into ``workers`` runs of consecutive frames; each process loads the
-    checkpoint and reconstructs its run, given the frame before it as X_{i-1} and its index
-    offset, so the output equals the one-process output exactly (frame i's noise is the stream
+    checkpoint and reconstructs its run, given the frames before it (X_{i-1} and the past
+    frames of a context model, up to 16) and its index offset, so the output equals the one-process output exactly (frame i's noise is the stream
     ``reconstruct/<i>/noise`` of ``seed``); ``samples`` as for :func:`iter_survey`.
     """
     import multiprocessing as mp
@@ -156,7 +167,8 @@ def reconstruct_parallel(checkpoint, frames: list[np.ndarray], poses: np.ndarray
     cuts = np.linspace(0, len(frames), min(workers, len(frames)) + 1).round().astype(int)
     jobs = [{"checkpoint": str(checkpoint), "frames": frames[a:b], "poses": poses[a:b], "seed": seed,
              "steps": steps, "guidance": guidance, "points": points, "first": int(a), "samples": samples,
-             "previous": (frames[a - 1], poses[a - 1]) if a > 0 else None} for a, b in zip(cuts[:-1], cuts[1:])]
+             "previous": [(frames[j], poses[j]) for j in range(max(a - 16, 0), a)] or None}
+            for a, b in zip(cuts[:-1], cuts[1:])]
     out: list[np.ndarray] = []
     with ProcessPoolExecutor(len(jobs), mp_context=mp.get_context("spawn")) as pool:
         for part in tqdm(pool.map(_worker, jobs), total=len(jobs), desc="reconstruct (runs)", disable=not progress):

@@ -202,7 +202,7 @@ def init_meta(path: Path) -> dict:
 
 def train(cfg: StudyConfig, family: str, out_dir: Path | None = None, resume: bool = True,
           progress: bool = True, export_dir: Path | None = None, tag: str = "",
-          init: Path | None = None) -> Path:
+          init: Path | None = None, name: str | None = None) -> Path:
     """Train ``cfg.model.variant`` on ``family``'s training split; returns the exported checkpoint.
 
     One step: a training frame and its predecessor, each thinned to the same random
@@ -218,12 +218,16 @@ def train(cfg: StudyConfig, family: str, out_dir: Path | None = None, resume: bo
     other dataset) the weights start from that checkpoint instead of a random draw: fine-tuning.
     The checkpoint is recorded in the export's ``meta["init"]`` (file, sha256, its steps); with
     validation the starting weights are scored first and compete for the export.
+
+    ``name``: the run's and the exported checkpoint's stem (default :func:`run_name`); the random
+    streams stay those of :func:`run_name`, so a renamed run trains the same weights.
     """
     rank, world = _world()
     device = default_device()
     if world > 1 and not torch.distributed.is_initialized():
         torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")
-    name = run_name(cfg, family, tag)
+    seeds = run_name(cfg, family, tag)
+    name = name or seeds
     # a fine-tuning may add past frames to a model trained without them (the weights fit either way)
     init_fields = tuple(f"model.{k}" for k in to_dict(cfg.model) if k != "past_frames") + ("data.points_per_frame",
                                                                                            "data.gt_ratio")
@@ -233,7 +237,7 @@ def train(cfg: StudyConfig, family: str, out_dir: Path | None = None, resume: bo
     train_idx = ds.indices("train")[rank::world]
     inputs = _frames(ds, train_idx, cfg)
     pasts = _context(ds, train_idx, cfg)
-    torch.manual_seed(int(stream(cfg.seed, f"train/{name}/init").integers(2**31)))  # the initial weights
+    torch.manual_seed(int(stream(cfg.seed, f"train/{seeds}/init").integers(2**31)))  # the initial weights
     recon = pipeline.Reconstructor(cfg.model, cfg.data.points_per_frame, cfg.data.gt_ratio)
     recon.net.to(device)
     if init is not None:
@@ -243,7 +247,7 @@ def train(cfg: StudyConfig, family: str, out_dir: Path | None = None, resume: bo
     if world > 1:
         recon.net = torch.nn.parallel.DistributedDataParallel(
             net, device_ids=[device.index] if device.type == "cuda" else None, find_unused_parameters=True)
-    rng, gen = stream(cfg.seed, f"train/{name}/{rank}"), torch_generator(cfg.seed, f"train/{name}/{rank}/torch")
+    rng, gen = stream(cfg.seed, f"train/{seeds}/{rank}"), torch_generator(cfg.seed, f"train/{seeds}/{rank}/torch")
 
     def loss(i: int) -> torch.Tensor:
         n = input_density(cfg, rng)
@@ -272,6 +276,17 @@ def train(cfg: StudyConfig, family: str, out_dir: Path | None = None, resume: bo
 def shipped_checkpoint(family: str, variant: str, preset: str = "full", tag: str = "") -> Path:
     """The path of a shipped checkpoint (which may not exist yet: :func:`load_checkpoint` says so)."""
     return paths.CHECKPOINTS_DIR / (f"{family}_{variant}_{preset}" + (f"_{tag}" if tag else "") + ".pt")
+
+
+def checkpoint_past_frames(path: Path) -> int:
+    """``model.past_frames`` of a diffusion checkpoint (0 for one trained before the field
+    existed), read from its JSON sidecar, or from the checkpoint itself where there is none;
+    a missing checkpoint raises :func:`load_checkpoint`'s error."""
+    path = Path(path)
+    side = path.with_suffix(".json")
+    if side.is_file():
+        return int(json.loads(side.read_text())["config"]["model"].get("past_frames", 0))
+    return int(load_checkpoint(path)[1].model.past_frames)
 
 
 def checkpoint_meta(path: Path) -> dict:

@@ -75,7 +75,7 @@ class SonarConfig:
     """Master switch: False gives exact, noise-free pings whatever the generator."""
     range_sigma_m: float = 0.01
     """Constant part of the range std. Assumption, of the order of the R2Sonic's 0.9 cm at
-    10 m (data/real/README.md)."""
+    10 m (docs/data.md, "Real multibeam files")."""
     range_sigma_frac: float = 0.0015
     """Range std per metre of range: 0.15 % of range = 0.15 % of depth on a flat seabed, the low
     end of the EM302 residual of 0.15-0.20 % of depth (the real files of the data registry)."""
@@ -93,16 +93,16 @@ class SonarConfig:
     """Bin edges in |across angle| of the dropout table (assumption)."""
     dropout_prob: tuple[float, ...] = (0.05, 0.15, 0.30, 0.45)
     """Dropout probability per bin. Assumption, shaped after DotsonEast's 13-16 % of empty beam
-    slots "concentrated at the outer beams" (data/real/README.md): 15 % over a flat seabed."""
+    slots "concentrated at the outer beams" (docs/data.md, "Real multibeam files"): 15 % over a flat seabed."""
     dropout_incidence_start_deg: float = 65.0
     """Incidence above which the grazing dropout term starts (assumption: above the 62 deg that
     a flat seabed reaches under an untilted sonar, so it acts on slopes only)."""
     dropout_grazing_prob: float = 0.5
     """Extra dropout probability at 90 deg incidence, linear from the start angle (assumption:
-    "steep slopes", DotsonEast, data/real/README.md)."""
+    "steep slopes", DotsonEast, docs/data.md, "Real multibeam files")."""
     nav_sigma_xyz_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """Per-ping std of the reported position (off by default; Ling et al.'s per-point benchmark
-    jitter is 0.5 / 0.5 / 0.2 m, data/real/README.md)."""
+    jitter is 0.5 / 0.5 / 0.2 m, docs/data.md, "Real multibeam files")."""
     nav_sigma_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """Per-ping std of the reported roll, pitch, yaw (off by default)."""
 

@@ -75,11 +75,11 @@ def _spread(get, fam) -> str:
 
 
 def _pretrained(get) -> str:
-    """RMTerrain-like test CD / FS of Ours and LiDiff as trained for Table I, UR-trained, and
-    UR-trained then fine-tuned on RM (tab1's pre-training section), and ours - LiDiff fine-tuned."""
+    """RMTerrain-like test CD / FS of Ours (paper) and LiDiff as trained for Table I, UR-trained, and
+    UR-trained then fine-tuned on RM (tab1's pre-training section), and its - LiDiff fine-tuned."""
     runs = get("tab1_reconstruction_pretraining")["runs"]
     short = {"RM-trained (Table I)": "RM-trained", "UR-trained": "UR-trained", "UR-trained, RM fine-tuned": "fine-tuned"}
-    parts = [f"{s_} ours {runs[f'ours/{name}']['cd_mean']:.3f}/{runs[f'ours/{name}']['fscore_mean']:.3f}, lidiff "
+    parts = [f"{s_} ours (paper) {runs[f'ours_paper/{name}']['cd_mean']:.3f}/{runs[f'ours_paper/{name}']['fscore_mean']:.3f}, lidiff "
              f"{runs[f'lidiff/{name}']['cd_mean']:.3f}/{runs[f'lidiff/{name}']['fscore_mean']:.3f}"
              for name, s_ in short.items()]
     p = get("tab1_reconstruction_claims")["pretrained_ours_minus_lidiff"]["UR-trained, RM fine-tuned"]
@@ -161,7 +161,7 @@ def _context(get, name: str, key: str) -> str:
     if key == "dense":
         if "dense_vs_lidiff" not in e:
             return "not measured"
-        names = {"ours_ctx4_k4": "ours + 4 past", "ours_k0": "ours (paper)", "lidiff_k0": "LiDiff",
+        names = {"ours_k4": "ours + 4 past", "ours_paper_k0": "ours (paper)", "lidiff_k0": "LiDiff",
                  "lidiff_k4": "LiDiff + 4 past"}
         return (", ".join(f"{names.get(k, k)} {v:.3f}" for k, v in e["dense_cd_m"].items())
                 + f"; vs LiDiff {ci(e['dense_vs_lidiff'])}, "
@@ -186,15 +186,15 @@ CLAIMS = [
             _v("tab1_reconstruction_claims",
                f"{fam}: (beyond the paper) ours' CD margin over LiDiff exceeds the spread between two training runs"),
             "tab1_reconstruction") for fam, name in (("ur", "URTerrain"), ("rm", "RMTerrain"))],
-    Claim("(beyond the paper)", "RMTerrain: pre-trained on URTerrain and fine-tuned alike, ours beats LiDiff (CD with "
+    Claim("(beyond the paper)", "RMTerrain: pre-trained on URTerrain and fine-tuned alike, Ours (paper) beats LiDiff (CD with "
           "its paired 90 % CI below 0, and FS-0.5)", "-", _pretrained,
-          _v("tab1_reconstruction_claims", "rm: (beyond the paper) pre-trained on URTerrain and fine-tuned, ours beats "
-             "LiDiff (CD, paired CI below 0, and FS)"), "tab1_reconstruction"),
-    Claim("(beyond the paper)", "RMTerrain: pre-trained on URTerrain and fine-tuned, ours is the best method (lowest "
-          "CD, highest FS-0.5; Table I's methods and the fine-tuned LiDiff)", "-",
+          _v("tab1_reconstruction_claims", "rm: (beyond the paper) pre-trained on URTerrain and fine-tuned, Ours (paper) "
+             "beats LiDiff (CD, paired CI below 0, and FS)"), "tab1_reconstruction"),
+    Claim("(beyond the paper)", "RMTerrain: pre-trained on URTerrain and fine-tuned, Ours (paper) is the best method "
+          "(lowest CD, highest FS-0.5; Table I's methods, the study's Ours and the fine-tuned LiDiff)", "-",
           lambda g: _pretrained(g).split("; fine-tuned paired")[0].split("; ")[-1] + "; " + _cd(g, "rm", ["gp", "gradpu", "mid_i"]),
-          _v("tab1_reconstruction_claims", "rm: (beyond the paper) pre-trained on URTerrain and fine-tuned, ours best "
-             "of every method (CD and FS)"), "tab1_reconstruction"),
+          _v("tab1_reconstruction_claims", "rm: (beyond the paper) pre-trained on URTerrain and fine-tuned, Ours (paper) "
+             "best of every method (CD and FS)"), "tab1_reconstruction"),
     Claim("Table I", "URTerrain: local diffusion (LiDiff, ours) beats the normalising methods (CD)",
           "CD PUDM 1.009, Grad-PU 21.5, PoinTr 15.2 vs 0.718-0.845",
           lambda g: _cd(g, "ur", ["pudm", "gradpu", "pointr"]),
@@ -244,32 +244,33 @@ CLAIMS = [
     Claim("Table II", "temporal attention helps (Ours-T beats LiDiff)", "CD 0.729 vs 0.845, FS 0.875 vs 0.871",
           lambda g: _t2(g, ("ours_t", "lidiff")),
           _v("tab2_ablation_claims", "temporal attention helps (Ours-T beats LiDiff, CD and FS)"), "tab2_ablation"),
-    Claim("Table II", "both attentions help most (Ours best of the four)", "CD 0.718, FS 0.900",
-          lambda g: _t2(g, ("ours", "ours_s", "ours_t", "lidiff")),
-          _v("tab2_ablation_claims", "both help most (Ours best in CD and FS)"), "tab2_ablation"),
-    Claim("(beyond the paper)", "the trained Ours relies on its attention: switched off at test time, CD rises",
+    Claim("Table II", "both attentions help most (Ours (paper) best of the four)", "CD 0.718, FS 0.900",
+          lambda g: _t2(g, ("ours_paper", "ours_s", "ours_t", "lidiff")),
+          _v("tab2_ablation_claims", "both help most (Ours (paper) best in CD and FS)"), "tab2_ablation"),
+    Claim("(beyond the paper)", "the trained Ours (paper) relies on its attention: switched off at test time, CD rises",
           "-", lambda g: ", ".join(f"{k}: {v['mean_diff_m']:+.4f} m (CI {v['ci90_m'][0]:+.4f} .. {v['ci90_m'][1]:+.4f})"
                                    for k, v in g("tab2_ablation_claims")["switched_off"].items()),
-          _v("tab2_ablation_claims", "(beyond the paper) the trained Ours relies on its attention (CD rises with both "
-             "off, 90 % CI above 0)"), "tab2_ablation"),
+          _v("tab2_ablation_claims", "(beyond the paper) the trained Ours (paper) relies on its attention (CD rises "
+             "with both off, 90 % CI above 0)"), "tab2_ablation"),
     Claim("(beyond the paper)", "URTerrain, 1,000 returns per frame: the paper's temporal attention helps (Ours-T "
-          "below LiDiff, paired 90 % CI below 0)", "-", lambda g: _t2_sparse(g, ("Ours-T", "Ours")),
+          "below LiDiff, paired 90 % CI below 0)", "-", lambda g: _t2_sparse(g, ("Ours-T", "Ours (paper)")),
           _v("tab2_ablation_claims", "(beyond the paper) at 1,000 returns the paper's temporal attention helps (Ours-T "
              "below LiDiff, 90 % CI below 0)"), "tab2_ablation"),
-    Claim("(beyond the paper)", "URTerrain, 1,000 returns per frame: past frames in the condition help (Ours + "
-          "context below LiDiff, paired 90 % CI below 0)", "-",
-          lambda g: _t2_sparse(g, ("Ours + context, 4 past", "Ours + context, 0 past",
-                                   "Ours + context, 4 past without temporal attention")),
-          _v("tab2_ablation_claims", "(beyond the paper) at 1,000 returns past frames in the condition help (Ours + "
-             "context below LiDiff, 90 % CI below 0)"), "tab2_ablation"),
+    Claim("(beyond the paper)", "URTerrain, 1,000 returns per frame: past frames in the condition help (Ours "
+          "below LiDiff, paired 90 % CI below 0)", "-",
+          lambda g: _t2_sparse(g, ("Ours, 4 past", "Ours, 0 past", "Ours, 4 past without temporal attention")),
+          _v("tab2_ablation_claims", "(beyond the paper) at 1,000 returns past frames in the condition help (Ours "
+             "below LiDiff, 90 % CI below 0)"), "tab2_ablation"),
     Claim("(beyond the paper)", "two training runs of every variant: each attention alone beats LiDiff in two-run "
           "mean CD (Ours-S and Ours-T, paired 90 % CI below 0)", "-", _two_runs,
           lambda g: _all(g, "tab2_ablation_claims", ("(beyond the paper) two runs each: Ours-S below LiDiff in mean CD (90 % CI below 0)",
                                                      "(beyond the paper) two runs each: Ours-T below LiDiff in mean CD (90 % CI below 0)")),
           "tab2_ablation"),
-    Claim("(beyond the paper)", "two training runs of every variant: Ours has the lowest two-run mean CD of the four",
-          "-", lambda g: ", ".join(f"{m} {v['cd_mean']:.4f}" for m, v in g("tab2_ablation_claims")["two_runs"].items()),
-          _v("tab2_ablation_claims", "(beyond the paper) two runs each: Ours lowest mean CD of the four"), "tab2_ablation"),
+    Claim("(beyond the paper)", "two training runs of every variant: Ours (paper) has the lowest two-run mean CD of "
+          "the four", "-",
+          lambda g: ", ".join(f"{m} {v['cd_mean']:.4f}" for m, v in g("tab2_ablation_claims")["two_runs"].items()),
+          _v("tab2_ablation_claims", "(beyond the paper) two runs each: Ours (paper) lowest mean CD of the four"),
+          "tab2_ablation"),
     Claim("Fig. 4", "Mid-I fills obstacles: near relief it leaves the seabed more than ours", "qualitative",
           lambda g: ", ".join(f"{m} {100 * s:.1f} % off" for m, s in g("fig04_qualitative_claims")["share_off_in_relief"].items()
                               if m in ("mid_i", "ours")),
@@ -338,22 +339,22 @@ CLAIMS = [
     *[c for name in ("URTerrain-like", "RMTerrain-like") for c in (
         _context_claim(name, ", 1,000 returns: with 4 past frames ours beats GP and single-frame LiDiff (CD with "
                        "paired 90 % CI below 0, and FS-0.5)", "gp_lidiff",
-                       ("sparse: Ours + context beats GP in CD (90 % CI below 0) and FS",
-                        "sparse: Ours + context beats single-frame LiDiff in CD (90 % CI below 0) and FS")),
+                       ("sparse: Ours beats GP in CD (90 % CI below 0) and FS",
+                        "sparse: Ours beats single-frame LiDiff in CD (90 % CI below 0) and FS")),
         _context_claim(name, ", 1,000 returns: ours with past frames gets >= 80 % of the oracle's CD gain (LiDiff "
                        "fed the 4 past frames)", "oracle",
-                       ("sparse: Ours + context gets >= 80 % of the oracle's CD gain over LiDiff (or beats it)",)),
+                       ("sparse: Ours gets >= 80 % of the oracle's CD gain over LiDiff (or beats it)",)),
         _context_claim(name, ", beam sectors missing from the current frame: ours with past frames beats "
                        "single-frame LiDiff in hole-region CD", "holes",
-                       tuple(f"holes ({h}): Ours + context beats single-frame LiDiff in hole-region CD (90 % CI below 0)"
+                       tuple(f"holes ({h}): Ours beats single-frame LiDiff in hole-region CD (90 % CI below 0)"
                              for h in ("sector", "edge"))),
         _context_claim(name, ": the past frames matter (frames from elsewhere or none raise ours' CD, 90 % CI "
                        "above 0)", "controls",
-                       ("sparse: frames from elsewhere or none raise Ours + context's CD (90 % CI above 0)",)),
+                       ("sparse: frames from elsewhere or none raise Ours's CD (90 % CI above 0)",)),
         _context_claim(name, ", the paper's density (4,000 returns): with 4 past frames ours beats single-frame "
                        "LiDiff and is no worse than the paper's Ours (paired 90 % CI)", "dense",
-                       ("full frames: Ours + context is no worse than Ours (paper) (90 % CI upper end <= 0)",
-                        "full frames: Ours + context beats single-frame LiDiff (90 % CI below 0)")))],
+                       ("full frames: Ours is no worse than Ours (paper) (90 % CI upper end <= 0)",
+                        "full frames: Ours beats single-frame LiDiff (90 % CI below 0)")))],
 ]
 
 

@@ -215,10 +215,12 @@ def _full() -> StudyConfig:
     # the paper's real-world density: 4,000 points in, 20,000 out (r = 5). 20,000 GT points are
     # ~0.55 m apart over a URTerrain-like footprint: the paper's 0.2 m voxel at 40,000 points
     # scales to ~0.3-0.5 m; 0.5 m keeps a training step near 1 s on one core.
-    # guidance and solver steps: chosen for ur_ours_full on 14 URTerrain-like validation frames
-    # (`python -m studyutils validate`, data/checkpoints/ur_ours_full.sampling.json; a test checks);
-    # re-chosen with the surface blend: w = 4 (w = 3-5 within 0.0003 m; 6: +0.0008 m);
-    # the RMTerrain-like validation frames choose the same w = 4 (rm_ours_full.sampling.json)
+    # guidance and solver steps: chosen for Ours (paper) on 14 URTerrain-like validation frames
+    # (`python -m studyutils validate`, data/checkpoints/ur_ours_paper_full.sampling.json; a test
+    # checks): w = 4 (w = 3-5 within 0.0003 m; 6: +0.0008 m), 10 steps; the RMTerrain-like frames
+    # choose the same. One setting serves every model: for the study's Ours (4 past frames) it
+    # scores within the 0.5 % tolerance of that model's own choice on both sets
+    # (ur_ours_full.sampling.json: w = 4, 5 steps; rm_ours_full.sampling.json: w = 6, 10 steps)
     return StudyConfig(preset="full", data=DataConfig(points_per_frame=4000, gt_ratio=5, map_voxel_m=0.5),
                        model=ModelConfig(widths=(16, 16, 32, 64, 128), voxel_m=0.5, reg_weight=0.0,
                                          guidance=4.0, sample_steps=10),

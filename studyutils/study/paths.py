@@ -5,7 +5,7 @@ it. The variables (all optional):
 
 ``STUDYUTILS_DATA_MIRROR``
     A local folder holding copies of the real data files (the layout of the registry, e.g.
-    ``../shared/data/real``). Used before any download.
+    a copy of the files :mod:`studyutils.io.registry` names). Used before any download.
 ``STUDYUTILS_CACHE_DIR``
     Where downloads and dataset caches go (default ``data/cache`` in the repository).
 ``STUDYUTILS_FIGURES_DIR``

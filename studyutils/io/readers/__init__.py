@@ -1,7 +1,7 @@
 """Readers for real multibeam (MBES) swath files, all returning one :class:`Swath` type.
 
 The paper evaluates on real EM2040 swaths (Sec. VII-A); these readers turn the offline real
-files of ``../shared/data/real/README.md`` into per-ping beam points, for noise and outlier
+files of the data registry (docs/data.md, "Registry") into per-ping beam points, for noise and outlier
 statistics and for hold-out ground truths:
 
 * :func:`read_r2sonic_xtf`   XTF container, QINSy R2Sonic BTH0 packets (type 65), position
