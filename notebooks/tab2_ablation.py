@@ -340,7 +340,7 @@ figures.save_numbers("tab2_ablation_claims", {"verdicts": verdicts, "summary": s
                                                          for k, v in sparse.items()}, "sparse_paired": sparse_paired}, CFG)
 assert {"lidiff", "ours_paper"} <= set(RUN), "Table II needs at least LiDiff and Ours (paper)"
 assert all(len(results[m]["cd_m"]) == len(idx) and np.isfinite(results[m]["cd_m"]).all() for m in RUN)
-assert all(0 <= fs[m] <= 1 for m in RUN)
+assert all(0 <= results[m]["fscore_mean"] <= 1 for m in RUN)
 
 # %% [markdown]
 # ## Verdict
