@@ -167,8 +167,10 @@ for fam in FAMILIES:
         if m in results[fam] and path2.is_file() and train.checkpoint_meta(path2)["validation"]:
             curves[f"{fam}/{m} run2"] = train.checkpoint_meta(path2)
             ds = dsm.build_dataset(CFG, fam, progress=False)
+            vd = train.checkpoint_meta(path2)["config"]["train"].get("validate_density") or None  # as its run validated
             table_score[f"{fam}/{m} run2"] = methods.evaluate(  # = the loop's validation score, cached
-                m, ds, methods.validation_frames(ds, CFG.train.validate_frames), CFG, train_family=fam, seed=0)["cd_mean"]
+                m, ds, methods.validation_frames(ds, CFG.train.validate_frames), CFG, train_family=fam, seed=0,
+                density=vd)["cd_mean"]
             print(f"{fam}/{m}: the table's checkpoint scores {table_score[f'{fam}/{m} run2']:.4f} on the same "
                   f"validation frames; its second run's best {min(r['score'] for r in curves[f'{fam}/{m} run2']['validation']):.4f}")
 if curves:
