@@ -241,12 +241,12 @@ for f in FAMILIES:
                                 density=SPARSE, past=4)
         spread = abs(run2["cd_mean"] - mean(sp[ours4]["cd_m"]))
         explain[tag]["run_spread_m"] = spread
-        verdicts[f"{tag}, sparse: frames from elsewhere or none raise Ours's CD by > 2x the two-run spread"] = bool(
+        verdicts[f"{tag}, sparse: frames from elsewhere or none raise Ours' CD by > 2x the two-run spread"] = bool(
             max(explain[tag]["control_elsewhere"]["mean_diff_m"], off["mean_diff_m"]) > 2 * spread)
     else:
-        verdicts[f"{tag}, sparse: frames from elsewhere or none raise Ours's CD by > 2x the two-run spread"] = (
+        verdicts[f"{tag}, sparse: frames from elsewhere or none raise Ours' CD by > 2x the two-run spread"] = (
             "not checked (no second training run of the context model)")
-    verdicts[f"{tag}, sparse: frames from elsewhere or none raise Ours's CD (90 % CI above 0)"] = bool(
+    verdicts[f"{tag}, sparse: frames from elsewhere or none raise Ours' CD (90 % CI above 0)"] = bool(
         max(explain[tag]["control_elsewhere"]["ci90_m"][0], off["ci90_m"][0]) > 0)
     dense = results[f][f"density_{N}"]  # the paper's density: nothing may get worse
     explain[tag]["dense_vs_ours_paper"] = paired(dense, ours4, Row("ours_paper").name)

@@ -350,7 +350,7 @@ CLAIMS = [
                              for h in ("sector", "edge"))),
         _context_claim(name, ": the past frames matter (frames from elsewhere or none raise ours' CD, 90 % CI "
                        "above 0)", "controls",
-                       ("sparse: frames from elsewhere or none raise Ours's CD (90 % CI above 0)",)),
+                       ("sparse: frames from elsewhere or none raise Ours' CD (90 % CI above 0)",)),
         _context_claim(name, ", the paper's density (4,000 returns): with 4 past frames ours beats single-frame "
                        "LiDiff and is no worse than the paper's Ours (paired 90 % CI)", "dense",
                        ("full frames: Ours is no worse than Ours (paper) (90 % CI upper end <= 0)",
