@@ -15,7 +15,10 @@
 # nearest-neighbour distances, metres) and F-score (beta = 0.5 at 0.5 m) of every method on the
 # test split of URTerrain-like and RMTerrain-like, against the stitched ground truth, as the
 # paper does. Every method gets the same outlier-gated input; Mid-I on the raw input and the raw
-# input itself are reported too.
+# input itself are reported too. Two rows of our model: **Ours (paper)**, the paper's model as
+# trained here (X_{i-1} through its temporal attention), and **Ours**, the study's model: the same
+# network with the returns of its 4 past frames (moved by the odometry, cropped to the footprint)
+# joined to its condition (docs/temporal_context.md). The claims are checked for Ours.
 #
 # **Claim checked:** ours beats LiDiff on both datasets (CD lower, FS higher), and the local
 # diffusion methods beat the normalising ones (PUDM, Grad-PU, PoinTr).
