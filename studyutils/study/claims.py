@@ -413,6 +413,41 @@ def markdown(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+HEADLINES = (
+    "URTerrain: ours beats LiDiff (CD and FS-0.5)",
+    "RMTerrain: ours beats LiDiff (CD and FS-0.5)",
+    "URTerrain: ours is the best method (lowest CD, highest FS-0.5; GP and Grad-PU included)",
+    "RMTerrain: ours is the best method (lowest CD, highest FS-0.5; GP and Grad-PU included)",
+    "both attentions help most (Ours (paper) best of the four)",
+    "the trained Ours (paper) relies on its attention: switched off at test time, CD rises",
+    "URTerrain, 1,000 returns: with 4 past frames ours beats GP and single-frame LiDiff (CD with paired 90 % CI "
+    "below 0, and FS-0.5)",
+    "RMTerrain, 1,000 returns: with 4 past frames ours beats GP and single-frame LiDiff (CD with paired 90 % CI "
+    "below 0, and FS-0.5)",
+    "real data: ours beats the raw input and Mid-I",
+    "ours has the largest low-error area of the depth-error map",
+    "planning on ours' map: shortest and smoothest path (of the learned maps)",
+    "Ours' terrain map, fused with the diffusion spread, is calibrated: the true depth lies within 1 / 2 map std in "
+    "68.3 / 95.4 % (+- 10 / 5 points) of the cells",
+    "closed loop (sonar -> Ours -> map -> MPPI, unmapped tile): every run reaches the goal without a collision",
+    "the whole loop fits the 1 s sonar period",
+)
+"""The claims the README's summary lists first (:func:`headlines`), in this order."""
+
+
+def headlines(rows: list[dict]) -> str:
+    """The README's short results summary: one line per claim of :data:`HEADLINES`, its verdict and
+    our numbers, generated from ``rows`` (:func:`summary`) so that it never goes stale."""
+    by_claim = {r["claim"]: r for r in rows}
+    lines = []
+    for claim in HEADLINES:
+        r = by_claim.get(claim)
+        if r is not None:
+            lines.append(f"* **{r['source']}, {r['claim']}: {_mark(r['holds']).strip('*')}.** {r['ours']} "
+                         f"(`{r['notebook']}`).")
+    return "\n".join(lines) + "\n"
+
+
 def verdict(notebook: str, folder: Path | None = None) -> str:
     """The claims ``notebook`` checks, as Markdown: one line per claim with its verdict, our numbers
     and the paper's, from the figure JSONs in ``folder`` (default: this run's figures folder).
@@ -463,7 +498,8 @@ def write(folder: Path | None = None, readme: Path | None = None) -> list[dict]:
     readme = Path(readme or paths.ROOT / "README.md")
     if readme.is_file():
         text = readme.read_text()
-        pattern = re.compile(r"(<!-- claims:begin -->\n).*?(<!-- claims:end -->)", re.S)
-        if pattern.search(text):
-            readme.write_text(pattern.sub(lambda m: m.group(1) + table + m.group(2), text))
+        for marker, block in (("claims", table), ("summary", headlines(rows))):
+            pattern = re.compile(rf"(<!-- {marker}:begin -->\n).*?(<!-- {marker}:end -->)", re.S)
+            text = pattern.sub(lambda m: m.group(1) + block + m.group(2), text)
+        readme.write_text(text)
     return rows
