@@ -153,3 +153,17 @@ def test_a_run_resumed_without_validation_scores_its_starting_weights_first(tmp_
     r.validate = lambda: 1.0
     final = loop.run(r, tmp_path / "run", tmp_path, progress=False)
     assert [v["step"] for v in torch.load(final, weights_only=False)["meta"]["validation"]] == [3, 4, 6]
+
+
+def test_a_run_without_past_frames_does_not_replace_the_context_model(tmp_path):
+    """`train --variant ours` without --name would export to <set>_ours_<preset>.pt, the study's
+    Ours (4 past frames): refused in one line before any training."""
+    import shutil
+
+    from studyutils.recon.train import shipped_checkpoint, train
+    from studyutils.study.config import get_preset
+
+    shutil.copy(shipped_checkpoint("ur", "ours", "quick"), tmp_path / "ur_ours_quick.pt")
+    shutil.copy(shipped_checkpoint("ur", "ours", "quick").with_suffix(".json"), tmp_path / "ur_ours_quick.json")
+    with pytest.raises(ValueError, match="trained with 4 past frames, this run has 0: give the run a --name"):
+        train(get_preset("quick"), "ur", out_dir=tmp_path / "run", export_dir=tmp_path, progress=False)

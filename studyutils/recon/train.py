@@ -228,6 +228,11 @@ def train(cfg: StudyConfig, family: str, out_dir: Path | None = None, resume: bo
         torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")
     seeds = run_name(cfg, family, tag)
     name = name or seeds
+    target = Path(export_dir or paths.CHECKPOINTS_DIR) / f"{name}.pt"
+    if target.is_file() and checkpoint_past_frames(target) != cfg.model.past_frames:
+        raise ValueError(f"{target} holds a model trained with {checkpoint_past_frames(target)} past frames, this run "
+                         f"has {cfg.model.past_frames}: give the run a --name (e.g. {family}_ours_paper_{cfg.preset}) "
+                         "so that it does not replace it")
     # a fine-tuning may add past frames to a model trained without them (the weights fit either way)
     init_fields = tuple(f"model.{k}" for k in to_dict(cfg.model) if k != "past_frames") + ("data.points_per_frame",
                                                                                            "data.gt_ratio")
