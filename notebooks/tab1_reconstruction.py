@@ -39,8 +39,11 @@
 # paper: "gated input" (what every method starts from, and what a reconstruction must beat), "x_T
 # (start)" (the local diffusion's starting point, eq. 2 at t = T: the yardstick of what the
 # reverse process adds), the two terms of CD (accuracy: output to GT; completeness: GT to output),
-# a floor row (true-surface samples of the same count, scored against the stitched GT: the best
-# any method can do), and a density table (1,000 points, 4,000, the whole ping).
+# a floor row (true-surface samples of the same count, scored against the stitched GT: what a
+# perfect sampling of the seabed scores; not a bound for an output made of returns, since the
+# stitched GT is itself returns placed with the same odometry, so Ours, whose output keeps the
+# returns of its current and past frames, can score below it), and a density table (1,000
+# points, 4,000, the whole ping).
 #
 # **Outputs:** `tab1_reconstruction.png` (the table), `tab1_reconstruction.json` (per-frame numbers),
 # `tab1_reconstruction_start` and `tab1_reconstruction_surface` (the sampling settings chosen on
