@@ -354,7 +354,9 @@ def _cmd_map(args) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The command line's parser: every subcommand with its options (``main`` runs it; the
+    README's commands are checked against it)."""
     parser = argparse.ArgumentParser(prog="python -m studyutils", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
@@ -471,7 +473,11 @@ def main(argv: list[str] | None = None) -> int:
     for sp in (nb, data, tr, cl, va, rc, mp):
         sp.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                         help="show the Python traceback of an error")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     args.argv = list(sys.argv[1:] if argv is None else argv)
     try:
         return args.func(args)

@@ -50,9 +50,16 @@ def notebook_paths(names: list[str] | None = None) -> list[Path]:
     return [by_stem[Path(n).stem] for n in names]
 
 
+CELL_TIMEOUT_S = 4 * 3600
+"""The longest one cell may run: the temporal-context benchmark's scoring cell takes about an
+hour and a half on 2 cores when nothing is cached (GP on the union of 5 frames), so an hour is
+too little for a fresh clone's `make figures`."""
+
+
 def run_notebook(path: Path, quick: bool, out_dir: Path, figures_dir: Path,
-                 parameters: dict | None = None, timeout_s: int = 3600) -> Path:
-    """Execute one notebook; returns the path of the executed ``.ipynb``.
+                 parameters: dict | None = None, timeout_s: int = CELL_TIMEOUT_S) -> Path:
+    """Execute one notebook; returns the path of the executed ``.ipynb``. ``timeout_s``: the
+    longest a cell may run (:data:`CELL_TIMEOUT_S`).
 
     Raises ``papermill.PapermillExecutionError`` (with the failing cell) if a cell raises.
     """
