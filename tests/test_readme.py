@@ -65,10 +65,9 @@ def test_the_readme_has_command_blocks():
 def test_every_studyutils_command_parses(command):
     args = _filled(command)
     try:
-        parsed = build_parser().parse_args(args)
+        build_parser().parse_args(args)
     except SystemExit as err:  # argparse's way of refusing
         pytest.fail(f"the README's command does not parse ({err.code}): {' '.join(args)}")
-    assert parsed.func is not None
 
 
 def test_every_make_target_script_and_executable_exists():

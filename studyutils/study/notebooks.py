@@ -51,9 +51,9 @@ def notebook_paths(names: list[str] | None = None) -> list[Path]:
 
 
 CELL_TIMEOUT_S = 4 * 3600
-"""The longest one cell may run: the temporal-context benchmark's scoring cell takes about an
-hour and a half on 2 cores when nothing is cached (GP on the union of 5 frames), so an hour is
-too little for a fresh clone's `make figures`."""
+"""The longest one cell may run: with nothing cached, the temporal-context benchmark's scoring
+cell (GP on the union of 5 frames) ran past a one-hour limit on 2 cores shared with another
+notebook, so an hour is too little for a fresh clone's `make figures`."""
 
 
 def run_notebook(path: Path, quick: bool, out_dir: Path, figures_dir: Path,
