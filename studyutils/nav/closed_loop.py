@@ -37,6 +37,7 @@ from __future__ import annotations
 import inspect
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -45,9 +46,9 @@ import numpy as np
 from studyutils.nav import path_metrics as pm
 from studyutils.nav.planner import MPPI, CostWeights, MPPIConfig, TerrainCost
 from studyutils.nav.ptm import PTMConfig, TerrainMap
+from studyutils.recon import context
 from studyutils.sim import sonar as sonar_mod
 from studyutils.sim.auv import RPM_TO_SPEED, INSNoise, TorpedoAUV, pose_matrix
-from studyutils.sim.dataset import in_aperture
 from studyutils.study.seeding import stream
 
 STOP_REASONS = ("goal", "collision", "left_map", "unreachable", "time")
@@ -245,8 +246,6 @@ def frame_reconstructor(method: str, cfg, steps: int | None = None, guidance: fl
 
     recon, _, _ = load_checkpoint(methods.checkpoint_path(method, cfg, train_family))
 
-    from studyutils.recon import context
-
     k = recon.cfg.past_frames
 
     def diffusion(frame, prev, i, past=()):
@@ -299,7 +298,7 @@ def run(reconstruct: Callable, surface, tile, start_xy, goal_xy, config: ClosedL
     est = odo.estimate(x, 0.0)
     ts, xs, es, plan_ms, clear_t, clear = [0.0], [x], [est], [], [], []
     ping_t, n_ret, n_pts, rec_ms, map_ms, period_ms, snaps = [], [], [], [], [], [], []
-    history: list = []                                                # (points, odometry pose) of the last frames, nearest first
+    history: deque = deque(maxlen=PAST_KEPT)                          # (points, odometry pose) of the last frames, nearest first
     takes_past = "past" in inspect.signature(reconstruct).parameters
     reached = collided = False
     reason, message, crashed_cycles, k = "time", "", 0, 0
@@ -321,12 +320,11 @@ def run(reconstruct: Callable, surface, tile, start_xy, goal_xy, config: ClosedL
             n_out = 0
             if len(pts) >= 3:
                 t0 = time.perf_counter()
-                inv = np.linalg.inv(odo_pose)
-                moved = [q @ rel[:3, :3].T + rel[:3, 3] for q, rel in ((q, inv @ pose_q) for q, pose_q in history)]
+                moved = context.move_into(history, odo_pose)
                 prev_in = moved[0] if moved else None
                 if takes_past:
-                    past_in = [q[in_aperture(q, mbes.config)] for q in moved]
-                    rec = np.asarray(reconstruct(pts, prev_in, i, past=past_in), dtype=np.float64)
+                    rec = np.asarray(reconstruct(pts, prev_in, i, past=context.crop(moved, mbes.config)),
+                                     dtype=np.float64)
                 else:
                     rec = np.asarray(reconstruct(pts, prev_in, i), dtype=np.float64)
                 r_ms = 1e3 * (time.perf_counter() - t0)
@@ -336,7 +334,7 @@ def run(reconstruct: Callable, surface, tile, start_xy, goal_xy, config: ClosedL
                     t0 = time.perf_counter()
                     tmap.update(rec, odo_pose)
                     m_ms = 1e3 * (time.perf_counter() - t0)
-                history = [(pts, odo_pose)] + history[:PAST_KEPT - 1]
+                history.appendleft((pts, odo_pose))
             ping_t.append(t_now)
             n_ret.append(len(pts))
             n_pts.append(n_out)

@@ -45,6 +45,7 @@ import hashlib
 import json
 import math
 import shutil
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -341,12 +342,13 @@ def _frame_points(grid, crs_origin, frame, pose, out, out_var, surface: bool):
 def _map_source(src, k0: int, grid, origin_ne, surface: bool, recon, sampler: dict, store, memory, occ, bar) -> int:
     """Map the frames of one file (survey frames ``k0``, ``k0 + 1``, ...) into ``store`` (or
     ``memory``), skipping the finished ones; returns the number of frames."""
-    previous, k = [], k0  # the file's earlier frames, oldest first (X_{k-1} and a context model's past)
+    # the file's earlier frames, oldest first (X_{k-1} and a context model's past)
+    previous, k = deque(maxlen=max(recon.cfg.past_frames, 1) if recon is not None else 1), k0
     for frame, pose, _t in src.frames():
         if not (store is not None and store.done(k) and occ is None):
             out = var = None
             if recon is not None:
-                out = _reconstruct_one(recon, frame, pose, previous or None, k, **sampler)
+                out = _reconstruct_one(recon, frame, pose, list(previous) or None, k, **sampler)
                 if sampler["samples"] > 1:
                     out, var = out
             arrays = _frame_points(grid, origin_ne, frame, pose, out, var, surface)
@@ -359,7 +361,7 @@ def _map_source(src, k0: int, grid, origin_ne, surface: bool, recon, sampler: di
                 memory[k] = arrays
         if bar is not None:
             bar.update(1)
-        previous = (previous + [(frame, pose)])[-max(recon.cfg.past_frames, 1) if recon is not None else -1:]
+        previous.append((frame, pose))
         k += 1
     return k - k0
 

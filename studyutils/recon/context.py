@@ -74,31 +74,42 @@ def union(current: np.ndarray, past: list) -> np.ndarray:
     return both[np.sort(first)]
 
 
+def move_into(past: list, pose: np.ndarray) -> list:
+    """Each ``(points (M_k, 3), pose_k (4, 4))`` of ``past`` moved into the sensor coordinates of
+    ``pose`` (sensor-to-world, like each ``pose_k``): ``inv(pose) @ pose_k`` applied to its points."""
+    inv = np.linalg.inv(np.asarray(pose, dtype=np.float64))
+    moved = []
+    for pts, pose_k in past:
+        rel = inv @ np.asarray(pose_k, dtype=np.float64)
+        moved.append(np.asarray(pts, dtype=np.float64).reshape(-1, 3) @ rel[:3, :3].T + rel[:3, 3])
+    return moved
+
+
+def crop(clouds: list, sonar_cfg=None) -> list:
+    """Each cloud (in a frame's sensor coordinates) cut to that frame's footprint
+    (:func:`studyutils.sim.dataset.in_aperture`; ``sonar_cfg`` default the study's sonar)."""
+    from studyutils.sim import sonar as sonar_mod
+    from studyutils.sim.dataset import in_aperture
+
+    sonar_cfg = sonar_mod.SonarConfig() if sonar_cfg is None else sonar_cfg
+    return [q[in_aperture(q, sonar_cfg)] for q in clouds]
+
+
 def condition(current: np.ndarray, pose: np.ndarray, past: list, sonar_cfg=None) -> np.ndarray:
     """The condition of a frame of a sequence: X_i joined with its past frames, each moved into
-    frame i's sensor coordinates by the two poses and cropped to frame i's footprint
-    (:func:`studyutils.sim.dataset.in_aperture`), repeats merged (:func:`union`).
+    frame i's sensor coordinates by the two poses (:func:`move_into`) and cropped to frame i's
+    footprint (:func:`crop`), repeats merged (:func:`union`).
 
     ``current`` (N, 3) in its sensor coordinates with ``pose`` (4, 4) sensor-to-world; ``past``:
     a list of ``(points (M_k, 3), pose_k (4, 4))`` of earlier frames (any order); ``sonar_cfg``:
     the footprint's sonar (default the study's, :func:`studyutils.sim.dataset.sonar_config`).
     The streaming harnesses (:func:`studyutils.recon.survey.iter_survey`, the closed loop) build
-    their condition here, as :func:`studyutils.recon.methods.model_inputs` does from a dataset.
+    their condition from these, as :func:`studyutils.recon.methods.model_inputs` does from a dataset.
     """
-    from studyutils.sim import sonar as sonar_mod
-    from studyutils.sim.dataset import in_aperture
-
     cur = np.asarray(current, dtype=np.float64).reshape(-1, 3)
     if not past:
         return cur
-    sonar_cfg = sonar_mod.SonarConfig() if sonar_cfg is None else sonar_cfg
-    inv = np.linalg.inv(np.asarray(pose, dtype=np.float64))
-    parts = []
-    for pts, pose_k in past:
-        rel = inv @ np.asarray(pose_k, dtype=np.float64)
-        q = np.asarray(pts, dtype=np.float64).reshape(-1, 3) @ rel[:3, :3].T + rel[:3, 3]
-        parts.append(q[in_aperture(q, sonar_cfg)])
-    return union(cur, parts)
+    return union(cur, crop(move_into(past, pose), sonar_cfg))
 
 
 def hole_mask(gt: np.ndarray, current: np.ndarray, past: list, d_m: float = HOLE_DISTANCE_M) -> np.ndarray:
