@@ -253,15 +253,19 @@ render.show_layers([{"points": show_map, "point_size": 2.0},
 # is the shipped `ur_ours_<preset>` checkpoint (no fine-tuning), with X_{i-1} from the earlier
 # window and, as on the simulated surveys, its K past frames (the earlier windows' inputs, moved
 # into frame i's coordinates and cropped to its footprint) joined to its condition; where the
-# windows do not overlap, the crop keeps little of them. "Ours, not rescaled" feeds the same frame at its real size (no adaptation), to show
+# windows do not overlap, the crop keeps little of them. "Ours (paper)" is the paper's model
+# (`ur_ours_paper_<preset>`, X_i and X_{i-1} only), to show what the temporal context does on real
+# frames, which it was not trained on. "Ours, not rescaled" feeds the same frame at its real size (no adaptation), to show
 # what the rescaling does. "input soundings (r x N)" is a reference, not a method: r x N real
 # soundings of the input pings, i.e. a perfect densification that keeps the sensor noise.
 
 # %%
 recon, ckpt_cfg, payload = train.load_checkpoint(train.shipped_checkpoint("ur", "ours", CFG.preset), expect=CFG,
                                                  fields=("data.points_per_frame", "data.gt_ratio"))
-METHODS = {"raw": "raw input", "mid_i": "Mid-I", "gp": "GP", "ours": "Ours", "ours_unscaled": "Ours, not rescaled",
-           "dense_input": "input soundings (r x N)"}
+recon_paper = train.load_checkpoint(train.shipped_checkpoint("ur", "ours_paper", CFG.preset), expect=CFG,
+                                    fields=("data.points_per_frame", "data.gt_ratio"))[0]
+METHODS = {"raw": "raw input", "mid_i": "Mid-I", "gp": "GP", "ours": "Ours", "ours_paper": "Ours (paper)",
+           "ours_unscaled": "Ours, not rescaled", "dense_input": "input soundings (r x N)"}
 outputs = {k: [] for k in METHODS}
 timing = {k: [] for k in METHODS}
 gated = []
@@ -288,6 +292,9 @@ def run_method(key, i, c, rng):
     if key == "ours_unscaled":  # the real frame at its own size (origin 50 m / s above it), for comparison
         cond, prev = recon.prepare(context.union(c["x"], c["x_past"]) / SCALE), recon.prepare(c["x_prev"] / SCALE)
         return SCALE * recon.reconstruct(cond, prev, None, None, torch_generator(SEED, f"fig05/ours_unscaled/{i}"))
+    if key == "ours_paper":  # the paper's model: X_i and X_{i-1}, no past frames in its condition
+        cond, prev = recon_paper.prepare(c["x"]), recon_paper.prepare(c["x_prev"])
+        return recon_paper.reconstruct(cond, prev, None, None, torch_generator(SEED, f"fig05/ours_paper/{i}"))
     cond, prev = recon.prepare(context.union(c["x"], c["x_past"])), recon.prepare(c["x_prev"])
     return recon.reconstruct(cond, prev, None, None, torch_generator(SEED, f"fig05/ours/{i}"))
 
@@ -520,7 +527,8 @@ for row in table:
 ours, raw, mid = s["ours"]["cd_m"], s["raw"]["cd_m"], s["mid_i"]["cd_m"]
 holds = bool(ours < raw and ours < mid)
 claim = {"claim": "CD(ours) < CD(raw input) and CD(ours) < CD(Mid-I) on real frames (held-out GT)",
-         "holds": holds, "preset": CFG.preset, "ours_beats_gp": bool(ours < s["gp"]["cd_m"]), "cd_m": {METHODS[k]: s[k]["cd_m"] for k in METHODS},
+         "holds": holds, "preset": CFG.preset, "ours_beats_gp": bool(ours < s["gp"]["cd_m"]),
+         "ours_beats_ours_paper": bool(ours < s["ours_paper"]["cd_m"]), "cd_m": {METHODS[k]: s[k]["cd_m"] for k in METHODS},
          "cd_paper_style_gt_m": {METHODS[k]: summary["gt_paper"][k]["cd_m"] for k in METHODS},
          "fscore": {METHODS[k]: s[k]["fscore"] for k in METHODS}, "paper": PAPER, "geometry": geometry,
          "protocol": protocol, "simulator_agreement": agreement,

@@ -288,7 +288,7 @@ CLAIMS = [
           lambda g: ", ".join(f"{v} m: {r['cd_mean']:.3f}" for v, r in g("fig06_sensitivity_claims")["summary"]["voxel_m"].items()),
           _v("fig06_sensitivity_claims", "smaller voxel: no significant improvement"), "fig06_sensitivity"),
     Claim("Sec. VII-B(3), Fig. 5", "real data: ours beats the raw input and Mid-I", "CD ours 0.809 m (other methods not given)",
-          lambda g: ", ".join(f"{k} {g('fig05_realworld_claim')['cd_m'][k]:.3f}" for k in ("Ours", "raw input", "Mid-I", "GP")),
+          lambda g: ", ".join(f"{k} {g('fig05_realworld_claim')['cd_m'][k]:.3f}" for k in ("Ours", "Ours (paper)", "raw input", "Mid-I", "GP")),
           lambda g: g("fig05_realworld_claim")["holds"], "fig05_realworld"),
     Claim("Sec. VII-E(b)", "UR-trained model on RMTerrain: worse than RM-trained", "CD 1.908 vs 1.281",
           lambda g: " vs ".join(f"{g('crossdataset_claims')['summary'][k]['cd_mean']:.4f}" for k in ("ur->rm", "rm->rm"))
