@@ -2,6 +2,7 @@
 #   make figures   regenerate every figure and table (all notebooks, full mode) -> figures/
 #   make test      unit tests + every notebook in quick mode -> build/executed, build/figures
 #   make quick     every notebook in quick mode, for a fast look -> build/figures
+#   make site      the study as static HTML from the executed notebooks -> build/site/index.html
 SHELL := /bin/bash
 PY := .venv/bin/python
 
@@ -14,11 +15,12 @@ export OMP_NUM_THREADS ?= 1
 # notebooks run at once by `make figures` / `make quick` (one process and one thread each)
 JOBS ?= 2
 
-.PHONY: setup test figures quick lock clean
+.PHONY: setup test figures quick site lock clean
 setup:
 	@scripts/setup.sh
 
-test: setup
+test:
+	@scripts/setup.sh --browser
 	@echo "make test: unit tests and every notebook in quick mode (executed notebooks in build/executed)"
 	$(PY) -m pytest tests -v --durations=15
 
@@ -32,6 +34,9 @@ figures: setup
 
 quick: setup
 	$(PY) -m studyutils notebooks --quick --jobs $(JOBS)
+
+site: setup
+	$(PY) -m studyutils site
 
 lock: setup
 	$(PY) -m pip freeze --exclude-editable | sed 's/^torch==.*/torch==2.13.0/' > requirements.lock

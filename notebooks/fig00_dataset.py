@@ -133,12 +133,14 @@ plt.figure(figsize=(16, 5)); plt.imshow(image); plt.axis("off")
 figures.save_image(image, "fig00_dataset_frames", {"image_std": float(image.std())}, CFG)
 
 # %% [markdown]
-# Optional: `STUDYUTILS_INTERACTIVE=1 jupyter lab` makes the last frame above interactive (pyvista, trame).
+# Optional: `STUDYUTILS_INTERACTIVE=1 jupyter lab` makes the last frame above interactive (pyvista, trame); the study
+# site (`make site`) shows it as an interactive vtk.js scene.
 
 # %%
 render.show_layers([{"points": ds.gt[i], "point_size": 2.0}, {"points": ds.points[i], "color": "red", "point_size": 5.0}],
                    camera=render.Camera(azimuth_deg=-35, elevation_deg=40, z_exaggeration=2.0),
-                   title=f"{name}, test frame {i}", scalar_bar="height in sensor frame (m)", static=False)
+                   title=f"{name}, test frame {i}", scalar_bar="height in sensor frame (m)", static=False,
+                   scene="fig00_dataset")
 
 # %% [markdown]
 # ## The AUV holds its altitude

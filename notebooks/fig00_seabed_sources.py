@@ -106,11 +106,13 @@ figures.save_image(image, "fig00_seabed_sources_3d",
                     "image_std": float(image.std())}, CFG)
 
 # %% [markdown]
-# Optional: `STUDYUTILS_INTERACTIVE=1 jupyter lab` makes the seamount window above interactive (pyvista, trame).
+# Optional: `STUDYUTILS_INTERACTIVE=1 jupyter lab` makes the seamount window above interactive (pyvista, trame); the study
+# site (`make site`) shows it as an interactive vtk.js scene.
 
 # %%
 render.show_layers([{"surface": (east, north, -g.heights.T)}], camera=render.Camera(z_exaggeration=exaggeration),
-                   title=f"{g.name} (z x{exaggeration:g})", static=False)
+                   title=f"{g.name} (z x{exaggeration:g})", static=False,
+                   scene="fig00_seabed_sources")
 
 # %% [markdown]
 # ## Check: stated resolution and depth range against what was read

@@ -126,12 +126,14 @@ for row, (fam, i) in zip(axes, frames):
 figures.save_figure(fig, "fig04_qualitative", {"frames": frames, "scores": scores}, CFG, dpi=150)
 
 # %% [markdown]
-# Optional: `STUDYUTILS_INTERACTIVE=1 jupyter lab` makes Ours on the last frame above interactive (pyvista, trame).
+# Optional: `STUDYUTILS_INTERACTIVE=1 jupyter lab` makes Ours on the last frame above interactive (pyvista, trame); the study
+# site (`make site`) shows it as an interactive vtk.js scene.
 
 # %%
 key = (fam, i, "ours")  # the last row above; its ground truth if Ours has no checkpoint
 render.show_layers([{"points": recons.get(key, gt), "point_size": 2.0}], camera=CAMERA, clim=clim, extent=gt,
-                   title=f"{'Ours' if key in recons else 'GT'}, {FAMILIES[fam]} frame {i}", static=False)
+                   title=f"{'Ours' if key in recons else 'GT'}, {FAMILIES[fam]} frame {i}", static=False,
+                   scene="fig04_qualitative")
 
 # %% [markdown]
 # ## Where the reconstructions leave the seabed near obstacles

@@ -237,14 +237,16 @@ plt.figure(figsize=(10, 6.5)); plt.imshow(image); plt.axis("off")
 figures.save_image(image, "fig05_realworld_swath", {"real": real, "geometry": geometry}, CFG)
 
 # %% [markdown]
-# Optional: `STUDYUTILS_INTERACTIVE=1 jupyter lab` makes the swath above interactive (pyvista, trame).
+# Optional: `STUDYUTILS_INTERACTIVE=1 jupyter lab` makes the swath above interactive (pyvista, trame); the study
+# site (`make site`) shows it as an interactive vtk.js scene.
 
 # %%
 render.show_layers([{"points": show_map, "point_size": 2.0},
                     {"points": frames[0].input_ned[::4], "color": "red", "point_size": 2.0},
                     {"points": frames[SHOW].input_ned[::4], "color": "black", "point_size": 2.0}],
                    camera=render.Camera(azimuth_deg=-30, elevation_deg=45, z_exaggeration=3.0),
-                   title=f"R2Sonic 2026 swath: {n_pings} pings x {n_beams} beams (z x3)", static=False)
+                   title=f"R2Sonic 2026 swath: {n_pings} pings x {n_beams} beams (z x3)", static=False,
+                   scene="fig05_realworld")
 
 # %% [markdown]
 # ## Reconstruct every frame with the shipped checkpoint and the baselines

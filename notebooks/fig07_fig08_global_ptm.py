@@ -145,11 +145,13 @@ figures.save_image(image, "fig07_fig08_global_ptm_points",
                     "height_clim_m": height_clim}, CFG)
 
 # %% [markdown]
-# Optional: `STUDYUTILS_INTERACTIVE=1 jupyter lab` makes the last map above (Ours) interactive (pyvista, trame).
+# Optional: `STUDYUTILS_INTERACTIVE=1 jupyter lab` makes the last map above (Ours) interactive (pyvista, trame); the study
+# site (`make site`) shows it as an interactive vtk.js scene.
 
 # %%
 render.show_layers([{"points": keep, "point_size": 2.0}], camera=cam, clim=height_clim,  # keep, m: the loop's last view
-                   title=f"{LABELS[m]}: {len(keep):,} of {len(w):,} points in the tile", static=False)
+                   title=f"{LABELS[m]}: {len(keep):,} of {len(w):,} points in the tile", static=False,
+                   scene="fig07_fig08_global_ptm")
 
 # %% [markdown]
 # ## Build the probabilistic terrain maps

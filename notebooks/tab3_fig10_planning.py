@@ -394,14 +394,16 @@ plt.figure(figsize=(16, 11)); plt.imshow(image); plt.axis("off")
 figures.save_image(image, "tab3_fig10_planning_3d", {"image_std": float(image.std())}, CFG)
 
 # %% [markdown]
-# Optional: `STUDYUTILS_INTERACTIVE=1 jupyter lab` makes the Ours map above interactive (pyvista, trame).
+# Optional: `STUDYUTILS_INTERACTIVE=1 jupyter lab` makes the Ours map above interactive (pyvista, trame); the study
+# site (`make site`) shows it as an interactive vtk.js scene.
 
 # %%
 render.show_layers([{"surface": map_crop(maps["ours"])},
                     {"points": dense(paths_2d[ORACLE]), "color": "white", "point_size": 4.0},
                     {"points": dense(paths_2d["ours"]), "color": "red", "point_size": 6.0}],
                    camera=cam, window_size=(800, 560), title=f"{LABELS['ours']} map, seed 0",
-                   scalar_bar="seabed height (m)", static=False)
+                   scalar_bar="seabed height (m)", static=False,
+                   scene="tab3_fig10_planning")
 
 # %% [markdown]
 # ## Check: the paper's numbers beside ours, and the claim

@@ -1,12 +1,16 @@
 #!/usr/bin/env bash
 # Set-up on a fresh machine, idempotent: a second run does nothing.
-#   1. system packages for open3d and headless VTK (installed when missing and we are root)
+#   1. system packages for open3d and headless VTK (installed when missing and we are root);
+#      with --browser also headless Chromium and its driver, for the study site's browser test
 #   2. a virtual environment in .venv (Python 3.11)
 #   3. the pinned install from requirements.lock (torch pinned in the same pip command)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 APT_PACKAGES=(libusb-1.0-0 libgl1 libegl1 libgl1-mesa-dri)
+if [ "${1:-}" = "--browser" ]; then
+  APT_PACKAGES+=(chromium chromium-driver)
+fi
 missing=()
 for pkg in "${APT_PACKAGES[@]}"; do
   dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || missing+=("$pkg")

@@ -178,6 +178,19 @@ def _cmd_claims(args) -> int:
     return 0
 
 
+def _cmd_site(args) -> int:
+    from studyutils.study import site
+
+    try:
+        pages = site.build(quiet=not args.verbose)
+    except site.SiteError as err:
+        raise UserError(str(err)) from None
+    modes = {m: sum(p.mode == m for p in pages) for m in ("full", "quick", "source")}
+    print(f"site: {len(pages)} notebook pages ({modes['full']} from the full run, {modes['quick']} from a quick run, "
+          f"{modes['source']} without outputs) -> {site.SITE_DIR / 'index.html'}")
+    return 0
+
+
 def _at_least_one(args) -> None:
     """Refuse a count option (--points, --workers, --samples) below 1, before anything is read."""
     for flag, value in (("--points", args.points), ("--workers", args.workers), ("--samples", args.samples)):
@@ -403,6 +416,10 @@ def build_parser() -> argparse.ArgumentParser:
     cl = sub.add_parser("claims", help="summarise every checked paper claim from the figures' JSON (and the README)")
     cl.add_argument("--figures", default=None, help="figures folder (default: figures/ or STUDYUTILS_FIGURES_DIR)")
     cl.set_defaults(func=_cmd_claims)
+    st = sub.add_parser("site", help="the study as static HTML (Sphinx + myst-nb) in build/site, from the executed "
+                                     "notebooks (no re-execution, no network)")
+    st.add_argument("--verbose", action="store_true", help="show Sphinx's output")
+    st.set_defaults(func=_cmd_site)
     va = sub.add_parser("validate", help="choose guidance and solver steps on the validation split")
     va.add_argument("--dataset", choices=("ur", "rm"), required=True)
     va.add_argument("--variant", choices=VARIANTS, default="ours")

@@ -72,9 +72,10 @@ def run_notebook(path: Path, quick: bool, out_dir: Path, figures_dir: Path,
     figures_dir.mkdir(parents=True, exist_ok=True)
     output = out_dir / f"{path.stem}.ipynb"
     params = {"QUICK": bool(quick), **(parameters or {})}
-    env_before = {k: os.environ.get(k) for k in (*HEADLESS_ENV, paths.ENV_FIGURES_DIR)}
+    env_before = {k: os.environ.get(k) for k in (*HEADLESS_ENV, paths.ENV_FIGURES_DIR, paths.ENV_SCENES_DIR)}
     os.environ.update(HEADLESS_ENV)
     os.environ[paths.ENV_FIGURES_DIR] = str(figures_dir)
+    os.environ[paths.ENV_SCENES_DIR] = str(out_dir / "scenes")  # the site embeds them beside the notebook
     try:
         papermill.execute_notebook(
             nb, str(output), parameters=params, kernel_name="python3", language="python",

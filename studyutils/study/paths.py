@@ -11,6 +11,9 @@ it. The variables (all optional):
 ``STUDYUTILS_FIGURES_DIR``
     Where figures and their JSON numbers go (default ``figures/``). The test and quick runs set
     it to ``build/figures`` so that they never overwrite the committed full-mode figures.
+``STUDYUTILS_SCENES_DIR``
+    Where the interactive 3-D scenes go (standalone vtk.js pages, default ``build/scenes``); the
+    notebook runner sets it to ``scenes/`` beside the executed notebooks, for the study site.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ BUILD_DIR = ROOT / "build"
 ENV_DATA_MIRROR = "STUDYUTILS_DATA_MIRROR"
 ENV_CACHE_DIR = "STUDYUTILS_CACHE_DIR"
 ENV_FIGURES_DIR = "STUDYUTILS_FIGURES_DIR"
+ENV_SCENES_DIR = "STUDYUTILS_SCENES_DIR"
 
 
 def _env_path(name: str) -> Path | None:
@@ -52,6 +56,13 @@ def cache_dir() -> Path:
 def figures_dir() -> Path:
     """Folder for figures and their JSON numbers (created on demand)."""
     path = _env_path(ENV_FIGURES_DIR) or ROOT / "figures"
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def scenes_dir() -> Path:
+    """Folder for the interactive 3-D scenes (created on demand)."""
+    path = _env_path(ENV_SCENES_DIR) or BUILD_DIR / "scenes"
     path.mkdir(parents=True, exist_ok=True)
     return path
 

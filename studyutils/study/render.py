@@ -24,9 +24,11 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
+from studyutils.study import paths
 from studyutils.study.checks import as_cloud
 
 os.environ.setdefault("PYVISTA_OFF_SCREEN", "true")
@@ -193,7 +195,25 @@ def interactive_enabled() -> bool:
     return os.environ.get(ENV_INTERACTIVE, "").strip() == "1" and bool(os.environ.get("JPY_SESSION_NAME"))
 
 
-def show_layers(layers, static: bool = True, **kwargs):
+def export_scene(layers, name: str, **kwargs) -> Path:
+    """Write the scene of :func:`build_plotter` as a standalone interactive page: vtk.js with the
+    scene's data inlined (pyvista's trame export, no server and nothing from the network), to
+    ``<scenes dir>/<name>.html`` (:func:`studyutils.study.paths.scenes_dir`); the study site
+    embeds it in the notebook's page. Returns the path."""
+    if not name or not all(c.isalnum() or c in "_-" for c in name):
+        raise ValueError(f"a scene name is letters, digits, '_' and '-', got {name!r}")
+    kwargs.pop("window_size", None)
+    pl = build_plotter(layers, window_size=(800, 560), **kwargs)
+    path = paths.scenes_dir() / f"{name}.html"
+    try:
+        with paths.atomic_path(path) as tmp:
+            pl.trame.export_html(str(tmp))
+    finally:
+        pl.close()
+    return path
+
+
+def show_layers(layers, static: bool = True, scene: str | None = None, **kwargs):
     """The scene of :func:`render_layers` as an interactive view, when interactive views are on.
 
     Parameters
@@ -205,12 +225,17 @@ def show_layers(layers, static: bool = True, **kwargs):
         image (``True``; the pixels of :func:`render_layers`), or render nothing and print one
         line that says how to turn them on (``False``; for a notebook cell whose static image is
         already saved).
+    scene : str, optional
+        Also write the scene as a standalone interactive page named ``scene``
+        (:func:`export_scene`), whether or not interactive views are on.
 
     Returns
     -------
     The trame widget (display it: the last expression of a notebook cell) when on; else the
     (H, W, 3) uint8 image, or ``None`` with ``static=False``.
     """
+    if scene:
+        export_scene(layers, scene, **kwargs)
     if not interactive_enabled():
         if static:
             return render_layers(layers, **kwargs)
