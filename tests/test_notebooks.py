@@ -73,11 +73,13 @@ def test_claims_summary_writes_its_table_and_refreshes_the_readme(tmp_path):
 
     readme = tmp_path / "README.md"
     readme.write_text("intro\n<!-- summary:begin -->\nold summary\n<!-- summary:end -->\nmiddle\n"
-                      "<!-- claims:begin -->\nold table\n<!-- claims:end -->\nrest\n")
+                      "<!-- claims:begin -->\nold table\n<!-- claims:end -->\n"
+                      "<!-- runtime:begin -->\nold runtime\n<!-- runtime:end -->\nrest\n")
     rows = claims.write(tmp_path, readme)  # an empty folder: nothing was run
     assert len(rows) == len(claims.CLAIMS) and all(r["holds"].startswith("not checked") for r in rows)
     text = readme.read_text()
     assert "old table" not in text and "old summary" not in text and text.startswith("intro\n") and text.endswith("rest\n")
+    assert "old runtime" not in text and "`tab4_runtime` has not been run" in text
     assert "\nmiddle\n" in text and text.count("* **") == len(claims.HEADLINES)  # every headline, unchecked
     assert f"0 of {len(rows)} claims hold" in text
     assert (tmp_path / "claims_summary.md").is_file() and (tmp_path / "claims_summary.png").is_file()

@@ -17,6 +17,7 @@ the diffusion arithmetic and the inputs stay on the CPU and move to the network 
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -294,22 +295,34 @@ def checkpoint_past_frames(path: Path) -> int:
     return int(load_checkpoint(path)[1].model.past_frames)
 
 
+@functools.lru_cache(maxsize=4)
+def _shipped_by_sha256(folder: Path) -> dict[str, str]:
+    """sha256 -> file name of every checkpoint in ``folder`` (hashed once per process)."""
+    return {hashlib.sha256(p.read_bytes()).hexdigest(): p.name for p in sorted(Path(folder).glob("*.pt"))}
+
+
 def checkpoint_meta(path: Path) -> dict:
     """What a shipped checkpoint's JSON sidecar says: ``{"file", "steps", "train_min", "run_steps",
     "run_min", "validation", "config", ...}``: ``steps`` / ``train_min`` of the exported weights,
     ``run_*`` of the whole run (more when validation kept earlier weights), ``validation`` the
     run's validation curve (``[]`` when it had none), ``init`` the checkpoint a fine-tuning started
-    from (:func:`init_meta`; None for a run from random weights)."""
+    from (:func:`init_meta`, its ``file`` the name it has now, found by its sha256, and
+    ``file_when_trained`` the name it had then if that differs; None for a run from random weights)."""
     side = Path(path).with_suffix(".json")
     if not side.is_file():
         raise FileNotFoundError(f"no {side.name} beside {Path(path).name}; train the checkpoint with "
                                 f"`python -m studyutils train` (scripts/train_checkpoints.sh lists every run)")
     info = json.loads(side.read_text())
     meta = info["meta"]
+    init = dict(meta["init"]) if meta.get("init") else None
+    if init and init.get("sha256"):  # the start's name today (shipped checkpoints are renamed, never changed)
+        now = _shipped_by_sha256(Path(path).parent).get(init["sha256"])
+        if now and now != init["file"]:
+            init["file_when_trained"], init["file"] = init["file"], now
     return {"file": Path(path).name, "steps": int(meta["step"]), "train_min": round(meta["train_s"] / 60, 1),
             "run_steps": int(meta.get("run_steps", meta["step"])),
             "run_min": round(meta.get("run_train_s", meta["train_s"]) / 60, 1),
-            "validation": meta.get("validation", []), "init": meta.get("init"),
+            "validation": meta.get("validation", []), "init": init,
             "dataset_key": meta.get("dataset_key"), "config": info["config"], "parameters": info.get("parameters")}
 
 

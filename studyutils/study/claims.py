@@ -76,13 +76,13 @@ def _spread(get, fam) -> str:
 
 def _pretrained(get) -> str:
     """RMTerrain-like test CD / FS of Ours (paper) and LiDiff as trained for Table I, UR-trained, and
-    UR-trained then fine-tuned on RM (tab1's pre-training section), and its - LiDiff fine-tuned."""
-    runs = get("tab1_reconstruction_pretraining")["runs"]
+    UR-trained then fine-tuned on RM (tab1_diagnostics' pre-training section), and its - LiDiff fine-tuned."""
+    runs = get("tab1_diagnostics_pretraining")["runs"]
     short = {"RM-trained (Table I)": "RM-trained", "UR-trained": "UR-trained", "UR-trained, RM fine-tuned": "fine-tuned"}
     parts = [f"{s_} ours (paper) {runs[f'ours_paper/{name}']['cd_mean']:.3f}/{runs[f'ours_paper/{name}']['fscore_mean']:.3f}, lidiff "
              f"{runs[f'lidiff/{name}']['cd_mean']:.3f}/{runs[f'lidiff/{name}']['fscore_mean']:.3f}"
              for name, s_ in short.items()]
-    p = get("tab1_reconstruction_claims")["pretrained_ours_minus_lidiff"]["UR-trained, RM fine-tuned"]
+    p = get("tab1_diagnostics_claims")["pretrained_ours_minus_lidiff"]["UR-trained, RM fine-tuned"]
     lo, hi = p["cd_ci90_m"]
     return "; ".join(parts) + f"; fine-tuned paired CD {p['cd_diff_m']:+.4f} m (90 % CI {lo:+.4f} .. {hi:+.4f})"
 
@@ -188,13 +188,13 @@ CLAIMS = [
             "tab1_reconstruction") for fam, name in (("ur", "URTerrain"), ("rm", "RMTerrain"))],
     Claim("(beyond the paper)", "RMTerrain: pre-trained on URTerrain and fine-tuned alike, Ours (paper) beats LiDiff (CD with "
           "its paired 90 % CI below 0, and FS-0.5)", "-", _pretrained,
-          _v("tab1_reconstruction_claims", "rm: (beyond the paper) pre-trained on URTerrain and fine-tuned, Ours (paper) "
-             "beats LiDiff (CD, paired CI below 0, and FS)"), "tab1_reconstruction"),
+          _v("tab1_diagnostics_claims", "rm: (beyond the paper) pre-trained on URTerrain and fine-tuned, Ours (paper) "
+             "beats LiDiff (CD, paired CI below 0, and FS)"), "tab1_diagnostics"),
     Claim("(beyond the paper)", "RMTerrain: pre-trained on URTerrain and fine-tuned, Ours (paper) is the best method "
           "(lowest CD, highest FS-0.5; Table I's methods, the study's Ours and the fine-tuned LiDiff)", "-",
           lambda g: _pretrained(g).split("; fine-tuned paired")[0].split("; ")[-1] + "; " + _cd(g, "rm", ["gp", "gradpu", "mid_i"]),
-          _v("tab1_reconstruction_claims", "rm: (beyond the paper) pre-trained on URTerrain and fine-tuned, Ours (paper) "
-             "best of every method (CD and FS)"), "tab1_reconstruction"),
+          _v("tab1_diagnostics_claims", "rm: (beyond the paper) pre-trained on URTerrain and fine-tuned, Ours (paper) "
+             "best of every method (CD and FS)"), "tab1_diagnostics"),
     Claim("Table I", "URTerrain: local diffusion (LiDiff, ours) beats the normalising methods (CD)",
           "CD PUDM 1.009, Grad-PU 21.5, PoinTr 15.2 vs 0.718-0.845",
           lambda g: _cd(g, "ur", ["pudm", "gradpu", "pointr"]),
@@ -217,19 +217,19 @@ CLAIMS = [
     Claim("(beyond the paper)", "URTerrain: ours beats its own gated input on every frame, at 1,000 returns, "
           "4,000 and the whole ping", "-",
           lambda g: ", ".join(f"{k}: {v['frames_better']}/{v['frames']} frames ({v['mean_cd_change_m']:+.3f} m)"
-                              for k, v in g("tab1_reconstruction_claims")["ours_vs_gated_input"].items()),
-          _v("tab1_reconstruction_claims", "ur: (beyond the paper) ours beats its gated input on every frame at every density"),
-          "tab1_reconstruction"),
+                              for k, v in g("tab1_diagnostics_claims")["ours_vs_gated_input"].items()),
+          _v("tab1_diagnostics_claims", "ur: (beyond the paper) ours beats its gated input on every frame at every density"),
+          "tab1_diagnostics"),
     Claim("(sanity, not in the paper)", "URTerrain: ours' one-step denoising beats doing nothing at every t "
           "(validation frames)", "-",
-          lambda g: "max ratio " + f"{max(r['ratio'] for r in g('tab1_reconstruction_denoising')['denoising']['ours']):.2f}",
-          _v("tab1_reconstruction_claims", "ur: (sanity) ours' one-step denoising ratio below 1 at every t (validation)"),
-          "tab1_reconstruction"),
+          lambda g: "max ratio " + f"{max(r['ratio'] for r in g('tab1_diagnostics_denoising')['denoising']['ours']):.2f}",
+          _v("tab1_diagnostics_claims", "ur: (sanity) ours' one-step denoising ratio below 1 at every t (validation)"),
+          "tab1_diagnostics"),
     Claim("(sanity, not in the paper)", "URTerrain: ours' one-step denoising beats doing nothing at every t the "
           "study's sampler calls (validation frames; below them, the local-plane yardstick)", "-",
-          lambda g: _called_ratio(g("tab1_reconstruction_denoising")),
-          _v("tab1_reconstruction_claims", "ur: (sanity) ours' one-step denoising ratio below 1 at every t the study's sampler calls"),
-          "tab1_reconstruction"),
+          lambda g: _called_ratio(g("tab1_diagnostics_denoising")),
+          _v("tab1_diagnostics_claims", "ur: (sanity) ours' one-step denoising ratio below 1 at every t the study's sampler calls"),
+          "tab1_diagnostics"),
     Claim("(sanity, not in the paper)", "URTerrain: the reverse process improves on its start x_T (CD)",
           "-", lambda g: _cd(g, "ur", ["ours", "x_t"]),
           _v("tab1_reconstruction_claims", "ur: (sanity, not in the paper) ours beats its start x_T in CD"),
@@ -448,6 +448,37 @@ def headlines(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def runtime(folder: Path | None = None) -> str:
+    """The README's runtime paragraph (Table IV), from ``tab4_runtime.json`` and ``tab4_runtime_steps.json``."""
+    folder = Path(folder or paths.figures_dir())
+    try:
+        t4 = json.loads((folder / "tab4_runtime.json").read_text())["numbers"]
+        steps = json.loads((folder / "tab4_runtime_steps.json").read_text())["numbers"]
+    except FileNotFoundError:
+        return "*`tab4_runtime` has not been run: no runtime numbers yet.*\n"
+    b, paper = t4["bench"], t4["paper"]
+    ms = lambda k: f"{b[k]['median_ms']:,.1f}"  # noqa: E731
+    from studyutils.study.config import get_preset
+
+    w, n = steps["chosen"]
+    model = get_preset(json.loads((folder / "tab4_runtime.json").read_text())["provenance"]["preset"]).model
+    study = steps["sweep"].get(f"w={model.guidance:g},steps={model.sample_steps}")
+    mppi = " / ".join(ms(f"mppi K={k}") for k in (512, 1024, 2048) if f"mppi K={k}" in b)
+    text = (f"On one thread of a {b['encoder']['cpus']}-core CPU (`figures/tab4_runtime.json`; the paper's numbers on "
+            f"an RTX 4090 in brackets): encoder {ms('encoder')} ms ({paper['encoder'][0]}), sampler {ms('sampler')} ms "
+            f"at the fast setting, w = {w:g} and {n} steps ({paper['sampler'][0]}), terrain update with occupancy "
+            f"{ms('terrain')} ms ({paper['terrain'][0]}), MPPI cycle {mppi} ms at K = 512 / 1024 / 2048 "
+            f"({paper['mppi'][0]}, K not given). The whole loop takes {t4['loop_ms']:,.0f} ms per frame, "
+            f"{'inside' if t4['loop_ms'] < 1000 else 'over'} the 1 s sonar period.")
+    if study:
+        text += (f" At the study's setting (w = {model.guidance:g}, {model.sample_steps} steps), which the tables use, "
+                 f"the sampler takes "
+                 f"{1000 * study['s_per_frame']:,.0f} ms per frame")
+        text += f"; with OctoMap (rays' last 5 m) the terrain update takes {ms('terrain (OctoMap)')} ms." \
+            if "terrain (OctoMap)" in b else "."
+    return text + "\n"
+
+
 def verdict(notebook: str, folder: Path | None = None) -> str:
     """The claims ``notebook`` checks, as Markdown: one line per claim with its verdict, our numbers
     and the paper's, from the figure JSONs in ``folder`` (default: this run's figures folder).
@@ -498,7 +529,7 @@ def write(folder: Path | None = None, readme: Path | None = None) -> list[dict]:
     readme = Path(readme or paths.ROOT / "README.md")
     if readme.is_file():
         text = readme.read_text()
-        for marker, block in (("claims", table), ("summary", headlines(rows))):
+        for marker, block in (("claims", table), ("summary", headlines(rows)), ("runtime", runtime(folder))):
             pattern = re.compile(rf"(<!-- {marker}:begin -->\n).*?(<!-- {marker}:end -->)", re.S)
             text = pattern.sub(lambda m: m.group(1) + block + m.group(2), text)
         readme.write_text(text)

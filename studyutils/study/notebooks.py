@@ -94,6 +94,7 @@ AFTER = {
     "tab2_ablation": ("tab1_reconstruction", "temporal_context"),  # cached test frames: Table I's Ours / LiDiff,
                                                                    # the context benchmark's sparse ones
     "crossdataset": ("tab1_reconstruction",),             # Table I's cached RMTerrain-like Ours and GP
+    "tab1_diagnostics": ("tab1_reconstruction",),         # Table I's cached test reconstructions (pre-training check)
     "fig09_layer_errors": ("fig07_fig08_global_ptm",),     # the navigation tile's reconstructions
     "tab3_fig10_planning": ("fig07_fig08_global_ptm",),
     "closed_loop": ("tab4_runtime",),                      # reads tab4's fast sampler setting
@@ -104,7 +105,7 @@ ALONE = ("tab4_runtime", "closed_loop")
 """The notebooks whose numbers are timings: in a parallel run nothing runs beside them."""
 
 COST_HINT_S = {
-    "tab1_reconstruction": 2378, "tab2_ablation": 904, "fig07_fig08_global_ptm": 776, "fig06_sensitivity": 610,
+    "tab1_reconstruction": 1500, "tab1_diagnostics": 900, "tab2_ablation": 904, "fig07_fig08_global_ptm": 776, "fig06_sensitivity": 610,
     "fig09_layer_errors": 406, "tab4_runtime": 362, "crossdataset": 349, "closed_loop": 326,
     "fig05_realworld": 281, "fig04_qualitative": 159, "tab3_fig10_planning": 113, "fig02_local_diffusion": 64,
     "fig00_dataset": 39, "fig00_seabed_sources": 18, "temporal_context": 2400,
