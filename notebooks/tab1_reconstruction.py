@@ -81,6 +81,7 @@ FAMILIES = {"ur": "URTerrain", "rm": "RMTerrain"}
 ORDER = ["raw", "gated", "mid_i_raw", "mid_i", "gp", "x_t", "gradpu", "pointr", "pudm", "lidiff", "ours_paper", "ours",
          "gt_clean"]
 LABELS = methods.LABELS
+CI = f"{100 * (CI_QUANTILES[1] - CI_QUANTILES[0]):g} % CI"  # the paired intervals' name (the JSON keys say ci90)
 PAPER = {  # Table I: (CD m, FS-0.5) per dataset; Mid-I's FS is blank in the paper
     "mid_i": {"ur": (0.8232, None), "rm": (1.1033, None)},
     "gp": {"ur": (7.2018, 0.6576), "rm": (4.8034, 0.5283)},
@@ -250,14 +251,14 @@ for fam, m in (("ur", "ours"), ("ur", "lidiff"), ("rm", "ours"), ("rm", "lidiff"
                               "checkpoint": info["file"], "steps": info["steps"], "train_min": info["train_min"]}
     print(f"{fam}: {LABELS[m]:7s} run2 CD {r2['cd_mean']:.4f} / FS {r2['fscore_mean']:.4f} against the table's "
           f"{results[fam][m]['cd_mean']:.4f} / {results[fam][m]['fscore_mean']:.4f}: run2 - table {d[0]:+.4f} m "
-          f"(90 % CI {d[1]:+.4f} .. {d[2]:+.4f}; {info['steps']} steps, {info['train_min']} min)")
+          f"({CI} {d[1]:+.4f} .. {d[2]:+.4f}; {info['steps']} steps, {info['train_min']} min)")
 second_pair = {}
 for fam in FAMILIES:  # the comparison of Table I between the two second runs
     if (fam, "ours") in runs2 and (fam, "lidiff") in runs2:
         d = stats.paired_bootstrap(runs2[fam, "ours"]["cd_m"], runs2[fam, "lidiff"]["cd_m"], np.random.default_rng(SEED),
                                   BOOTSTRAP, CI_QUANTILES)
         second_pair[fam] = {"cd_diff_m": d[0], "cd_ci90_m": [d[1], d[2]]}
-        print(f"{fam}: the second runs, ours - LiDiff CD {d[0]:+.4f} m (90 % CI {d[1]:+.4f} .. {d[2]:+.4f})")
+        print(f"{fam}: the second runs, ours - LiDiff CD {d[0]:+.4f} m ({CI} {d[1]:+.4f} .. {d[2]:+.4f})")
 
 # %% [markdown]
 # ## Check: the paper's claims
@@ -283,7 +284,7 @@ for fam in FAMILIES:
         paired[f"{fam}: ours - {other}"] = {"cd_mean_diff_m": d_cd[0], "cd_ci90_m": [d_cd[1], d_cd[2]],
                                             "fs_mean_diff": d_fs[0], "fs_ci90": [d_fs[1], d_fs[2]],
                                             "cd_share_better": float(np.mean(np.array(res["ours"]["cd_m"]) < res[other]["cd_m"]))}
-        print(f"{fam}: ours - {LABELS[other]:8s} CD {d_cd[0]:+.4f} m (90 % CI {d_cd[1]:+.4f} .. {d_cd[2]:+.4f}, lower on "
+        print(f"{fam}: ours - {LABELS[other]:8s} CD {d_cd[0]:+.4f} m ({CI} {d_cd[1]:+.4f} .. {d_cd[2]:+.4f}, lower on "
               f"{100 * paired[f'{fam}: ours - {other}']['cd_share_better']:.0f} % of frames), FS {d_fs[0]:+.4f} "
               f"({d_fs[1]:+.4f} .. {d_fs[2]:+.4f})")
     if "ours" in res and "lidiff" in res:
