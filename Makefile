@@ -1,6 +1,7 @@
 # The study's commands. Each target does its own set-up (scripts/setup.sh, idempotent).
 #   make figures   regenerate every figure and table (all notebooks, full mode) -> figures/
 #   make test      unit tests + every notebook in quick mode -> build/executed, build/figures
+#   make unit      the unit tests alone: no notebook, no training, no browser (a few minutes)
 #   make quick     every notebook in quick mode, for a fast look -> build/figures
 #   make site      the study as static HTML from the executed notebooks -> build/site/index.html
 SHELL := /bin/bash
@@ -15,7 +16,7 @@ export OMP_NUM_THREADS ?= 1
 # notebooks run at once by `make figures` / `make quick` (one process and one thread each)
 JOBS ?= 2
 
-.PHONY: setup test figures quick site lock clean
+.PHONY: setup test unit figures quick site lock clean
 setup:
 	@scripts/setup.sh
 
@@ -23,6 +24,9 @@ test:
 	@scripts/setup.sh --browser
 	@echo "make test: unit tests and every notebook in quick mode (executed notebooks in build/executed)"
 	$(PY) -m pytest tests -v --durations=15
+
+unit: setup
+	$(PY) -m pytest tests -m "not notebook and not slow" -q --durations=10
 
 figures: setup
 	@if [ -z "$(ALLOW_DIRTY)" ] && [ -n "$$(git status --porcelain -- . ':(exclude)figures' 2>/dev/null)" ]; then \

@@ -537,6 +537,10 @@ claim = {"claim": "CD(ours) < CD(raw input) and CD(ours) < CD(Mid-I) on real fra
          "asserted": "the claim" if holds else "only the sanity conditions (claim not reproduced)",
          "seconds_per_frame": {METHODS[k]: float(np.mean(v)) for k, v in timing.items()}}
 figures.save_numbers("fig05_realworld_claim", claim, CFG)
+paper_model = s["ours_paper"]["cd_m"]
+print(f"temporal context on real frames: Ours (4 past frames) CD {ours:.4f} m, Ours (paper) {paper_model:.4f} m: "
+      f"the past frames {'help' if ours < paper_model else 'do not help'} on these frames (the returns they add "
+      f"inside each footprint are printed above)")
 if holds:
     print(f"claim holds: CD ours {ours:.4f} m < raw {raw:.4f} m and < Mid-I {mid:.4f} m (paper: ours 0.8094 m)")
 else:

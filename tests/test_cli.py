@@ -84,6 +84,7 @@ def test_reconstruct_npz_and_ply(tmp_path, capsys):
                      str(tmp_path / "o2.npz"), "--steps", "2"]) == 0
 
 
+@pytest.mark.slow
 @needs_ckpt
 def test_workers_give_the_same_output(tmp_path):
     rng = np.random.default_rng(3)
@@ -223,6 +224,7 @@ def test_map_refuses_bad_input(case, inp, ckpt, out, extra, match, bad_files, tm
     _refused(capsys, argv + (["--checkpoint", str(ckpt_path)] if ckpt is not None else []), match, folder=tmp_path)
 
 
+@pytest.mark.slow
 @needs_ckpt
 def test_reconstruct_samples_keep_the_points_and_write_the_variance(tmp_path):
     rng = np.random.default_rng(4)

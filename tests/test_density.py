@@ -83,6 +83,7 @@ def test_full_preset_samples_within_tolerance_of_what_validation_chose(stem):
     assert record["grid"][key]["cd_mean"] <= record["chosen"]["cd_mean"] * (1 + tol)
 
 
+@pytest.mark.slow
 def test_ours_improves_on_its_gated_input_on_every_test_frame_at_every_density(quick_ur):
     """Quick preset (the full-preset version is tab1's density table): on every test
     frame, thinned to a quarter of N, as the dataset holds it and as the whole ping, the shipped

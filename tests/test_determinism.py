@@ -40,6 +40,7 @@ def _same(a, b) -> bool:
     return a == b
 
 
+@pytest.mark.notebook
 @pytest.mark.skipif(not shipped_checkpoint("ur", "ours", "quick").is_file(), reason="no quick checkpoint")
 def test_notebook_numbers_repeat(tmp_path):
     (path,) = notebook_paths([NOTEBOOK])

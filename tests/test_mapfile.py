@@ -178,6 +178,7 @@ def test_the_real_xtf_raw_map_is_in_utm_with_a_known_sounding_in_its_cell(tmp_pa
             assert value == pytest.approx(want, abs=1e-3), fmt
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not FULL.is_file(), reason="the full checkpoint is not shipped")
 @pytest.mark.parametrize("name", ["r2sonic_xtf", "noaa_em302_gsf", "belgica_em2040_all"])
 def test_the_default_map_of_each_real_file_agrees_with_its_raw_map(name, tmp_path):
@@ -267,6 +268,7 @@ def test_an_interrupted_map_resumes_and_ends_equal(tmp_path, monkeypatch, capsys
         mapfile.Parts(tmp_path / "p", {"key": "two"})
 
 
+@pytest.mark.slow
 @needs_ckpt
 def test_files_on_dask_workers_give_the_serial_mosaic(tmp_path):
     pytest.importorskip("dask.distributed")

@@ -108,6 +108,7 @@ def test_loss_falls_when_overfitting_one_tiny_frame():
     assert np.mean(losses[:10]) > 0.95 and np.mean(losses[-10:]) < 0.9
 
 
+@pytest.mark.slow
 def test_condition_dropout_happens_at_batch_one_with_the_configured_rate(monkeypatch):
     rec, _ = _tiny("lidiff", n=20, r=2)
     rng = np.random.default_rng(0)
@@ -476,6 +477,7 @@ def test_switching_an_attention_off_is_checked_and_changes_the_output(quick_ur):
         methods.cache_key("ours", ds, i, cfg, "ur", 0, 4, 4.0, "", None, "area", "hull", ablate=("spatial",))
 
 
+@pytest.mark.slow
 def test_the_validation_score_script_scores_a_shipped_checkpoint_as_training_does():
     import subprocess
     import sys

@@ -48,10 +48,11 @@ def _fake_lanes(monkeypatch, tmp_path, scripts: dict):
 
 
 def test_lanes_run_at_once_and_keep_each_notebooks_log(monkeypatch, tmp_path):
-    # two notebooks that each wait for the other's start: they finish only if they ran at once
+    # two notebooks that each wait for the other's start: they finish only if they ran at once (the
+    # 10-minute limit only ends a run that would otherwise wait forever; it is not a speed check)
     a, b = tmp_path / "a.started", tmp_path / "b.started"
     wait = "import pathlib, time\npathlib.Path({me!r}).touch()\nt = time.time()\n" \
-           "while not pathlib.Path({other!r}).exists():\n    assert time.time() - t < 20, 'not parallel'\n" \
+           "while not pathlib.Path({other!r}).exists():\n    assert time.time() - t < 600, 'not parallel'\n" \
            "    time.sleep(0.05)\nprint('ran {name}')"
     run = _fake_lanes(monkeypatch, tmp_path, {
         "fig06_sensitivity": wait.format(me=str(a), other=str(b), name="fig06"),

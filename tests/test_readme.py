@@ -91,6 +91,7 @@ def _env(tmp_path: Path) -> dict:
     return {**os.environ, "STUDYUTILS_FIGURES_DIR": str(tmp_path / "figures"), "MPLBACKEND": "Agg"}
 
 
+@pytest.mark.notebook
 def test_the_papermill_pipe_runs_as_written(tmp_path):
     pipe = next(c for c in COMMANDS if "papermill" in c)
     pipe = pipe.replace("build/fig00_dataset.ipynb", str(tmp_path / "fig00_dataset.ipynb"))
@@ -100,6 +101,7 @@ def test_the_papermill_pipe_runs_as_written(tmp_path):
     assert (tmp_path / "fig00_dataset.ipynb").is_file() and (tmp_path / "figures" / "fig00_dataset.json").is_file()
 
 
+@pytest.mark.notebook
 def test_the_notebook_runner_and_the_raw_map_run_as_written(tmp_path):
     from studyutils.io import registry
 

@@ -23,6 +23,8 @@ import pytest
 
 from studyutils.study import notebooks, paths, site
 
+pytestmark = [pytest.mark.site, pytest.mark.slow]
+
 SHOTS = paths.BUILD_DIR / "site-test"
 CHROMIUM = [shutil.which(n) for n in ("chromium", "chromium-browser", "google-chrome")]
 DRIVER = shutil.which("chromedriver")

@@ -105,6 +105,7 @@ def test_splits_do_not_overlap(quick_ur):
     assert ds.meta["train_dropped"] > 0
 
 
+@pytest.mark.slow
 def test_same_seed_same_data_other_seed_differs(quick_ur):
     cfg, ds = quick_ur
     again = dsm.build_dataset(cfg, "ur", progress=False, use_cache=False)
