@@ -22,8 +22,8 @@
 #   frame and its past frames alike, and a sweep over N / 4, N / 2 and N returns;
 # * **holes**: the full frames, with a beam sector removed from the current frame only (a failed
 #   transducer section under the vehicle, or the starboard swath edge lost in a turn), scored on
-#   the whole frame and on the *hole region*: ground-truth points farther than 2 m from every
-#   current return but within 2 m of a return of the past 4 frames.
+#   the whole frame and on the *hole region*: ground-truth points farther than `HOLE_DISTANCE_M` (2 m) from every
+#   current return but within that distance of a return of the past 4 frames.
 #
 # **Rows.** GP and single-frame LiDiff; the **oracle**: the same trained LiDiff, and GP, fed the
 # union of the current frame and its k past frames (moved into the current frame's coordinates
@@ -61,6 +61,7 @@
 QUICK: bool = False
 SEED: int = 0
 BOOTSTRAP_RESAMPLES: int = 2000  # resamples of every paired bootstrap interval
+HOLE_DISTANCE_M: float = 2.0  # d of the hole region (docs/temporal_context.md); rescores, never reconstructs
 
 # %% [markdown]
 # ## The committed results
@@ -116,7 +117,8 @@ def hole_rows(family):
 
 results = {}
 for f in FAMILIES:
-    results[f] = context_bench.run_family(data[f], CFG, f, test[f], have_ctx[f], seed=SEED, surface=surfaces[f])
+    results[f] = context_bench.run_family(data[f], CFG, f, test[f], have_ctx[f], seed=SEED, surface=surfaces[f],
+                                          hole_m=HOLE_DISTANCE_M)
     print(f"{FAMILIES[f]} scored")
 
 # %% [markdown]

@@ -57,13 +57,14 @@ class Row:
 
 
 def score_rows(rows, ds, cfg, family: str, indices, density=None, holes: str | None = None, seed: int = 0,
-               surface=None, progress: bool = False) -> dict:
+               surface=None, progress: bool = False, hole_m: float = context.HOLE_DISTANCE_M) -> dict:
     """Per-frame scores of every row on frames ``indices``: ``{row.name: {"cd_m": [...],
     "fscore": [...], "accuracy_m", "completeness_m", "hole_cd_m", "hole_completeness_m",
     "vertical_median_m"}}`` plus ``"hole_points"`` (ground-truth points in each frame's hole
     region, against the largest k of :data:`PAST` past frames, so every row is scored on the
-    same region). ``surface``: the true seabed (:func:`studyutils.sim.dataset.survey_surface`)
-    for the vertical error, or None to skip it."""
+    same region; ``hole_m`` its distance d, :func:`studyutils.recon.context.hole_mask`). ``surface``:
+    the true seabed (:func:`studyutils.sim.dataset.survey_surface`) for the vertical error, or
+    None to skip it."""
     from studyutils.recon import methods
 
     indices = [int(i) for i in indices]
@@ -71,7 +72,7 @@ def score_rows(rows, ds, cfg, family: str, indices, density=None, holes: str | N
     for i in indices:
         cur, _ = methods.model_inputs(ds, i, cfg, density, seed, holes=holes)
         past = methods.context_frames(ds, i, cfg, max(PAST), density, seed)
-        masks.append(context.hole_mask(ds.gt[i], cur, past))
+        masks.append(context.hole_mask(ds.gt[i], cur, past, d_m=hole_m))
     out = {"hole_points": [int(m.sum()) for m in masks]}
     for row in rows:
         recs = methods.reconstruct_frames(row.method, ds, indices, cfg, train_family=family, seed=seed,
@@ -117,18 +118,20 @@ def rows_for(bench: str, with_context: bool) -> list:
     raise ValueError(f"unknown benchmark {bench!r}; choose sparse, sweep or holes")
 
 
-def run_family(ds, cfg, family: str, indices, with_context: bool, seed: int = 0, surface=None) -> dict:
+def run_family(ds, cfg, family: str, indices, with_context: bool, seed: int = 0, surface=None,
+               hole_m: float = context.HOLE_DISTANCE_M) -> dict:
     """Every benchmark of one survey: ``{"density_<n>": ..., "holes_<pattern>": ...}`` of
     :func:`score_rows`, n in N / 4, N / 2, N (N / 4 is the sparse benchmark, with the oracle's
-    and the controls' rows) and every pattern of :data:`studyutils.recon.context.HOLES`."""
+    and the controls' rows) and every pattern of :data:`studyutils.recon.context.HOLES`
+    (``hole_m``: the hole region's distance, which changes the scores, not the reconstructions)."""
     n = cfg.data.points_per_frame
     out = {}
     for d in (n // 4, n // 2, n):
         out[f"density_{d}"] = score_rows(rows_for("sparse" if d == n // 4 else "sweep", with_context), ds, cfg,
-                                         family, indices, density=d, seed=seed, surface=surface)
+                                         family, indices, density=d, seed=seed, surface=surface, hole_m=hole_m)
     for h in context.HOLES:
         out[f"holes_{h}"] = score_rows(rows_for("holes", with_context), ds, cfg, family, indices, holes=h, seed=seed,
-                                       surface=surface)
+                                       surface=surface, hole_m=hole_m)
     return out
 
 
