@@ -248,7 +248,7 @@ def draw(f):
 
 
 anim = animation.FuncAnimation(fig, draw, frames=len(snaps), blit=False)
-gif = figures.save_animation(anim, "closed_loop_map", fps=3)
+gif = figures.save_animation(anim, "closed_loop_map", fps=3, cfg=CFG)
 print(f"{len(snaps)} frames -> {gif.name}")
 plt.close(fig)
 

@@ -233,6 +233,16 @@ def _open_survey(args, recon_cfg=None, family="ur"):
     return survey
 
 
+def _trained(meta: dict, family: str) -> str:
+    """How a checkpoint was trained, in words: its steps, and for a fine-tuning those of its start."""
+    steps, init = meta.get("step"), meta.get("init")
+    if not init:
+        return f"trained {steps} steps on {family}"
+    kept = " (validation kept the starting weights)" if steps == 0 else ""
+    return (f"trained {init.get('steps')} steps on {init.get('family', family)}, then fine-tuned {steps} steps "
+            f"on {family}{kept}")
+
+
 def _load_for(args):
     """(recon, cfg, payload, family) of ``--checkpoint`` on ``--device``."""
     recon, cfg, payload = _load_diffusion(args.checkpoint, _device(args))
@@ -254,8 +264,8 @@ def _cmd_reconstruct(args) -> int:
                         f"npz / PLY)")
     steps, guidance, words = _sampler(args)
     n_out = args.points or recon.m
-    print(f"checkpoint {args.checkpoint}: variant {cfg.model.variant}, {cfg.preset} preset, trained "
-          f"{payload['meta'].get('step')} steps on {family}; every gated input point conditions its frame; "
+    print(f"checkpoint {args.checkpoint}: variant {cfg.model.variant}, {cfg.preset} preset, "
+          f"{_trained(payload['meta'], family)}; every gated input point conditions its frame; "
           f"{n_out} points out per frame")
     print(f"reconstructing {survey.n_frames} frame(s) with {words}: {steps or cfg.model.sample_steps} solver steps, "
           f"guidance {cfg.model.guidance if guidance is None else guidance}, seed {args.seed}"
@@ -337,8 +347,8 @@ def _cmd_map(args) -> int:
           + (" (from the depth)" if args.resolution is None else ""))
     steps, guidance, words = _sampler(args)
     if not raw:
-        print(f"checkpoint {args.checkpoint}: variant {cfg.model.variant}, {cfg.preset} preset, trained "
-              f"{payload['meta'].get('step')} steps on {family}; {args.points or recon.m} points out per frame; "
+        print(f"checkpoint {args.checkpoint}: variant {cfg.model.variant}, {cfg.preset} preset, "
+              f"{_trained(payload['meta'], family)}; {args.points or recon.m} points out per frame; "
               f"{words}: {steps or cfg.model.sample_steps} solver steps, guidance "
               f"{cfg.model.guidance if guidance is None else guidance}"
               + (f", {args.samples} runs per frame (variance)" if args.samples > 1 else ""))

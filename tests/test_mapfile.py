@@ -230,7 +230,8 @@ def _survey_of_copies(tmp_path, n):
 
 def _layers(path):
     ds = xr.open_dataset(path)
-    return {k: ds[k].values for k in ("depth", "depth_std", "hits", "measured", "reconstructed")}
+    return {k: ds[k].values for k in ("depth", "depth_std", "hits", "measured", "reconstructed", "occupancy")
+            if k in ds}
 
 
 @needs_ckpt
@@ -273,10 +274,11 @@ def test_an_interrupted_map_resumes_and_ends_equal(tmp_path, monkeypatch, capsys
 def test_files_on_dask_workers_give_the_serial_mosaic(tmp_path):
     pytest.importorskip("dask.distributed")
     folder = _survey_of_copies(tmp_path, 2)
-    argv = ["map", "--input", str(folder), "--checkpoint", str(CKPT)]
+    argv = ["map", "--input", str(folder), "--checkpoint", str(CKPT), "--occupancy", "octomap"]
     assert cli.main(argv + ["--output", str(tmp_path / "serial.nc")]) == 0
     assert cli.main(argv + ["--output", str(tmp_path / "dask.nc"), "--workers", "2"]) == 0
     a, b = _layers(tmp_path / "serial.nc"), _layers(tmp_path / "dask.nc")
+    assert "occupancy" in a and np.isfinite(a["occupancy"]).any()
     for k in a:
         np.testing.assert_array_equal(a[k], b[k])
 

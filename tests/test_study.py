@@ -83,6 +83,18 @@ def test_save_figure_writes_png_and_json_with_provenance(tmp_path, monkeypatch):
         figures.save_numbers("a/b", {})
 
 
+def test_only_the_full_preset_writes_to_the_committed_figures_by_default(tmp_path, monkeypatch):
+    monkeypatch.delenv(paths.ENV_FIGURES_DIR, raising=False)
+    monkeypatch.setattr(paths, "ROOT", tmp_path)
+    monkeypatch.setattr(paths, "BUILD_DIR", tmp_path / "build")
+    for preset, folder in (("quick", "build/figures"), ("paper", "build/figures"), ("full", "figures")):
+        path = figures.save_numbers(f"demo_{preset}", {"x": 1}, config.get_preset(preset))
+        assert path == tmp_path / folder / f"demo_{preset}.json"
+    assert figures.save_numbers("demo_none", {"x": 1}) == tmp_path / "figures" / "demo_none.json"
+    monkeypatch.setenv(paths.ENV_FIGURES_DIR, str(tmp_path / "mine"))
+    assert figures.save_numbers("demo_set", {"x": 1}, config.get_preset("quick")).parent == tmp_path / "mine"
+
+
 def test_override_sets_typed_fields_and_refuses_bad_ones():
     from studyutils.study.config import get_preset, override
 

@@ -255,6 +255,10 @@ class SurveyMap:
     attrs: dict = field(default_factory=dict)
 
 
+PARTS_FORMAT = 2
+"""The layout of a finished frame's npz (2: with the sensor position the occupancy layer's rays start at)."""
+
+
 class Parts:
     """The finished frames of a map run, one small npz each, in a folder beside the output.
 
@@ -334,27 +338,25 @@ def _frame_points(grid, crs_origin, frame, pose, out, out_var, surface: bool):
         parts["gated"] = np.array(int((~keep).sum()))
     arrays = {k: np.concatenate(v) for k, v in parts.items() if isinstance(v, list)}
     arrays["gated"] = parts.get("gated", np.array(0))
+    arrays["sensor"] = np.asarray(pose[:3, 3], np.float64)  # local north, east, down: the rays' origin
     arrays["depth"] = arrays["depth"].astype(np.float32)
     arrays["var"] = arrays["var"].astype(np.float32)
     return arrays
 
 
-def _map_source(src, k0: int, grid, origin_ne, surface: bool, recon, sampler: dict, store, memory, occ, bar) -> int:
+def _map_source(src, k0: int, grid, origin_ne, surface: bool, recon, sampler: dict, store, memory, bar) -> int:
     """Map the frames of one file (survey frames ``k0``, ``k0 + 1``, ...) into ``store`` (or
     ``memory``), skipping the finished ones; returns the number of frames."""
     # the file's earlier frames, oldest first (X_{k-1} and a context model's past)
     previous, k = deque(maxlen=max(recon.cfg.past_frames, 1) if recon is not None else 1), k0
     for frame, pose, _t in src.frames():
-        if not (store is not None and store.done(k) and occ is None):
+        if not (store is not None and store.done(k)):
             out = var = None
             if recon is not None:
                 out = _reconstruct_one(recon, frame, pose, list(previous) or None, k, **sampler)
                 if sampler["samples"] > 1:
                     out, var = out
             arrays = _frame_points(grid, origin_ne, frame, pose, out, var, surface)
-            if occ is not None:
-                loc = np.column_stack([arrays["north"] - origin_ne[0], arrays["east"] - origin_ne[1], arrays["depth"]])
-                occ.insert(loc, pose[:3, 3])
             if store is not None:
                 store.save(k, arrays)
             else:
@@ -384,7 +386,7 @@ def _file_job(job: dict) -> int:
         recon = load_checkpoint(job["checkpoint"], device="cpu")[0]
     store = Parts(job["parts"], job["manifest"])
     return _map_source(src, job["k0"], job["grid"], job["origin_ne"], job["surface"], recon, job["sampler"], store,
-                       None, None, None)
+                       None, None)
 
 
 def _run_jobs(jobs: list[dict], workers: int, scheduler: str | None, progress: bool) -> None:
@@ -426,7 +428,9 @@ def survey_map(survey: Survey, recon=None, *, grid: gridding.Grid | None = None,
         survey draws its noise from ``reconstruct/<k>/noise`` whatever file it is in, and its
         X_{k-1} is the previous frame of the same file (none for a file's first), so the result
         does not depend on how the files are shared out.
-    occupancy : ``"none"`` or ``"octomap"`` (the navigation map's occupancy layer at each cell's depth).
+    occupancy : ``"none"`` or ``"octomap"`` (the navigation map's occupancy layer at each cell's depth),
+        built in this process from the finished frames in survey order, so that workers and
+        resumed runs give the serial layer.
     parts : a folder for the finished frames (resumable runs; default: none, all in memory);
         removed at the end unless ``keep_parts``.
     checkpoint : the checkpoint's path (named in ``attrs``; the Dask workers load it).
@@ -449,12 +453,10 @@ def survey_map(survey: Survey, recon=None, *, grid: gridding.Grid | None = None,
     if workers < 1:
         raise ValueError(f"workers must be at least 1, got {workers}")
     parallel = workers > 1 or scheduler is not None
-    if parallel and occupancy != "none":
-        raise ValueError("the occupancy layer is built in one process: map with --workers 1")
     if parallel and recon is not None and checkpoint is None:
         raise ValueError("parallel workers need the checkpoint's path (each loads it)")
     grid = grid or plan_grid(survey, resolution_m, margin_m)
-    settings = {"method": "raw" if recon is None else "diffusion", "seed": seed, "steps": steps, "guidance": guidance,
+    settings = {"parts_format": PARTS_FORMAT, "method": "raw" if recon is None else "diffusion", "seed": seed, "steps": steps, "guidance": guidance,
                 "points": points, "samples": samples, "grid": [grid.x0_m, grid.y0_m, grid.resolution_m, grid.nx, grid.ny],
                 "checkpoint": Path(checkpoint).name if checkpoint else None,
                 "frames": [[Path(s.path).name, s.n_frames, s.describe] for s in survey.sources]}
@@ -490,7 +492,7 @@ def survey_map(survey: Survey, recon=None, *, grid: gridding.Grid | None = None,
         bar = tqdm(total=survey.n_frames, desc="map", disable=not progress)
         try:
             for src in survey.sources:
-                k += _map_source(src, k, grid, survey.origin_ne, survey.sonar, recon, sampler, store, memory, occ, bar)
+                k += _map_source(src, k, grid, survey.origin_ne, survey.sonar, recon, sampler, store, memory, bar)
         finally:
             bar.close()
     load = (lambda i: memory[i]) if store is None else store.load
@@ -498,8 +500,11 @@ def survey_map(survey: Survey, recon=None, *, grid: gridding.Grid | None = None,
         raise ValueError("the survey holds no frame: nothing to map")
     names = ("cell", "depth", "var", "measured") + (("east", "north") if keep_cloud else ())
     cat, gated = {name: [] for name in names}, 0
+    n0, e0 = survey.origin_ne
     for i in range(k):  # one frame's arrays at a time: the grid needs 17 bytes per point, the cloud 16 more
         c = load(i)
+        if occ is not None:  # in survey order, in this process, whichever process mapped the frame
+            occ.insert(np.column_stack([c["north"] - n0, c["east"] - e0, c["depth"]]), c["sensor"])
         for name in names:
             cat[name].append(c[name])
         gated += int(c["gated"])
@@ -514,7 +519,6 @@ def survey_map(survey: Survey, recon=None, *, grid: gridding.Grid | None = None,
         occ_layer = np.full(grid.shape, np.nan)
         ok = np.isfinite(layers.depth)
         gy, gx = np.meshgrid(grid.y, grid.x, indexing="ij")
-        n0, e0 = survey.origin_ne
         occ_layer[ok] = occ.occupancy(np.column_stack([gy[ok] - n0, gx[ok] - e0, layers.depth[ok]]))
     cloud = np.column_stack([cat["east"], cat["north"], cat["depth"].astype(np.float64)]) if keep_cloud else None
     attrs = {"method": settings["method"], "samples": samples, "resolution_m": grid.resolution_m,

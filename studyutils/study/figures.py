@@ -94,11 +94,17 @@ def _plain(value: Any) -> Any:
     return value
 
 
+def _folder(folder: Path | None, cfg: StudyConfig | None) -> Path:
+    """Where a result goes: ``folder`` when given, else the figures folder of ``cfg``'s preset."""
+    return Path(folder) if folder else paths.figures_dir(cfg.preset if cfg is not None else None)
+
+
 def save_numbers(stem: str, numbers: dict, cfg: StudyConfig | None = None, folder: Path | None = None) -> Path:
-    """Write ``<stem>.json`` (numbers + provenance) to the figures folder (or ``folder``); returns its path."""
+    """Write ``<stem>.json`` (numbers + provenance) to the figures folder of ``cfg``'s preset (or
+    ``folder``); returns its path."""
     if not stem or "/" in stem:
         raise ValueError(f"a figure stem is a plain file name without extension, got {stem!r}")
-    path = Path(folder or paths.figures_dir()) / f"{stem}.json"
+    path = _folder(folder, cfg) / f"{stem}.json"
     payload = {"stem": stem, "numbers": _plain(numbers), "provenance": provenance(cfg)}
     with paths.atomic_path(path) as tmp:
         tmp.write_text(json.dumps(payload, indent=2, sort_keys=False) + "\n")
@@ -112,7 +118,7 @@ def save_figure(fig, stem: str, numbers: dict, cfg: StudyConfig | None = None, d
     Returns the PNG path; the figure stays open (a notebook still shows it).
     """
     save_numbers(stem, numbers, cfg, folder)
-    path = Path(folder or paths.figures_dir()) / f"{stem}.png"
+    path = _folder(folder, cfg) / f"{stem}.png"
     fig.savefig(path, dpi=dpi, bbox_inches="tight")
     return path
 
@@ -125,7 +131,7 @@ def save_image(image: np.ndarray, stem: str, numbers: dict, cfg: StudyConfig | N
     if image.ndim != 3 or image.shape[2] not in (3, 4):
         raise ValueError(f"expected an (H, W, 3|4) image, got shape {image.shape}")
     save_numbers(stem, numbers, cfg)
-    path = paths.figures_dir() / f"{stem}.png"
+    path = _folder(None, cfg) / f"{stem}.png"
     mpimg.imsave(path, image)
     return path
 
@@ -138,7 +144,8 @@ def load_numbers(stem: str, folder: Path | None = None) -> dict:
     return json.loads(path.read_text())["numbers"]
 
 
-def save_animation(animation, stem: str, fps: float = 4.0, dpi: int = 80, folder: Path | None = None) -> Path:
+def save_animation(animation, stem: str, fps: float = 4.0, dpi: int = 80, folder: Path | None = None,
+                   cfg: StudyConfig | None = None) -> Path:
     """Write a ``matplotlib.animation.Animation`` as ``<stem>.gif`` (Pillow) beside the figures.
 
     The GIF has no JSON of its own: save its numbers with the figure it animates. Returns the path.
@@ -149,7 +156,7 @@ def save_animation(animation, stem: str, fps: float = 4.0, dpi: int = 80, folder
         raise ValueError(f"a figure stem is a plain file name without extension, got {stem!r}")
     if not fps > 0:
         raise ValueError(f"fps must be positive, got {fps!r}")
-    path = Path(folder or paths.figures_dir()) / f"{stem}.gif"
+    path = _folder(folder, cfg) / f"{stem}.gif"
     animation.save(path, writer=PillowWriter(fps=fps), dpi=dpi)
     return path
 

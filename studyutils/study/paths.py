@@ -9,8 +9,9 @@ it. The variables (all optional):
 ``STUDYUTILS_CACHE_DIR``
     Where downloads and dataset caches go (default ``data/cache`` in the repository).
 ``STUDYUTILS_FIGURES_DIR``
-    Where figures and their JSON numbers go (default ``figures/``). The test and quick runs set
-    it to ``build/figures`` so that they never overwrite the committed full-mode figures.
+    Where figures and their JSON numbers go. Unset, the full preset's results go to ``figures/``
+    (the committed study) and every other preset's (quick, paper) to ``build/figures``, so that a
+    quick run never overwrites the committed full-mode figures.
 ``STUDYUTILS_SCENES_DIR``
     Where the interactive 3-D scenes go (standalone vtk.js pages, default ``build/scenes``); the
     notebook runner sets it to ``scenes/`` beside the executed notebooks, for the study site.
@@ -53,9 +54,17 @@ def cache_dir() -> Path:
     return path
 
 
-def figures_dir() -> Path:
-    """Folder for figures and their JSON numbers (created on demand)."""
-    path = _env_path(ENV_FIGURES_DIR) or ROOT / "figures"
+FIGURES_PRESET = "full"
+"""The preset whose results ``figures/`` holds; the other presets write to ``build/figures``."""
+
+
+def figures_dir(preset: str | None = None) -> Path:
+    """Folder for figures and their JSON numbers (created on demand): ``STUDYUTILS_FIGURES_DIR``
+    when set, else ``figures/`` for the full preset (and when no preset is named) and
+    ``build/figures`` for any other preset."""
+    path = _env_path(ENV_FIGURES_DIR)
+    if path is None:
+        path = ROOT / "figures" if preset in (None, FIGURES_PRESET) else BUILD_DIR / "figures"
     path.mkdir(parents=True, exist_ok=True)
     return path
 
