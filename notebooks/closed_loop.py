@@ -58,8 +58,8 @@ MAP_RESOLUTION_M: float = 0.0  # map cell size (m); 0: 2.0 in quick mode, 1.0 in
 # What `make figures` gave at the commit named below; every cell after this one recomputes it.
 
 # %%
-from studyutils.study import figures
-figures.show_committed("closed_loop");  # the semicolon: show the figures, not the list of their paths
+from studyutils.study import claims
+claims.show_committed("closed_loop");  # the semicolon: show the figures, not the list of their paths
 
 # %%
 import matplotlib.pyplot as plt

@@ -37,8 +37,8 @@ BOOTSTRAP_RESAMPLES: int = 2000  # resamples of the paired bootstrap interval
 # What `make figures` gave at the commit named below; every cell after this one recomputes it.
 
 # %%
-from studyutils.study import figures
-figures.show_committed("crossdataset");  # the semicolon: show the figures, not the list of their paths
+from studyutils.study import claims
+claims.show_committed("crossdataset");  # the semicolon: show the figures, not the list of their paths
 
 # %%
 import matplotlib.pyplot as plt

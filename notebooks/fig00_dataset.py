@@ -47,8 +47,8 @@ ALTITUDE_TOL_M: float = 1.0  # the check: mean altitude within this of the prese
 # What `make figures` gave at the commit named below; every cell after this one recomputes it.
 
 # %%
-from studyutils.study import figures
-figures.show_committed("fig00_dataset");  # the semicolon: show the figures, not the list of their paths
+from studyutils.study import claims
+claims.show_committed("fig00_dataset");  # the semicolon: show the figures, not the list of their paths
 
 # %%
 import matplotlib.pyplot as plt

@@ -38,8 +38,8 @@ SEAMOUNT_EXAGGERATION: float = 3.0  # vertical exaggeration of the seamount wind
 # What `make figures` gave at the commit named below; every cell after this one recomputes it.
 
 # %%
-from studyutils.study import figures
-figures.show_committed("fig00_seabed_sources");  # the semicolon: show the figures, not the list of their paths
+from studyutils.study import claims
+claims.show_committed("fig00_seabed_sources");  # the semicolon: show the figures, not the list of their paths
 
 # %%
 from studyutils.io import grids

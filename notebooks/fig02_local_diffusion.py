@@ -46,21 +46,21 @@ STRIP_HALF_WIDTH_M: float = 5.0  # the side views show the points with |y| below
 # What `make figures` gave at the commit named below; every cell after this one recomputes it.
 
 # %%
-from studyutils.study import figures
-figures.show_committed("fig02_local_diffusion");  # the semicolon: show the figures, not the list of their paths
+from studyutils.study import claims
+claims.show_committed("fig02_local_diffusion");  # the semicolon: show the figures, not the list of their paths
 
 # %%
 import matplotlib.pyplot as plt
 import numpy as np
 
-from studyutils.recon import diffusion, metrics, train
+from studyutils.recon import checkpoint, diffusion, metrics
 from studyutils.sim import dataset as dsm
 from studyutils.study import config, figures, seeding
 
 CFG = config.preset_for(QUICK, SEED)
-CKPT = train.shipped_checkpoint("ur", "ours_paper", CFG.preset)
+CKPT = checkpoint.shipped_checkpoint("ur", "ours_paper", CFG.preset)
 GUIDANCE_SWEEP = GUIDANCE_SWEEP or ([1.0, 2.0, 4.0] if QUICK else [1.0, 2.0, 3.0, 4.0, 6.0])
-recon, ckpt_cfg, payload = train.load_checkpoint(CKPT, expect=CFG, fields=("data.points_per_frame", "data.gt_ratio"))
+recon, ckpt_cfg, payload = checkpoint.load_checkpoint(CKPT, expect=CFG, fields=("data.points_per_frame", "data.gt_ratio"))
 print(f"{CKPT.name}: variant {ckpt_cfg.model.variant}, {payload['meta']['step']} steps, "
       f"{payload['meta']['train_s'] / 60:.1f} min of training")
 

@@ -55,15 +55,15 @@ SIM_PINGS: int = 0  # simulated pings over a flat seabed for the noise check; 0:
 # What `make figures` gave at the commit named below; every cell after this one recomputes it.
 
 # %%
-from studyutils.study import figures
-figures.show_committed("fig05_realworld");  # the semicolon: show the figures, not the list of their paths
+from studyutils.study import claims
+claims.show_committed("fig05_realworld");  # the semicolon: show the figures, not the list of their paths
 
 # %%
 import matplotlib.pyplot as plt
 import numpy as np
 
 from studyutils.io import framing, readers, realworld, registry
-from studyutils.recon import baselines, context, gate, metrics, train
+from studyutils.recon import baselines, checkpoint, context, gate, metrics
 from studyutils.sim import dataset as dsm
 from studyutils.sim import sonar
 from studyutils.sim.terrain import Surface
@@ -127,7 +127,7 @@ for k, v in real.items():
 sim_ds = dsm.build_dataset(CFG, "ur")
 sim_stats = dsm.frame_statistics(sim_ds)
 ALTITUDE_M = CFG.data.ur_altitude_m
-TRAIN_FRAME = framing.TrainingFrame.of(CFG, "ur")
+TRAIN_FRAME = dsm.training_frame(CFG, "ur")
 RULE = framing.frame_settings(framing.survey_geometry(swath, ned, valid), TRAIN_FRAME)
 SCALE, PINGS_PER_FRAME = RULE.scale, RULE.pings_per_frame
 print("frame rule:", RULE.describe(framing.survey_geometry(swath, ned, valid)), *RULE.notes)
@@ -262,9 +262,9 @@ render.show_layers([{"points": show_map, "point_size": 2.0},
 # soundings of the input pings, i.e. a perfect densification that keeps the sensor noise.
 
 # %%
-recon, ckpt_cfg, payload = train.load_checkpoint(train.shipped_checkpoint("ur", "ours", CFG.preset), expect=CFG,
+recon, ckpt_cfg, payload = checkpoint.load_checkpoint(checkpoint.shipped_checkpoint("ur", "ours", CFG.preset), expect=CFG,
                                                  fields=("data.points_per_frame", "data.gt_ratio"))
-recon_paper = train.load_checkpoint(train.shipped_checkpoint("ur", "ours_paper", CFG.preset), expect=CFG,
+recon_paper = checkpoint.load_checkpoint(checkpoint.shipped_checkpoint("ur", "ours_paper", CFG.preset), expect=CFG,
                                     fields=("data.points_per_frame", "data.gt_ratio"))[0]
 METHODS = {"raw": "raw input", "mid_i": "Mid-I", "gp": "GP", "ours": "Ours", "ours_paper": "Ours (paper)",
            "ours_unscaled": "Ours, not rescaled", "dense_input": "input soundings (r x N)"}

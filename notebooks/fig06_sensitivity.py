@@ -52,15 +52,15 @@ TIMING_REPEATS: int = 2  # repeats of each isolated sampling-time measurement
 # What `make figures` gave at the commit named below; every cell after this one recomputes it.
 
 # %%
-from studyutils.study import figures
-figures.show_committed("fig06_sensitivity");  # the semicolon: show the figures, not the list of their paths
+from studyutils.study import claims
+claims.show_committed("fig06_sensitivity");  # the semicolon: show the figures, not the list of their paths
 
 # %%
 import matplotlib.pyplot as plt
 import numpy as np
 
 from studyutils import bench
-from studyutils.recon import methods, train
+from studyutils.recon import checkpoint, methods
 from studyutils.sim import dataset as dsm
 from studyutils.study import config, figures, stats
 
@@ -97,7 +97,7 @@ runs = {}
 for kind, value, t in settings:
     if t in runs or t in missing:
         continue
-    info = train.checkpoint_meta(train.shipped_checkpoint("ur", "ours_paper", CFG.preset, t))
+    info = checkpoint.checkpoint_meta(checkpoint.shipped_checkpoint("ur", "ours_paper", CFG.preset, t))
     r = methods.evaluate("ours_paper", ds, idx, CFG, train_family="ur", seed=SEED, tag=t, progress=True)
     timing = bench.run_isolated("sampler", preset=CFG.preset, seed=SEED, repeats=TIMING_REPEATS, tag=t,
                                  variant="ours_paper")

@@ -56,8 +56,8 @@ PROBE_ABOVE_M: float = 2.0  # the occupancy check: the voxel this far above the 
 # What `make figures` gave at the commit named below; every cell after this one recomputes it.
 
 # %%
-from studyutils.study import figures
-figures.show_committed("fig07_fig08_global_ptm");  # the semicolon: show the figures, not the list of their paths
+from studyutils.study import claims
+claims.show_committed("fig07_fig08_global_ptm");  # the semicolon: show the figures, not the list of their paths
 
 # %%
 import matplotlib.pyplot as plt

@@ -47,14 +47,14 @@ LOW_DENSITY: int = 0  # the sparse input of the density table (returns per frame
 # What `make figures` gave at the commit named below; every cell after this one recomputes it.
 
 # %%
-from studyutils.study import figures
-figures.show_committed("tab1_diagnostics");  # the semicolon: show the figures, not the list of their paths
+from studyutils.study import claims
+claims.show_committed("tab1_diagnostics");  # the semicolon: show the figures, not the list of their paths
 
 # %%
 import matplotlib.pyplot as plt
 import numpy as np
 
-from studyutils.recon import methods, metrics, train
+from studyutils.recon import checkpoint, methods, metrics
 from studyutils.sim import dataset as dsm
 from studyutils.study import config, figures, plots, stats
 
@@ -285,7 +285,7 @@ TS = DENOISE_TS
 denoise = {}
 fig, ax = plt.subplots(figsize=(7, 3.8), layout="constrained")
 for m in [m for m in ("lidiff", "ours", "pudm") if methods.available(m, CFG, "ur")]:
-    recon, _, _ = train.load_checkpoint(methods.checkpoint_path(m, CFG, "ur"))
+    recon, _, _ = checkpoint.load_checkpoint(methods.checkpoint_path(m, CFG, "ur"))
     per_frame = []
     for i0 in diag_frames:
         cond = recon.prepare(ds_ur.points[i0].astype(float))
@@ -349,7 +349,7 @@ for m in (PRE, "lidiff"):
         val = methods.evaluate(m, ds, val_frames, CFG, train_family=train_fam, seed=0, tag=tag)["cd_mean"]  # cached
         r = methods.evaluate(m, ds, ds.indices("test"), CFG, train_family=train_fam, seed=SEED, tag=tag,
                              progress=True)  # the RM-trained: Table I's row, cached
-        info = train.checkpoint_meta(path)
+        info = checkpoint.checkpoint_meta(path)
         pre[m, name] = {"checkpoint": info["file"], "steps": info["steps"], "train_min": info["train_min"],
                         "validation_cd_m": val, "cd_m": r["cd_m"], "fscore": r["fscore"],
                         "cd_mean": r["cd_mean"], "fscore_mean": r["fscore_mean"],
@@ -378,7 +378,7 @@ if pre:
         v = pre.get((m, "UR-trained, RM fine-tuned"))
         if v is None:
             continue
-        rows_v = train.checkpoint_meta(methods.checkpoint_path(m, CFG, "rm", "ftur"))["validation"]
+        rows_v = checkpoint.checkpoint_meta(methods.checkpoint_path(m, CFG, "rm", "ftur"))["validation"]
         axes[0].plot([r["step"] for r in rows_v], [r["score"] for r in rows_v], "o-", ms=3, color=colour,
                      label=f"{LABELS[m]} fine-tuned (step 0: the UR-trained model)")
         axes[0].axhline(pre[m, "RM-trained (Table I)"]["validation_cd_m"], color=colour, ls="--", lw=1,

@@ -65,14 +65,14 @@ CI_QUANTILES: tuple = (0.05, 0.95)  # the interval's quantiles (the two-sided 90
 # What `make figures` gave at the commit named below; every cell after this one recomputes it.
 
 # %%
-from studyutils.study import figures
-figures.show_committed("tab1_reconstruction");  # the semicolon: show the figures, not the list of their paths
+from studyutils.study import claims
+claims.show_committed("tab1_reconstruction");  # the semicolon: show the figures, not the list of their paths
 
 # %%
 import matplotlib.pyplot as plt
 import numpy as np
 
-from studyutils.recon import methods, metrics, train
+from studyutils.recon import checkpoint, methods
 from studyutils.sim import dataset as dsm
 from studyutils.study import config, figures, plots
 
@@ -136,7 +136,7 @@ summary = {fam: {m: {**{k: results[fam][m][k] for k in ("cd_mean", "cd_std", "fs
                      "accuracy_mean": float(np.mean(results[fam][m]["accuracy_m"])),
                      "completeness_mean": float(np.mean(results[fam][m]["completeness_m"]))}
                  for m in results[fam]} for fam in FAMILIES}
-ckpts = {f"{fam}/{m}": train.checkpoint_meta(methods.checkpoint_path(m, CFG, fam))
+ckpts = {f"{fam}/{m}": checkpoint.checkpoint_meta(methods.checkpoint_path(m, CFG, fam))
          for fam in FAMILIES for m in results[fam] if m in methods.LEARNED}
 ckpts = {k: {f: v[f] for f in ("file", "steps", "train_min", "run_steps", "run_min", "validation")}
          for k, v in ckpts.items()}
@@ -167,10 +167,10 @@ table_score = {}
 for fam in FAMILIES:
     for m in ("ours", "lidiff"):
         path2 = methods.checkpoint_path(m, CFG, fam, "run2")
-        if m in results[fam] and path2.is_file() and train.checkpoint_meta(path2)["validation"]:
-            curves[f"{fam}/{m} run2"] = train.checkpoint_meta(path2)
+        if m in results[fam] and path2.is_file() and checkpoint.checkpoint_meta(path2)["validation"]:
+            curves[f"{fam}/{m} run2"] = checkpoint.checkpoint_meta(path2)
             ds = dsm.build_dataset(CFG, fam, progress=False)
-            vd = train.checkpoint_meta(path2)["config"]["train"].get("validate_density") or None  # as its run validated
+            vd = checkpoint.checkpoint_meta(path2)["config"]["train"].get("validate_density") or None  # as its run validated
             table_score[f"{fam}/{m} run2"] = methods.evaluate(  # = the loop's validation score, cached
                 m, ds, methods.validation_frames(ds, CFG.train.validate_frames), CFG, train_family=fam, seed=0,
                 density=vd)["cd_mean"]
@@ -245,7 +245,7 @@ for fam, m in (("ur", "ours"), ("ur", "lidiff"), ("rm", "ours"), ("rm", "lidiff"
     runs2[fam, m] = r2
     d = stats.paired_bootstrap(r2["cd_m"], results[fam][m]["cd_m"], np.random.default_rng(SEED), BOOTSTRAP,
                              CI_QUANTILES)
-    info = train.checkpoint_meta(methods.checkpoint_path(m, CFG, fam, "run2"))
+    info = checkpoint.checkpoint_meta(methods.checkpoint_path(m, CFG, fam, "run2"))
     replicas[f"{fam}/{m}"] = {"family": fam, "method": m, "cd_mean": r2["cd_mean"], "fscore_mean": r2["fscore_mean"],
                               "table_cd_mean": results[fam][m]["cd_mean"], "cd_diff_m": d[0], "cd_ci90_m": [d[1], d[2]],
                               "checkpoint": info["file"], "steps": info["steps"], "train_min": info["train_min"]}

@@ -50,14 +50,14 @@ SWITCHED_OFF_EVERY: int = 2  # the switched-off runs use every SWITCHED_OFF_EVER
 # What `make figures` gave at the commit named below; every cell after this one recomputes it.
 
 # %%
-from studyutils.study import figures
-figures.show_committed("tab2_ablation");  # the semicolon: show the figures, not the list of their paths
+from studyutils.study import claims
+claims.show_committed("tab2_ablation");  # the semicolon: show the figures, not the list of their paths
 
 # %%
 import matplotlib.pyplot as plt
 import numpy as np
 
-from studyutils.recon import context_bench, methods, train
+from studyutils.recon import checkpoint, context_bench, methods
 from studyutils.sim import dataset as dsm
 from studyutils.study import config, figures, plots, stats
 
@@ -85,7 +85,7 @@ for m in ORDER + STUDY:
         print(f"{methods.LABELS[m]:8s} not run: no checkpoint ur_{m}_{CFG.preset}.pt at this preset "
               "(scripts/train_checkpoints.sh lists the run)")
         continue
-    info = train.checkpoint_meta(train.shipped_checkpoint("ur", m, CFG.preset))
+    info = checkpoint.checkpoint_meta(checkpoint.shipped_checkpoint("ur", m, CFG.preset))
     ckpts[m] = {k: info[k] for k in ("file", "steps", "train_min")}
     print(f"{methods.LABELS[m]:8s} {info['file']:22s} {info['steps']:5d} steps  {info['train_min']:5.1f} min")
 
@@ -193,7 +193,7 @@ RUN2 = [m for m in RUN if methods.available(m, CFG, "ur", tag="run2")]
 runs2, two_run = {}, {}
 for m in RUN2:
     runs2[m] = methods.evaluate(m, ds, idx, CFG, train_family="ur", seed=SEED, tag="run2", progress=True)
-    info = train.checkpoint_meta(methods.checkpoint_path(m, CFG, "ur", "run2"))
+    info = checkpoint.checkpoint_meta(methods.checkpoint_path(m, CFG, "ur", "run2"))
     two_run[m] = {"run1_cd_mean": results[m]["cd_mean"], "run2_cd_mean": runs2[m]["cd_mean"],
                   "run1_fscore_mean": results[m]["fscore_mean"], "run2_fscore_mean": runs2[m]["fscore_mean"],
                   "cd_m": list((np.array(results[m]["cd_m"]) + runs2[m]["cd_m"]) / 2),

@@ -83,8 +83,8 @@ LCB_SIGMAS: float = 2.0  # k of the lower-confidence-bound runs (beyond the pape
 # What `make figures` gave at the commit named below; every cell after this one recomputes it.
 
 # %%
-from studyutils.study import figures
-figures.show_committed("tab3_fig10_planning");  # the semicolon: show the figures, not the list of their paths
+from studyutils.study import claims
+claims.show_committed("tab3_fig10_planning");  # the semicolon: show the figures, not the list of their paths
 
 # %%
 import matplotlib.pyplot as plt

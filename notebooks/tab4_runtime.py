@@ -45,8 +45,8 @@ N_FRAMES: int = 0  # validation frames of the step sweep; 0: 2 in quick mode, 6 
 # What `make figures` gave at the commit named below; every cell after this one recomputes it.
 
 # %%
-from studyutils.study import figures
-figures.show_committed("tab4_runtime");  # the semicolon: show the figures, not the list of their paths
+from studyutils.study import claims
+claims.show_committed("tab4_runtime");  # the semicolon: show the figures, not the list of their paths
 
 # %%
 import matplotlib.pyplot as plt
@@ -54,7 +54,7 @@ import numpy as np
 
 from studyutils import bench
 from studyutils.nav import ptm
-from studyutils.recon import methods, metrics, train
+from studyutils.recon import checkpoint, methods, metrics
 from studyutils.sim import dataset as dsm
 from studyutils.study import config, figures, plots, seeding
 
@@ -92,7 +92,7 @@ figures.save_numbers("tab4_runtime_profile", prof, CFG)
 # %%
 ds = dsm.build_dataset(CFG, "ur", progress=False)
 frames = ds.indices("val")[:: max(1, len(ds.indices("val")) // N_FRAMES)][:N_FRAMES]
-recon, _, _ = train.load_checkpoint(train.shipped_checkpoint("ur", "ours", CFG.preset))
+recon, _, _ = checkpoint.load_checkpoint(checkpoint.shipped_checkpoint("ur", "ours", CFG.preset))
 sweep = {}
 for w in (recon.cfg.guidance, 1.0):
     for steps in STEP_SWEEP:

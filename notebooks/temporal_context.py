@@ -68,14 +68,14 @@ HOLE_DISTANCE_M: float = 2.0  # d of the hole region (docs/temporal_context.md);
 # What `make figures` gave at the commit named below; every cell after this one recomputes it.
 
 # %%
-from studyutils.study import figures
-figures.show_committed("temporal_context");  # the semicolon: show the figures, not the list of their paths
+from studyutils.study import claims
+claims.show_committed("temporal_context");  # the semicolon: show the figures, not the list of their paths
 
 # %%
 import matplotlib.pyplot as plt
 import numpy as np
 
-from studyutils.recon import context, context_bench, methods, train
+from studyutils.recon import checkpoint, context, context_bench, methods
 from studyutils.recon.context_bench import Row, mean
 from studyutils.sim import dataset as dsm
 from studyutils.study import config, figures, plots, stats
@@ -94,7 +94,7 @@ have_run2 = {f: methods.available("ours", CFG, f, tag="run2") for f in FAMILIES}
 for f, name in FAMILIES.items():
     line = f"{name}: {len(test[f])} test frames"
     if have_ctx[f]:
-        info = train.checkpoint_meta(methods.checkpoint_path("ours", CFG, f))
+        info = checkpoint.checkpoint_meta(methods.checkpoint_path("ours", CFG, f))
         line += (f"; Ours: {info['file']}, {info['steps']} steps ({info['train_min']} min) of "
                  f"{info['run_steps']} from {info['init']['file']}, the steps validation kept")
     else:

@@ -101,7 +101,7 @@ def rule_comparison(path: Path, checkpoint: str) -> dict:
     ``map``): each map of the same soundings and reconstructed points against the raw map."""
     from studyutils.nav import gridding, mapfile
     from studyutils.nav.ptm import PTMConfig, TerrainMap
-    from studyutils.recon.train import load_checkpoint
+    from studyutils.recon.checkpoint import load_checkpoint
     from studyutils.study.config import SAMPLER_SETTINGS
 
     recon = load_checkpoint(checkpoint, device="cpu")[0]
@@ -137,7 +137,7 @@ def sparse_comparison(path: Path, checkpoint: str, keep: float = 0.02, seed: int
     soundings (each frame its own seeded draw), mapped raw and with the model, each map against
     the raw map of the whole file (the reference: every sounding) on the reference's cells."""
     from studyutils.nav import mapfile
-    from studyutils.recon.train import load_checkpoint
+    from studyutils.recon.checkpoint import load_checkpoint
     from studyutils.study.config import SAMPLER_SETTINGS
     from studyutils.study.seeding import stream
 
@@ -190,13 +190,15 @@ def main() -> int:
     ap.add_argument("--copies", type=int, default=8, help="copies of the XTF in the memory test (default 8)")
     args = ap.parse_args()
     from studyutils.io import frames as fio
+    from studyutils.sim.dataset import training_frame
+    from studyutils.study.config import get_preset
 
     result = {"machine": machine(), "checkpoint": Path(args.checkpoint).name, "files": {}}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         for name in FILES:
             path = registry.fetch(name)
-            src = fio.open_frames(path)
+            src = fio.open_frames(path, train=training_frame(get_preset("full")))
             raw, rec = tmp / f"{name}_raw.nc", tmp / f"{name}_map.nc"
             run(["map", "--input", str(path), "--method", "raw", "--output", str(raw)])
             m = run_measured(["map", "--input", str(path), "--checkpoint", args.checkpoint, "--output", str(rec)])

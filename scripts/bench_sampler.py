@@ -29,7 +29,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from studyutils.recon import diffusion, metrics, model, pipeline, sparse, train  # noqa: E402
+from studyutils.recon import checkpoint, diffusion, metrics, model, pipeline, sparse  # noqa: E402
 from studyutils.sim import dataset as dsm  # noqa: E402
 from studyutils.study import config  # noqa: E402
 
@@ -38,7 +38,7 @@ CKPT = ROOT / "data" / "checkpoints" / "ur_ours_full.pt"
 
 def setup(n_frames=4):
     ds = dsm.build_dataset(config.preset_for(False, 0), "ur", progress=False)
-    recon, mcfg, _ = train.load_checkpoint(str(CKPT))
+    recon, mcfg, _ = checkpoint.load_checkpoint(str(CKPT))
     frames = []
     for i in ds.indices("val")[:n_frames]:
         i = int(i)

@@ -11,7 +11,7 @@ import argparse
 import json
 import time
 
-from studyutils.recon import methods, train, upsamplers
+from studyutils.recon import checkpoint, methods, upsamplers
 from studyutils.sim import dataset as dsm
 from studyutils.study.config import UPSAMPLERS, get_preset
 
@@ -25,7 +25,7 @@ def main() -> None:
     args = ap.parse_args()
     cfg = get_preset(args.preset)
     path = args.checkpoint or methods.checkpoint_path(args.method, cfg, args.family)
-    model = (upsamplers.load(path)[0] if args.method in UPSAMPLERS else train.load_checkpoint(path)[0])
+    model = (upsamplers.load(path)[0] if args.method in UPSAMPLERS else checkpoint.load_checkpoint(path)[0])
     ds = dsm.build_dataset(cfg, args.family, progress=False)
     frames = methods.validation_frames(ds, cfg.train.validate_frames)
     t0 = time.perf_counter()

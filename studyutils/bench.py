@@ -130,7 +130,7 @@ def bench_encoder(preset="full", seed=0, repeats=20, variant="ours"):
     import torch
 
     from studyutils.recon import sparse
-    from studyutils.recon.train import load_checkpoint, shipped_checkpoint
+    from studyutils.recon.checkpoint import load_checkpoint, shipped_checkpoint
 
     cfg, ds, i = _setup_frame(preset, seed)
     recon, mcfg, _ = load_checkpoint(shipped_checkpoint("ur", variant, preset))
@@ -163,7 +163,7 @@ def bench_sampler(preset="full", seed=0, repeats=3, variant="ours", steps=None, 
     instead, with the same output size."""
     import torch
 
-    from studyutils.recon.train import load_checkpoint, shipped_checkpoint
+    from studyutils.recon.checkpoint import load_checkpoint, shipped_checkpoint
 
     cfg, ds, i = _setup_frame(preset, seed)
     recon, _, _ = load_checkpoint(shipped_checkpoint("ur", variant, preset, tag))
@@ -303,7 +303,7 @@ def profile_sampler(preset="full", seed=0, variant="ours", steps=None, guidance=
 
     import torch
 
-    from studyutils.recon.train import load_checkpoint, shipped_checkpoint
+    from studyutils.recon.checkpoint import load_checkpoint, shipped_checkpoint
 
     cfg, ds, i = _setup_frame(preset, seed)
     recon, _, _ = load_checkpoint(shipped_checkpoint("ur", variant, preset))

@@ -42,7 +42,7 @@ def _one_line(err: BaseException) -> str:
 def _load_diffusion(path, device: str | None = None):
     """A diffusion-model checkpoint on ``device`` (default: the GPU when torch sees one); any other
     file is a ValueError."""
-    from studyutils.recon.train import load_checkpoint
+    from studyutils.recon.checkpoint import load_checkpoint
 
     return load_checkpoint(path, device=device)
 
@@ -100,7 +100,8 @@ def _cmd_data(args) -> int:
 def _cmd_train(args) -> int:
     from dataclasses import replace
 
-    from studyutils.recon.train import train, with_variant
+    from studyutils.recon.checkpoint import with_variant
+    from studyutils.recon.train import train, train_upsampler
     from studyutils.study.config import get_preset, override
 
     base = get_preset(args.preset, seed=args.seed)
@@ -131,10 +132,8 @@ def _cmd_train(args) -> int:
         if args.set or args.init:
             raise UserError("--set and --init apply to the diffusion model's variants, not to "
                             f"{args.variant}")
-        from studyutils.recon import upsamplers
-
-        upsamplers.train(cfg, args.dataset, args.variant, out_dir=args.out, resume=not args.no_resume,
-                         export_dir=args.export_dir)
+        train_upsampler(cfg, args.dataset, args.variant, out_dir=args.out, resume=not args.no_resume,
+                        export_dir=args.export_dir)
         return 0
     train(cfg, args.dataset, out_dir=args.out, resume=not args.no_resume, export_dir=args.export_dir,
           tag=args.tag or "", init=args.init, name=args.name)
@@ -145,7 +144,7 @@ def _cmd_validate(args) -> int:
     import time
 
     from studyutils.recon import validation
-    from studyutils.recon.train import checkpoint_meta, shipped_checkpoint, with_variant
+    from studyutils.recon.checkpoint import checkpoint_meta, shipped_checkpoint, with_variant
     from studyutils.study.config import get_preset
 
     cfg = with_variant(get_preset(args.preset, seed=args.seed), args.variant)
@@ -217,11 +216,11 @@ def _device(args) -> str:
 
 
 def _open_survey(args, recon_cfg=None, family="ur"):
-    from studyutils.io.framing import TrainingFrame
     from studyutils.nav import mapfile
+    from studyutils.sim.dataset import training_frame
     from studyutils.study.config import get_preset
 
-    train = TrainingFrame.of(recon_cfg or get_preset("full"), family)
+    train = training_frame(recon_cfg or get_preset("full"), family)
     survey = mapfile.open_survey(args.input, crs=args.crs, scale=args.scale, pings_per_frame=args.pings_per_frame,
                                  train=train, max_frames=args.max_frames)
     for src in survey.sources:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from studyutils import cli
-from studyutils.recon.train import shipped_checkpoint
+from studyutils.recon.checkpoint import shipped_checkpoint
 
 CKPT = shipped_checkpoint("ur", "ours", "quick")
 GRADPU = shipped_checkpoint("ur", "gradpu", "quick")

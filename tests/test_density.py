@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from studyutils.recon import methods, validation
-from studyutils.recon.train import shipped_checkpoint
+from studyutils.recon.checkpoint import shipped_checkpoint
 from studyutils.study import config
 
 
@@ -106,7 +106,7 @@ def test_a_whole_ping_reconstructs_in_bounded_memory():
     import torch
 
     from studyutils.bench import _peak_mb, _rss_mb
-    from studyutils.recon.train import load_checkpoint
+    from studyutils.recon.checkpoint import load_checkpoint
 
     path = shipped_checkpoint("ur", "ours", "full")
     if not path.exists():

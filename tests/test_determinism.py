@@ -12,7 +12,7 @@ import re
 import pytest
 
 from studyutils.study.notebooks import notebook_paths, run_notebook
-from studyutils.recon.train import shipped_checkpoint
+from studyutils.recon.checkpoint import shipped_checkpoint
 
 NOTEBOOK = "fig02_local_diffusion"
 TIMING = re.compile(r"(^|_)(s|ms|sec|seconds|time|took|elapsed|wall)(_|$)")

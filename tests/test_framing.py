@@ -9,6 +9,7 @@ import pytest
 
 from studyutils.io import framing, registry
 from studyutils.io.crs import GridProjection, parse_crs, utm_for
+from studyutils.sim.dataset import training_frame
 from studyutils.study.config import get_preset
 from studyutils.study.paths import ROOT
 
@@ -39,12 +40,12 @@ def test_grid_heading_turns_by_the_meridian_convergence():
 
 
 def test_training_frame_is_the_study_fan_over_a_flat_seabed():
-    t = framing.TrainingFrame.of(get_preset("full"), "ur")
+    t = training_frame(get_preset("full"), "ur")
     assert t.across_m == pytest.approx(2 * 50 * math.tan(math.radians(60)))
     assert t.along_m == pytest.approx(2 * 50 * math.tan(math.radians(20)))
-    assert t.points_in == 4000 and framing.TrainingFrame.of(get_preset("full"), "rm").altitude_m == 35
+    assert t.points_in == 4000 and training_frame(get_preset("full"), "rm").altitude_m == 35
     with pytest.raises(ValueError, match="family"):
-        framing.TrainingFrame.of(get_preset("full"), "xx")
+        training_frame(get_preset("full"), "xx")
 
 
 def _geom(**kw):
@@ -54,7 +55,7 @@ def _geom(**kw):
 
 
 def test_frame_rule_matches_the_training_footprint_and_says_where_it_cannot():
-    t = framing.TrainingFrame.of(get_preset("full"), "ur")
+    t = training_frame(get_preset("full"), "ur")
     s = framing.frame_settings(_geom(), t)
     assert s.scale == pytest.approx(t.across_m / 38.7)
     assert s.pings_per_frame * 0.038 * s.scale == pytest.approx(t.along_m, rel=0.01)
@@ -79,7 +80,7 @@ def test_the_real_xtf_measures_as_fig05_reports():
         path = registry.fetch("r2sonic_xtf")
     except registry.DataError as err:
         pytest.skip(f"real data file not available: {err}")
-    src = fio.open_frames(path)
+    src = fio.open_frames(path, train=training_frame(get_preset("full")))
     geom = src.geometry
     assert geom.pings == 923 and 250 < geom.returns_per_ping <= 256
     assert 0.05 < geom.ping_period_s < 0.055 and 10 < geom.altitude_m < 11

@@ -160,7 +160,8 @@ def test_a_run_without_past_frames_does_not_replace_the_context_model(tmp_path):
     Ours (4 past frames): refused in one line before any training."""
     import shutil
 
-    from studyutils.recon.train import shipped_checkpoint, train
+    from studyutils.recon.checkpoint import shipped_checkpoint
+    from studyutils.recon.train import train
     from studyutils.study.config import get_preset
 
     shutil.copy(shipped_checkpoint("ur", "ours", "quick"), tmp_path / "ur_ours_quick.pt")

@@ -11,7 +11,7 @@ from studyutils import cli
 from studyutils.io import registry
 from studyutils.nav import gridding, mapfile
 from studyutils.nav.ptm import PTMConfig, TerrainMap
-from studyutils.recon.train import shipped_checkpoint
+from studyutils.recon.checkpoint import shipped_checkpoint
 
 xr = pytest.importorskip("xarray")
 rasterio = pytest.importorskip("rasterio")

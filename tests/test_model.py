@@ -9,7 +9,7 @@ import torch
 
 from studyutils.recon import diffusion, sparse
 from studyutils.recon.pipeline import Reconstructor
-from studyutils.recon.train import load_checkpoint, save_checkpoint
+from studyutils.recon.checkpoint import load_checkpoint, save_checkpoint
 from studyutils.study import config
 
 
@@ -191,16 +191,16 @@ def test_cached_condition_branch_gives_the_same_noise():
 def test_training_exports_and_resumes_with_a_larger_budget(tmp_path):
     from dataclasses import replace
 
-    from studyutils.recon import train
+    from studyutils.recon import checkpoint, train
 
     cfg = config.get_preset("quick")
     cfg = replace(cfg, train=replace(cfg.train, max_steps=4, checkpoint_every_steps=2, log_every_steps=2))
     path = train.train(cfg, "ur", out_dir=tmp_path / "run", export_dir=tmp_path, progress=False, tag="t")
     assert path.name == "ur_ours_quick_t.pt"
-    assert train.checkpoint_meta(path)["steps"] == 4 and (tmp_path / "run" / "log.csv").is_file()
+    assert checkpoint.checkpoint_meta(path)["steps"] == 4 and (tmp_path / "run" / "log.csv").is_file()
     more = replace(cfg, train=replace(cfg.train, max_steps=6))
     train.train(more, "ur", out_dir=tmp_path / "run", export_dir=tmp_path, progress=False, tag="t")
-    assert train.checkpoint_meta(path)["steps"] == 6
+    assert checkpoint.checkpoint_meta(path)["steps"] == 6
     load_checkpoint(path, expect=more)
     other = replace(cfg, model=replace(cfg.model, attention_depth=2))
     with pytest.raises(ValueError, match="another config"):
@@ -213,7 +213,7 @@ def test_training_validates_on_validation_frames_and_exports_the_best_weights(tm
     (the same number methods.validation_score gives for the weights it kept)."""
     from dataclasses import replace
 
-    from studyutils.recon import methods, train
+    from studyutils.recon import checkpoint, methods, train
     from studyutils.sim import dataset as dsm
 
     cfg = config.get_preset("quick")
@@ -228,7 +228,7 @@ def test_training_validates_on_validation_frames_and_exports_the_best_weights(tm
     ds = dsm.build_dataset(cfg, "ur", progress=False)
     frames = methods.validation_frames(ds, 2)
     assert set(frames) <= set(ds.indices("val")) and len(frames) == 2
-    recon, _, _ = train.load_checkpoint(tmp_path / "run" / "best.pt")
+    recon, _, _ = checkpoint.load_checkpoint(tmp_path / "run" / "best.pt")
     assert methods.validation_score("ours", recon, ds, frames, cfg) == pytest.approx(best["score"], rel=1e-9)
 
 def test_fine_tuning_starts_from_another_checkpoint_scores_it_first_and_records_it(tmp_path):
@@ -238,7 +238,7 @@ def test_fine_tuning_starts_from_another_checkpoint_scores_it_first_and_records_
     import hashlib
     from dataclasses import replace
 
-    from studyutils.recon import train
+    from studyutils.recon import checkpoint, train
 
     cfg = config.get_preset("quick")
     cfg = replace(cfg, train=replace(cfg.train, max_steps=2, checkpoint_every_steps=2, log_every_steps=2))
@@ -249,15 +249,15 @@ def test_fine_tuning_starts_from_another_checkpoint_scores_it_first_and_records_
     assert meta["family"] == "rm" and meta["init"]["file"] == src.name and meta["init"]["family"] == "ur"
     assert meta["init"]["sha256"] == hashlib.sha256(src.read_bytes()).hexdigest() and meta["init"]["steps"] == 2
     assert [v["step"] for v in meta["validation"]] == [0, 3]  # the starting weights compete for the export
-    start = train.load_checkpoint(src)[0].net.state_dict()
+    start = checkpoint.load_checkpoint(src)[0].net.state_dict()
     if meta["step"] == 0:  # the fine-tuning did not improve on its start: the export is the start
-        kept = train.load_checkpoint(path)[0].net.state_dict()
+        kept = checkpoint.load_checkpoint(path)[0].net.state_dict()
         assert all(torch.equal(kept[k], start[k].half().float()) for k in start)
     other = train.train(cfg, "ur", out_dir=tmp_path / "ur2", export_dir=tmp_path, progress=False, tag="src2")
     with pytest.raises(ValueError, match="init"):
         train.train(replace(ft, train=replace(ft.train, max_steps=4)), "rm", out_dir=tmp_path / "rm",
                     export_dir=tmp_path, progress=False, tag="ft", init=other)
-    lidiff = train.train(train.with_variant(cfg, "lidiff"), "ur", out_dir=tmp_path / "li", export_dir=tmp_path,
+    lidiff = train.train(checkpoint.with_variant(cfg, "lidiff"), "ur", out_dir=tmp_path / "li", export_dir=tmp_path,
                          progress=False, tag="src")
     with pytest.raises(ValueError, match="does not match"):  # another variant's weights do not fit
         train.train(ft, "rm", out_dir=tmp_path / "rm3", export_dir=tmp_path, progress=False, tag="ft3", init=lidiff)
@@ -483,7 +483,7 @@ def test_the_validation_score_script_scores_a_shipped_checkpoint_as_training_doe
     import sys
     from pathlib import Path
 
-    from studyutils.recon import methods, train
+    from studyutils.recon import checkpoint, methods
     from studyutils.sim import dataset as dsm
 
     root = Path(__file__).resolve().parents[1]
@@ -494,5 +494,5 @@ def test_the_validation_score_script_scores_a_shipped_checkpoint_as_training_doe
     ds = dsm.build_dataset(cfg, "ur", progress=False)
     frames = methods.validation_frames(ds, cfg.train.validate_frames)
     assert got["frames"] == [int(i) for i in frames]
-    recon, _, _ = train.load_checkpoint(methods.checkpoint_path("ours", cfg, "ur"))
+    recon, _, _ = checkpoint.load_checkpoint(methods.checkpoint_path("ours", cfg, "ur"))
     assert got["validation_cd_m"] == pytest.approx(methods.validation_score("ours", recon, ds, frames, cfg), abs=1e-5)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from studyutils.recon.survey import iter_survey, reconstruct_survey
-from studyutils.recon.train import load_checkpoint, shipped_checkpoint
+from studyutils.recon.checkpoint import load_checkpoint, shipped_checkpoint
 from studyutils.study.seeding import torch_generator
 
 

@@ -7,7 +7,7 @@ import torch
 
 from studyutils.recon.gate import fill_indices, keep_measured, spread
 from studyutils.recon.survey import iter_survey
-from studyutils.recon.train import load_checkpoint, shipped_checkpoint
+from studyutils.recon.checkpoint import load_checkpoint, shipped_checkpoint
 from studyutils.recon.uncertainty import PointUncertainty, check_samples, run_generators, sample_runs
 from studyutils.study.seeding import torch_generator
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from studyutils.recon import gradpu, pointr, upsamplers
+from studyutils.recon import gradpu, pointr, train, upsamplers
 from studyutils.study.config import get_preset
 
 
@@ -69,16 +69,16 @@ def test_training_exports_a_loadable_checkpoint_and_resumes_with_more_steps(meth
 
     cfg = get_preset("quick")
     cfg = replace(cfg, train=replace(cfg.train, max_steps=6, checkpoint_every_steps=3, log_every_steps=3))
-    ckpt = upsamplers.train(cfg, "ur", method, out_dir=tmp_path / "run", export_dir=tmp_path, progress=False)
+    ckpt = train.train_upsampler(cfg, "ur", method, out_dir=tmp_path / "run", export_dir=tmp_path, progress=False)
     net, got, payload = upsamplers.load(ckpt, expect=cfg)
     assert payload["meta"]["step"] == 6 and len(payload["meta"]["log"]) == 2
     assert got.data == cfg.data
     more = replace(cfg, train=replace(cfg.train, max_steps=9))
-    upsamplers.train(more, "ur", method, out_dir=tmp_path / "run", export_dir=tmp_path, progress=False)
+    train.train_upsampler(more, "ur", method, out_dir=tmp_path / "run", export_dir=tmp_path, progress=False)
     assert upsamplers.load(ckpt)[2]["meta"]["step"] == 9
     other = replace(cfg, train=replace(cfg.train, lr=5e-4))
     with pytest.raises(ValueError, match="another config"):
-        upsamplers.train(other, "ur", method, out_dir=tmp_path / "run", export_dir=tmp_path, progress=False)
+        train.train_upsampler(other, "ur", method, out_dir=tmp_path / "run", export_dir=tmp_path, progress=False)
     with pytest.raises(ValueError, match=r"\(N, r\)"):
         upsamplers.load(ckpt, expect=get_preset("full"))
 
@@ -93,7 +93,7 @@ def test_training_validates_and_exports_the_best_weights(tmp_path):
     cfg = get_preset("quick")
     cfg = replace(cfg, train=replace(cfg.train, max_steps=4, checkpoint_every_steps=2, log_every_steps=2,
                                      validate_every_steps=2, validate_frames=2, patience=5))
-    ckpt = upsamplers.train(cfg, "ur", "pointr", out_dir=tmp_path / "run", export_dir=tmp_path, progress=False)
+    ckpt = train.train_upsampler(cfg, "ur", "pointr", out_dir=tmp_path / "run", export_dir=tmp_path, progress=False)
     meta = upsamplers.load(ckpt)[2]["meta"]
     rows = meta["validation"]
     assert [v["step"] for v in rows] == [2, 4] and meta["step"] == [v for v in rows if v["best"]][-1]["step"]

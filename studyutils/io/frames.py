@@ -37,6 +37,8 @@ from typing import Callable, Iterator
 
 import numpy as np
 
+from studyutils.io import framing, readers, realworld
+from studyutils.io.crs import GridProjection
 from studyutils.study.paths import atomic_path
 
 SONAR_KINDS = ("xtf", "gsf", "all")
@@ -125,8 +127,6 @@ def _npz_source(path: Path) -> FrameSource:
 
 
 def _cloud_source(path: Path, kind: str) -> FrameSource:
-    from studyutils.io import readers
-
     points = _check_points(path, np.asarray(readers.read(path), dtype=np.float64))
 
     def frames():
@@ -137,9 +137,6 @@ def _cloud_source(path: Path, kind: str) -> FrameSource:
 
 def _swath_source(path: Path, kind: str, pings_per_frame: int | None, scale: float | None, min_points: int,
                   crs=None, origin_ne=None, train=None) -> FrameSource:
-    from studyutils.io import framing, readers, realworld
-    from studyutils.io.crs import GridProjection
-
     swath = readers.read(path)
     projection = crs
     if swath.position_crs == "latlon" and (crs is None or not isinstance(crs, GridProjection)):
@@ -152,8 +149,10 @@ def _swath_source(path: Path, kind: str, pings_per_frame: int | None, scale: flo
     if not ok.any():
         raise ValueError(f"{path}: no accepted beam with a position and heading ({swath.source})")
     geom = framing.survey_geometry(swath, ned, ok)
-    settings = framing.frame_settings(geom, train or framing.TrainingFrame.of(_default_config()), scale,
-                                      pings_per_frame)
+    if train is None:
+        raise ValueError(f"{path}: a sonar file's frames are cut to match the training frames: give the "
+                         f"TrainingFrame (studyutils.sim.dataset.training_frame)")
+    settings = framing.frame_settings(geom, train, scale, pings_per_frame)
     scale, pings_per_frame = settings.scale, settings.pings_per_frame
     starts = np.arange(0, n_p, pings_per_frame)
     windows = [(int(a), int(min(a + pings_per_frame, n_p))) for a in starts]
@@ -202,20 +201,14 @@ def _swath_source(path: Path, kind: str, pings_per_frame: int | None, scale: flo
                        extent_ne=extent, depth_median_m=depth_median, geometry=geom, settings=settings)
 
 
-def _default_config():
-    from studyutils.study.config import get_preset
-
-    return get_preset("full")
-
-
 def open_frames(path, pings_per_frame: int | None = None, scale: float | None = None, min_points: int = 16,
                 max_frames: int | None = None, crs=None, origin_ne=None, train=None) -> FrameSource:
     """The frames of ``path`` (npz, PLY/PCD, XTF, GSF or Kongsberg .all, by content).
 
     ``pings_per_frame`` and ``scale`` apply to sonar files (see the module doc); None (the
     default) lets the frame rule choose them from the survey (:mod:`studyutils.io.framing`,
-    against ``train``, a :class:`~studyutils.io.framing.TrainingFrame`; default the full
-    preset's URTerrain-like frame). ``crs``: the map grid of a sonar file (a
+    against ``train``, a :class:`~studyutils.io.framing.TrainingFrame`, which sonar files need:
+    :func:`studyutils.sim.dataset.training_frame`). ``crs``: the map grid of a sonar file (a
     :class:`~studyutils.io.crs.GridProjection` or anything :func:`~studyutils.io.crs.parse_crs`
     takes; default the UTM zone of its first position); ``origin_ne``: the (northing, easting)
     its frames are relative to (default its first position; a survey of several files shares
@@ -237,8 +230,6 @@ def open_frames(path, pings_per_frame: int | None = None, scale: float | None = 
 
 def _open(path, pings_per_frame: int | None, scale: float | None, min_points: int, crs=None, origin_ne=None,
           train=None) -> FrameSource:
-    from studyutils.io import readers
-
     path = Path(path)
     if path.is_dir():
         raise ValueError(f"input {path} is a folder, not a file")
@@ -276,8 +267,6 @@ def write_cloud(path, points: np.ndarray, variance: np.ndarray | None = None) ->
     """Write an (N, 3) cloud as PLY/PCD (binary, float64) at ``path`` (not atomic: see
     :func:`atomic_path`); with ``variance`` (N,) m^2 each vertex carries a float32 scalar
     property ``variance``."""
-    from studyutils.io import readers
-
     if variance is None:
         return readers.write_point_cloud(path, points)
     import open3d as o3d

@@ -84,15 +84,13 @@ class TrainingFrame:
     min_points: int
 
     @classmethod
-    def of(cls, cfg, family: str = "ur") -> TrainingFrame:
-        """From a :class:`~studyutils.study.config.StudyConfig` and the training set's family
-        (``ur`` / ``rm``): the footprint of the study sonar's fan over a flat seabed at the
-        family's altitude."""
-        from studyutils.sim.dataset import sonar_config
-
+    def of(cls, cfg, family: str, sonar) -> TrainingFrame:
+        """From a :class:`~studyutils.study.config.StudyConfig`, the training set's family (``ur`` /
+        ``rm``) and the study sonar (a :class:`~studyutils.sim.sonar.SonarConfig`: its fan's
+        apertures): the footprint of the fan over a flat seabed at the family's altitude.
+        :func:`studyutils.sim.dataset.training_frame` passes the study's sonar."""
         if family not in ("ur", "rm"):
             raise ValueError(f"family must be 'ur' or 'rm', got {family!r}")
-        sonar = sonar_config(cfg.data)
         alt = cfg.data.ur_altitude_m if family == "ur" else cfg.data.rm_altitude_m
         across = 2.0 * alt * math.tan(math.radians(sonar.across_aperture_deg / 2.0))
         along = 2.0 * alt * math.tan(math.radians(sonar.along_aperture_deg / 2.0))

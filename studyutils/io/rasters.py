@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from studyutils.io import frames
 from studyutils.study.paths import atomic_path
 
 RASTER_FORMATS = ("netcdf", "geotiff", "bag")
@@ -173,8 +174,8 @@ def write_bag(ds, path) -> Path:
     """
     import rasterio
     import rasterio.shutil
-    from rasterio.io import MemoryFile
     from affine import Affine
+    from rasterio.io import MemoryFile
 
     dest = Path(path)
     crs = _require_crs(ds, dest)
@@ -290,14 +291,12 @@ def _write_las(dest: Path, up: np.ndarray, crs, var: np.ndarray | None, measured
 def _write_ply(dest: Path, up: np.ndarray, crs, var: np.ndarray | None) -> Path:
     from pyproj.enums import WktVersion
 
-    from studyutils.io.frames import write_cloud
-
     if crs is None:
         with atomic_path(dest) as tmp:
-            write_cloud(tmp, up, var)
+            frames.write_cloud(tmp, up, var)
         return dest
     prj = dest.with_suffix(".prj")
     with atomic_path(dest) as tmp, atomic_path(prj) as tmp_prj:
         tmp_prj.write_text((crs.to_wkt(WktVersion.WKT1_ESRI) or crs.to_wkt()) + "\n")
-        write_cloud(tmp, up, var)
+        frames.write_cloud(tmp, up, var)
     return dest

@@ -46,10 +46,11 @@ import numpy as np
 from studyutils.nav import path_metrics as pm
 from studyutils.nav.planner import MPPI, CostWeights, MPPIConfig, TerrainCost
 from studyutils.nav.ptm import PTMConfig, TerrainMap
-from studyutils.recon import context
+from studyutils.recon import baselines, context, gate, methods
+from studyutils.recon.checkpoint import load_checkpoint
 from studyutils.sim import sonar as sonar_mod
 from studyutils.sim.auv import RPM_TO_SPEED, INSNoise, TorpedoAUV, pose_matrix
-from studyutils.study.seeding import stream
+from studyutils.study.seeding import stream, torch_generator
 
 STOP_REASONS = ("goal", "collision", "left_map", "unreachable", "time")
 PAST_KEPT = 8
@@ -229,8 +230,6 @@ def frame_reconstructor(method: str, cfg, steps: int | None = None, guidance: fl
     ``guidance`` (default the checkpoint's), the noise of frame i from stream
     ``closed_loop/<method>/<seed>/<i>``. ``cfg`` is the preset's :class:`StudyConfig`.
     """
-    from studyutils.recon import baselines, gate, methods
-
     if method not in ("raw", "mid_i", *methods.DIFFUSION):
         raise ValueError(f"unknown method {method!r}: choose raw, mid_i or one of {', '.join(methods.DIFFUSION)}")
     m = cfg.data.points_per_frame * cfg.data.gt_ratio
@@ -241,9 +240,6 @@ def frame_reconstructor(method: str, cfg, steps: int | None = None, guidance: fl
             kept = frame[gate.outlier_gate(frame, cfg.model.gate_m)]
             return baselines.mid_interpolation(kept, m, stream(seed, f"closed_loop/mid_i/{i}"))
         return mid_i
-    from studyutils.recon.train import load_checkpoint
-    from studyutils.study.seeding import torch_generator
-
     recon, _, _ = load_checkpoint(methods.checkpoint_path(method, cfg, train_family))
 
     k = recon.cfg.past_frames

@@ -17,15 +17,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.ndimage import correlate1d
 
+from studyutils.nav.ptm_config import PTMConfig
 from studyutils.sim.sonar import range_sigma
-
-if TYPE_CHECKING:
-    from studyutils.nav.ptm import PTMConfig
 
 
 # ---------------------------------------------------------------------------------------------

@@ -51,7 +51,21 @@ from pathlib import Path
 
 import numpy as np
 
+from studyutils.io import frames as fio, rasters
+from studyutils.io.crs import GridProjection
+from studyutils.io.frames import SONAR_KINDS
+from studyutils.io.framing import TrainingFrame
 from studyutils.nav import gridding
+from studyutils.nav.elevation import plane_fit
+from studyutils.nav.occupancy import OctoMapOccupancy
+from studyutils.nav.ptm import PTMConfig
+from studyutils.recon.checkpoint import load_checkpoint
+from studyutils.recon.survey import iter_survey
+from studyutils.recon.uncertainty import check_samples
+from studyutils.sim.dataset import training_frame
+from studyutils.sim.sonar import SonarConfig, range_sigma
+from studyutils.study.config import get_preset
+from studyutils.study.paths import atomic_path
 
 METHODS = ("diffusion", "raw")
 MAX_CELLS = 4000 * 4000
@@ -123,7 +137,8 @@ class Survey:
     :class:`~studyutils.io.crs.GridProjection` (None for npz / PLY frames in local metres);
     ``origin_ne``: the (northing, easting) the frames are relative to; ``extent_ne``: (north min,
     north max, east min, east max) of every sounding, local metres; ``depth_m``: the median
-    sounding depth.
+    sounding depth; ``train``: the :class:`~studyutils.io.framing.TrainingFrame` the sonar files'
+    frames were cut to match.
     """
 
     sources: list
@@ -131,6 +146,7 @@ class Survey:
     origin_ne: tuple
     extent_ne: tuple
     depth_m: float
+    train: TrainingFrame | None = None
 
     @property
     def n_frames(self) -> int:
@@ -138,8 +154,6 @@ class Survey:
 
     @property
     def sonar(self) -> bool:
-        from studyutils.io.frames import SONAR_KINDS
-
         return all(s.kind in SONAR_KINDS for s in self.sources)
 
 
@@ -159,10 +173,11 @@ def open_survey(inputs, *, crs=None, scale: float | None = None, pings_per_frame
 
     ``scale`` / ``pings_per_frame``: the frame rule's numbers for every file (None: chosen per
     file from its own geometry); ``train``: the :class:`~studyutils.io.framing.TrainingFrame`
-    to match; ``max_frames``: the first frames of the survey only.
+    to match (default the full preset's URTerrain-like frame,
+    :func:`studyutils.sim.dataset.training_frame`); ``max_frames``: the first frames of the
+    survey only.
     """
-    from studyutils.io import frames as fio
-
+    train = train or training_frame(get_preset("full"))
     paths = expand_inputs(inputs)
     sources, proj, origin = [], None, None
     for path in paths:
@@ -202,11 +217,9 @@ def open_survey(inputs, *, crs=None, scale: float | None = None, pings_per_frame
     e = np.array(extents)
     extent = (float(e[:, 0].min()), float(e[:, 1].max()), float(e[:, 2].min()), float(e[:, 3].max()))
     if crs is not None and proj is None:
-        from studyutils.io.crs import GridProjection
-
         proj = GridProjection.for_positions(np.zeros(1), np.zeros(1), crs)  # frames already in this CRS
         origin = (0.0, 0.0)
-    return Survey(sources, proj, origin or (0.0, 0.0), extent, float(np.median(depths)))
+    return Survey(sources, proj, origin or (0.0, 0.0), extent, float(np.median(depths)), train)
 
 
 def plan_grid(survey: Survey, resolution_m: float | None = None, margin_m: float = 2.0) -> gridding.Grid:
@@ -229,8 +242,6 @@ def plan_grid(survey: Survey, resolution_m: float | None = None, margin_m: float
 def sounding_variance(depth_below_m: np.ndarray) -> np.ndarray:
     """Variance (m^2) of a sounding at ``depth_below_m`` under the sensor: the study sonar's range
     std (:func:`studyutils.sim.sonar.range_sigma`) at that range (a flat-seabed nadir model)."""
-    from studyutils.sim.sonar import SonarConfig, range_sigma
-
     return range_sigma(SonarConfig(), np.abs(np.asarray(depth_below_m, np.float64))) ** 2
 
 
@@ -373,16 +384,12 @@ def _file_job(job: dict) -> int:
     checkpoint (one torch thread), write its finished frames to the parts folder."""
     import torch
 
-    from studyutils.io import frames as fio
-
     torch.set_num_threads(1)
     src = fio.open_frames(job["path"], pings_per_frame=job["pings_per_frame"], scale=job["scale"],
                           max_frames=job["max_frames"], crs=job["crs"], origin_ne=job["origin_ne"],
-                          min_points=job["min_points"])
+                          min_points=job["min_points"], train=job["train"])
     recon = None
     if job["checkpoint"] is not None:
-        from studyutils.recon.train import load_checkpoint
-
         recon = load_checkpoint(job["checkpoint"], device="cpu")[0]
     store = Parts(job["parts"], job["manifest"])
     return _map_source(src, job["k0"], job["grid"], job["origin_ne"], job["surface"], recon, job["sampler"], store,
@@ -443,8 +450,6 @@ def survey_map(survey: Survey, recon=None, *, grid: gridding.Grid | None = None,
 
     from tqdm.auto import tqdm
 
-    from studyutils.recon.uncertainty import check_samples
-
     samples = check_samples(samples)
     if occupancy not in ("none", "octomap"):
         raise ValueError(f"occupancy must be 'none' or 'octomap', got {occupancy!r}")
@@ -469,9 +474,6 @@ def survey_map(survey: Survey, recon=None, *, grid: gridding.Grid | None = None,
     memory: dict[int, dict] = {}
     occ = None
     if occupancy == "octomap":
-        from studyutils.nav.occupancy import OctoMapOccupancy
-        from studyutils.nav.ptm import PTMConfig
-
         occ = OctoMapOccupancy(PTMConfig(occupancy_backend="octomap"))
     sampler = {"seed": seed, "steps": steps, "guidance": guidance, "points": points, "samples": samples}
     k = 0
@@ -483,6 +485,7 @@ def survey_map(survey: Survey, recon=None, *, grid: gridding.Grid | None = None,
                          "scale": st.scale if st else None, "max_frames": src.n_frames,
                          "crs": survey.crs.crs.to_wkt() if survey.crs is not None else None,
                          "origin_ne": survey.origin_ne if survey.crs is not None else None, "min_points": 16,
+                         "train": survey.train,
                          "checkpoint": None if recon is None else str(checkpoint), "parts": str(parts),
                          "manifest": manifest, "k0": k, "grid": grid, "surface": survey.sonar, "sampler": sampler,
                          "n_frames": src.n_frames})
@@ -545,17 +548,12 @@ def _reconstruct_one(recon, frame, pose, previous, k, *, seed, steps, guidance, 
     """Frame ``k`` of the survey through :func:`~studyutils.recon.survey.iter_survey` (X_{k-1} the
     previous frame of the same file, none for a file's first; a context model's past frames the
     file's earlier frames), as a whole-survey run gives it."""
-    from studyutils.recon.survey import iter_survey
-
     return next(iter_survey(recon, [frame], [pose], seed=seed, steps=steps, guidance=guidance, points=points,
                             first=k, previous=previous, samples=samples))
 
 
 def _plane_layers(depth: np.ndarray, resolution_m: float) -> tuple[np.ndarray, np.ndarray]:
     """Slope (rad) and roughness (m) of the depth grid: the navigation map's 5 x 5 plane fit."""
-    from studyutils.nav.elevation import plane_fit
-    from studyutils.nav.ptm import PTMConfig
-
     cfg = PTMConfig()
     valid = np.isfinite(depth)
     z_ref = float(np.round(np.nanmedian(depth))) if valid.any() else 0.0
@@ -636,9 +634,6 @@ def write_map(smap: SurveyMap, dest, attrs: dict | None = None, cloud=None) -> P
     """Write the grid to ``dest`` (format by suffix: :data:`FORMATS`) and optionally the mapped
     points to ``cloud`` (.las / .laz / .ply: :func:`studyutils.io.rasters.write_points`, z up, the
     CRS inside or beside). Both go to temporary names first: an error leaves no file."""
-    from studyutils.io import rasters
-    from studyutils.study.paths import atomic_path
-
     dest = Path(dest)
     fmt = FORMATS.get(dest.suffix.lower())
     if fmt is None:

@@ -16,7 +16,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from studyutils.nav.ptm import PTMConfig, TerrainMap
+from studyutils.nav.ptm import PTMConfig, TerrainMap, build_map
+from studyutils.recon import methods
+from studyutils.recon.checkpoint import load_checkpoint
+from studyutils.recon.uncertainty import check_samples, run_generators, sample_runs
+from studyutils.study import paths
 
 
 def _check_layers(est: dict, ref: dict, keys: tuple[str, ...]) -> None:
@@ -343,8 +347,6 @@ def fusion_comparison(frames_points, poses, variances, config: PTMConfig, truth_
     {"weighted": {"depth": ..., "calibration": ...}, "unweighted": {...}, "common_cells": int,
     "mean_variance_m2": float}
     """
-    from studyutils.nav.ptm import build_map
-
     if len(variances) != len(frames_points):
         raise ValueError(f"need one variance array per frame: {len(variances)} for {len(frames_points)} frames")
     flat = np.concatenate([np.asarray(v, dtype=np.float64).ravel() for v in variances])
@@ -383,11 +385,6 @@ def spread_frames(method: str, ds, indices, cfg, samples: int, train_family: str
     points : list of (M, 3); variance : list of (M,).
     """
     from tqdm.auto import tqdm
-
-    from studyutils.recon import methods
-    from studyutils.recon.train import load_checkpoint
-    from studyutils.recon.uncertainty import check_samples, run_generators, sample_runs
-    from studyutils.study import paths
 
     samples = check_samples(samples)
     if samples < 2:

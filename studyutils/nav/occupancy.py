@@ -27,12 +27,10 @@ World NED coordinates, metres.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from studyutils.nav.ptm import PTMConfig
+from studyutils.nav.ptm_config import PTMConfig
 
 
 def _logit(p: float) -> float:

@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import Delaunay, cKDTree
 
+from studyutils.recon.gate import spread
 from studyutils.study.checks import as_cloud
 
 
@@ -45,8 +46,6 @@ def diffusion_start(points, n_out: int, rng: np.random.Generator, sigma_m: float
                     weighting: str = "area") -> np.ndarray:
     """x_T of the local diffusion: its start spread evenly over the input
     (:func:`studyutils.recon.gate.spread` with ``weighting``) plus N(0, sigma_m^2); (n_out, 3)."""
-    from studyutils.recon.gate import spread
-
     return spread(_frame(points), n_out, weighting) + rng.normal(0.0, sigma_m, (n_out, 3))
 
 

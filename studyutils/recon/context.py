@@ -22,6 +22,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from studyutils.sim import sonar as sonar_mod
+from studyutils.sim.dataset import in_aperture
 from studyutils.study.checks import as_cloud
 
 CONTROLS = ("past", "current", "elsewhere")
@@ -88,9 +90,6 @@ def move_into(past: list, pose: np.ndarray) -> list:
 def crop(clouds: list, sonar_cfg=None) -> list:
     """Each cloud (in a frame's sensor coordinates) cut to that frame's footprint
     (:func:`studyutils.sim.dataset.in_aperture`; ``sonar_cfg`` default the study's sonar)."""
-    from studyutils.sim import sonar as sonar_mod
-    from studyutils.sim.dataset import in_aperture
-
     sonar_cfg = sonar_mod.SonarConfig() if sonar_cfg is None else sonar_cfg
     return [q[in_aperture(q, sonar_cfg)] for q in clouds]
 

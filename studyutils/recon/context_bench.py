@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from studyutils.recon import context, metrics
+from studyutils.recon import context, methods, metrics
 
 SPARSE = 1000
 """Returns per frame of the sparse benchmark (a small AUV's sonar at low altitude)."""
@@ -65,8 +65,6 @@ def score_rows(rows, ds, cfg, family: str, indices, density=None, holes: str | N
     same region; ``hole_m`` its distance d, :func:`studyutils.recon.context.hole_mask`). ``surface``:
     the true seabed (:func:`studyutils.sim.dataset.survey_surface`) for the vertical error, or
     None to skip it."""
-    from studyutils.recon import methods
-
     indices = [int(i) for i in indices]
     masks = []
     for i in indices:

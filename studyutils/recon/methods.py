@@ -37,11 +37,15 @@ from __future__ import annotations
 
 import hashlib
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from studyutils.recon import baselines, gate
+from studyutils.recon import baselines, context, gate, metrics, upsamplers
+from studyutils.recon.checkpoint import checkpoint_past_frames, code_version, load_checkpoint
+from studyutils.sim.dataset import in_aperture, sonar_config
+from studyutils.sim.pings import survey_pings
 from studyutils.study import paths
 from studyutils.study.config import UPSAMPLERS, VARIANTS, StudyConfig
 from studyutils.study.seeding import stream
@@ -73,8 +77,6 @@ def default_past(method: str, cfg: StudyConfig, train_family: str = "ur", tag: s
     checkpoint's ``model.past_frames`` (the K it was trained with), 0 for every other method."""
     if method not in DIFFUSION:
         return 0
-    from studyutils.recon.train import checkpoint_past_frames
-
     return checkpoint_past_frames(checkpoint_path(method, cfg, train_family, tag))
 
 
@@ -97,12 +99,8 @@ def cache_key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag
     if holes:
         parts["holes"] = holes
     if past or holes:
-        from studyutils.recon import context
-
         parts["context_code"] = _file_sha(Path(context.__file__))
     if method in DIFFUSION:
-        from studyutils.recon.train import code_version
-
         parts.update(ckpt=_file_sha(checkpoint_path(method, cfg, train_family, tag)), steps=steps, guidance=guidance,
                      start=start, keep=merge, code=code_version())
         if merge != "none":
@@ -110,9 +108,7 @@ def cache_key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag
         if ablate:
             parts["ablate"] = sorted(ablate)
     elif method in UPSAMPLERS:
-        from studyutils.recon.upsamplers import code_version
-
-        parts.update(ckpt=_file_sha(checkpoint_path(method, cfg, train_family)), code=code_version())
+        parts.update(ckpt=_file_sha(checkpoint_path(method, cfg, train_family)), code=upsamplers.code_version())
     else:
         parts.update(code=_file_sha(Path(baselines.__file__)) + _file_sha(Path(gate.__file__)))
         if method == "x_t":
@@ -128,8 +124,6 @@ def _frame_at(ds, k: int, cfg: StudyConfig, density, seed: int) -> np.ndarray:
     if density is None:
         return ds.points[k].astype(np.float64)
     if density == "ping":
-        from studyutils.sim.pings import survey_pings
-
         return np.asarray(survey_pings(cfg, ds.meta["family"])[k], dtype=np.float64)
     if isinstance(density, (int, np.integer)) and not isinstance(density, bool) and density > 0:
         pts = ds.points[k].astype(np.float64)
@@ -156,9 +150,6 @@ def context_frames(ds, i: int, cfg: StudyConfig, past: int, density=None, seed: 
     ``current`` the current frame (``current``, default X_i) k times; ``elsewhere`` the frames half
     a survey away, moved by the same relative odometry as i-1 .. i-k (another seabed).
     """
-    from studyutils.recon import context
-    from studyutils.sim.dataset import in_aperture, sonar_config
-
     if control not in context.CONTROLS:
         raise ValueError(f"unknown context control {control!r}; choose one of {', '.join(context.CONTROLS)}")
     if isinstance(past, bool) or not isinstance(past, (int, np.integer)) or past < 0:
@@ -217,9 +208,7 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
         raise ValueError(f"unknown attention(s) {sorted(set(ablate) - set(ATTENTIONS))}; choose from {ATTENTIONS}")
     ckpt = checkpoint_path(method, cfg, train_family, tag)
     if method in LEARNED and not ckpt.is_file():
-        from studyutils.recon import train, upsamplers
-
-        (upsamplers.load if method in UPSAMPLERS else train.load_checkpoint)(ckpt)  # the clear "no checkpoint" error
+        (upsamplers.load if method in UPSAMPLERS else load_checkpoint)(ckpt)  # the clear "no checkpoint" error
     past = default_past(method, cfg, train_family, tag) if past is None else past
     if method == "gt_clean":
         return [ds.gt_clean[i].astype(np.float64) for i in indices]
@@ -230,10 +219,6 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
         return load_clouds(path, "points")[0]
     recon = net = None
     if method in DIFFUSION:  # loaded only when something has to be reconstructed
-        from studyutils.recon.train import load_checkpoint
-
-        from dataclasses import replace
-
         recon, _, _ = load_checkpoint(ckpt)  # any density in: the output size is this preset's m
         recon.cfg = replace(recon.cfg, start=start, merge=merge, surface_k=cfg.model.surface_k,
                             surface_weight=cfg.model.surface_weight)  # ModelConfig checks the values
@@ -242,8 +227,6 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
                 raise ValueError(f"{method} has no {name} attention to switch off")
             setattr(recon.net, name, None)
     elif method in UPSAMPLERS:
-        from studyutils.recon import upsamplers
-
         net, _, _ = upsamplers.load(ckpt, expect=cfg)
     out = [_reconstruct_one(method, ds, i, cfg, recon, net, density, seed, steps, guidance, start, past, control, holes)
            for i in tqdm(indices, desc=f"{LABELS[method]}", disable=not progress)]
@@ -258,8 +241,6 @@ def model_inputs(ds, i: int, cfg: StudyConfig, density=None, seed: int = 0, past
     frames, X_{i-1} for the paper's temporal attention), both in frame i's coordinates, ungated.
     ``holes`` removes beam sectors from X_i alone; ``control`` as :func:`context_frames`
     (``current``: X_{i-1} is X_i too; ``elsewhere``: X_{i-1} is the first context frame)."""
-    from studyutils.recon import context
-
     frame, prev_frame = input_frames(ds, i, cfg, density, seed)
     if holes:
         frame = context.drop_sectors(frame, holes)
@@ -289,8 +270,6 @@ def _reconstruct_one(method: str, ds, i: int, cfg: StudyConfig, recon, net, dens
     if recon is None:
         kept = frame[gate.outlier_gate(frame, cfg.model.gate_m)]
         if net is not None:
-            from studyutils.recon import upsamplers
-
             return upsamplers.reconstruct(net, kept, m)
         if method == "gated":
             return kept
@@ -319,8 +298,6 @@ def validation_score(method: str, model, ds, indices, cfg: StudyConfig, seed: in
     Reconstructor of a diffusion ``method`` or the network of an upsampler; the preset's sampling
     settings, at ``cfg.train.validate_density`` with the model's ``past_frames`` context frames;
     nothing cached. The model is left in train mode."""
-    from studyutils.recon import metrics
-
     if method not in LEARNED:
         raise ValueError(f"validation_score scores a learned method ({', '.join(LEARNED)}), not {method!r}")
     recon, net = (model, None) if method in DIFFUSION else (None, model)
@@ -366,8 +343,6 @@ def evaluate(method: str, ds, indices, cfg: StudyConfig, against: str = "gt", **
     ``against``: ``gt`` (the stitched ground truth, as the paper) or ``gt_clean`` (the true surface).
     Returns ``{"frames": [...], "cd_m": [...], "fscore": [...], ..., "cd_mean", "cd_std", "fscore_mean"}``.
     """
-    from studyutils.recon import metrics
-
     recs = reconstruct_frames(method, ds, indices, cfg, **kwargs)
     rows = [metrics.evaluate(r, getattr(ds, against)[i]) for r, i in zip(recs, indices)]
     out = {"method": method, "frames": [int(i) for i in indices]}

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from studyutils.recon import context, pipeline
+from studyutils.recon.checkpoint import load_checkpoint
 from studyutils.recon.uncertainty import check_samples, run_generators, sample_runs
 from studyutils.study.seeding import torch_generator
 
@@ -45,7 +46,7 @@ def iter_survey(recon: pipeline.Reconstructor, frames: Iterable[np.ndarray], pos
 
     Parameters
     ----------
-    recon : the trained model (:func:`studyutils.recon.train.load_checkpoint`).
+    recon : the trained model (:func:`studyutils.recon.checkpoint.load_checkpoint`).
     frames : iterable of (M_i, 3) arrays in their sensor coordinates (m), of any size; every gated
         point of a frame conditions it. Consumed one at a time, in step with ``poses``.
     poses : iterable of (4, 4) sensor-to-world transforms, one per frame.
@@ -134,8 +135,6 @@ def reconstruct_survey(recon: pipeline.Reconstructor, frames: list[np.ndarray], 
 def _worker(job: dict) -> list[np.ndarray]:
     """One process of :func:`reconstruct_parallel`: load the checkpoint, reconstruct its frames."""
     import torch
-
-    from studyutils.recon.train import load_checkpoint
 
     torch.set_num_threads(1)
     recon, _, _ = load_checkpoint(job["checkpoint"], device="cpu")

@@ -41,6 +41,7 @@ from functools import cached_property
 
 import numpy as np
 
+from studyutils.recon.gate import fill_indices, keep_measured
 from studyutils.study.seeding import torch_generator
 
 
@@ -151,8 +152,6 @@ def sample_runs(recon, cond: np.ndarray, prev: np.ndarray | None, generators: li
     if rule == "none":
         return PointUncertainty(np.stack([recon.reconstruct(cond, prev, steps, guidance, g, points=points)
                                           for g in generators]))
-    from studyutils.recon.gate import fill_indices, keep_measured
-
     m = int(points or recon.m)
     if len(cond) >= m:   # denser than asked: the measurements themselves, no spread
         return PointUncertainty(np.stack([recon.reconstruct(cond, prev, points=m)] * len(generators)))

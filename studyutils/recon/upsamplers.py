@@ -1,7 +1,7 @@
-"""Training, checkpoints and reconstruction for the point-upsampling baselines Grad-PU and PoinTr.
+"""Checkpoints and reconstruction for the point-upsampling baselines Grad-PU and PoinTr.
 
-``python -m studyutils train --dataset ur --variant gradpu`` (or ``pointr``) runs :func:`train`
-on the same gated training frames as the diffusion models, with the same wall-time / step budget,
+``python -m studyutils train --dataset ur --variant gradpu`` (or ``pointr``) runs
+:func:`studyutils.recon.train.train_upsampler` on the same gated training frames as the diffusion models, with the same wall-time / step budget,
 lr schedule (:func:`studyutils.recon.train.lr_at`), resumable ``last.pt`` every few hundred steps,
 CSV log, and an exported ``data/checkpoints/<family>_<method>_<preset>.pt`` holding the network's
 config, the study config, the dataset key and the loss log: the loop of
@@ -11,32 +11,27 @@ config, the study config, the dataset key and the loss log: the loop of
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 from pathlib import Path
 
 import numpy as np
 import torch
-from scipy.spatial import cKDTree
 
-from studyutils.recon import gate, gradpu, loop, pointr
-from studyutils.sim import dataset as dsm
+from studyutils.recon import gate, gradpu, pointr
+from studyutils.recon.checkpoint import source_version
 from studyutils.study import paths
 from studyutils.study.config import StudyConfig, from_dict, to_dict
-from studyutils.study.seeding import stream
 
 METHODS = {"gradpu": gradpu, "pointr": pointr}
 FORMAT = 1
 
 
 def code_version() -> str:
-    digest = hashlib.sha256()
-    for module in (gradpu, pointr, gate):
-        digest.update(Path(module.__file__).read_bytes())
-    return digest.hexdigest()[:12]
+    """The baselines' code version: their networks and what they import, and the outlier gate."""
+    return source_version(gradpu, pointr, gate)
 
 
-def _module(method: str):
+def module(method: str):
+    """The module of an upsampling baseline (``gradpu`` | ``pointr``)."""
     try:
         return METHODS[method]
     except KeyError:
@@ -44,78 +39,30 @@ def _module(method: str):
 
 
 def build(method: str, net_cfg, cfg: StudyConfig) -> torch.nn.Module:
-    _module(method)
+    module(method)
     if method == "gradpu":
         return gradpu.P2PNet(net_cfg)
     return pointr.PoinTr(net_cfg, cfg.data.points_per_frame * cfg.data.gt_ratio)
 
 
-def _loss(method, net, points, gt, gt_tree, cfg, rng):
+def loss(method, net, points, gt, gt_tree, cfg, rng):
+    """One training step's loss of ``method``'s network on ``points`` against the ground truth ``gt``."""
     if method == "gradpu":
         return gradpu.loss(net, points, gt, cfg.data.gt_ratio, rng, gt_tree)
     return pointr.loss(net, points, gt, rng)
 
 
-def _optimizer(method, net, net_cfg, cfg):
+def optimizer(method, net, net_cfg, cfg):
+    """The method's optimiser: AdamW with its own lr and weight decay for PoinTr, Adam for Grad-PU."""
     if method == "pointr":
         return torch.optim.AdamW(net.parameters(), lr=net_cfg.lr, weight_decay=net_cfg.weight_decay)
     return torch.optim.Adam(net.parameters(), lr=cfg.train.lr)
 
 
-def _payload(method: str, net_cfg, cfg: StudyConfig, meta: dict) -> dict:
+def payload(method: str, net_cfg, cfg: StudyConfig, meta: dict) -> dict:
+    """A baseline checkpoint's payload apart from the weights."""
     return {"format": FORMAT, "method": method, "net_config": dataclasses.asdict(net_cfg), "config": to_dict(cfg),
             "meta": meta, "code_version": code_version()}
-
-
-def train(cfg: StudyConfig, family: str, method: str, out_dir: Path | None = None, resume: bool = True,
-          progress: bool = True, export_dir: Path | None = None) -> Path:
-    """Train ``method`` (``gradpu`` | ``pointr``) on ``family``'s training split; returns the checkpoint.
-
-    One step: ``N`` points drawn from a gated training frame (with replacement when it holds
-    fewer) and the method's loss against the frame's ground truth; the loop, budget and resume
-    are :func:`studyutils.recon.loop.run`'s.
-    """
-    from studyutils.recon.train import lr_at, validator
-
-    module = _module(method)
-    net_cfg = module.config_for(cfg.preset)
-    name = f"{family}_{method}_{cfg.preset}"
-    ds = dsm.build_dataset(cfg, family, progress=progress)
-    train_idx = ds.indices("train")
-    frames = {int(i): ds.points[i].astype(np.float64) for i in train_idx}
-    inputs = {i: p[gate.outlier_gate(p, cfg.model.gate_m)] for i, p in frames.items()}
-    trees: dict[int, cKDTree] = {}
-    torch.manual_seed(int(stream(cfg.seed, f"train/{name}/init").integers(2**31)))  # the initial weights too
-    net = build(method, net_cfg, cfg)
-    optimizer = _optimizer(method, net, net_cfg, cfg)
-    base_lr = optimizer.param_groups[0]["lr"]
-    rng = stream(cfg.seed, f"train/{name}")
-    n = cfg.data.points_per_frame
-
-    def loss(i: int) -> torch.Tensor:
-        pts = inputs[i][rng.choice(len(inputs[i]), n, replace=len(inputs[i]) < n)]
-        if i not in trees:
-            trees[i] = cKDTree(ds.gt[i])
-        net.train()
-        return _loss(method, net, pts, ds.gt[i].astype(np.float64), trees[i], cfg, rng)
-
-    def resume_diff(payload: dict) -> list[str]:
-        return loop.config_diff(payload["net_config"], json.loads(json.dumps(dataclasses.asdict(net_cfg))),
-                                "net_config.")
-
-    recipe = loop.Recipe(
-        name, cfg, net, optimizer, train_idx, rng, loss=loss,
-        lr=lambda epoch: base_lr * lr_at(epoch, cfg) / cfg.train.lr,  # the method's own lr on the study's schedule
-        meta={"family": family, "dataset_key": ds.meta["key"], "train_frames": int(len(train_idx)),
-              "threads": torch.get_num_threads()},
-        payload=lambda meta: _payload(method, net_cfg, cfg, meta),
-        sidecar=lambda meta: {"method": method, "net_config": dataclasses.asdict(net_cfg), "config": to_dict(cfg),
-                              "meta": meta, "code_version": code_version(),
-                              "parameters": sum(p.numel() for p in net.parameters())},
-        resume_diff=resume_diff, postfix=lambda loss, lr: {"loss": f"{loss:.4f}"},
-        validate=validator(method, net, ds, cfg))
-    return loop.run(recipe, Path(out_dir or paths.BUILD_DIR / "train" / name),
-                    Path(export_dir or paths.CHECKPOINTS_DIR), resume=resume, progress=progress)
 
 
 def load(path: Path, expect: StudyConfig | None = None) -> tuple[torch.nn.Module, StudyConfig, dict]:
@@ -141,8 +88,7 @@ def load(path: Path, expect: StudyConfig | None = None) -> tuple[torch.nn.Module
         want = (expect.data.points_per_frame, expect.data.gt_ratio)
         if got != want:
             raise ValueError(f"checkpoint {path} was trained for (N, r) = {got}, asked for {want}")
-    module = _module(method)
-    net_cfg = type(module.config_for(cfg.preset))(**payload["net_config"])
+    net_cfg = type(module(method).config_for(cfg.preset))(**payload["net_config"])
     net = build(method, net_cfg, cfg)
     net.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in payload["model"].items()})
     net.eval()

@@ -16,6 +16,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from studyutils.recon import methods
+from studyutils.sim import dataset as dsm
 from studyutils.study import paths
 from studyutils.study.config import StudyConfig
 
@@ -28,9 +30,6 @@ def sampling_sweep(cfg: StudyConfig, family: str, variant: str, guidances, steps
     weight at every count of ``steps``. Returns ``{"frames": [...], "best_guidance": w, "grid":
     {"w=<w>,steps=<s>": {"guidance", "steps", "cd_mean", "fscore_mean", "cd_m"}}}``.
     """
-    from studyutils.recon import methods
-    from studyutils.sim import dataset as dsm
-
     ds = dsm.build_dataset(cfg, family, progress=False)
     idx = ds.indices("val")[::stride]
     if len(idx) == 0:
@@ -89,3 +88,13 @@ def summary_line(result: dict) -> str:
     c = result["chosen"]
     return (f"chosen on {len(result['frames'])} validation frames: w = {c['guidance']:g}, {c['steps']} steps "
             f"(CD {c['cd_mean']:.4f} m; {c['reference_steps']} steps: {c['reference_cd_mean']:.4f} m)")
+
+
+def validator(method: str, model, ds: dsm.MBESDataset, cfg: StudyConfig):
+    """The training loop's validation score of ``model``: mean CD on ``cfg.train.validate_frames``
+    validation frames (:func:`studyutils.recon.methods.validation_score`); None when the preset
+    does not validate."""
+    if cfg.train.validate_every_steps <= 0:
+        return None
+    frames = methods.validation_frames(ds, cfg.train.validate_frames)
+    return lambda: methods.validation_score(method, model, ds, frames, cfg)

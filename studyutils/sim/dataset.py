@@ -38,7 +38,9 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from studyutils.sim import auv, sonar
+from studyutils.io import grids
+from studyutils.io.framing import TrainingFrame
+from studyutils.sim import autopilot, auv, sonar, terrain, vehicle
 from studyutils.sim.terrain import Surface, Terrain, terrain_config
 from studyutils.study import paths
 from studyutils.study.config import DataConfig, StudyConfig, to_dict
@@ -89,6 +91,12 @@ def _family_params(data: DataConfig, family: str) -> tuple[int, float]:
 def sonar_config(data: DataConfig) -> sonar.SonarConfig:
     """The MBES of the study at the preset's beam spacing."""
     return sonar.SonarConfig(resolution_deg=data.beam_resolution_deg)
+
+
+def training_frame(cfg: StudyConfig, family: str = "ur") -> TrainingFrame:
+    """The footprint and input size of ``family``'s training frames at ``cfg``'s preset (what
+    the frame rule of :mod:`studyutils.io.framing` brings a real survey's frames to)."""
+    return TrainingFrame.of(cfg, family, sonar_config(cfg.data))
 
 
 @dataclass
@@ -332,9 +340,6 @@ def _frames_with_gt(surface, cfg, true_poses, odo_poses, pings, data: DataConfig
 
 def code_version() -> str:
     """Hash of the source of every module that shapes a dataset: an edit to any of them rebuilds."""
-    from studyutils.io import grids
-    from studyutils.sim import autopilot, terrain, vehicle
-
     digest = hashlib.sha256()
     for module in (auv, vehicle, autopilot, sonar, terrain, grids):
         digest.update(open(module.__file__, "rb").read())

@@ -15,7 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from studyutils.study import paths
+from studyutils.study import figures, paths, plots
+from studyutils.study.config import get_preset
 
 
 @dataclass(frozen=True)
@@ -458,8 +459,6 @@ def runtime(folder: Path | None = None) -> str:
         return "*`tab4_runtime` has not been run: no runtime numbers yet.*\n"
     b, paper = t4["bench"], t4["paper"]
     ms = lambda k: f"{b[k]['median_ms']:,.1f}"  # noqa: E731
-    from studyutils.study.config import get_preset
-
     w, n = steps["chosen"]
     model = get_preset(json.loads((folder / "tab4_runtime.json").read_text())["provenance"]["preset"]).model
     study = steps["sweep"].get(f"w={model.guidance:g},steps={model.sample_steps}")
@@ -514,8 +513,6 @@ def write(folder: Path | None = None, readme: Path | None = None) -> list[dict]:
     """Write ``claims_summary.{md,json,png}`` to ``folder`` and refresh the README's table."""
     import matplotlib.pyplot as plt
 
-    from studyutils.study import figures, plots
-
     folder = Path(folder or paths.figures_dir())
     rows = summary(folder)
     presets = sorted({p for p in (_preset(folder / f"{c.notebook}.json") for c in CLAIMS) if p})
@@ -534,3 +531,33 @@ def write(folder: Path | None = None, readme: Path | None = None) -> list[dict]:
             text = pattern.sub(lambda m: m.group(1) + block + m.group(2), text)
         readme.write_text(text)
     return rows
+
+
+def show_committed(notebook: str, limit: int = 4, folder: Path | None = None) -> list[Path]:
+    """Show a notebook's committed results before anything runs: its first ``limit`` PNGs from
+    ``figures/`` with the commit that made them, and its verdicts from the claims table.
+
+    So a reader who opens the notebook sees what a full run gives without running it; the cells
+    below recompute every number (and, outside quick mode, rewrite these files).
+    """
+    from IPython.display import Image, Markdown, display
+
+    folder = Path(folder or figures.COMMITTED_DIR)
+    pngs = figures.committed(notebook, folder)
+    if not pngs:
+        display(Markdown(f"*No committed figure of `{notebook}` in `{folder}`: run the notebook (or `make figures`).*"))
+        return []
+    prov = {}
+    meta = pngs[0].with_suffix(".json")
+    if meta.is_file():
+        prov = json.loads(meta.read_text()).get("provenance", {})
+    display(Markdown(f"**Committed results** ({prov.get('preset', '?')} preset, commit "
+                     f"`{str(prov.get('git_commit', '?'))[:7]}`; {len(pngs)} figure(s) in `figures/`, the first "
+                     f"{min(limit, len(pngs))} shown):"))
+    for png in pngs[:limit]:
+        display(Markdown(f"`{png.name}`"))
+        display(Image(filename=str(png)))
+    text = verdict(notebook, folder)
+    if text:
+        display(Markdown(text))
+    return pngs[:limit]

@@ -170,35 +170,3 @@ def committed(notebook: str, folder: Path | None = None) -> list[Path]:
     folder = Path(folder or COMMITTED_DIR)
     first = folder / f"{notebook}.png"
     return ([first] if first.is_file() else []) + sorted(folder.glob(f"{notebook}_*.png"))
-
-
-def show_committed(notebook: str, limit: int = 4, folder: Path | None = None) -> list[Path]:
-    """Show a notebook's committed results before anything runs: its first ``limit`` PNGs from
-    ``figures/`` with the commit that made them, and its verdicts from the claims table.
-
-    So a reader who opens the notebook sees what a full run gives without running it; the cells
-    below recompute every number (and, outside quick mode, rewrite these files).
-    """
-    from IPython.display import Image, Markdown, display
-
-    from studyutils.study import claims
-
-    folder = Path(folder or COMMITTED_DIR)
-    pngs = committed(notebook, folder)
-    if not pngs:
-        display(Markdown(f"*No committed figure of `{notebook}` in `{folder}`: run the notebook (or `make figures`).*"))
-        return []
-    prov = {}
-    meta = pngs[0].with_suffix(".json")
-    if meta.is_file():
-        prov = json.loads(meta.read_text()).get("provenance", {})
-    display(Markdown(f"**Committed results** ({prov.get('preset', '?')} preset, commit "
-                     f"`{str(prov.get('git_commit', '?'))[:7]}`; {len(pngs)} figure(s) in `figures/`, the first "
-                     f"{min(limit, len(pngs))} shown):"))
-    for png in pngs[:limit]:
-        display(Markdown(f"`{png.name}`"))
-        display(Image(filename=str(png)))
-    text = claims.verdict(notebook, folder)
-    if text:
-        display(Markdown(text))
-    return pngs[:limit]

@@ -18,13 +18,15 @@ to a temporary folder that replaces ``build/site/`` only when the build succeede
 from __future__ import annotations
 
 import json
+import pkgutil
 import re
 import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from studyutils.study import paths
+import studyutils
+from studyutils.study import claims, paths
 
 SITE_DIR = paths.BUILD_DIR / "site"
 SOURCE_DIR = paths.BUILD_DIR / "site-src"
@@ -159,10 +161,6 @@ def _favicon(path: Path) -> None:
 
 def _modules() -> dict[str, list[str]]:
     """The package's modules by subpackage, for the API reference."""
-    import pkgutil
-
-    import studyutils
-
     groups: dict[str, list[str]] = {}
     for info in pkgutil.walk_packages(studyutils.__path__, "studyutils."):
         if info.ispkg or info.name.endswith("__main__"):
@@ -188,8 +186,6 @@ def _link_notebooks(text: str, prefix: str, names: list[str]) -> str:
 def assemble(src: Path = SOURCE_DIR, executed_dirs=EXECUTED_DIRS, theme: str = "furo") -> list[Page]:
     """Write the site's Sphinx sources to ``src`` (emptied first); returns the notebook pages."""
     import nbformat
-
-    from studyutils.study import claims
 
     if src.exists():
         shutil.rmtree(src)
