@@ -2,8 +2,8 @@
 
 The same map, state and goal as ``studyutils.bench.bench_mppi`` (tab4_runtime's "mppi" rows:
 the full preset's ground-truth map of the "ur" navigation tile, K samples, seed 0). The
-baseline is ``studyutils/nav/planner.py`` as of ``--baseline`` (git), loaded beside the current
-one; both plan on the same map object. Old and new alternate call by call (the machine is
+baseline is the planner as of ``--baseline`` (git; :func:`load_baseline`), loaded beside the
+current one; both plan on the same map object. Old and new alternate call by call (the machine is
 shared, so only interleaved medians compare), and each call is timed in wall-clock and in
 thread CPU time (less sensitive to other processes on the cores).
 
@@ -41,17 +41,35 @@ def setup(preset: str = "full", seed: int = 0):
     return bench.mppi_scene(preset, seed)
 
 
-def load_baseline(rev: str):
-    """``studyutils.nav.planner`` as of git revision ``rev``, as a separate module."""
-    src = subprocess.run(["git", "show", f"{rev}:studyutils/nav/planner.py"], cwd=ROOT, check=True,
-                         capture_output=True, text=True).stdout
-    path = Path(tempfile.mkdtemp()) / "planner_baseline.py"
+def _git_show(rev: str, path: str) -> str | None:
+    done = subprocess.run(["git", "show", f"{rev}:{path}"], cwd=ROOT, capture_output=True, text=True)
+    return done.stdout if done.returncode == 0 else None
+
+
+def _load(name: str, src: str, folder: Path):
+    path = folder / f"{name}.py"
     path.write_text(src)
-    spec = importlib.util.spec_from_file_location("planner_baseline", path)
+    spec = importlib.util.spec_from_file_location(name, path)
     mod = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = mod                                    # dataclasses look it up
     spec.loader.exec_module(mod)
     return mod
+
+
+def load_baseline(rev: str):
+    """The planner (MPPI, its cost and the fast rollout) as of git revision ``rev``, as separate
+    modules: ``nav/mppi.py`` with the ``nav/cost.py`` and ``sim/rollout.py`` of that revision, or,
+    at a revision where the planner was one file, its ``nav/planner.py``."""
+    folder = Path(tempfile.mkdtemp())
+    mppi = _git_show(rev, "studyutils/nav/mppi.py")
+    if mppi is None:
+        return _load("planner_baseline", _git_show(rev, "studyutils/nav/planner.py"), folder)
+    _load("rollout_baseline", _git_show(rev, "studyutils/sim/rollout.py"), folder)
+    _load("cost_baseline", _git_show(rev, "studyutils/nav/cost.py"), folder)
+    mppi = (mppi.replace("from studyutils.nav.cost import", "from cost_baseline import")
+            .replace("from studyutils.sim.rollout import", "from rollout_baseline import"))
+    sys.path.insert(0, str(folder))
+    return _load("mppi_baseline", mppi, folder)
 
 
 def interleaved(calls: dict, repeats: int, warmup: int = 3) -> dict:

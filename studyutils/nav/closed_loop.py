@@ -44,7 +44,9 @@ from typing import Callable
 import numpy as np
 
 from studyutils.nav import path_metrics as pm
-from studyutils.nav.planner import MPPI, CostWeights, MPPIConfig, TerrainCost
+from studyutils.nav.cost import CostWeights, TerrainCost
+from studyutils.nav.mppi import MPPI, MPPIConfig
+from studyutils.nav.planner import fly
 from studyutils.nav.ptm import PTMConfig, TerrainMap
 from studyutils.recon import baselines, context, gate, methods
 from studyutils.recon.checkpoint import load_checkpoint
@@ -357,23 +359,16 @@ def run(reconstruct: Callable, surface, tile, start_xy, goal_xy, config: ClosedL
             message = (f"every sampled path has crashed into the mapped seabed for {crashed_cycles} cycles in a row "
                        f"(t = {t_now:.1f} s): the map leaves no way to the goal")
             break
-        for _ in range(n_sub):
-            x, act = vehicle.step(x, act, u, c.h_s)
-            k += 1
-            if not np.isfinite(x).all():
-                raise FloatingPointError(f"the truth simulation diverged at t = {k * c.h_s:.1f} s")
-            if not bool(surface.contains(x[0], x[1])):
-                reason, message = "left_map", "the vehicle left the seabed window"
-                break
-            cl = float(surface.depth_at(x[0], x[1])) - x[2]
-            clear_t.append(k * c.h_s)
-            clear.append(cl)
-            if cl < 0.0:
-                collided, reason, message = True, "collision", f"hit the true seabed at t = {k * c.h_s:.1f} s"
-                break
-            if math.hypot(x[0] - goal[0], x[1] - goal[1]) < c.goal_tol_m:
-                reached, reason, message = True, "goal", f"goal reached at t = {k * c.h_s:.1f} s"
-                break
+        flight = fly(vehicle, x, act, u, surface, goal, steps=n_sub, h=c.h_s, k=k, goal_tol_m=c.goal_tol_m)
+        x, act, k = flight.x, flight.act, flight.k
+        clear_t += flight.clearance_t
+        clear += flight.clearance
+        if flight.stop_reason:
+            reason = flight.stop_reason
+            collided, reached = reason == "collision", reason == "goal"
+            message = {"left_map": "the vehicle left the seabed window",
+                       "collision": f"hit the true seabed at t = {k * c.h_s:.1f} s",
+                       "goal": f"goal reached at t = {k * c.h_s:.1f} s"}[reason]
         est = odo.estimate(x, c.replan_dt_s)
         ts.append(k * c.h_s)
         xs.append(x)
