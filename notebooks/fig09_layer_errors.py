@@ -25,7 +25,10 @@
 # Beyond the paper (printed and stored, not asserted): whether Ours' map, its points fused
 # with their diffusion spread as variance, is calibrated (the true depth within 1 map std in
 # 68.3 % +- 10 points of the cells, within 2 std in 95.4 % +- 5) and has a lower depth error
-# than the same points fused with one common variance.
+# than the same points fused with one common variance; and whether a per-cell std built from
+# what the map knows (`nav.calibration`), fitted on one region of the tile and chosen on a
+# second, covers 68.3 +- 2 / 95.4 +- 1.5 % of a third region's cells at 1 / 2 std with narrower
+# intervals and a better NLL or CRPS than one common std (and what it does on the other seabed).
 #
 # **Deviations from the paper:** the seabed, survey and models are ours (`fig00_dataset`). "One
 # frame" is the footprint of the mapped frame nearest the tile's centre (the 2 m bins its
@@ -43,7 +46,8 @@
 # **Outputs:** `fig09_layer_errors.png` (error maps, rows Ours, LiDiff, Mid-I),
 # `fig09_layer_errors_table.png`, `fig09_layer_errors_calibration.png` (beyond the paper: the
 # reliability diagram and the depth error with and without uncertainty weighting for Ours,
-# LiDiff, Mid-I and raw), each with its `.json` (statistics, region, verdicts).
+# LiDiff, Mid-I and raw), `fig09_layer_errors_calibrated.png` (the calibrated per-cell std on
+# cells it was not fitted on), each with its `.json` (statistics, region, verdicts).
 #
 # **Runtime:** quick about 40 s and full about 20 s with the reconstructions cached by
 # `fig07_fig08_global_ptm` (else add that notebook's first-run reconstruction time) and the
@@ -69,7 +73,7 @@ claims.show_committed("fig09_layer_errors");  # the semicolon: show the figures,
 import matplotlib.pyplot as plt
 import numpy as np
 
-from studyutils.nav import mapstats, ptm
+from studyutils.nav import calibration, mapstats, ptm
 from studyutils.recon import methods
 from studyutils.sim import dataset as dsm
 from studyutils.study import config, figures, plots
@@ -297,6 +301,131 @@ figures.save_figure(fig, "fig09_layer_errors_calibration", {
 print("weighting lowers the depth error:", weighting_helps)
 print("calibrated:", calibrated)
 print(unc_verdicts)
+
+# %% [markdown]
+# ## Beyond the paper: a calibrated per-cell uncertainty
+# The map's std above is not calibrated. `nav.calibration` gives each cell a predictive std from
+# what the map knows there: its fused variance, the number of points in the cell and the spread of
+# their depths, their mean diffusion spread, the number of the sonar's own returns in it, the
+# distance to the nearest cell that holds one, and the slope and flatness. Four predictive stds:
+# one common std (the RMS error), the map's own, a variance model (log variance linear in the
+# standardised features, fitted by the Gaussian likelihood) and split conformal intervals on that
+# model's std. Each is **fitted** on the map of the frames near one point of the tile, the method
+# is **chosen** on a second region (coverage within 68.3 +- 2 / 95.4 +- 1.5 % at 1 / 2 std, then
+# the lowest CRPS), and all are **tested** on a third region (the frames of the uncertainty maps
+# above, near the footprint) and on the RMTerrain-like tile (its own Ours, fitted on nothing of
+# it: what a change of seabed does). Cells of the fitting region's map are left out of the
+# others. Ours' points carry their diffusion spread plus the map's variance floor, as above.
+
+# %%
+REGION_CENTRES = {"fit": ("ur", (0.25, 0.25)), "validation": ("ur", (0.75, 0.75)), "rm_test": ("rm", (0.5, 0.5))}
+CAL_TOL = {1.0: 0.02, 2.0: 0.015}  # the target: within 68.3 % +- 2 and 95.4 % +- 1.5 points
+navs = {"ur": nav, "rm": dsm.build_nav_survey(CFG, "rm")}
+truths = {"ur": truth_depth}
+truths["rm"] = ptm.TerrainMap.from_surface(
+    navs["rm"].surface, ptm.PTMConfig.from_tile(navs["rm"].tile, occupancy_backend="none")).layers()["depth"]
+
+
+def region_frames(fam, frac):
+    """The N_UNC_FRAMES mapped frames of ``fam``'s navigation survey nearest a point of its tile."""
+    nv = navs[fam]
+    ids = dsm.mapping_frames(nv, QUICK)
+    t = nv.tile
+    point = np.array([t[0] + frac[0] * (t[1] - t[0]), t[2] + frac[1] * (t[3] - t[2])])
+    near_ = np.argsort(np.linalg.norm(nv.frames.poses[ids, :2, 3] - point, axis=1))[:N_UNC_FRAMES]
+    return ids[np.sort(near_)], point
+
+
+def region_cells(fam, ids):
+    nv = navs[fam]
+    cfg_f = ptm.PTMConfig.from_tile(nv.tile, occupancy_backend="none")
+    pts, spread = mapstats.spread_frames("ours", nv.frames, ids, CFG, N_RUNS, train_family=fam, seed=SEED, progress=True)
+    var = [v + cfg_f.variance_floor_m2 for v in spread]
+    raw = [nv.frames.points[i].astype(np.float64) for i in ids]
+    return calibration.cell_data(pts, nv.frames.poses[ids], var, raw, cfg_f, truths[fam])
+
+
+regions, region_meta = {}, {}
+for name, (fam, frac) in REGION_CENTRES.items():
+    ids, point = region_frames(fam, frac)
+    regions[name] = region_cells(fam, ids)
+    region_meta[name] = {"family": fam, "point_north_east_m": point.tolist(), "frames": ids.tolist()}
+regions["test"] = region_cells("ur", unc_idx)  # the frames of the uncertainty maps above (cached runs)
+region_meta["test"] = {"family": "ur", "frames": unc_idx.tolist(), "point_north_east_m": poses[k, :2, 3].tolist()}
+fit_mask = regions["fit"].mask()
+for name in ("validation", "test"):  # no cell of the fitting map is scored on the UR tile
+    keep = ~fit_mask[regions[name].cells[:, 0], regions[name].cells[:, 1]]
+    region_meta[name]["cells_left_out"] = int((~keep).sum())
+    regions[name] = regions[name].where(keep)
+for name, d in regions.items():
+    region_meta[name]["cells"] = len(d.error)
+    print(f"{name}: {region_meta[name]}")
+
+fitted = {m: calibration.fit(m, regions["fit"]) for m in calibration.METHODS}
+scores = {name: {m: calibration.evaluate(c, regions[name]) for m, c in fitted.items()} for name in regions}
+
+
+def meets(s):
+    return all(abs(s[f"within_{kk:g}sigma"] - s[f"expected_{kk:g}sigma"]) <= tol for kk, tol in CAL_TOL.items())
+
+
+val = scores["validation"]
+candidates = [m for m in calibration.METHODS if meets(val[m])]
+chosen = (min(candidates, key=lambda m: val[m]["crps_m"]) if candidates else
+          min(calibration.METHODS, key=lambda m: sum(abs(val[m][f"within_{kk:g}sigma"] - val[m][f"expected_{kk:g}sigma"])
+                                                      for kk in CAL_TOL)))
+common_width = {name: calibration.width_at_coverage(fitted["common"], regions[name],  # at the chosen one's coverage
+                                                    min(scores[name][chosen]["within_2sigma"], 0.999))
+                for name in ("test", "rm_test")}
+cal_rows = [[name, m,
+             f"{100 * s['within_1sigma']:.1f} %", f"{100 * s['within_2sigma']:.1f} %", f"{s['width_2sigma_mean_m']:.3f}",
+             f"{s['nll']:.3f}", f"{s['crps_m']:.4f}"]
+            for name in ("validation", "test", "rm_test") for m, s in scores[name].items()]
+print(f"chosen on validation: {chosen}")
+for r in cal_rows:
+    print(" | ".join(r))
+
+# %%
+CAL_COLOURS = {"common": "0.45", "map": "tab:orange", "model": "tab:blue", "conformal": "tab:red"}
+fig, axs = plt.subplots(1, 3, figsize=(16, 5), layout="constrained")
+ax = axs[0]
+ax.plot([0, 1], [0, 1], "k:", lw=1, label="calibrated")
+for m in ("common", "map", "model"):
+    for name, style in (("test", "o-"), ("rm_test", "s--")):
+        s = scores[name][m]
+        ax.plot(s["expected"], s["observed"], style, color=CAL_COLOURS[m], ms=4,
+                label=f"{m}, {'UR test' if name == 'test' else 'RM tile'}")
+for name, marker in (("test", "o"), ("rm_test", "s")):
+    s = scores[name]["conformal"]
+    ax.plot([s["expected_1sigma"], s["expected_2sigma"]], [s["within_1sigma"], s["within_2sigma"]], marker,
+            color=CAL_COLOURS["conformal"], ms=8, label=f"conformal, {'UR test' if name == 'test' else 'RM tile'}")
+ax.set(xlabel="expected coverage erf(k / √2)", ylabel="observed share of cells with |error| ≤ k std",
+       title="reliability on cells not fitted on", xlim=(0, 1), ylim=(0, 1), aspect="equal")
+ax.legend(fontsize=7, loc="upper left")
+xs = np.arange(len(calibration.METHODS))
+for ax, key, title in ((axs[1], "width_2sigma_mean_m", "mean 2-std interval width (m)"), (axs[2], "crps_m", "CRPS (m)")):
+    for off, name in ((-0.2, "test"), (0.2, "rm_test")):
+        ax.bar(xs + off, [scores[name][m][key] for m in calibration.METHODS], 0.4,
+               color=[CAL_COLOURS[m] for m in calibration.METHODS], alpha=1.0 if name == "test" else 0.45, edgecolor="k")
+    ax.set_xticks(xs, [m + (" (chosen)" if m == chosen else "") for m in calibration.METHODS])
+    ax.set(title=f"{title}: left UR test region, right (pale) RM tile")
+fig.suptitle(f"Calibrated per-cell std of Ours' map: fitted on {region_meta['fit']['cells']} cells, chosen on "
+             f"{region_meta['validation']['cells']}, tested on {region_meta['test']['cells']} (UR) and "
+             f"{region_meta['rm_test']['cells']} (RM) ({CFG.preset} preset)")
+t = scores["test"]
+cal_verdicts = {
+    "ours: calibrated std covers 68.3 +- 2 / 95.4 +- 1.5 % of the UR test cells at 1 / 2 std": meets(t[chosen]),
+    "ours: calibrated 2-std interval narrower than the common std's at equal coverage":
+        t[chosen]["width_2sigma_mean_m"] < common_width["test"],
+    "ours: calibrated std has a lower NLL or CRPS than the common std":
+        t[chosen]["nll"] < t["common"]["nll"] or t[chosen]["crps_m"] < t["common"]["crps_m"],
+}
+figures.save_figure(fig, "fig09_layer_errors_calibrated", {
+    "scores": scores, "chosen": chosen, "candidates_on_validation": candidates, "tolerance": {f"{kk:g}": v for kk, v in CAL_TOL.items()},
+    "common_width_at_chosen_coverage_m": common_width, "regions": region_meta, "fitted": {m: c.describe() for m, c in fitted.items()}, "features": list(calibration.FEATURES),
+    "rows": cal_rows, "header": ["region", "method", "within 1 std", "within 2 std", "2-std width (m)", "NLL", "CRPS (m)"],
+    "verdicts": cal_verdicts, "samples": N_RUNS}, CFG)
+print(cal_verdicts)
 
 # %% [markdown]
 # ## Check: the paper's claim
