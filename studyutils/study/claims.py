@@ -325,6 +325,26 @@ CLAIMS = [
                               if m in ("ours", "lidiff")),
           _v("fig09_layer_errors_calibration", "ours: fusing with the diffusion spread lowers the map's depth error"),
           "fig09_layer_errors"),
+    Claim("(beyond the paper)", "a calibrated per-cell std of Ours' map (fitted on one region, chosen on a "
+          "second) covers 68.3 +- 2 / 95.4 +- 1.5 % of a third region's cells at 1 / 2 std", "-",
+          lambda g: (lambda d: f"{d['chosen']}: {100 * d['scores']['test'][d['chosen']]['within_1sigma']:.1f} / "
+                               f"{100 * d['scores']['test'][d['chosen']]['within_2sigma']:.1f} % (UR test), "
+                               f"{100 * d['scores']['rm_test'][d['chosen']]['within_1sigma']:.1f} / "
+                               f"{100 * d['scores']['rm_test'][d['chosen']]['within_2sigma']:.1f} % (RM tile); map's own "
+                               f"{100 * d['scores']['test']['map']['within_1sigma']:.1f} / "
+                               f"{100 * d['scores']['test']['map']['within_2sigma']:.1f} %")(g("fig09_layer_errors_calibrated")),
+          _v("fig09_layer_errors_calibrated",
+             "ours: calibrated std covers 68.3 +- 2 / 95.4 +- 1.5 % of the UR test cells at 1 / 2 std"), "fig09_layer_errors"),
+    Claim("(beyond the paper)", "the calibrated std beats one common std on the test region: a narrower 2-std "
+          "interval at equal coverage and a lower NLL or CRPS", "-",
+          lambda g: (lambda d: f"2-std width {d['scores']['test'][d['chosen']]['width_2sigma_mean_m']:.3f} vs "
+                               f"{d['common_width_at_chosen_coverage_m']['test']:.3f} m, CRPS "
+                               f"{d['scores']['test'][d['chosen']]['crps_m']:.4f} vs {d['scores']['test']['common']['crps_m']:.4f} m, "
+                               f"NLL {d['scores']['test'][d['chosen']]['nll']:.3f} vs {d['scores']['test']['common']['nll']:.3f}")(
+                                   g("fig09_layer_errors_calibrated")),
+          lambda g: _all(g, "fig09_layer_errors_calibrated", (
+              "ours: calibrated 2-std interval narrower than the common std's at equal coverage",
+              "ours: calibrated std has a lower NLL or CRPS than the common std")), "fig09_layer_errors"),
     Claim("(beyond the paper)", "closed loop (sonar -> Ours -> map -> MPPI, unmapped tile): every run "
           "reaches the goal without a collision", "-",
           lambda g: ", ".join(f"{m} {s['n_reached']}/{s['n_runs']}" for m, s in g("closed_loop")["table"].items())
