@@ -10,6 +10,9 @@ BAG, and the mapped points as LAS/LAZ or PLY::
     smap = survey_map(survey, recon, parts="map.nc.parts")    # SurveyMap: grid layers, cloud
     write_map(smap, "map.nc")                                 # or .tif / .bag
 
+Opening the survey and planning its grid are :mod:`studyutils.nav.mapinputs`'s, writing the
+grid :mod:`studyutils.nav.mapwriter`'s; this module maps the frames, and re-exports their names.
+
 The survey (:func:`open_survey`). Every sonar file is drawn on one projected grid: the UTM zone
 of the first file's first position, or the CRS the user names (:mod:`studyutils.io.crs`), with
 the local frames relative to the first position, so the files of a survey mosaic into one
@@ -43,227 +46,34 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import shutil
 from collections import deque
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from studyutils.io import frames as fio, rasters
-from studyutils.io.crs import GridProjection
-from studyutils.io.frames import SONAR_KINDS
-from studyutils.io.framing import TrainingFrame
+from studyutils.io import frames as fio
 from studyutils.nav import gridding
+from studyutils.nav.mapinputs import (DATALIST_SUFFIXES, MAX_CELLS, SONAR_SUFFIXES, Survey, expand_inputs, open_survey,
+                                      plan_grid, resolution_for)
+from studyutils.nav.mapwriter import FORMATS, SurveyMap, to_dataset, write_map
 from studyutils.nav.elevation import plane_fit
 from studyutils.nav.occupancy import OctoMapOccupancy
 from studyutils.nav.ptm import PTMConfig
 from studyutils.recon.checkpoint import load_checkpoint
 from studyutils.recon.survey import iter_survey
 from studyutils.recon.uncertainty import check_samples
-from studyutils.sim.dataset import training_frame
 from studyutils.sim.sonar import SonarConfig, range_sigma
-from studyutils.study.config import get_preset
-from studyutils.study.paths import atomic_path
 
 METHODS = ("diffusion", "raw")
-MAX_CELLS = 4000 * 4000
-"""Largest grid (cells) a map may take: about 16 bytes a cell in each of ten layers (2.6 GB)."""
-SONAR_SUFFIXES = (".xtf", ".gsf", ".all", ".mb121", ".npz", ".ply", ".pcd")
-"""File names a folder input picks up (each is then recognised by content)."""
-DATALIST_SUFFIXES = (".txt", ".datalist", ".mb-1", ".list")
-"""A text file of input paths, one per line (MB-System's datalist: a path, optionally a format
-and a weight after it; ``#`` starts a comment; relative paths are relative to the list)."""
 VARIANCE_FLOOR_M2 = 2.5e-3
 """Added to every reconstructed point's variance (the navigation map's ``variance_floor_m2``)."""
-
-
-def resolution_for(depth_m: float) -> float:
-    """The default cell size for a survey at ``depth_m``: the largest of 1, 2 and 5 x 10^k that is
-    at most 5 % of the depth, and never below the paper's 0.5 m (10 m of water: 0.5 m; 200 m:
-    10 m; 1,700 m: 50 m). A multibeam's footprint grows with depth (about 1.7 % of the depth per
-    degree of beam width), and so must the cell for it to hold soundings."""
-    target = 0.05 * float(depth_m)
-    if not (target > 0.5):
-        return 0.5
-    k = math.floor(math.log10(target))
-    return float(max(m * 10.0 ** k for m in (1, 2, 5) if m * 10.0 ** k <= target + 1e-12))
-
-
-def expand_inputs(inputs) -> list[Path]:
-    """The files of ``inputs`` (paths of files, folders or datalists), in order, each once.
-
-    A folder gives its files with a :data:`SONAR_SUFFIXES` suffix, sorted by name; a datalist
-    (:data:`DATALIST_SUFFIXES`) its listed paths. Raises FileNotFoundError for a missing path
-    and ValueError for an empty folder or list.
-    """
-    out: list[Path] = []
-    for item in [inputs] if isinstance(inputs, (str, Path)) else inputs:
-        path = Path(item)
-        if path.is_dir():
-            found = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in SONAR_SUFFIXES)
-            if not found:
-                raise ValueError(f"input folder {path} holds no sonar or frame file ({', '.join(SONAR_SUFFIXES)})")
-            out.extend(found)
-        elif path.suffix.lower() in DATALIST_SUFFIXES and path.is_file():
-            listed = []
-            for line in path.read_text(errors="replace").splitlines():
-                text = line.split("#", 1)[0].strip()
-                if text:
-                    p = Path(text.split()[0])
-                    listed.append(p if p.is_absolute() else path.parent / p)
-            if not listed:
-                raise ValueError(f"datalist {path} lists no file")
-            out.extend(expand_inputs(listed))
-        elif not path.exists():
-            raise FileNotFoundError(f"input {path} does not exist")
-        else:
-            out.append(path)
-    seen, unique = set(), []
-    for p in out:
-        key = p.resolve()
-        if key not in seen:
-            seen.add(key)
-            unique.append(p)
-    return unique
-
-
-@dataclass
-class Survey:
-    """The files of a survey, opened on one grid.
-
-    ``sources``: one :class:`~studyutils.io.frames.FrameSource` per file; ``crs``: their
-    :class:`~studyutils.io.crs.GridProjection` (None for npz / PLY frames in local metres);
-    ``origin_ne``: the (northing, easting) the frames are relative to; ``extent_ne``: (north min,
-    north max, east min, east max) of every sounding, local metres; ``depth_m``: the median
-    sounding depth; ``train``: the :class:`~studyutils.io.framing.TrainingFrame` the sonar files'
-    frames were cut to match.
-    """
-
-    sources: list
-    crs: object
-    origin_ne: tuple
-    extent_ne: tuple
-    depth_m: float
-    train: TrainingFrame | None = None
-
-    @property
-    def n_frames(self) -> int:
-        return sum(s.n_frames for s in self.sources)
-
-    @property
-    def sonar(self) -> bool:
-        return all(s.kind in SONAR_KINDS for s in self.sources)
-
-
-def _frames_extent(source) -> tuple[tuple, float]:
-    """Extent and median depth of an npz / cloud source, from its frames (held in memory)."""
-    lo, hi, depths = np.full(3, np.inf), np.full(3, -np.inf), []
-    for pts, pose, _ in source.frames():
-        w = pts @ pose[:3, :3].T + pose[:3, 3]
-        lo, hi = np.minimum(lo, w.min(0)), np.maximum(hi, w.max(0))
-        depths.append(np.median(w[:, 2]))
-    return (float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1])), float(np.median(depths))
-
-
-def open_survey(inputs, *, crs=None, scale: float | None = None, pings_per_frame: int | None = None,
-                train=None, max_frames: int | None = None, min_points: int = 16) -> Survey:
-    """Open every file of ``inputs`` (:func:`expand_inputs`) on one grid (see the module doc).
-
-    ``scale`` / ``pings_per_frame``: the frame rule's numbers for every file (None: chosen per
-    file from its own geometry); ``train``: the :class:`~studyutils.io.framing.TrainingFrame`
-    to match (default the full preset's URTerrain-like frame,
-    :func:`studyutils.sim.dataset.training_frame`); ``max_frames``: the first frames of the
-    survey only.
-    """
-    train = train or training_frame(get_preset("full"))
-    paths = expand_inputs(inputs)
-    sources, proj, origin = [], None, None
-    for path in paths:
-        src = fio.open_frames(path, pings_per_frame=pings_per_frame, scale=scale, min_points=min_points,
-                              crs=proj if proj is not None else crs, origin_ne=origin, train=train)
-        if src.kind in fio.SONAR_KINDS:
-            if proj is None:
-                proj, origin = src.crs, src.origin_ne
-        sources.append(src)
-    kinds = {s.kind in fio.SONAR_KINDS for s in sources}
-    if len(kinds) > 1:
-        raise ValueError("a survey mixes sonar files with npz / PLY frames; map them apart (their frames "
-                         "share no georeference)")
-    if max_frames is not None:
-        if max_frames < 1:
-            raise ValueError(f"max frames must be at least 1, got {max_frames}")
-        kept, left = [], max_frames
-        for src in sources:
-            if left <= 0:
-                break
-            if src.n_frames > left:
-                src = fio.open_frames(src.path, pings_per_frame=pings_per_frame, scale=scale, min_points=min_points,
-                                      max_frames=left, crs=proj if proj is not None else crs, origin_ne=origin,
-                                      train=train)
-            kept.append(src)
-            left -= src.n_frames
-        sources = kept
-    extents, depths = [], []
-    for src in sources:
-        if src.extent_ne is not None:
-            extents.append(src.extent_ne)
-            depths.append(src.depth_median_m)
-        else:
-            ext, dep = _frames_extent(src)
-            extents.append(ext)
-            depths.append(dep)
-    e = np.array(extents)
-    extent = (float(e[:, 0].min()), float(e[:, 1].max()), float(e[:, 2].min()), float(e[:, 3].max()))
-    if crs is not None and proj is None:
-        proj = GridProjection.for_positions(np.zeros(1), np.zeros(1), crs)  # frames already in this CRS
-        origin = (0.0, 0.0)
-    return Survey(sources, proj, origin or (0.0, 0.0), extent, float(np.median(depths)), train)
-
-
-def plan_grid(survey: Survey, resolution_m: float | None = None, margin_m: float = 2.0) -> gridding.Grid:
-    """The grid of the survey's extent, on multiples of the cell size, in the CRS's coordinates
-    (easting, northing); refused (ValueError) over :data:`MAX_CELLS` cells, before any work."""
-    res = resolution_for(survey.depth_m) if resolution_m is None else float(resolution_m)
-    if not (res > 0 and math.isfinite(res)):
-        raise ValueError(f"resolution must be a positive number of metres, got {resolution_m}")
-    if not (margin_m >= 0 and math.isfinite(margin_m)):
-        raise ValueError(f"margin must be a non-negative number of metres, got {margin_m}")
-    n0, e0 = survey.origin_ne
-    ext = survey.extent_ne
-    grid = gridding.Grid.covering((ext[0] + n0, ext[1] + n0, ext[2] + e0, ext[3] + e0), res, margin_m)
-    if grid.nx * grid.ny > MAX_CELLS:
-        raise ValueError(f"the survey spans {grid.nx * res:.0f} m x {grid.ny * res:.0f} m: {grid.nx} x {grid.ny} cells "
-                         f"at {res:g} m is over {MAX_CELLS} cells; choose a coarser --resolution or fewer files")
-    return grid
 
 
 def sounding_variance(depth_below_m: np.ndarray) -> np.ndarray:
     """Variance (m^2) of a sounding at ``depth_below_m`` under the sensor: the study sonar's range
     std (:func:`studyutils.sim.sonar.range_sigma`) at that range (a flat-seabed nadir model)."""
     return range_sigma(SonarConfig(), np.abs(np.asarray(depth_below_m, np.float64))) ** 2
-
-
-@dataclass
-class SurveyMap:
-    """A survey's grid and what went into it: ``grid`` (:class:`~studyutils.nav.gridding.Grid`),
-    ``layers`` (:class:`~studyutils.nav.gridding.CellLayers`), ``slope`` and ``roughness`` (ny, nx),
-    ``occupancy`` (ny, nx) or None, ``cloud`` (N, 3) the mapped points as (easting, northing,
-    depth), ``cloud_variance`` (N,) m^2, ``cloud_measured`` (N,) bool (all three None unless kept), ``crs`` (GridProjection or
-    None), ``attrs`` (what the file says of the map)."""
-
-    grid: gridding.Grid
-    layers: gridding.CellLayers
-    slope: np.ndarray
-    roughness: np.ndarray
-    occupancy: np.ndarray | None
-    cloud: np.ndarray | None
-    cloud_variance: np.ndarray | None
-    cloud_measured: np.ndarray | None
-    crs: object
-    n_frames: int
-    attrs: dict = field(default_factory=dict)
 
 
 PARTS_FORMAT = 2
@@ -562,109 +372,6 @@ def _plane_layers(depth: np.ndarray, resolution_m: float) -> tuple[np.ndarray, n
     return slope, rough
 
 
-def _crop(smap: SurveyMap) -> tuple[slice, slice]:
-    seen = np.isfinite(smap.layers.depth) | (smap.layers.measured > 0)
-    rows, cols = np.flatnonzero(seen.any(1)), np.flatnonzero(seen.any(0))
-    return slice(int(rows[0]), int(rows[-1]) + 1), slice(int(cols[0]), int(cols[-1]) + 1)
-
-
-def to_dataset(smap: SurveyMap, attrs: dict | None = None, crop: bool = True):
-    """The map as an :class:`xarray.Dataset` with CF-1.8 metadata (see the module doc)."""
-    import xarray as xr
-
-    grid, lay = smap.grid, smap.layers
-    rs, cs = _crop(smap) if crop else (slice(None), slice(None))
-    f32 = lambda a: np.asarray(a[rs, cs], dtype=np.float32)  # noqa: E731
-    i32 = lambda a: np.asarray(a[rs, cs], dtype=np.int32)  # noqa: E731
-    dims = ("y", "x")
-    geo = {"grid_mapping": "crs"} if smap.crs is not None else {}
-    sea = str(smap.attrs.get("vertical_reference", "")).startswith("the transducer")
-    std_name = (lambda name, mod="": {"standard_name": f"{name} {mod}".strip()} if sea else {})  # noqa: E731
-    data = {
-        "depth": (dims, f32(lay.depth), {**std_name("sea_floor_depth_below_sea_surface"),
-                                         "long_name": "seabed depth (robust cell estimate)", "units": "m",
-                                         "positive": "down", "ancillary_variables": "depth_std hits",
-                                         "comment": f"positive down below {smap.attrs.get('vertical_reference')}",
-                                         **geo}),
-        "depth_std": (dims, f32(lay.depth_std), {**std_name("sea_floor_depth_below_sea_surface", "standard_error"),
-                                                 "long_name": "standard error of the cell's depth", "units": "m",
-                                                 **geo}),
-        "hits": (dims, i32(lay.hits), {**std_name("sea_floor_depth_below_sea_surface", "number_of_observations"),
-                                       "long_name": "points in the cell's estimate (after the outlier gate)",
-                                       "units": "1", **geo}),
-        "measured": (dims, i32(lay.measured), {"long_name": "sonar soundings in the cell (before the gate)",
-                                               "units": "1", **geo}),
-        "reconstructed": (dims, i32(lay.reconstructed),
-                          {"long_name": "reconstructed points in the cell's estimate", "units": "1", **geo}),
-        "slope": (dims, f32(smap.slope), {"long_name": "seabed slope, arctan of the plane-fit gradient over 5 x 5 "
-                                                       "cells", "units": "rad", **geo}),
-        "roughness": (dims, f32(smap.roughness),
-                      {"long_name": "RMS vertical residual of the plane fit over 5 x 5 cells", "units": "m", **geo}),
-    }
-    if smap.occupancy is not None:
-        data["occupancy"] = (dims, f32(smap.occupancy),
-                             {"long_name": "OctoMap occupancy probability of the voxel at the cell's depth",
-                              "units": "1", "valid_min": np.float32(0.0), "valid_max": np.float32(1.0), **geo})
-    what = "in the CRS" if smap.crs is not None else "in the survey's local frame"
-    coords = {
-        "x": ("x", grid.x[cs], {"long_name": f"easting of the cell centre {what}",
-                                "standard_name": "projection_x_coordinate", "units": "m", "axis": "X"}),
-        "y": ("y", grid.y[rs], {"long_name": f"northing of the cell centre {what}",
-                                "standard_name": "projection_y_coordinate", "units": "m", "axis": "Y"}),
-    }
-    meta = {"Conventions": "CF-1.8",
-            "title": "Survey grid (depth, its standard error, hits, slope, roughness)",
-            "source": "studyutils (reproduction of 'Spatial-temporal Diffusion Model for Underwater Scene "
-                      "Reconstruction with Application to AUV Navigation')",
-            "resolution_m": grid.resolution_m}
-    for key, value in {**smap.attrs, **(attrs or {})}.items():
-        meta[key] = value if isinstance(value, (str, int, float, np.integer, np.floating)) else str(value)
-    ds = xr.Dataset({k: xr.Variable(*v) for k, v in data.items()},
-                    coords={k: xr.Variable(*v) for k, v in coords.items()}, attrs=meta)
-    if smap.crs is not None:
-        ds["crs"] = xr.Variable((), np.int32(0), smap.crs.cf_attrs())
-    return ds
-
-
-FORMATS = {".nc": "netcdf", ".tif": "geotiff", ".tiff": "geotiff", ".bag": "bag"}
-"""Grid formats by suffix."""
-
-
-def write_map(smap: SurveyMap, dest, attrs: dict | None = None, cloud=None) -> Path:
-    """Write the grid to ``dest`` (format by suffix: :data:`FORMATS`) and optionally the mapped
-    points to ``cloud`` (.las / .laz / .ply: :func:`studyutils.io.rasters.write_points`, z up, the
-    CRS inside or beside). Both go to temporary names first: an error leaves no file."""
-    dest = Path(dest)
-    fmt = FORMATS.get(dest.suffix.lower())
-    if fmt is None:
-        raise ValueError(f"output {dest}: the suffix must be one of {', '.join(FORMATS)}")
-    ds = to_dataset(smap, attrs)
-
-    def grid_file():
-        if fmt == "geotiff":
-            rasters.write_geotiff(ds, dest)
-        elif fmt == "bag":
-            rasters.write_bag(ds, dest)
-        else:
-            encoding = {name: {"_FillValue": np.float32(np.nan)} for name in ds.data_vars
-                        if ds[name].dtype == np.float32}
-            encoding.update({name: {"_FillValue": None} for name in ds.data_vars if ds[name].dtype != np.float32})
-            encoding.update({c: {"_FillValue": None} for c in ds.coords})
-            with atomic_path(dest) as tmp:
-                ds.to_netcdf(tmp, engine="scipy", encoding=encoding)
-
-    if cloud is None:
-        grid_file()
-    else:
-        if smap.cloud is None:
-            raise ValueError("the map kept no points (survey_map(keep_cloud=False)): no cloud to write")
-        crs = smap.crs.crs if smap.crs is not None else None
-        las = Path(cloud).suffix.lower() in (".las", ".laz")
-        rasters.write_points(cloud, smap.cloud, crs=crs, variance=smap.cloud_variance,
-                             measured=smap.cloud_measured if las else None)
-        try:
-            grid_file()
-        except BaseException:
-            Path(cloud).unlink(missing_ok=True)
-            raise
-    return dest
+__all__ = ["DATALIST_SUFFIXES", "FORMATS", "MAX_CELLS", "METHODS", "SONAR_SUFFIXES", "Parts", "Survey", "SurveyMap",
+           "expand_inputs", "manifest_for", "open_survey", "plan_grid", "resolution_for", "sounding_variance",
+           "survey_map", "to_dataset", "write_map"]
