@@ -51,8 +51,9 @@
 #
 # **Runtime:** quick about 40 s and full about 20 s with the reconstructions cached by
 # `fig07_fig08_global_ptm` (else add that notebook's first-run reconstruction time) and the
-# S = 4 runs of LiDiff and Ours on 6 (quick) / 12 (full) frames cached; the first full run adds
-# about 5 min for those runs. 2 cores.
+# S = 4 runs of LiDiff and Ours on 6 (quick) / 12 (full) frames of five regions cached. A full
+# run with nothing cached (the two navigation surveys built, every reconstruction and run
+# afresh) took 20 min on a 2-core machine shared with two other runs.
 
 # %% tags=["parameters"]
 QUICK: bool = False
