@@ -207,7 +207,6 @@ def test_training_exports_and_resumes_with_a_larger_budget(tmp_path):
         train.train(other, "ur", out_dir=tmp_path / "run", export_dir=tmp_path, progress=False, tag="t")
 
 
-
 def test_training_validates_on_validation_frames_and_exports_the_best_weights(tmp_path):
     """Train as long as validation improves: the score is the model's mean CD on validation frames
     (the same number methods.validation_score gives for the weights it kept)."""

@@ -83,7 +83,6 @@ def test_training_exports_a_loadable_checkpoint_and_resumes_with_more_steps(meth
         upsamplers.load(ckpt, expect=get_preset("full"))
 
 
-
 def test_training_validates_and_exports_the_best_weights(tmp_path):
     from dataclasses import replace
 

@@ -89,7 +89,6 @@ def default_device() -> torch.device:
     return torch.device("cpu")
 
 
-
 def payload(cfg: StudyConfig, meta: dict) -> dict:
     """A diffusion checkpoint's payload apart from the weights: format, config, variant, meta, code version."""
     return {"format": CHECKPOINT_FORMAT, "config": to_dict(cfg), "variant": cfg.model.variant,
@@ -156,7 +155,6 @@ def load_checkpoint(path, expect: StudyConfig | None = None, fields: tuple = ("m
     return recon, cfg, payload
 
 
-
 def init_meta(path: Path) -> dict:
     """What a fine-tuned checkpoint records of the checkpoint its weights started from."""
     path = Path(path)
@@ -165,7 +163,6 @@ def init_meta(path: Path) -> dict:
     return {"file": path.name, "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
             "family": meta.get("family"), "steps": meta.get("step"), "train_s": meta.get("train_s"),
             "dataset_key": meta.get("dataset_key")}
-
 
 
 def shipped_checkpoint(family: str, variant: str, preset: str = "full", tag: str = "") -> Path:
