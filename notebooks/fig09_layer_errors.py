@@ -47,7 +47,9 @@
 # `fig09_layer_errors_table.png`, `fig09_layer_errors_calibration.png` (beyond the paper: the
 # reliability diagram and the depth error with and without uncertainty weighting for Ours,
 # LiDiff, Mid-I and raw), `fig09_layer_errors_calibrated.png` (the calibrated per-cell std on
-# cells it was not fitted on), each with its `.json` (statistics, region, verdicts).
+# cells it was not fitted on), each with its `.json` (statistics, region, verdicts), and
+# `fig09_layer_errors_fusion.json` (the depth error of the map fused with calibrated point
+# variances).
 #
 # **Runtime:** quick about 40 s and full about 20 s with the reconstructions cached by
 # `fig07_fig08_global_ptm` (else add that notebook's first-run reconstruction time) and the
@@ -337,21 +339,26 @@ def region_frames(fam, frac):
     return ids[np.sort(near_)], point
 
 
-def region_cells(fam, ids):
+region_inputs = {}
+
+
+def region_cells(name, fam, ids):
     nv = navs[fam]
     cfg_f = ptm.PTMConfig.from_tile(nv.tile, occupancy_backend="none")
     pts, spread = mapstats.spread_frames("ours", nv.frames, ids, CFG, N_RUNS, train_family=fam, seed=SEED, progress=True)
     var = [v + cfg_f.variance_floor_m2 for v in spread]
     raw = [nv.frames.points[i].astype(np.float64) for i in ids]
+    region_inputs[name] = {"family": fam, "points": pts, "spread": spread, "variance": var, "raw": raw,
+                           "poses": nv.frames.poses[ids], "config": cfg_f}
     return calibration.cell_data(pts, nv.frames.poses[ids], var, raw, cfg_f, truths[fam])
 
 
 regions, region_meta = {}, {}
 for name, (fam, frac) in REGION_CENTRES.items():
     ids, point = region_frames(fam, frac)
-    regions[name] = region_cells(fam, ids)
+    regions[name] = region_cells(name, fam, ids)
     region_meta[name] = {"family": fam, "point_north_east_m": point.tolist(), "frames": ids.tolist()}
-regions["test"] = region_cells("ur", unc_idx)  # the frames of the uncertainty maps above (cached runs)
+regions["test"] = region_cells("test", "ur", unc_idx)  # the frames of the uncertainty maps above (cached runs)
 region_meta["test"] = {"family": "ur", "frames": unc_idx.tolist(), "point_north_east_m": poses[k, :2, 3].tolist()}
 fit_mask = regions["fit"].mask()
 for name in ("validation", "test"):  # no cell of the fitting map is scored on the UR tile
@@ -427,6 +434,48 @@ figures.save_figure(fig, "fig09_layer_errors_calibrated", {
     "rows": cal_rows, "header": ["region", "method", "within 1 std", "within 2 std", "2-std width (m)", "NLL", "CRPS (m)"],
     "verdicts": cal_verdicts, "samples": N_RUNS}, CFG)
 print(cal_verdicts)
+
+# %% [markdown]
+# ### Fusion with calibrated point variances
+# The cell std above says how far to trust the map; the fusion itself weights each point by its
+# variance. Here each reconstructed point gets a variance from a model fitted, on the fitting
+# region's points, to their depth errors against the true seabed (`calibration.fit_point_variance`:
+# log sigma^2 linear in the point's diffusion spread, its distance to the nearest sonar return of
+# its frame and its depth below the sensor). The test regions' points are fused three ways: with
+# their diffusion spread (as above), with one common variance, and with the calibrated one; the
+# depth error against the true seabed on the cells all three maps hold, and on the relief (the
+# tenth of those cells with the steepest true slope).
+
+# %%
+fit_in = region_inputs["fit"]
+point_feats = {name: calibration.point_features(r["points"], r["poses"], r["spread"], r["raw"])
+               for name, r in region_inputs.items()}
+point_model = calibration.fit_point_variance(fit_in["points"], fit_in["poses"], point_feats["fit"],
+                                             navs["ur"].surface.depth_at, seed=SEED)
+truth_layers = {"ur": truth, "rm": ptm.TerrainMap.from_surface(navs["rm"].surface, region_inputs["rm_test"]["config"]).layers()}
+fusion_cal = {}
+for name in ("test", "rm_test"):
+    r = region_inputs[name]
+    mean_var = float(np.mean(np.concatenate(r["variance"])))
+    sets = {"diffusion spread": r["variance"], "one common variance": [np.full(len(v), mean_var) for v in r["variance"]],
+            "calibrated": [point_model.variance(f) for f in point_feats[name]]}
+    keep = ~fit_mask if r["family"] == "ur" else None
+    fusion_cal[name] = calibration.fusion_errors(r["points"], r["poses"], sets, r["config"], truth_layers[r["family"]],
+                                                 cells=keep)
+    print(name, {k: v for k, v in fusion_cal[name].items()})
+print(point_model.describe())
+t = fusion_cal["test"]
+fusion_verdicts = {
+    "ours: fusing with calibrated point variances lowers the depth error on the UR test cells":
+        t["calibrated"]["mean_abs_m"] < min(t["diffusion spread"]["mean_abs_m"], t["one common variance"]["mean_abs_m"]),
+    "ours: fusing with calibrated point variances lowers the depth error on the UR test relief":
+        t["calibrated"]["relief_mean_abs_m"] < min(t["diffusion spread"]["relief_mean_abs_m"],
+                                                  t["one common variance"]["relief_mean_abs_m"]),
+}
+figures.save_numbers("fig09_layer_errors_fusion", {"fusion": fusion_cal, "point_model": point_model.describe(),
+                                                  "point_features": list(calibration.POINT_FEATURES),
+                                                  "verdicts": fusion_verdicts}, CFG)
+print(fusion_verdicts)
 
 # %% [markdown]
 # ## Check: the paper's claim

@@ -90,3 +90,29 @@ def test_bad_input_is_refused():
     cfg = PTMConfig(x0_m=0, y0_m=0, size_m=10, resolution_m=1, occupancy_backend="none")
     with pytest.raises(ValueError, match="one pose"):
         cal.cell_data([], np.zeros((0, 4, 4)), [], [], cfg, np.zeros((10, 10)))
+
+
+def test_point_variances_fitted_on_the_errors_lower_the_fused_depth_error():
+    """Two frames cover the same cells with the same diffusion spread: one's points lie among its
+    sonar returns (2 cm of noise), the other's far from any (30 cm). Fused with the fitted point
+    variances the map is closer to the truth than with the spread alone."""
+    cfg = PTMConfig(x0_m=0, y0_m=0, size_m=20, resolution_m=1, occupancy_backend="none",
+                    mahalanobis_threshold=float("inf"))
+    rng = np.random.default_rng(0)
+    pose = np.eye(4)
+    pose[2, 3] = -20.0
+    raws = [np.column_stack([rng.uniform(0, 20, (2000, 2)), np.full(2000, 20.0)]),  # returns everywhere
+            np.array([[40.0, 40.0, 20.0]])]                                      # one return, far away
+    frames, spread = [], []
+    for noise in (0.02, 0.3):
+        xy = rng.uniform(0.1, 19.9, (6000, 2))
+        frames.append(np.column_stack([xy, 20.0 + rng.normal(size=6000) * noise]))
+        spread.append(np.full(6000, 0.01))
+    poses = np.stack([pose, pose])
+    feats = cal.point_features(frames, poses, spread, raws)
+    model = cal.fit_point_variance(frames, poses, feats, lambda x, y: np.zeros_like(x))
+    assert model.describe()["coefficients"]["log_return_distance"] > 0.5
+    truth = {"depth": np.zeros((20, 20)), "slope": np.tile(np.linspace(0, 0.3, 20), (20, 1))}
+    out = cal.fusion_errors(frames, poses, {"spread": spread, "fitted": [model.variance(f) for f in feats]}, cfg, truth)
+    assert out["fitted"]["mean_abs_m"] < 0.5 * out["spread"]["mean_abs_m"]
+    assert out["relief_cells"] < out["cells"] and out["relief_slope_min_deg"] > 10

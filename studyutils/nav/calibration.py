@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.ndimage import distance_transform_edt
 from scipy.optimize import minimize
+from scipy.spatial import cKDTree
 from scipy.special import erf
 from scipy.stats import norm
 
@@ -162,8 +163,7 @@ class Calibration:
     fitted_cells: int = 0
 
     def _model_std(self, data: CellData) -> np.ndarray:
-        phi = (data.features - self.centre) / self.scale
-        return np.exp(0.5 * (self.coef[0] + phi @ self.coef[1:]))
+        return np.exp(0.5 * log_variance(data.features, self.centre, self.scale, self.coef))
 
     def half_width(self, data: CellData, k: float) -> np.ndarray:
         """The half-width of the interval at ``k`` std (Gaussian coverage ``expected_coverage(k)``)."""
@@ -194,12 +194,20 @@ class Calibration:
         return out
 
 
-def _fit_model(data: CellData, ridge: float = 1e-3) -> Calibration:
-    centre = data.features.mean(axis=0)
-    scale = data.features.std(axis=0)
+def fit_log_variance(features: np.ndarray, error: np.ndarray, ridge: float = 1e-3):
+    """(centre, scale, coef) of the variance model log sigma^2 = coef[0] + coef[1:] . (f - centre) / scale,
+    fitted to ``error`` (N,) by the mean Gaussian negative log-likelihood (convex in coef; L-BFGS)
+    with a small ridge on the slopes."""
+    features, error = np.asarray(features, np.float64), np.asarray(error, np.float64)
+    if features.ndim != 2 or len(features) != len(error) or len(error) < features.shape[1] + 2:
+        raise ValueError("need (N, F) features and (N,) errors with N > F + 1")
+    if not (np.isfinite(features).all() and np.isfinite(error).all()):
+        raise ValueError("features and errors must be finite")
+    centre = features.mean(axis=0)
+    scale = features.std(axis=0)
     scale = np.where(scale > 0, scale, 1.0)
-    phi = np.column_stack([np.ones(len(data.error)), (data.features - centre) / scale])
-    e2 = data.error ** 2
+    phi = np.column_stack([np.ones(len(error)), (features - centre) / scale])
+    e2 = error ** 2
 
     def nll(b):  # mean Gaussian NLL in the log variance eta = phi b (up to a constant), convex
         eta = phi @ b
@@ -211,7 +219,17 @@ def _fit_model(data: CellData, ridge: float = 1e-3) -> Calibration:
     res = minimize(nll, b0, jac=True, method="L-BFGS-B")
     if not np.isfinite(res.x).all():
         raise ValueError("the variance model did not converge")
-    return Calibration("model", centre=centre, scale=scale, coef=res.x, fitted_cells=len(e2))
+    return centre, scale, res.x
+
+
+def log_variance(features: np.ndarray, centre, scale, coef) -> np.ndarray:
+    """The fitted model's log sigma^2 at ``features`` (N, F)."""
+    return coef[0] + ((np.asarray(features, np.float64) - centre) / scale) @ coef[1:]
+
+
+def _fit_model(data: CellData) -> Calibration:
+    centre, scale, coef = fit_log_variance(data.features, data.error)
+    return Calibration("model", centre=centre, scale=scale, coef=coef, fitted_cells=len(data.error))
 
 
 def fit(method: str, data: CellData) -> Calibration:
@@ -269,3 +287,78 @@ def width_at_coverage(cal: Calibration, data: CellData, coverage: float) -> floa
     std = cal.std(data)
     factor = float(np.quantile(np.abs(data.error) / std, coverage))
     return float(np.mean(2 * factor * std))
+
+
+# ------------------------------------------------------------------ fusion with calibrated point variances
+POINT_FEATURES = ("log_spread_var", "log_return_distance", "log_range")
+"""The per-point features of the point variance model: the point's diffusion spread (m^2), its
+horizontal distance to the nearest sonar return of its frame (m) and its depth below the sensor."""
+
+
+def point_features(frames_points, poses, spread_variances, raw_points) -> list[np.ndarray]:
+    """Per frame an (N_i, len(POINT_FEATURES)) array of each reconstructed point's features."""
+    out = []
+    for pts, pose, var, raw in zip(frames_points, poses, spread_variances, raw_points):
+        w, r = to_world(np.asarray(pts, np.float64), pose), to_world(np.asarray(raw, np.float64), pose)
+        dist = cKDTree(r[:, :2]).query(w[:, :2])[0]
+        depth_below = np.maximum(w[:, 2] - pose[2, 3], 1e-3)
+        out.append(np.column_stack([np.log(np.asarray(var, np.float64) + 1e-8), np.log1p(dist), np.log(depth_below)]))
+    return out
+
+
+@dataclass
+class PointVariance:
+    """A fitted per-point variance model (:func:`fit_point_variance`): ``variance(features)`` in m^2."""
+
+    centre: np.ndarray
+    scale: np.ndarray
+    coef: np.ndarray
+    fitted_points: int
+
+    def variance(self, features: np.ndarray) -> np.ndarray:
+        return np.exp(log_variance(features, self.centre, self.scale, self.coef))
+
+    def describe(self) -> dict:
+        return {"fitted_points": self.fitted_points,
+                "coefficients": dict(zip(("intercept",) + POINT_FEATURES, map(float, self.coef)))}
+
+
+def fit_point_variance(frames_points, poses, features, true_depth_at, max_points: int = 200_000,
+                       seed: int = 0) -> PointVariance:
+    """Fit log sigma^2 of a reconstructed point's depth error (its world depth minus the true
+    seabed's at its position, ``true_depth_at(x, y)``) on ``features`` (:func:`point_features`),
+    over at most ``max_points`` points drawn at random."""
+    world = np.concatenate([to_world(np.asarray(p, np.float64), T) for p, T in zip(frames_points, poses)])
+    feats = np.concatenate(features)
+    if len(feats) != len(world):
+        raise ValueError("one feature row per point")
+    keep = np.random.default_rng(seed).permutation(len(world))[:max_points]
+    world, feats = world[keep], feats[keep]
+    err = world[:, 2] - np.asarray(true_depth_at(world[:, 0], world[:, 1]), np.float64)
+    ok = np.isfinite(err)
+    centre, scale, coef = fit_log_variance(feats[ok], err[ok])
+    return PointVariance(centre, scale, coef, int(ok.sum()))
+
+
+def fusion_errors(frames_points, poses, variance_sets: dict, config: PTMConfig, truth: dict,
+                  relief_quantile: float = 0.9, cells: np.ndarray | None = None) -> dict:
+    """The map of the same points fused with each variance set of ``variance_sets`` (name -> per
+    frame (N_i,) m^2), its depth error against ``truth`` (the true map's layers) on the cells
+    every map and the truth hold (and ``cells``, if given): all of them, and the relief (the cells
+    whose true slope is in the top ``1 - relief_quantile``)."""
+    maps = {name: build_map(frames_points, poses, config, variances=list(v)).layers() for name, v in variance_sets.items()}
+    common = np.isfinite(truth["depth"]) & np.isfinite(truth["slope"])
+    for lay in maps.values():
+        common &= lay["valid"]
+    if cells is not None:
+        common &= cells
+    if not common.any():
+        raise ValueError("the maps share no cell with the truth")
+    relief = common & (truth["slope"] >= np.quantile(truth["slope"][common], relief_quantile))
+    out = {"cells": int(common.sum()), "relief_cells": int(relief.sum()),
+           "relief_slope_min_deg": float(np.degrees(truth["slope"][relief].min()))}
+    for name, lay in maps.items():
+        err = np.abs(lay["depth"] - truth["depth"])
+        out[name] = {"mean_abs_m": float(err[common].mean()), "relief_mean_abs_m": float(err[relief].mean()),
+                     "p95_abs_m": float(np.percentile(err[common], 95))}
+    return out

@@ -337,6 +337,16 @@ CLAIMS = [
           lambda g: _all(g, "fig09_layer_errors_calibrated", (
               "ours: calibrated 2-std interval narrower than the common std's at equal coverage",
               "ours: calibrated std has a lower NLL or CRPS than the common std")), "fig09_layer_errors"),
+    Claim("(beyond the paper)", "fusing Ours' points with calibrated point variances (fitted on another region) "
+          "lowers the map's depth error on the test region, and on its relief", "-",
+          lambda g: (lambda f: f"all cells {f['calibrated']['mean_abs_m']:.4f} vs spread {f['diffusion spread']['mean_abs_m']:.4f} / "
+                               f"common {f['one common variance']['mean_abs_m']:.4f} m; relief "
+                               f"{f['calibrated']['relief_mean_abs_m']:.4f} vs {f['diffusion spread']['relief_mean_abs_m']:.4f} / "
+                               f"{f['one common variance']['relief_mean_abs_m']:.4f} m")(g("fig09_layer_errors_fusion")["fusion"]["test"]),
+          lambda g: _all(g, "fig09_layer_errors_fusion", (
+              "ours: fusing with calibrated point variances lowers the depth error on the UR test cells",
+              "ours: fusing with calibrated point variances lowers the depth error on the UR test relief")),
+          "fig09_layer_errors"),
     Claim("(beyond the paper)", "closed loop (sonar -> Ours -> map -> MPPI, unmapped tile): every run "
           "reaches the goal without a collision", "-",
           lambda g: ", ".join(f"{m} {s['n_reached']}/{s['n_runs']}" for m, s in g("closed_loop")["table"].items())
