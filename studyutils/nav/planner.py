@@ -16,13 +16,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from studyutils.nav.cost import CostWeights, TerrainCost
-from studyutils.nav.mppi import MPPI, MPPIConfig
+from studyutils.nav.cost import CostWeights, TerrainCost  # noqa: F401 (the planner's names, re-exported)
+from studyutils.nav.mppi import MPPI, MPPIConfig  # noqa: F401
 from studyutils.sim.auv import RPM_TO_SPEED, TorpedoAUV
-from studyutils.sim.rollout import fast_rollout
+from studyutils.sim.rollout import fast_rollout  # noqa: F401
 
-__all__ = ["ClosedLoopResult", "CostWeights", "Flight", "MPPI", "MPPIConfig", "TerrainCost", "fast_rollout", "fly",
-           "run_closed_loop"]
+__all__ = ["ClosedLoopResult", "Flight", "fly", "run_closed_loop"]
+"""This module's own names (the API reference documents them here; the re-exported ones where they live)."""
 
 
 @dataclass(frozen=True)
