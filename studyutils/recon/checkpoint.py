@@ -101,6 +101,18 @@ def save_checkpoint(path: Path, recon: pipeline.Reconstructor, cfg: StudyConfig,
     write_checkpoint(path, recon.net, payload(cfg, meta), optimizer, half)
 
 
+def read_payload(path: Path, train_command: str):
+    """The object a checkpoint file holds (on the CPU): FileNotFoundError naming ``train_command``
+    (how to train one) for a missing file, ValueError for one torch cannot read."""
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"no checkpoint at {path}; train one with {train_command} "
+                                f"or use a shipped one from {paths.CHECKPOINTS_DIR}")
+    try:
+        return torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as err:  # truncated or foreign file
+        raise ValueError(f"{path} is not a readable checkpoint: {err}") from err
+
+
 def load_checkpoint(path, expect: StudyConfig | None = None, fields: tuple = ("model", "data.points_per_frame",
                                                                                 "data.gt_ratio"), device=None):
     """Load a checkpoint: returns (Reconstructor, StudyConfig, payload).
@@ -111,13 +123,7 @@ def load_checkpoint(path, expect: StudyConfig | None = None, fields: tuple = ("m
     of the checkpoint's name, since they need no retraining.
     """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no checkpoint at {path}; train one with `python -m studyutils train` "
-                                f"or use a shipped one from {paths.CHECKPOINTS_DIR}")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as err:  # truncated or foreign file
-        raise ValueError(f"{path} is not a readable checkpoint: {err}") from err
+    payload = read_payload(path, "`python -m studyutils train`")
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path} is not a checkpoint of format {CHECKPOINT_FORMAT}")
     if "method" in payload:

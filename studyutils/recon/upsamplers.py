@@ -17,8 +17,7 @@ import numpy as np
 import torch
 
 from studyutils.recon import gate, gradpu, pointr
-from studyutils.recon.checkpoint import source_version
-from studyutils.study import paths
+from studyutils.recon.checkpoint import read_payload, source_version
 from studyutils.study.config import StudyConfig, from_dict, to_dict
 
 METHODS = {"gradpu": gradpu, "pointr": pointr}
@@ -72,13 +71,7 @@ def load(path: Path, expect: StudyConfig | None = None) -> tuple[torch.nn.Module
     foreign file or one whose point counts differ from ``expect``'s.
     """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no checkpoint at {path}; train one with `python -m studyutils train "
-                                f"--variant gradpu|pointr` or use a shipped one from {paths.CHECKPOINTS_DIR}")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as err:
-        raise ValueError(f"{path} is not a readable checkpoint: {err}") from err
+    payload = read_payload(path, "`python -m studyutils train --variant gradpu|pointr`")
     if not isinstance(payload, dict) or payload.get("format") != FORMAT or payload.get("method") not in METHODS:
         raise ValueError(f"{path} is not a Grad-PU / PoinTr checkpoint of format {FORMAT}")
     method = payload["method"]
