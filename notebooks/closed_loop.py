@@ -238,7 +238,7 @@ path_t = runs["ours"][0].t
 
 
 def draw(f):
-    t, depth, xy = snaps[f]
+    t, depth, xy = snaps[f][:3]
     img.set_data(-depth[np.ix_(sx, sy)])
     upto = path_t <= t + 1e-9
     trail.set_data(path[upto, 1], path[upto, 0])

@@ -67,6 +67,9 @@ class ClosedLoopConfig:
     """Planner's target altitude (m); start and goal lie this far above the true seabed."""
     sonar_tilt_deg: float = 20.0
     """Forward tilt of the fan (deg); 0 = the paper's boresight down."""
+    range_min_m: float = 10.0
+    """Near end of the sonar's range gate (m; the paper's 10 m). A vehicle flying lower than
+    this sees nothing straight below; a small AUV's sonar gates from about 1 m."""
     beam_resolution_deg: float = 0.5
     """Beam spacing (the preset's ``data.beam_resolution_deg``)."""
     points_per_frame: int = 4000
@@ -97,7 +100,7 @@ class ClosedLoopConfig:
     """Planner weights; None: ``CostWeights(target_altitude_m=altitude_m, unknown=unknown_weight)``."""
 
     def __post_init__(self):
-        for name in ("altitude_m", "ping_period_s", "replan_dt_s", "duration_s", "goal_tol_m", "map_resolution_m",
+        for name in ("altitude_m", "range_min_m", "ping_period_s", "replan_dt_s", "duration_s", "goal_tol_m", "map_resolution_m",
                      "budget_s", "snapshot_every_s", "h_s", "speed_mps", "beam_resolution_deg"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
@@ -126,7 +129,10 @@ class ClosedLoopRun:
     clearance_t, clearance (M,) the true vertical clearance at every 0.1 s step; per sonar
     period (P,): ping_t, n_returns (points drawn from the ping), n_points (reconstructed points),
     recon_ms, map_ms, period_ms (reconstruction + map update + that period's MPPI commands);
-    snapshots: list of (t, depth (nx, ny) float32 copy of the map's depth layer, true (x, y));
+    commands (N - 1, 3) the MPPI command of every cycle (rudder, stern plane rad, rpm);
+    snapshots: list of (t, depth (nx, ny) float32 copy of the map's depth layer, true (x, y),
+    std (nx, ny) float32 the map's std layer, rollouts (n_keep, T + 1, 3) float32 the last
+    cycle's sampled MPPI rollouts, NED positions, empty before the first cycle);
     tmap: the final map.
     """
 
@@ -134,6 +140,7 @@ class ClosedLoopRun:
     states: np.ndarray
     estimates: np.ndarray
     plan_ms: np.ndarray
+    commands: np.ndarray
     clearance_t: np.ndarray
     clearance: np.ndarray
     ping_t: np.ndarray
@@ -154,11 +161,23 @@ class ClosedLoopRun:
     def min_clearance_m(self) -> float:
         return float(self.clearance.min()) if len(self.clearance) else float("nan")
 
+    @property
+    def energy_trim_s(self) -> float:
+        """Propulsive energy in trim-seconds: sum of (rpm / 1000)^3 dt over the commands (thrust
+        power grows with the cube of the propeller speed; 1 trim-second = 1 s at 1000 rpm)."""
+        n = min(len(self.commands), len(self.t) - 1)                  # a run that stopped at a plan: no flight after it
+        return float(np.sum((self.commands[:n, 2] / 1000.0) ** 3 * np.diff(self.t)[:n]))
+
     def metrics(self, budget_s: float = 1.0) -> dict:
-        """The table's row: goal, time, path length, clearance, collisions, compute per period."""
+        """The table's row: goal, time, path length, smoothness, depth variation, energy,
+        clearance, collisions, compute per period."""
         p = self.period_ms
+        path = self.states[:, :3]
+        moved = len(path) >= 3
         return {"stop_reason": self.stop_reason, "reached": self.reached, "collided": self.collided,
-                "time_s": float(self.t[-1]), "length_m": pm.path_length(self.states[:, :3]),
+                "time_s": float(self.t[-1]), "length_m": pm.path_length(path),
+                "smoothness": pm.smoothness(self.t, path) if moved else float("nan"),
+                "depth_variation_m": pm.depth_variation(path), "energy_trim_s": self.energy_trim_s,
                 "min_clearance_m": self.min_clearance_m, "mean_clearance_m": float(self.clearance.mean()),
                 "goal_distance_m": float(np.hypot(*(self.states[-1, :2] - self.goal[:2]))),
                 "pings": int(len(p)), "period_ms_median": float(np.median(p)), "period_ms_p95": float(np.percentile(p, 95)),
@@ -173,7 +192,8 @@ class ClosedLoopRun:
 # ------------------------------------------------------------------------------ pieces
 def make_sonar(surface, config: ClosedLoopConfig) -> sonar_mod.MBESSonar:
     """The MBES over ``surface``'s mesh with the run's beam spacing and forward tilt."""
-    cfg = sonar_mod.SonarConfig(resolution_deg=config.beam_resolution_deg, tilt_deg=config.sonar_tilt_deg)
+    cfg = sonar_mod.SonarConfig(resolution_deg=config.beam_resolution_deg, tilt_deg=config.sonar_tilt_deg,
+                                range_min_m=config.range_min_m)
     return sonar_mod.MBESSonar(cfg, *surface.mesh())
 
 
@@ -232,16 +252,18 @@ def frame_reconstructor(method: str, cfg, steps: int | None = None, guidance: fl
     ``guidance`` (default the checkpoint's), the noise of frame i from stream
     ``closed_loop/<method>/<seed>/<i>``. ``cfg`` is the preset's :class:`StudyConfig`.
     """
-    if method not in ("raw", "mid_i", *methods.DIFFUSION):
-        raise ValueError(f"unknown method {method!r}: choose raw, mid_i or one of {', '.join(methods.DIFFUSION)}")
+    if method not in ("raw", "mid_i", "gp", *methods.DIFFUSION):
+        raise ValueError(f"unknown method {method!r}: choose raw, mid_i, gp or one of {', '.join(methods.DIFFUSION)}")
     m = cfg.data.points_per_frame * cfg.data.gt_ratio
     if method == "raw":
         return lambda frame, prev, i, past=(): frame
-    if method == "mid_i":
-        def mid_i(frame, prev, i, past=()):
+    if method in ("mid_i", "gp"):
+        fn = {"mid_i": baselines.mid_interpolation, "gp": baselines.gp_reconstruction}[method]
+
+        def interpolated(frame, prev, i, past=()):
             kept = frame[gate.outlier_gate(frame, cfg.model.gate_m)]
-            return baselines.mid_interpolation(kept, m, stream(seed, f"closed_loop/mid_i/{i}"))
-        return mid_i
+            return fn(kept, m, stream(seed, f"closed_loop/{method}/{i}"))
+        return interpolated
     recon, _, _ = load_checkpoint(methods.checkpoint_path(method, cfg, train_family))
 
     k = recon.cfg.past_frames
@@ -254,14 +276,24 @@ def frame_reconstructor(method: str, cfg, steps: int | None = None, guidance: fl
 
 
 # ------------------------------------------------------------------------------ the loop
+def _snapshot(t: float, tmap: TerrainMap, x: np.ndarray, planner: MPPI) -> tuple:
+    """(t, depth, true (x, y), std, rollouts): what the animation draws at one instant."""
+    std = np.sqrt(np.maximum(tmap.var, 0.0)).reshape(tmap.shape).astype(np.float32)
+    roll = planner.sampled_rollouts
+    roll = np.zeros((0, 0, 3), np.float32) if roll is None else roll[..., :3].astype(np.float32)
+    return t, tmap.height.reshape(tmap.shape).astype(np.float32), x[:2].copy(), std, roll
+
+
 def run(reconstruct: Callable, surface, tile, start_xy, goal_xy, config: ClosedLoopConfig = ClosedLoopConfig(),
-        seed: int = 0, *, mbes: sonar_mod.MBESSonar | None = None, goal=None, progress: bool = False) -> ClosedLoopRun:
+        seed: int = 0, *, mbes: sonar_mod.MBESSonar | None = None, goal=None, progress: bool = False,
+        known_map: TerrainMap | None = None) -> ClosedLoopRun:
     """Fly one closed-loop run (module docstring) and return it.
 
     Parameters
     ----------
     reconstruct : ``f(frame, prev, i, past=()) -> (M, 3)`` (:func:`frame_reconstructor`); a
-        callable without ``past`` is called as ``f(frame, prev, i)``.
+        callable without ``past`` is called as ``f(frame, prev, i)``. None: the vehicle plans on
+        ``known_map`` and pings nothing (the oracle: ``TerrainMap.from_surface`` of the true seabed).
     surface : the true seabed (:class:`~studyutils.sim.terrain.Surface`), for the sonar, the
         start and goal depths and the collision checks.
     tile : (x0, x1, y0, y1) square tile of the map (m); start and goal must lie inside it.
@@ -283,8 +315,13 @@ def run(reconstruct: Callable, surface, tile, start_xy, goal_xy, config: ClosedL
     weights = c.cost_weights
     cost = _CrashCountingCost(weights)
     planner = MPPI(MPPIConfig(num_samples=c.num_samples, weights=weights), seed=seed, cost=cost)
-    mbes = mbes if mbes is not None else make_sonar(surface, c)
-    tmap = TerrainMap(PTMConfig.from_tile(tile, occupancy_backend="none", resolution_m=c.map_resolution_m))
+    if (reconstruct is None) == (known_map is None):
+        raise ValueError("give either a reconstruct callable (a map built from the sonar) or known_map (the oracle)")
+    if known_map is None:
+        mbes = mbes if mbes is not None else make_sonar(surface, c)
+        tmap = TerrainMap(PTMConfig.from_tile(tile, occupancy_backend="none", resolution_m=c.map_resolution_m))
+    else:
+        tmap = known_map
     vehicle = TorpedoAUV(planner.params)
     act = vehicle.saturate([0.0, 0.0, min(c.speed_mps / RPM_TO_SPEED, planner.params.n_max_rpm)])
     rng_sonar, rng_pick = stream(seed, "closed_loop/sonar"), stream(seed, "closed_loop/frame")
@@ -294,10 +331,10 @@ def run(reconstruct: Callable, surface, tile, start_xy, goal_xy, config: ClosedL
     snap_every = max(1, int(round(c.snapshot_every_s / c.ping_period_s)))
     n_cycles = int(math.ceil(c.duration_s / c.replan_dt_s - 1e-9))
     est = odo.estimate(x, 0.0)
-    ts, xs, es, plan_ms, clear_t, clear = [0.0], [x], [est], [], [], []
+    ts, xs, es, plan_ms, commands, clear_t, clear = [0.0], [x], [est], [], [], [], []
     ping_t, n_ret, n_pts, rec_ms, map_ms, period_ms, snaps = [], [], [], [], [], [], []
     history: deque = deque(maxlen=PAST_KEPT)                          # (points, odometry pose) of the last frames, nearest first
-    takes_past = "past" in inspect.signature(reconstruct).parameters
+    takes_past = reconstruct is not None and "past" in inspect.signature(reconstruct).parameters
     reached = collided = False
     reason, message, crashed_cycles, k = "time", "", 0, 0
     cycles = range(n_cycles)
@@ -306,7 +343,11 @@ def run(reconstruct: Callable, surface, tile, start_xy, goal_xy, config: ClosedL
         cycles = tqdm(cycles, desc="closed loop", unit="cycle")
     for cyc in cycles:
         t_now = k * c.h_s
-        if cyc % per_ping == 0:                                       # the sonar's period: ping, rebuild, fuse
+        if cyc % per_ping == 0 and known_map is not None:             # the oracle's period: nothing to sense
+            ping_t.append(t_now)
+            for a in (n_ret, n_pts, rec_ms, map_ms, period_ms):
+                a.append(0)
+        elif cyc % per_ping == 0:                                     # the sonar's period: ping, rebuild, fuse
             i = len(ping_t)
             true_pose = sonar_mod.sensor_pose(pose_matrix(x), mbes.config)
             odo_pose = sonar_mod.sensor_pose(pose_matrix(est), mbes.config)
@@ -340,10 +381,11 @@ def run(reconstruct: Callable, surface, tile, start_xy, goal_xy, config: ClosedL
             map_ms.append(m_ms)
             period_ms.append(r_ms + m_ms)
             if i % snap_every == 0:
-                snaps.append((t_now, tmap.height.reshape(tmap.shape).astype(np.float32), x[:2].copy()))
+                snaps.append(_snapshot(t_now, tmap, x, planner))
         t0 = time.perf_counter()
         u = planner.command(est, tmap, goal)
         plan_ms.append(1e3 * (time.perf_counter() - t0))
+        commands.append(np.asarray(u, dtype=np.float64))
         period_ms[-1] += plan_ms[-1]
         g = tmap.lookup(goal[0], goal[1])
         if bool(g["valid"]) and float(g["depth"]) - goal[2] < weights.hard_clearance_m:
@@ -377,8 +419,10 @@ def run(reconstruct: Callable, surface, tile, start_xy, goal_xy, config: ClosedL
             break
     if reason == "time":
         message = f"time limit {c.duration_s:g} s reached {np.hypot(*(x[:2] - goal[:2])):.1f} m from the goal"
-    snaps.append((k * c.h_s, tmap.height.reshape(tmap.shape).astype(np.float32), x[:2].copy()))
+    if known_map is None or not snaps:
+        snaps.append(_snapshot(k * c.h_s, tmap, x, planner))
     return ClosedLoopRun(t=np.array(ts), states=np.array(xs), estimates=np.array(es), plan_ms=np.array(plan_ms),
+                         commands=np.array(commands).reshape(-1, 3),
                          clearance_t=np.array(clear_t), clearance=np.array(clear), ping_t=np.array(ping_t),
                          n_returns=np.array(n_ret), n_points=np.array(n_pts), recon_ms=np.array(rec_ms),
                          map_ms=np.array(map_ms), period_ms=np.array(period_ms), snapshots=snaps, tmap=tmap,

@@ -20,7 +20,9 @@ class CostWeights:
     """Running and terminal cost of a sampled AUV trajectory (per 0.5 s step, summed over T).
 
     alt = depth(x, y) - z is the altitude above the map's seabed (m, NED), reduced by
-    ``depth_sigma_k`` standard deviations of the map's variance (0: the mean surface).
+    ``depth_sigma_k`` standard deviations of the map's variance and by ``depth_margin_m``
+    (0, 0: the mean surface; the margin is k sigma of a map's calibrated common std,
+    :mod:`studyutils.nav.missions`).
 
     The paper gives no weights. These follow a first quick closed-loop check
     (docs/navigation.md, "Cost weights"), retuned here with lambda = 3 on a 12 m ridge and a flat
@@ -51,6 +53,7 @@ class CostWeights:
     unknown: float = 20.0             # per step over an invalid (unknown) map cell
     unknown_depth_m: float | None = None   # seabed assumed there; None: shallowest valid in view
     depth_sigma_k: float = 0.0        # clearance from depth - k sqrt(variance) (beyond the paper)
+    depth_margin_m: float = 0.0       # and from depth - this (k sigma of a calibrated common std)
     progress: float = 1.0             # w |p_xy - goal_xy| per step: time to goal
     terminal: float = 5.0             # w |p_T - goal| at the end of the horizon
 
@@ -120,6 +123,8 @@ class TerrainCost:
             var = np.asarray(L["variance"], dtype=np.float64).reshape(T, K)
             var = np.where(valid & np.isfinite(var), np.maximum(var, 0.0), 0.0)
             depth = depth - w.depth_sigma_k * np.sqrt(var)          # lower confidence bound
+        if w.depth_margin_m:
+            depth = depth - w.depth_margin_m                          # calibrated common bound
         all_valid = bool(valid.all())
         if not all_valid:                                            # unknown: assume shallow
             d_unknown = w.unknown_depth_m

@@ -356,6 +356,26 @@ CLAIMS = [
           "true seabed", "-",
           lambda g: ", ".join(f"{m} min {s['min_clearance_m']:.2f} m" for m, s in g("closed_loop")["table"].items()),
           _v("closed_loop", "ours: true clearance never below the hard clearance"), "closed_loop"),
+    Claim("(beyond the paper)", "low terrain following over rough relief (3 m, 1,000 returns, 60 test missions): "
+          "the mission set separates the maps (raw vs the oracle beyond the missions' spread)", "-",
+          lambda g: (lambda n: ", ".join(f"{m} {s['violations']} viol / {s['collisions']} coll / {s['reached']} goals"
+                                         for m, s in n["table"].items())
+                     + f" of {n['table']['oracle']['n']}")(g("closed_loop_missions")),
+          _v("closed_loop_missions", "the raw map differs from the oracle beyond the missions' spread "
+             "(violations, min clearance or goals)"), "closed_loop_missions"),
+    Claim("(beyond the paper)", "low terrain following: Ours never collides and has no more clearance violations "
+          "than any other learned map at a path no longer than theirs", "-",
+          lambda g: ", ".join(f"{m} {s['violations']} viol, {s['length_m']:.1f} m"
+                              for m, s in g("closed_loop_missions")["table"].items() if m != "oracle"),
+          lambda g: _all(g, "closed_loop_missions", (
+              "ours: no collision",
+              "ours: no more clearance violations than any other learned map, at a path no longer than theirs")),
+          "closed_loop_missions"),
+    Claim("(beyond the paper)", "low terrain following: Ours' loop fits the 1 s sonar period (median and p95)", "-",
+          lambda g: (lambda s: f"Ours {s['period_ms_median']:.0f} / {s['period_ms_p95']:.0f} ms, GP "
+                               f"{g('closed_loop_missions')['table']['gp']['period_ms_median']:.0f} ms")(
+              g("closed_loop_missions")["table"]["ours"]),
+          _v("closed_loop_missions", "ours: the loop fits the 1 s sonar period (median and p95)"), "closed_loop_missions"),
     Claim("Table IV", "the whole loop fits the 1 s sonar period", "encoder 5.3 + sampler 847 + map 34 + MPPI 42 ms",
           lambda g: f"{g('tab4_runtime_claims')['loop_ms']:.0f} ms per frame",
           lambda g: g("tab4_runtime_claims")["fits_1s"], "tab4_runtime"),

@@ -98,10 +98,11 @@ AFTER = {
     "fig09_layer_errors": ("fig07_fig08_global_ptm",),     # the navigation tile's reconstructions
     "tab3_fig10_planning": ("fig07_fig08_global_ptm",),
     "closed_loop": ("tab4_runtime",),                      # reads tab4's fast sampler setting
+    "closed_loop_missions": ("tab4_runtime",),
 }
 """Notebook -> the notebooks it waits for in a parallel run (when both are in the run)."""
 
-ALONE = ("tab4_runtime", "closed_loop")
+ALONE = ("tab4_runtime", "closed_loop", "closed_loop_missions")
 """The notebooks whose numbers are timings: in a parallel run nothing runs beside them."""
 
 COST_HINT_S = {
@@ -109,6 +110,7 @@ COST_HINT_S = {
     "fig09_layer_errors": 406, "tab4_runtime": 362, "crossdataset": 349, "closed_loop": 326,
     "fig05_realworld": 281, "fig04_qualitative": 159, "tab3_fig10_planning": 113, "fig02_local_diffusion": 64,
     "fig00_dataset": 39, "fig00_seabed_sources": 18, "temporal_context": 2400,
+    "closed_loop_missions": 3000,
 }
 """Full-mode seconds of each notebook run alone (measured, README); only their order matters:
 a parallel run starts the longest ready notebook first."""
