@@ -525,3 +525,17 @@ def test_optimised_mppi_equals_the_straightforward_one(random_map):
         np.testing.assert_allclose(fast.nominal_rollout, slow.nominal_rollout, rtol=RTOL,
                                    atol=1e-12 * np.abs(slow.nominal_rollout).max())
         assert fast.ess == pytest.approx(slow.ess, rel=1e-7)
+
+
+def test_depth_margin_lowers_the_mapped_seabed_everywhere():
+    # the calibrated common bound depth - k sigma: a constant margin, with or without a variance layer
+    m = GridMap(_flat(30.0), variance=0.25)
+    X = np.zeros((1, 3, 12))
+    X[..., 2], X[..., 6] = 24.0, 1.5
+    goal = np.array([100.0, 0.0, 24.0])
+    for margin, alt in ((0.0, 6.0), (0.7, 5.3)):
+        w = dataclasses.replace(CostWeights(), depth_margin_m=margin, target_altitude_m=0.0)
+        terms = TerrainCost(w).terms(X, np.zeros((1, 2, 3)), m, goal)
+        assert terms["altitude"][0] == pytest.approx(w.altitude * 2 * alt**2)
+    with pytest.raises(ValueError, match="depth_margin_m"):
+        CostWeights(depth_margin_m=-1.0)

@@ -192,7 +192,7 @@ def _reconstructor(method: str, cfg, seed: int, family: str, sampling: dict):
 
 
 def _code_key() -> str:
-    return source_version(cl)
+    return source_version(cl, package="studyutils")
 
 
 def mission_key(method: str, mission: Mission, seed: int, margin_m: float, ms: MissionSetConfig, cfg) -> str:
