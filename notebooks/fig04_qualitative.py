@@ -185,7 +185,7 @@ for k, v in verdicts.items():
 print({methods.LABELS[m]: round(100 * s, 1) for m, s in shares.items()})
 figures.save_numbers("fig04_qualitative_claims", {"verdicts": verdicts, "share_off_in_relief": shares,
                                                   "frames": frames}, CFG)
-n_out = CFG.data.points_per_frame * CFG.data.gt_ratio
+n_out = CFG.data.points_out
 assert all(p.shape == (n_out, 3) and np.isfinite(p).all() for (_, _, m), p in recons.items() if m != "raw")
 assert len(frames) == len(FAMILIES) * FRAMES_PER_DATASET and all(relief(data[fam].gt[i]) > 0 for fam, i in frames)
 assert {"mid_i", "ours"} <= set(shares)

@@ -62,6 +62,7 @@ claims.show_committed("fig05_realworld");  # the semicolon: show the figures, no
 import matplotlib.pyplot as plt
 import numpy as np
 
+from studyutils import bench
 from studyutils.io import framing, readers, realworld, registry
 from studyutils.recon import baselines, checkpoint, context, gate, metrics
 from studyutils.sim import dataset as dsm
@@ -163,7 +164,7 @@ gt_map = realworld.stitch_map(ned[valid & ~odd[:, None]], VOXEL_M, cell_m=1.0 / 
 paper_map = realworld.stitch_map(ned[valid], VOXEL_M, cell_m=1.0 / SCALE, gate_m=1.0 / SCALE)
 groups = realworld.ping_groups(n_pings, PINGS_PER_FRAME, N_FRAMES, first=SHIFT)
 frames = realworld.swath_frames(ned, valid, swath.attitude[:, 2], groups, odd, SHIFT, SCALE, ALTITUDE_M)
-N, M = CFG.data.points_per_frame, CFG.data.points_per_frame * CFG.data.gt_ratio
+N, M = CFG.data.points_per_frame, CFG.data.points_out
 overlap = max(0.0, 1.0 - (groups[1, 0] - groups[0, 0]) / PINGS_PER_FRAME) if len(groups) > 1 else 0.0
 protocol = {"input_pings": "odd", "gt_pings": "even", "map_voxel_real_m": VOXEL_M,
             "gt_map_points": len(gt_map), "paper_map_points": len(paper_map), "frames": len(frames),
@@ -305,7 +306,7 @@ for i, c in enumerate(cases):
     rng = stream(SEED, f"fig05/methods/{i}")
     gated.append(float(1 - gate.outlier_gate(c["x"], recon.cfg.gate_m).mean()))
     for key in METHODS:
-        out, seconds = realworld.timed(run_method, key, i, c, rng)
+        out, seconds = bench.timed(run_method, key, i, c, rng)
         outputs[key].append(out)
         if out is not None:
             timing[key].append(seconds)

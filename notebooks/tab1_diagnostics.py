@@ -125,7 +125,7 @@ for eta in ETAS:
     for i in val_idx:
         frame = ds_ur.points[i].astype(np.float64)
         out = gradpu.reconstruct(gp_net, frame[gate.outlier_gate(frame, CFG.model.gate_m)],
-                                 CFG.data.points_per_frame * CFG.data.gt_ratio, eta=eta)
+                                 CFG.data.points_out, eta=eta)
         cds.append(metrics.evaluate(out, ds_ur.gt[i])["cd_m"])
     eta_sweep[eta] = float(np.mean(cds))
     print(f"eta = {eta:4.2f}: CD {eta_sweep[eta]:.4f} m on {len(val_idx)} validation frames")
@@ -151,7 +151,7 @@ figures.save_numbers("tab1_diagnostics_gradpu_step", {"eta_cd_m": eta_sweep, "fr
 from studyutils.recon import gate
 
 START_SETTINGS = [("count", "none"), ("count", "hull"), ("area", "none"), ("area", "far"), ("area", "hull")]
-M_OUT = CFG.data.points_per_frame * CFG.data.gt_ratio
+M_OUT = CFG.data.points_out
 VAL_CASES = [(fam, d) for fam in FAMILIES if methods.available("ours", CFG, fam)
              for d in ([None, "ping"] if fam == "ur" else [None])]
 val_sets = {fam: (ds_v := dsm.build_dataset(CFG, fam, progress=False), [int(i) for i in ds_v.indices("val")[::4]])

@@ -225,6 +225,7 @@ def occupancy_agreement(preset="full", seed=0, frames=6, free_depth_m=5.0, bands
     from studyutils.nav import ptm
     from studyutils.nav.occupancy import BlockOccupancy, OctoMapOccupancy
     from studyutils.sim import dataset as dsm
+    from studyutils.study import geometry
     from studyutils.study.config import get_preset
 
     cfg = get_preset(preset, seed)
@@ -235,7 +236,7 @@ def occupancy_agreement(preset="full", seed=0, frames=6, free_depth_m=5.0, bands
     hits = []
     for i in range(first, first + frames):
         T = nav.frames.poses[i]
-        world = nav.frames.gt[i].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
+        world = geometry.to_world(nav.frames.gt[i].astype(np.float64), T)
         full.insert(world, T[:3, 3])
         trunc.insert(world, T[:3, 3])
         hits.append(world)

@@ -286,9 +286,10 @@ def _cmd_reconstruct(args) -> int:
         import numpy as np
 
         from studyutils.io import rasters
+        from studyutils.study import geometry
 
         n0, e0 = survey.origin_ne
-        world = [o @ p[:3, :3].T + p[:3, 3] for o, p in zip(out, res.poses)]
+        world = [geometry.to_world(o, p) for o, p in zip(out, res.poses)]
         cloud = np.concatenate(world)
         pts = np.column_stack([cloud[:, 1] + e0, cloud[:, 0] + n0, cloud[:, 2]])
         rasters.write_points(dest, pts, crs=survey.crs.crs,

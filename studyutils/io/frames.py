@@ -39,6 +39,7 @@ import numpy as np
 
 from studyutils.io import framing, readers, realworld
 from studyutils.io.crs import GridProjection
+from studyutils.study import geometry
 from studyutils.study.paths import atomic_path
 
 SONAR_KINDS = ("xtf", "gsf", "all")
@@ -297,7 +298,7 @@ def write_frames(dest, outputs: list[np.ndarray], poses: np.ndarray, times_s: np
     a per-vertex scalar property in PLY/PCD; without it the files are as before.
     """
     dest = check_output(dest)
-    pts = [(o @ p[:3, :3].T + p[:3, 3]) if to_world else o for o, p in zip(outputs, poses)]
+    pts = [geometry.to_world(o, p) if to_world else o for o, p in zip(outputs, poses)]
     cloud = np.concatenate(pts) if pts else np.zeros((0, 3))
     var = None
     if variances is not None:

@@ -19,14 +19,12 @@ the real-data notebook needs:
   soundings of each window, split into input pings and held-out pings.
 * :func:`local_plane_residuals` / :func:`beam_angle_statistics`  depth noise as a robust
   std in % of depth and rejected-beam rates, per beam-angle bin (docs/data.md, "Sonar noise model").
-* :func:`timed`             a call and its wall-clock seconds (per-frame runtimes).
 
 Arrays are NED (x north, y east, z down), metres, unless a docstring says otherwise.
 """
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -361,10 +359,3 @@ def scatter_beams(values, beam_index, n_beams: int, fill=np.nan) -> np.ndarray:
     out = np.full((n_beams,) + v.shape[1:], fill, dtype=np.result_type(v.dtype, np.asarray(fill).dtype))
     out[idx] = v
     return out
-
-
-def timed(fn, *args, **kwargs):
-    """``(fn(*args, **kwargs), seconds)``: the result and its wall-clock time (``perf_counter``)."""
-    start = time.perf_counter()
-    out = fn(*args, **kwargs)
-    return out, time.perf_counter() - start

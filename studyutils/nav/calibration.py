@@ -39,8 +39,8 @@ from scipy.spatial import cKDTree
 from scipy.special import erf
 from scipy.stats import norm
 
-from studyutils.nav.mapstats import to_world
 from studyutils.nav.ptm import PTMConfig, build_map
+from studyutils.study.geometry import to_world
 
 METHODS = ("common", "map", "model", "conformal")
 LEVELS = (1.0, 2.0)

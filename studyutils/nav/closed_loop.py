@@ -254,7 +254,7 @@ def frame_reconstructor(method: str, cfg, steps: int | None = None, guidance: fl
     """
     if method not in ("raw", "mid_i", "gp", *methods.DIFFUSION):
         raise ValueError(f"unknown method {method!r}: choose raw, mid_i, gp or one of {', '.join(methods.DIFFUSION)}")
-    m = cfg.data.points_per_frame * cfg.data.gt_ratio
+    m = cfg.data.points_out
     if method == "raw":
         return lambda frame, prev, i, past=(): frame
     if method in ("mid_i", "gp"):

@@ -64,6 +64,7 @@ from studyutils.recon.checkpoint import load_checkpoint
 from studyutils.recon.survey import iter_survey
 from studyutils.recon.uncertainty import check_samples
 from studyutils.sim.sonar import SonarConfig, range_sigma
+from studyutils.study import geometry
 
 METHODS = ("diffusion", "raw")
 VARIANCE_FLOOR_M2 = 2.5e-3
@@ -137,14 +138,14 @@ def manifest_for(survey: Survey, settings: dict) -> dict:
 def _frame_points(grid, crs_origin, frame, pose, out, out_var, surface: bool):
     """One frame's mapped points: measured soundings and gated reconstruction, as compact arrays."""
     n0, e0 = crs_origin
-    world = frame @ pose[:3, :3].T + pose[:3, 3]  # (M, 3) local north, east, down
+    world = geometry.to_world(frame, pose)  # (M, 3) local north, east, down
     below = world[:, 2] - pose[2, 3]
     cells_m = grid.cell_of(world[:, 1] + e0, world[:, 0] + n0)
     var_m = sounding_variance(below)
     parts = {"cell": [cells_m], "depth": [world[:, 2]], "var": [var_m], "measured": [np.ones(len(world), bool)],
              "east": [world[:, 1] + e0], "north": [world[:, 0] + n0]}
     if out is not None:
-        w = out @ pose[:3, :3].T + pose[:3, 3]
+        w = geometry.to_world(out, pose)
         var = (sounding_variance(w[:, 2] - pose[2, 3]) if out_var is None else np.asarray(out_var, np.float64))
         var = var + VARIANCE_FLOOR_M2
         lo, hi = float(world[:, 2].min()), float(world[:, 2].max())

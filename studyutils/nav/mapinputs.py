@@ -24,6 +24,7 @@ from studyutils.io.frames import SONAR_KINDS
 from studyutils.io.framing import TrainingFrame
 from studyutils.nav import gridding
 from studyutils.sim.dataset import training_frame
+from studyutils.study import geometry
 from studyutils.study.config import get_preset
 
 MAX_CELLS = 4000 * 4000
@@ -117,7 +118,7 @@ def _frames_extent(source) -> tuple[tuple, float]:
     """Extent and median depth of an npz / cloud source, from its frames (held in memory)."""
     lo, hi, depths = np.full(3, np.inf), np.full(3, -np.inf), []
     for pts, pose, _ in source.frames():
-        w = pts @ pose[:3, :3].T + pose[:3, 3]
+        w = geometry.to_world(pts, pose)
         lo, hi = np.minimum(lo, w.min(0)), np.maximum(hi, w.max(0))
         depths.append(np.median(w[:, 2]))
     return (float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1])), float(np.median(depths))

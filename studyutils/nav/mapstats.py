@@ -16,11 +16,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from studyutils.io.clouds import load_clouds, save_clouds
 from studyutils.nav.ptm import PTMConfig, TerrainMap, build_map
 from studyutils.recon import methods
 from studyutils.recon.checkpoint import load_checkpoint
 from studyutils.recon.uncertainty import check_samples, run_generators, sample_runs
 from studyutils.study import paths
+from studyutils.study.geometry import to_world
 
 
 def _check_layers(est: dict, ref: dict, keys: tuple[str, ...]) -> None:
@@ -34,26 +36,6 @@ def _check_layers(est: dict, ref: dict, keys: tuple[str, ...]) -> None:
 
 
 # ------------------------------------------------------------------ frames into the world (Fig. 7)
-def to_world(points_sensor: np.ndarray, pose: np.ndarray) -> np.ndarray:
-    """Sensor-frame points into world NED: ``p_w = R p_s + t`` with ``pose = [[R, t], [0, 1]]``.
-
-    Parameters
-    ----------
-    points_sensor : (N, 3) points in the sensor frame (m).
-    pose : (4, 4) sensor-to-world pose (the odometry pose of the frame).
-
-    Returns
-    -------
-    (N, 3) float array, the points in world NED (m).
-    """
-    points_sensor, pose = np.asarray(points_sensor), np.asarray(pose)
-    if points_sensor.ndim != 2 or points_sensor.shape[1] != 3:
-        raise ValueError(f"points_sensor must be (N, 3), got {points_sensor.shape}")
-    if pose.shape != (4, 4):
-        raise ValueError(f"pose must be a (4, 4) sensor-to-world matrix, got {pose.shape}")
-    return points_sensor @ pose[:3, :3].T + pose[:3, 3]
-
-
 def stitch(frames_points, poses) -> np.ndarray:
     """The global point map of Fig. 7: every frame in the world with its pose, concatenated.
 
@@ -402,9 +384,9 @@ def spread_frames(method: str, ds, indices, cfg, samples: int, train_family: str
                             cfg.model.merge, extra={"samples": samples}, past=past)
     path = paths.cache_dir() / "recon" / f"{method}_spread{samples}_{key}.npz"
     if cache and path.is_file():
-        return methods.load_clouds(path, "points", "variance")
+        return load_clouds(path, "points", "variance")
     recon, _, _ = load_checkpoint(ckpt)
-    m = cfg.data.points_per_frame * cfg.data.gt_ratio
+    m = cfg.data.points_out
     pts, var = [], []
     for i in tqdm(indices, desc=f"{methods.LABELS[method]} x {samples} runs", disable=not progress):
         frame, prev = methods.model_inputs(ds, i, cfg, past=past)  # with the checkpoint's past frames
@@ -413,5 +395,5 @@ def spread_frames(method: str, ds, indices, cfg, samples: int, train_family: str
         pts.append(unc.first)
         var.append(unc.vertical_variance(ds.poses[i][:3, :3]))
     if cache:
-        methods.save_clouds(path, points=pts, variance=var)
+        save_clouds(path, points=pts, variance=var)
     return pts, var

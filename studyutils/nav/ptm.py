@@ -42,6 +42,7 @@ from studyutils.nav.elevation import UpdateStats, fuse_scan, plane_fit, point_va
 from studyutils.nav.occupancy import BlockOccupancy, NumpyOccupancy, OctoMapOccupancy, ray_keys, scan_rays
 from studyutils.nav.ptm_config import PTMConfig
 from studyutils.sim.sonar import check_pose
+from studyutils.study import geometry
 
 __all__ = ["LAYERS", "BlockOccupancy", "NumpyOccupancy", "OctoMapOccupancy", "PTMConfig", "TerrainMap",
            "UpdateStats", "build_map", "fuse_scan", "plane_fit", "point_variance", "ray_keys", "scan_rays"]
@@ -113,7 +114,7 @@ class TerrainMap:
                 raise ValueError(f"variances must have shape ({len(pts)},), got {var.shape}")
             if not (np.all(np.isfinite(var)) and np.all(var > 0)):
                 raise ValueError("variances must be finite and > 0")
-        world = pts @ pose[:3, :3].T + pose[:3, 3]  # (M, 3) NED
+        world = geometry.to_world(pts, pose)  # (M, 3) NED
         cfg = self.config
         i = np.floor((world[:, 0] - cfg.x0_m) / cfg.resolution_m)
         j = np.floor((world[:, 1] - cfg.y0_m) / cfg.resolution_m)

@@ -24,6 +24,7 @@ from scipy.spatial import cKDTree
 
 from studyutils.sim import sonar as sonar_mod
 from studyutils.sim.dataset import in_aperture
+from studyutils.study import geometry
 from studyutils.study.checks import as_cloud
 
 CONTROLS = ("past", "current", "elsewhere")
@@ -79,11 +80,10 @@ def union(current: np.ndarray, past: list) -> np.ndarray:
 def move_into(past: list, pose: np.ndarray) -> list:
     """Each ``(points (M_k, 3), pose_k (4, 4))`` of ``past`` moved into the sensor coordinates of
     ``pose`` (sensor-to-world, like each ``pose_k``): ``inv(pose) @ pose_k`` applied to its points."""
-    inv = np.linalg.inv(np.asarray(pose, dtype=np.float64))
     moved = []
     for pts, pose_k in past:
-        rel = inv @ np.asarray(pose_k, dtype=np.float64)
-        moved.append(np.asarray(pts, dtype=np.float64).reshape(-1, 3) @ rel[:3, :3].T + rel[:3, 3])
+        rel = geometry.relative(pose, pose_k)
+        moved.append(geometry.to_world(np.asarray(pts, dtype=np.float64).reshape(-1, 3), rel))
     return moved
 
 

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from studyutils.recon import context, methods, metrics
+from studyutils.study import geometry
 
 SPARSE = 1000
 """Returns per frame of the sparse benchmark (a small AUV's sonar at low altitude)."""
@@ -88,7 +89,7 @@ def score_rows(rows, ds, cfg, family: str, indices, density=None, holes: str | N
             if surface is not None:
                 pose = ds.true_poses[i]
                 per["vertical_median_m"].append(
-                    context.vertical_error(rec @ pose[:3, :3].T + pose[:3, 3], surface)["vertical_median_m"])
+                    context.vertical_error(geometry.to_world(rec, pose), surface)["vertical_median_m"])
         out[row.name] = per
     return out
 

@@ -42,6 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
+from studyutils.io.clouds import load_clouds, save_clouds
 from studyutils.recon import baselines, context, gate, metrics, upsamplers
 from studyutils.recon.checkpoint import checkpoint_past_frames, code_version, load_checkpoint
 from studyutils.sim.dataset import in_aperture, sonar_config
@@ -260,7 +261,7 @@ def _reconstruct_one(method: str, ds, i: int, cfg: StudyConfig, recon, net, dens
     """Frame ``i`` by ``method``: ``recon`` a diffusion model's Reconstructor, ``net`` an upsampler
     (both None for the other methods); the one per-frame path of :func:`reconstruct_frames` and
     :func:`validation_score`."""
-    m = cfg.data.points_per_frame * cfg.data.gt_ratio
+    m = cfg.data.points_out
     rng = stream(seed, f"methods/{method}/{i}")
     frame, prev_frame = model_inputs(ds, i, cfg, density, seed, past, control, holes)
     if method == "raw":
@@ -313,28 +314,6 @@ def validation_score(method: str, model, ds, indices, cfg: StudyConfig, seed: in
     finally:
         module.train()
     return float(np.mean(cds))
-
-
-def save_clouds(path: Path, **lists) -> None:
-    """Write per-frame arrays (each keyword a list of (N_i, ...) arrays, the same N_i in every
-    list: frames differ in size) as one npz with their ``offsets``, atomically."""
-    sizes = [[len(a) for a in v] for v in lists.values()]
-    if any(s != sizes[0] for s in sizes):
-        raise ValueError("every list needs the same per-frame sizes")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with paths.atomic_path(path) as tmp:
-        np.savez(tmp, offsets=np.concatenate([[0], np.cumsum(sizes[0])]), **{k: np.concatenate(v) for k, v in lists.items()})
-
-
-def load_clouds(path: Path, *names: str) -> tuple[list[np.ndarray], ...]:
-    """The lists ``names`` of :func:`save_clouds`'s file (float64); a file of the first release
-    without ``offsets`` holds equal-size frames."""
-    with np.load(path, allow_pickle=False) as f:
-        if "offsets" not in f.files:
-            return tuple(list(f[k].astype(np.float64)) for k in names)
-        cuts = f["offsets"][1:-1]
-        return tuple(np.split(f[k].astype(np.float64), cuts) for k in names)
 
 
 def evaluate(method: str, ds, indices, cfg: StudyConfig, against: str = "gt", **kwargs) -> dict:

@@ -33,6 +33,7 @@ import numpy as np
 from studyutils.recon import context, pipeline
 from studyutils.recon.checkpoint import load_checkpoint
 from studyutils.recon.uncertainty import check_samples, run_generators, sample_runs
+from studyutils.study import geometry
 from studyutils.study.seeding import torch_generator
 
 
@@ -99,8 +100,8 @@ def iter_survey(recon: pipeline.Reconstructor, frames: Iterable[np.ndarray], pos
             frame = np.asarray(frame, np.float64)
             prev_frame, prev_pose = history[-1] if history else (frame, pose)
             cond = recon.prepare(context.condition(frame, pose, list(history)[::-1][:past]) if past else frame)
-            rel = np.linalg.inv(pose) @ prev_pose  # frame i-1's sensor coordinates -> frame i's
-            prev = recon.prepare(prev_frame @ rel[:3, :3].T + rel[:3, 3])
+            # frame i-1's sensor coordinates -> frame i's
+            prev = recon.prepare(geometry.to_world(prev_frame, geometry.relative(pose, prev_pose)))
             name = f"reconstruct/{i}/noise"
             if samples == 1:
                 out = recon.reconstruct(cond, prev, steps, guidance, torch_generator(seed, name), points=points)

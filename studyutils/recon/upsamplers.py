@@ -41,7 +41,7 @@ def build(method: str, net_cfg, cfg: StudyConfig) -> torch.nn.Module:
     module(method)
     if method == "gradpu":
         return gradpu.P2PNet(net_cfg)
-    return pointr.PoinTr(net_cfg, cfg.data.points_per_frame * cfg.data.gt_ratio)
+    return pointr.PoinTr(net_cfg, cfg.data.points_out)
 
 
 def loss(method, net, points, gt, gt_tree, cfg, rng):

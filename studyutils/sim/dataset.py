@@ -42,7 +42,7 @@ from studyutils.io import grids
 from studyutils.io.framing import TrainingFrame
 from studyutils.sim import autopilot, auv, sonar, terrain, vehicle
 from studyutils.sim.terrain import Surface, Terrain, terrain_config
-from studyutils.study import paths
+from studyutils.study import geometry, paths
 from studyutils.study.config import DataConfig, StudyConfig, to_dict
 from studyutils.study.seeding import stream
 
@@ -80,7 +80,7 @@ LAYOUTS = {
 }
 
 
-def _family_params(data: DataConfig, family: str) -> tuple[int, float]:
+def family_params(data: DataConfig, family: str) -> tuple[int, float]:
     if family == "ur":
         return data.ur_frames, data.ur_altitude_m
     if family == "rm":
@@ -139,15 +139,13 @@ class MBESDataset:
         sensor coordinates through the odometry (frame 0 for i - k < 0): float32 for the dataset's
         own frame, float64 for ``points``."""
         j = max(i - k, 0)
-        rel = np.linalg.inv(self.poses[i]) @ self.poses[j]
         pts = self.points[j] if points is None else points
-        out = np.asarray(pts, dtype=np.float64) @ rel[:3, :3].T + rel[:3, 3]
+        out = geometry.to_world(np.asarray(pts, dtype=np.float64), geometry.relative(self.poses[i], self.poses[j]))
         return out.astype(np.float32) if points is None else out
 
     def to_world(self, i: int, which: str = "points") -> np.ndarray:
         """Frame i's ``points``, ``gt`` or ``gt_clean`` in world NED coordinates (odometry pose)."""
-        pose = self.poses[i]
-        return getattr(self, which)[i].astype(np.float64) @ pose[:3, :3].T + pose[:3, 3]
+        return geometry.to_world(getattr(self, which)[i].astype(np.float64), self.poses[i])
 
     def save(self, path) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -176,10 +174,6 @@ def in_aperture(p_sensor: np.ndarray, cfg: sonar.SonarConfig) -> np.ndarray:
             & (r >= cfg.range_min_m) & (r <= cfg.range_max_m))
 
 
-def _to_sensor(p_world: np.ndarray, pose: np.ndarray) -> np.ndarray:
-    return (p_world - pose[:3, 3]) @ pose[:3, :3]
-
-
 def _sample(rng: np.random.Generator, points: np.ndarray, n: int) -> np.ndarray:
     """n of the points at random: without replacement when there are enough, else with."""
     if len(points) == 0:
@@ -198,7 +192,7 @@ def _clean_footprint(surface: Surface, pose: np.ndarray, cfg: sonar.SonarConfig,
     for _ in range(50):
         xy = rng.uniform(lo, hi, size=(2 * n, 2))
         p = np.column_stack([xy, surface.depth_at(xy[:, 0], xy[:, 1])])
-        p = p[in_aperture(_to_sensor(p, pose), cfg)]
+        p = p[in_aperture(geometry.to_sensor(p, pose), cfg)]
         kept.append(p)
         total += len(p)
         if total >= n:
@@ -276,7 +270,7 @@ def guarded_split(n_frames: int, footprints: list[np.ndarray]) -> tuple[np.ndarr
 
 
 # ------------------------------------------------------------------------------------ building
-def _fly_and_ping(surface: Surface, waypoints: np.ndarray, altitude_m: float, n_frames: int | None,
+def fly_and_ping(surface: Surface, waypoints: np.ndarray, altitude_m: float, n_frames: int | None,
                   data: DataConfig, seed: int, name: str, progress: bool):
     """Fly the waypoints, ping once per second, return the trajectory's sensor poses and pings."""
     from tqdm.auto import tqdm
@@ -314,8 +308,8 @@ def _frames_with_gt(surface, cfg, true_poses, odo_poses, pings, data: DataConfig
     """Sub-sample the frames, stitch the map, crop and sample the ground truth of every frame."""
     from tqdm.auto import tqdm
 
-    n, m = data.points_per_frame, data.points_per_frame * data.gt_ratio
-    world = [p.points @ odo[:3, :3].T + odo[:3, 3] for p, odo in zip(pings, odo_poses)]
+    n, m = data.points_per_frame, data.points_out
+    world = [geometry.to_world(p.points, odo) for p, odo in zip(pings, odo_poses)]
     gmap = _global_map(world, data.map_voxel_m)
     gmap = gmap[np.argsort(gmap[:, 0])]  # sorted by north: a frame's candidates are one slab
     rng_in, rng_gt, rng_clean = (stream(seed, f"{name}/{s}") for s in ("subsample", "gt", "gt_clean"))
@@ -327,12 +321,12 @@ def _frames_with_gt(surface, cfg, true_poses, odo_poses, pings, data: DataConfig
         a, b = np.searchsorted(gmap[:, 0], [lo[0], hi[0]])
         cand = gmap[a:b]
         cand = cand[(cand[:, 1] >= lo[1]) & (cand[:, 1] <= hi[1])]
-        local = _to_sensor(cand, odo)
+        local = geometry.to_sensor(cand, odo)
         local = local[in_aperture(local, cfg)]
         n_map.append(len(local))
         gt.append(_sample(rng_gt, local, m))
-        clean_world = _clean_footprint(surface, true, cfg, m, rng_clean, pings[i].points @ true[:3, :3].T + true[:3, 3])
-        gt_clean.append(_to_sensor(clean_world, true))
+        clean_world = _clean_footprint(surface, true, cfg, m, rng_clean, geometry.to_world(pings[i].points, true))
+        gt_clean.append(geometry.to_sensor(clean_world, true))
         footprints.append(_footprint_cells(clean_world[:, :2]))
     f32 = lambda a: np.asarray(a, dtype=np.float32)  # noqa: E731
     return f32(points), f32(gt), f32(gt_clean), np.array(n_map), footprints, gmap
@@ -347,7 +341,7 @@ def code_version() -> str:
     return digest.hexdigest()[:12]
 
 
-def _cache_key(cfg: StudyConfig, family: str, kind: str) -> str:
+def cache_key(cfg: StudyConfig, family: str, kind: str) -> str:
     parts = {
         "kind": kind, "family": family, "seed": cfg.seed, "data": to_dict(cfg.data),
         "terrain": asdict(terrain_config(family)), "sonar": asdict(sonar_config(cfg.data)),
@@ -358,12 +352,12 @@ def _cache_key(cfg: StudyConfig, family: str, kind: str) -> str:
 
 
 def dataset_path(cfg: StudyConfig, family: str, kind: str = "survey"):
-    return paths.cache_dir() / "datasets" / f"{kind}_{family}_{_cache_key(cfg, family, kind)}.npz"
+    return paths.cache_dir() / "datasets" / f"{kind}_{family}_{cache_key(cfg, family, kind)}.npz"
 
 
 def build_dataset(cfg: StudyConfig, family: str, progress: bool = True, use_cache: bool = True) -> MBESDataset:
     """The survey dataset of ``family`` (``ur`` or ``rm``) for a config, from the cache if it is there."""
-    n_frames, altitude = _family_params(cfg.data, family)
+    n_frames, altitude = family_params(cfg.data, family)
     path = dataset_path(cfg, family)
     if use_cache and path.is_file():
         return MBESDataset.load(path)
@@ -373,14 +367,14 @@ def build_dataset(cfg: StudyConfig, family: str, progress: bool = True, use_cach
     surface = terrain.surface(lay.strip_x, lay.strip_y, MESH_RESOLUTION_M)
     line_end = lay.strip_x[1] - 25.0
     waypoints = np.array([[lay.line_x0, lay.line_y], [line_end, lay.line_y]])
-    traj, scfg, true_poses, odo_poses, pings = _fly_and_ping(surface, waypoints, altitude, n_frames, cfg.data,
+    traj, scfg, true_poses, odo_poses, pings = fly_and_ping(surface, waypoints, altitude, n_frames, cfg.data,
                                                              cfg.seed, name, progress)
     points, gt, gt_clean, n_map, footprints, _ = _frames_with_gt(surface, scfg, true_poses, odo_poses, pings,
                                                                  cfg.data, cfg.seed, name, progress)
     split, dropped = guarded_split(len(points), footprints)
     meta = {
         "family": family, "kind": "survey", "altitude_m": altitude, "seed": cfg.seed, "preset": cfg.preset,
-        "key": _cache_key(cfg, family, "survey"), "version": DATASET_VERSION, **dropped,
+        "key": cache_key(cfg, family, "survey"), "version": DATASET_VERSION, **dropped,
         "build_s": time.perf_counter() - start,
         "footprint_m2": [len(f) * FOOTPRINT_CELL_M**2 for f in footprints],
         "n_outliers": [int(p.outlier.sum()) for p in pings],
@@ -409,7 +403,7 @@ class NavSurvey:
 def build_nav_survey(cfg: StudyConfig, family: str = "ur", progress: bool = True,
                      use_cache: bool = True) -> NavSurvey:
     """Lawn-mower survey over the held-out navigation tile of ``family``'s seabed."""
-    _, altitude = _family_params(cfg.data, family)
+    _, altitude = family_params(cfg.data, family)
     lay, name = LAYOUTS[family], f"{family}-nav"
     side = cfg.data.nav_tile_m
     tile = (lay.nav_tile_x0, lay.nav_tile_x0 + side, lay.nav_tile_y0, lay.nav_tile_y0 + side)
@@ -426,13 +420,13 @@ def build_nav_survey(cfg: StudyConfig, family: str = "ur", progress: bool = True
     for k, y in enumerate(ys):  # lawn-mower: alternate directions
         xs = (tile[0], tile[1]) if k % 2 == 0 else (tile[1], tile[0])
         waypoints += [(xs[0], y), (xs[1], y)]
-    traj, scfg, true_poses, odo_poses, pings = _fly_and_ping(surface, np.array(waypoints), altitude, None,
+    traj, scfg, true_poses, odo_poses, pings = fly_and_ping(surface, np.array(waypoints), altitude, None,
                                                              cfg.data, cfg.seed, name, progress)
     points, gt, gt_clean, n_map, footprints, _ = _frames_with_gt(surface, scfg, true_poses, odo_poses, pings,
                                                                  cfg.data, cfg.seed, name, progress)
     meta = {"family": family, "kind": "nav", "altitude_m": altitude, "seed": cfg.seed, "preset": cfg.preset,
             "tile": tile, "lines_y": ys.tolist(), "build_s": time.perf_counter() - start,
-            "key": _cache_key(cfg, family, "nav"), "version": DATASET_VERSION}
+            "key": cache_key(cfg, family, "nav"), "version": DATASET_VERSION}
     ds = MBESDataset(points, gt, gt_clean, odo_poses, true_poses, traj.t, np.full(len(points), 2, np.int8),
                      np.array([len(p) for p in pings]), n_map, meta)
     ds.save(path)
@@ -494,8 +488,7 @@ def frame_statistics(ds: MBESDataset, surface: Surface | None = None) -> dict:
             return None
         errs = []
         for i in range(0, len(ds), max(1, len(ds) // 40)):
-            pose = ds.true_poses[i]
-            w = getattr(ds, which)[i].astype(np.float64) @ pose[:3, :3].T + pose[:3, 3]
+            w = geometry.to_world(getattr(ds, which)[i].astype(np.float64), ds.true_poses[i])
             inside = surface.contains(w[:, 0], w[:, 1])
             errs.append(np.abs(w[inside, 2] - surface.depth_at(w[inside, 0], w[inside, 1])))
         return float(np.concatenate(errs).mean())

@@ -14,6 +14,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from studyutils.io.clouds import load_clouds, save_clouds
 from studyutils.sim import dataset as dsm
 from studyutils.sim.terrain import Terrain
 from studyutils.study import paths
@@ -21,7 +22,7 @@ from studyutils.study.config import StudyConfig
 
 
 def pings_path(cfg: StudyConfig, family: str):
-    return paths.cache_dir() / "datasets" / f"pings_{family}_{dsm._cache_key(cfg, family, 'survey')}.npz"
+    return paths.cache_dir() / "datasets" / f"pings_{family}_{dsm.cache_key(cfg, family, 'survey')}.npz"
 
 
 def survey_pings(cfg: StudyConfig, family: str, progress: bool = False) -> list[np.ndarray]:
@@ -39,18 +40,14 @@ def _load_or_build(cfg: StudyConfig, family: str, progress: bool) -> list[np.nda
     """Once per process and (config, family): every caller of a density study asks per frame."""
     path = pings_path(cfg, family)
     if path.is_file():
-        with np.load(path) as f:
-            return np.split(f["points"].astype(np.float64), f["offsets"][1:-1])
-    n_frames, altitude = dsm._family_params(cfg.data, family)
+        return load_clouds(path, "points")[0]
+    n_frames, altitude = dsm.family_params(cfg.data, family)
     lay = dsm.LAYOUTS[family]
     surface = Terrain(family, cfg.seed).surface(lay.strip_x, lay.strip_y, dsm.MESH_RESOLUTION_M)
     waypoints = np.array([[lay.line_x0, lay.line_y], [lay.strip_x[1] - 25.0, lay.line_y]])
-    *_, pings = dsm._fly_and_ping(surface, waypoints, altitude, n_frames, cfg.data, cfg.seed,
+    *_, pings = dsm.fly_and_ping(surface, waypoints, altitude, n_frames, cfg.data, cfg.seed,
                                   f"{family}-survey", progress)
     # float32 as stored, so a fresh build and a cached read give the same arrays
     points = [np.asarray(p.points, dtype=np.float32).astype(np.float64) for p in pings]
-    offsets = np.concatenate([[0], np.cumsum([len(p) for p in points])])
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with paths.atomic_path(path) as tmp:
-        np.savez(tmp, points=np.concatenate(points).astype(np.float32), offsets=offsets)
+    save_clouds(path, points=[p.astype(np.float32) for p in points])
     return points

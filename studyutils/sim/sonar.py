@@ -46,6 +46,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from studyutils.study import geometry
+
 _INVALID_ID = np.iinfo(np.uint32).max  # open3d's primitive id for a miss
 
 
@@ -408,5 +410,4 @@ class MBESSonar:
 def to_world(ping: SonarPing, true_pose: bool = False) -> np.ndarray:
     """The ping's points in world NED, (M, 3): registered with ``ping.pose`` (the navigation
     estimate) or, with ``true_pose=True``, with the pose the rays were cast from."""
-    pose = ping.true_pose if true_pose else ping.pose
-    return ping.points @ pose[:3, :3].T + pose[:3, 3]
+    return geometry.to_world(ping.points, ping.true_pose if true_pose else ping.pose)

@@ -47,6 +47,11 @@ class DataConfig:
     ins_noise: bool = True
     """Odometry with INS drift (the poses used for stitching and for X_{i-1}); False: perfect."""
 
+    @property
+    def points_out(self) -> int:
+        """r x N: the points of a ground-truth frame, and of every reconstruction of one."""
+        return self.points_per_frame * self.gt_ratio
+
 
 VARIANTS = ("lidiff", "ours_s", "ours_t", "ours", "pudm")
 UPSAMPLERS = ("gradpu", "pointr")
