@@ -55,6 +55,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from studyutils.sim import dataset as dsm
+from studyutils.sim import dataset_stats
 from studyutils.study import config, figures, plots, render
 
 CFG = config.preset_for(QUICK, SEED)
@@ -75,8 +76,8 @@ print(CFG.preset, CFG.data)
 data = {fam: dsm.build_dataset(CFG, fam) for fam in FAMILIES}
 surfaces = {fam: dsm.survey_surface(CFG, fam) for fam in FAMILIES}
 nav = dsm.build_nav_survey(CFG, "ur")
-stats = {fam: dsm.frame_statistics(data[fam], surfaces[fam]) for fam in FAMILIES}
-stats["nav_ur"] = dsm.frame_statistics(nav.frames, nav.surface)
+stats = {fam: dataset_stats.frame_statistics(data[fam], surfaces[fam]) for fam in FAMILIES}
+stats["nav_ur"] = dataset_stats.frame_statistics(nav.frames, nav.surface)
 for fam, ds in data.items():
     print(f"{fam}: {len(ds)} frames, built in {ds.meta['build_s']:.1f} s; gaps dropped "
           f"{ds.meta['train_dropped']} train and {ds.meta['val_dropped']} val frames")

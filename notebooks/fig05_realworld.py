@@ -66,6 +66,7 @@ from studyutils import bench
 from studyutils.io import framing, readers, realworld, registry
 from studyutils.recon import baselines, checkpoint, context, gate, metrics
 from studyutils.sim import dataset as dsm
+from studyutils.sim import dataset_stats
 from studyutils.sim import sonar
 from studyutils.sim.terrain import Surface
 from studyutils.study import config, figures, plots, render
@@ -126,7 +127,7 @@ for k, v in real.items():
 
 # %%
 sim_ds = dsm.build_dataset(CFG, "ur")
-sim_stats = dsm.frame_statistics(sim_ds)
+sim_stats = dataset_stats.frame_statistics(sim_ds)
 ALTITUDE_M = CFG.data.ur_altitude_m
 TRAIN_FRAME = dsm.training_frame(CFG, "ur")
 RULE = framing.frame_settings(framing.survey_geometry(swath, ned, valid), TRAIN_FRAME)

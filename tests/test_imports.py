@@ -15,7 +15,7 @@ from studyutils.study import paths
 
 PACKAGE = paths.ROOT / "studyutils"
 FLOORS = {"study": 0, "io": 1, "sim": 2, "recon": 3, "nav": 4, "bench": 5, "cli": 5, "__main__": 6}
-LAZY = {"studyutils.cli", "studyutils.bench"}
+LAZY = ("studyutils.cli", "studyutils.bench")
 
 
 def _name(path: Path) -> str:
@@ -100,7 +100,8 @@ def test_no_import_circle():
 
 
 def test_the_packages_own_imports_sit_at_the_top():
-    inside = [f"{m}:{line} imports {t}" for m, edges in GRAPH.items() if m not in LAZY for t, in_function, line in edges
+    inside = [f"{m}:{line} imports {t}" for m, edges in GRAPH.items()
+              if not any(m == lazy or m.startswith(lazy + ".") for lazy in LAZY) for t, in_function, line in edges
               if in_function]
     assert not inside, inside
 

@@ -149,13 +149,14 @@ def test_the_mission_cache_key_follows_the_source_of_every_module_the_loop_reach
     import shutil
 
     from studyutils.recon import checkpoint
+    from studyutils.study import sources
 
     nothing, key = hashlib.sha256().hexdigest()[:12], mi._code_key()
     assert key != nothing and key != checkpoint.source_version(cl)    # not only the recon modules
     # a copy of the package with one edited module the closed loop imports (the cost) hashes differently
     copy = tmp_path / "studyutils"
-    shutil.copytree(checkpoint.ROOT, copy, ignore=shutil.ignore_patterns("__pycache__"))
-    monkeypatch.setattr(checkpoint, "ROOT", copy)
+    shutil.copytree(sources.ROOT, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    monkeypatch.setattr(sources, "ROOT", copy)
     assert mi._code_key() == key
     (copy / "nav" / "cost.py").write_text((copy / "nav" / "cost.py").read_text() + "\n# edited\n")
     assert mi._code_key() != key

@@ -17,7 +17,6 @@ without a list to keep.
 
 from __future__ import annotations
 
-import ast
 import functools
 import hashlib
 import json
@@ -30,7 +29,7 @@ import torch
 
 from studyutils.recon import pipeline
 from studyutils.recon.loop import config_diff, write_checkpoint
-from studyutils.study import paths
+from studyutils.study import paths, sources
 from studyutils.study.config import SAMPLING_FIELDS, StudyConfig, from_dict, get_preset, to_dict
 
 CHECKPOINT_FORMAT = 1
@@ -38,49 +37,10 @@ PACKAGE = "studyutils.recon"
 """The package whose modules :func:`source_version` follows (the study's helpers below it are left out)."""
 
 
-ROOT = Path(__file__).resolve().parents[1]
-"""The folder of the ``studyutils`` package."""
-
-
-def _imported(path: Path, package: str) -> set[str]:
-    """The modules of ``package`` that the source at ``path`` imports (at any depth of its code)."""
-    names = set()
-    for node in ast.walk(ast.parse(path.read_text())):
-        if isinstance(node, ast.ImportFrom) and node.module:
-            if node.module == package:
-                names |= {f"{package}.{a.name}" for a in node.names}
-            elif node.module.startswith(package + "."):
-                names.add(node.module)
-        elif isinstance(node, ast.Import):
-            names |= {a.name for a in node.names if a.name.startswith(package + ".")}
-    return names
-
-
-def _module_file(name: str) -> Path:
-    """The source file of module ``name`` of the ``studyutils`` package (``__init__.py`` of a subpackage)."""
-    path = ROOT.joinpath(*name.split(".")[1:])
-    return path / "__init__.py" if path.is_dir() else path.with_suffix(".py")
-
-
-def _source_version(roots: tuple[str, ...], package: str) -> str:
-    seen, todo = set(), list(roots)
-    while todo:
-        name = todo.pop()
-        if name in seen or not _module_file(name).is_file():
-            continue
-        seen.add(name)
-        todo += sorted(_imported(_module_file(name), package) - seen)
-    digest = hashlib.sha256()
-    for name in sorted(seen):
-        digest.update(_module_file(name).read_bytes())
-    return digest.hexdigest()[:12]
-
-
 def source_version(*modules: ModuleType, package: str = PACKAGE) -> str:
-    """Hash of the source of ``modules`` and of every module of ``package`` (default
-    :data:`PACKAGE`) they import, directly or through one another (in name order). With
-    ``package="studyutils"`` every module of the study they reach counts."""
-    return _source_version(tuple(sorted(m.__name__ for m in modules)), package)
+    """:func:`studyutils.study.sources.source_version` following the modules of ``package``
+    (default :data:`PACKAGE`, the diffusion model's)."""
+    return sources.source_version(*modules, package=package)
 
 
 def code_version() -> str:

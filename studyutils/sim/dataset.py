@@ -38,11 +38,10 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from studyutils.io import grids
 from studyutils.io.framing import TrainingFrame
-from studyutils.sim import autopilot, auv, sonar, terrain, vehicle
+from studyutils.sim import auv, sonar
 from studyutils.sim.terrain import Surface, Terrain, terrain_config
-from studyutils.study import geometry, paths
+from studyutils.study import geometry, paths, sources
 from studyutils.study.config import DataConfig, StudyConfig, to_dict
 from studyutils.study.seeding import stream
 
@@ -233,7 +232,7 @@ def _global_map(world_points: list[np.ndarray], voxel_m: float) -> np.ndarray:
     return np.asarray(pcd.voxel_down_sample(voxel_m).points)
 
 
-def _footprint_cells(xy: np.ndarray) -> np.ndarray:
+def footprint_cells(xy: np.ndarray) -> np.ndarray:
     """Sorted unique int64 keys of the FOOTPRINT_CELL_M cells the points (K, 2) fall in."""
     ij = np.floor(xy / FOOTPRINT_CELL_M).astype(np.int64) + (1 << 20)
     return np.unique(ij[:, 0] << 21 | ij[:, 1])
@@ -327,18 +326,15 @@ def _frames_with_gt(surface, cfg, true_poses, odo_poses, pings, data: DataConfig
         gt.append(_sample(rng_gt, local, m))
         clean_world = _clean_footprint(surface, true, cfg, m, rng_clean, geometry.to_world(pings[i].points, true))
         gt_clean.append(geometry.to_sensor(clean_world, true))
-        footprints.append(_footprint_cells(clean_world[:, :2]))
+        footprints.append(footprint_cells(clean_world[:, :2]))
     f32 = lambda a: np.asarray(a, dtype=np.float32)  # noqa: E731
     return f32(points), f32(gt), f32(gt_clean), np.array(n_map), footprints, gmap
 
 
 def code_version() -> str:
-    """Hash of the source of every module that shapes a dataset: an edit to any of them rebuilds."""
-    digest = hashlib.sha256()
-    for module in (auv, vehicle, autopilot, sonar, terrain, grids):
-        digest.update(open(module.__file__, "rb").read())
-    digest.update(open(__file__, "rb").read())
-    return digest.hexdigest()[:12]
+    """Hash of the source of this module and of every study module it reaches through its imports
+    (the simulator, the terrain, the seabed grids, the config): an edit to any of them rebuilds."""
+    return sources.source_version(__name__)
 
 
 def cache_key(cfg: StudyConfig, family: str, kind: str) -> str:
@@ -460,61 +456,11 @@ class FrameDataset:
                 torch.from_numpy(self.gt[i]), torch.from_numpy(ds.poses[i]))
 
 
-# ------------------------------------------------------------------------------ statistics
+# ------------------------------------------------------------------------------ the seabed, the mapped frames
 def survey_surface(cfg: StudyConfig, family: str) -> Surface:
     """The true seabed under a family's survey strip (what :func:`build_dataset` flew over)."""
     lay = LAYOUTS[family]
     return Terrain(family, cfg.seed).surface(lay.strip_x, lay.strip_y, MESH_RESOLUTION_M)
-
-
-def frame_statistics(ds: MBESDataset, surface: Surface | None = None) -> dict:
-    """Per-dataset frame statistics (means over frames) for the comparison with the paper.
-
-    With the true ``surface``, ``stitch_error_m`` is the mean vertical distance of the stitched
-    ground-truth points (placed with the true pose) to the true seabed, and ``input_error_m``
-    the same for the input frames: the analogue of the paper's "2 cm mean Chamfer distance
-    error" of its global maps.
-    """
-    cells = [_footprint_cells(ds.to_world(i, "gt_clean")[:, :2]) for i in range(len(ds))]
-    overlap = [np.isin(cells[i], cells[i - 1], assume_unique=True).mean() for i in range(1, len(ds))]
-    ext = []
-    for i in range(0, len(ds), max(1, len(ds) // 50)):
-        g = ds.gt_clean[i].astype(np.float64)
-        ext.append(g[:, :2].max(0) - g[:, :2].min(0))
-    ext = np.array(ext)
-
-    def vertical_error(which: str) -> float | None:
-        if surface is None:
-            return None
-        errs = []
-        for i in range(0, len(ds), max(1, len(ds) // 40)):
-            w = geometry.to_world(getattr(ds, which)[i].astype(np.float64), ds.true_poses[i])
-            inside = surface.contains(w[:, 0], w[:, 1])
-            errs.append(np.abs(w[inside, 2] - surface.depth_at(w[inside, 0], w[inside, 1])))
-        return float(np.concatenate(errs).mean())
-    speed = np.linalg.norm(np.diff(ds.true_poses[:, :3, 3], axis=0), axis=1) / np.diff(ds.t)
-    out = {
-        "frames": len(ds),
-        "returns_per_ping_mean": float(ds.n_returns.mean()),
-        "returns_per_ping_min": int(ds.n_returns.min()),
-        "returns_per_ping_max": int(ds.n_returns.max()),
-        "points_per_frame": int(ds.points.shape[1]),
-        "gt_points_per_frame": int(ds.gt.shape[1]),
-        "map_points_in_footprint_mean": float(ds.n_map_points.mean()),
-        "footprint_m2_mean": float(np.mean([len(c) for c in cells]) * FOOTPRINT_CELL_M**2),
-        "footprint_along_m": float(ext[:, 0].mean()),
-        "footprint_across_m": float(ext[:, 1].mean()),
-        "consecutive_overlap_mean": float(np.mean(overlap)) if overlap else None,
-        "track_length_m": float(np.linalg.norm(np.diff(ds.true_poses[:, :3, 3], axis=0), axis=1).sum()),
-        "speed_mps_mean": float(speed.mean()),
-        "outliers_per_ping_mean": float(np.mean(ds.meta.get("n_outliers", [np.nan]))),
-        "stitch_error_m": vertical_error("gt"),
-        "input_error_m": vertical_error("points"),
-    }
-    for k, name in enumerate(SPLITS):
-        out[f"{name}_frames"] = int((ds.split == k).sum())
-    out["dropped_frames"] = int((ds.split < 0).sum())
-    return out
 
 
 def mapping_frames(nav: NavSurvey, quick: bool) -> np.ndarray:
