@@ -163,8 +163,12 @@ def _modules() -> dict[str, list[str]]:
     """The package's modules by subpackage, for the API reference."""
     groups: dict[str, list[str]] = {}
     for info in pkgutil.walk_packages(studyutils.__path__, "studyutils."):
-        if info.ispkg or info.name.endswith("__main__"):
+        if info.name.endswith("__main__"):
             continue
+        if info.ispkg:                                    # a package whose __init__ defines an API (cli)
+            init = paths.ROOT.joinpath(*info.name.split(".")) / "__init__.py"
+            if "__all__ = " not in init.read_text():
+                continue
         parts = info.name.split(".")
         groups.setdefault(parts[1] if len(parts) > 2 else "studyutils", []).append(info.name)
     return groups
