@@ -28,7 +28,7 @@
 # with no collision, no clearance violation and no fewer goals than k = 0. The test missions
 # (other routes, in another strip of the tile) are flown once, at the chosen k.
 #
-# **Claims checked** (ours, not the paper's): (1) the mission set separates the maps: the raw
+# **Claim checked:** (ours, not the paper's; three of them) (1) the mission set separates the maps: the raw
 # map's row differs from the oracle's in goals, violations or minimum clearance beyond the
 # missions' spread (paired 90 % bootstrap interval over the routes); (2) Ours never collides
 # and has no more clearance violations than any other learned map at a path no longer than
@@ -68,7 +68,6 @@ from studyutils.study import claims
 claims.show_committed("closed_loop_missions");  # the semicolon: show the figures, not the list of their paths
 
 # %%
-import dataclasses
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -142,7 +141,7 @@ ax2.set(xlabel="route (validation, then test)", ylabel="rise of the seabed over 
         title="relief on every route")
 ax2.legend(fontsize=8)
 figures.save_figure(fig, "closed_loop_missions_routes",
-                    {"missions": [dataclasses.asdict(m) for m in missions], "tile": tile, "search": search}, CFG)
+                    {"missions": [config.to_dict(m) for m in missions], "tile": tile, "search": search}, CFG)
 print(f"{len(val)} validation and {len(test)} test routes; rise {min(m.rise_m for m in missions):.1f}-"
       f"{max(m.rise_m for m in missions):.1f} m")
 for split, c in search.items():
@@ -339,7 +338,7 @@ for k, v in verdicts.items():
 figures.save_numbers("closed_loop_missions", {
     "claim_holds": claim_holds, "verdicts": verdicts, "table": table, "paired": diffs, "sigma_m": sigma,
     "chosen_k": chosen, "validation_scores": {m: {str(k): v for k, v in s.items()} for m, s in scores.items()},
-    "mission_set": dataclasses.asdict(MS), "loop": config.to_dict(LOOP),
+    "mission_set": config.to_dict(MS), "loop": config.to_dict(LOOP),
     "runs": {m: [{k: v for k, v in x.items() if k not in ("map_errors_sample", "period_ms")} for x in runs[m]]
              for m in MAPS}}, CFG)
 meaningful = {"known_stop_reasons": all(x["stop_reason"] in cl.STOP_REASONS for x in res),
