@@ -175,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
-__all__ = ["USER_ERRORS", "UserError", "build_parser", "main"]
+__all__ = ["build_parser", "main"]  # UserError and USER_ERRORS are documented in cli.errors
 
 
 if __name__ == "__main__":
