@@ -41,7 +41,7 @@ from studyutils.nav.cost import CostWeights
 from studyutils.nav.ptm import PTMConfig, TerrainMap
 from studyutils.recon.checkpoint import source_version
 from studyutils.sim import dataset as dsm
-from studyutils.sim.terrain import Terrain
+from studyutils.study import config as config_mod
 from studyutils.study.paths import atomic_path, cache_dir
 from studyutils.study.seeding import stream
 
@@ -111,11 +111,9 @@ class Mission:
 # ------------------------------------------------------------------------------ the tile and its routes
 @lru_cache(maxsize=4)
 def nav_tile(family: str, seed: int, tile_m: float):
-    """(surface, tile) of ``family``'s navigation tile, without building its survey."""
-    lay = dsm.LAYOUTS[family]
-    tile = (lay.nav_tile_x0, lay.nav_tile_x0 + tile_m, lay.nav_tile_y0, lay.nav_tile_y0 + tile_m)
-    surface = Terrain(family, seed).surface(lay.nav_window_x, lay.nav_window_y, dsm.MESH_RESOLUTION_M)
-    return surface, tile
+    """(surface, tile) of ``family``'s navigation tile (:func:`studyutils.sim.dataset.nav_tile`), once per process."""
+    cfg = config_mod.preset_for(False, seed)                       # only the seed and the tile's side matter
+    return dsm.nav_tile(replace(cfg, data=replace(cfg.data, nav_tile_m=tile_m)), family)
 
 
 def route_rise(surface, start_xy, goal_xy, n: int = 161) -> float:

@@ -396,15 +396,20 @@ class NavSurvey:
     tile: tuple[float, float, float, float]
 
 
+def nav_tile(cfg: StudyConfig, family: str = "ur") -> tuple[Surface, tuple]:
+    """The true seabed around ``family``'s held-out navigation tile and the tile (x0, x1, y0, y1),
+    without flying its survey."""
+    lay, side = LAYOUTS[family], cfg.data.nav_tile_m
+    tile = (lay.nav_tile_x0, lay.nav_tile_x0 + side, lay.nav_tile_y0, lay.nav_tile_y0 + side)
+    return Terrain(family, cfg.seed).surface(lay.nav_window_x, lay.nav_window_y, MESH_RESOLUTION_M), tile
+
+
 def build_nav_survey(cfg: StudyConfig, family: str = "ur", progress: bool = True,
                      use_cache: bool = True) -> NavSurvey:
     """Lawn-mower survey over the held-out navigation tile of ``family``'s seabed."""
     _, altitude = family_params(cfg.data, family)
-    lay, name = LAYOUTS[family], f"{family}-nav"
-    side = cfg.data.nav_tile_m
-    tile = (lay.nav_tile_x0, lay.nav_tile_x0 + side, lay.nav_tile_y0, lay.nav_tile_y0 + side)
-    terrain = Terrain(family, cfg.seed)
-    surface = terrain.surface(lay.nav_window_x, lay.nav_window_y, MESH_RESOLUTION_M)
+    name, side = f"{family}-nav", cfg.data.nav_tile_m
+    surface, tile = nav_tile(cfg, family)
     path = dataset_path(cfg, family, "nav")
     if use_cache and path.is_file():
         return NavSurvey(MBESDataset.load(path), surface, tile)
