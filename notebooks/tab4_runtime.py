@@ -16,7 +16,9 @@
 # the paper measured them on an RTX 4090 (encoder 5.31 ms / 12 MB, sampler 847 ms / 840 MB,
 # terrain 34 ms / 124 MB, planning 42 ms / 431 MB). Here: 2 CPU cores, full preset. Beyond the
 # paper: the solver step count against CD, to find the cheapest sampling within 2 % of the
-# 50-step CD, and whether the whole loop fits in the sonar's 1 s period.
+# 50-step CD, whether the whole loop fits in the sonar's 1 s period, and the distilled sampler
+# (one network evaluation, `distilled_sampler`) against 250 ms a frame and, with the terrain
+# update and MPPI at K = 2048, 400 ms.
 #
 # **Claim checked:** the paper's: the loop runs in real time (sampler + terrain + planning under
 # the 1 s period at 1 Hz), here on a CPU instead of a GPU. The verdict is printed and stored.
@@ -61,6 +63,7 @@ from studyutils.study import config, figures, plots, seeding
 CFG = config.preset_for(QUICK, SEED)
 PAPER = {"encoder": (5.31, 12), "sampler": (847, 840), "terrain": (34, 124), "mppi": (42, 431)}
 TARGET_MS = {"encoder": 5.0, "sampler": 1000.0, "terrain": 34.0, "mppi": 42.0, "loop": 1000.0}  # speed targets, this CPU
+ROW_TARGET_MS = {"sampler (distilled)": 250.0, "loop (distilled)": 400.0}  # the distilled sampler's targets
 FREE_DEPTH_M = ptm.PTMConfig.occupancy_free_depth_m  # the map's default ray truncation, m
 STEP_SWEEP = STEP_SWEEP or ([2, 4, 8] if QUICK else [3, 5, 10, 20, 50])  # the largest is the reference
 N_FRAMES = N_FRAMES or (2 if QUICK else 6)
@@ -155,6 +158,8 @@ rows, measured = [], {}
 measured["encoder"] = bench.run_isolated("encoder", preset=CFG.preset, seed=SEED, repeats=REPEATS["encoder"])
 measured["sampler"] = bench.run_isolated("sampler", preset=CFG.preset, seed=SEED, repeats=REPEATS["sampler"],
                                          steps=int(chosen[0][1]), guidance=float(chosen[0][0]))
+measured["sampler (distilled)"] = bench.run_isolated("sampler", preset=CFG.preset, seed=SEED,
+                                                    repeats=3 * REPEATS["sampler"], tag="distilled")
 measured["sampler (whole ping in)"] = bench.run_isolated("sampler", preset=CFG.preset, seed=SEED,
                                                          repeats=REPEATS["sampler"], steps=int(chosen[0][1]),
                                                          guidance=float(chosen[0][0]), ping=True)
@@ -168,7 +173,8 @@ for k in (512, 1024, 2048):
 for name, b in measured.items():
     module = name.split()[0]
     paper = PAPER[module] if "ping" not in name else (None, None)
-    target = TARGET_MS[module] if "ping" not in name and not (module == "mppi" and b["samples"] < 2048) else None
+    target = ROW_TARGET_MS.get(name, TARGET_MS[module]) if "ping" not in name and not (
+        module == "mppi" and b["samples"] < 2048) else None
     label = name
     if "points_in" in b:
         label = f"{name} ({b['points_in']:,} pts)"
@@ -183,13 +189,20 @@ for name, b in measured.items():
                  "-" if paper[1] is None else f"{paper[1]:g}", f"{b['peak_mb']:.0f}"])
 loop_ms = measured["sampler"]["median_ms"] + measured["terrain"]["median_ms"] + measured["mppi K=512"]["median_ms"]
 loop_octomap_ms = loop_ms - measured["terrain"]["median_ms"] + measured["terrain (OctoMap)"]["median_ms"]
+distilled_loop_ms = (measured["sampler (distilled)"]["median_ms"] + measured["terrain"]["median_ms"]
+                     + measured["mppi K=2048"]["median_ms"])
 rows.append(["loop: sampler + terrain + mppi K=512", "-", f"<= {TARGET_MS['loop']:g}", f"{loop_ms:.0f}", "-",
              "yes" if loop_ms <= TARGET_MS["loop"] else "NO", "-", "-"])
+rows.append(["loop: distilled sampler + terrain + mppi K=2048", "-", f"<= {ROW_TARGET_MS['loop (distilled)']:g}",
+             f"{distilled_loop_ms:.0f}", "-", "yes" if distilled_loop_ms <= ROW_TARGET_MS["loop (distilled)"] else "NO",
+             "-", "-"])
 fig = plots.table_figure(rows, ["module", "paper ms (4090)", "target ms (CPU)", "ours ms (CPU)", "p10-p90 ms",
                                 "meets target", "paper MB", "ours MB"],
                          title=f"Table IV ({CFG.preset} preset, {bench.machine()['cpus']} CPU cores, "
                                f"OMP_NUM_THREADS={bench.machine()['omp_threads']})", col_width=1.5)
-figures.save_figure(fig, "tab4_runtime", {"bench": measured, "paper": PAPER, "target_ms": TARGET_MS, "loop_ms": loop_ms,
+figures.save_figure(fig, "tab4_runtime", {"bench": measured, "paper": PAPER, "target_ms": TARGET_MS,
+                                          "row_target_ms": ROW_TARGET_MS, "loop_ms": loop_ms,
+                                          "distilled_loop_ms": distilled_loop_ms,
                                           "loop_with_octomap_ms": loop_octomap_ms, "occupancy_agreement": agree}, CFG)
 for r in rows:
     print(" | ".join(f"{c:>18s}" for c in r))
@@ -207,7 +220,14 @@ print(f"sampler {measured['sampler']['median_ms']:.0f} ms + terrain {measured['t
       f"{'fits' if fits else 'does NOT fit (CLAIM NOT REPRODUCED on this CPU)'}")
 print(f"paper (RTX 4090): {sum(v[0] for k, v in PAPER.items() if k != 'encoder'):.0f} ms")
 print(f"with OctoMap's tree instead of the block grid: {loop_octomap_ms:.0f} ms")
+distilled_ok = {"sampler": bool(measured["sampler (distilled)"]["median_ms"] <= ROW_TARGET_MS["sampler (distilled)"]),
+                "loop": bool(distilled_loop_ms <= ROW_TARGET_MS["loop (distilled)"])}
+print(f"distilled sampler {measured['sampler (distilled)']['median_ms']:.0f} ms (target <= "
+      f"{ROW_TARGET_MS['sampler (distilled)']:g}); loop with it at K = 2048: {distilled_loop_ms:.0f} ms (target <= "
+      f"{ROW_TARGET_MS['loop (distilled)']:g})")
 figures.save_numbers("tab4_runtime_claims", {"loop_ms": loop_ms, "fits_1s": fits, "loop_with_octomap_ms": loop_octomap_ms,
+                                             "distilled_ms": measured["sampler (distilled)"]["median_ms"],
+                                             "distilled_loop_ms": distilled_loop_ms, "distilled_meets": distilled_ok,
                                              "meets_target": {k: b["meets_target"] for k, b in measured.items()},
                                              "chosen_sampling": {"guidance": chosen[0][0], "steps": chosen[0][1]},
                                              "cd_cost_vs_reference": chosen[1]["cd_m"] / sweep[ref_key]["cd_m"] - 1}, CFG)

@@ -3,8 +3,8 @@
 # preset of 4,000 points in, 20,000 out), in two lanes of one-thread runs (two one-thread runs use
 # 2 cores better than one two-thread run). Each run resumes from build/train/<name>/last.pt and
 # is skipped when its checkpoint exists, so the script can be stopped and restarted.
-# Usage: scripts/train_checkpoints.sh [A|B|longer|pretrained|context] (default: both; context: the
-# temporal-context models; longer: the
+# Usage: scripts/train_checkpoints.sh [A|B|longer|pretrained|context|distilled] (default: both; context: the
+# temporal-context models; distilled: the one-step samplers distilled from them; longer: the
 # continued runs; pretrained: the RMTerrain-like fine-tunings of the URTerrain-like models,
 # the RMTerrain-like PUDM with validation and the second runs of Ours-S and Ours-T).
 # After a diffusion model of Table I is (re)trained, choose its sampling settings on the
@@ -109,12 +109,27 @@ lane_context() {  # the study's Ours (docs/temporal_context.md): Ours (paper) fi
     wait
 }
 
+lane_distilled() {  # the distilled samplers (docs/model.md, "The distilled sampler"): the study's Ours at its
+    # study sampler (w = 4, 10 steps) distilled into one step at w = 1; teacher pools of about 270
+    # samples per set (UR: one per training frame, RM: two), 25 min of distillation, validated every 250 steps
+    for preset in full quick; do
+        for fam in ur rm; do
+            stem=${fam}_ours_${preset}_distilled
+            if [[ -f data/checkpoints/$stem.pt ]]; then echo "have $stem"; continue; fi
+            $PY -m studyutils distill --dataset $fam --preset $preset --draws "$([[ $fam == ur ]] && echo 1 || echo 2)" \
+                $([[ $preset == full ]] && echo --minutes 25) > "build/logs/distill_$stem.log" 2>&1 &
+        done
+        wait
+    done
+}
+
 case "${1:-both}" in
     A) lane_a ;;
     B) lane_b ;;
     longer) lane_longer ;;
     pretrained) lane_pretrained ;;
     context) lane_context ;;
+    distilled) lane_distilled ;;
     both) lane_a & lane_b & wait ;;
-    *) echo "usage: $0 [A|B|longer|pretrained|context]" >&2; exit 2 ;;
+    *) echo "usage: $0 [A|B|longer|pretrained|context|distilled]" >&2; exit 2 ;;
 esac

@@ -5,6 +5,7 @@ Commands
 notebooks    run notebooks through papermill (``--quick`` for the CI budget)
 data         check (and fetch) every file of the data registry
 train        train a reconstruction model on a simulated dataset (resumable)
+distill      distil a diffusion checkpoint's sampler into one network evaluation per frame (resumable)
 reconstruct  densify sonar frames with a checkpoint (npz, PLY/PCD, XTF, GSF, Kongsberg .all in;
              npz or PLY/PCD out; ``--samples S`` adds each point's depth variance over S runs)
 map          the survey's terrain map (depth, its std, slope, roughness, hits) as a CF netCDF
@@ -24,7 +25,7 @@ import argparse
 import sys
 
 from studyutils.cli.errors import USER_ERRORS, UserError, one_line
-from studyutils.cli.study import cmd_claims, cmd_data, cmd_notebooks, cmd_site, cmd_train, cmd_validate
+from studyutils.cli.study import cmd_claims, cmd_data, cmd_distill, cmd_notebooks, cmd_site, cmd_train, cmd_validate
 from studyutils.cli.survey import cmd_map, cmd_reconstruct
 from studyutils.study.config import UPSAMPLERS, VARIANTS
 
@@ -72,6 +73,16 @@ def build_parser() -> argparse.ArgumentParser:
                     help="start from this diffusion checkpoint's weights (fine-tuning, e.g. a model trained on "
                          "the other dataset; needs --tag)")
     tr.set_defaults(func=cmd_train)
+    di = sub.add_parser("distill", help="distil a checkpoint's sampler into one network evaluation per frame")
+    di.add_argument("--dataset", choices=("ur", "rm"), required=True)
+    di.add_argument("--variant", choices=VARIANTS, default="ours", help="the teacher's variant (default ours)")
+    di.add_argument("--preset", default="full", help="quick | full | paper")
+    di.add_argument("--draws", type=int, default=2, help="teacher samples per training frame (default 2)")
+    di.add_argument("--minutes", type=float, default=None, help="wall-time budget (default: the recipe's)")
+    di.add_argument("--out", default=None, help="run folder (default build/train/<name>)")
+    di.add_argument("--export-dir", default=None, help="where the student goes (default data/checkpoints)")
+    di.add_argument("--no-resume", action="store_true", help="start afresh even if the run folder has a checkpoint")
+    di.set_defaults(func=cmd_distill)
     cl = sub.add_parser("claims", help="summarise every checked paper claim from the figures' JSON (and the README)")
     cl.add_argument("--figures", default=None, help="figures folder (default: figures/ or STUDYUTILS_FIGURES_DIR)")
     cl.set_defaults(func=cmd_claims)
@@ -103,7 +114,8 @@ def build_parser() -> argparse.ArgumentParser:
                                                          "; 'none' maps the soundings without reconstruction"))
         sp.add_argument("--setting", choices=("fast", "study"), default="fast",
                         help="sampler: fast (guidance 1, 3 solver steps; within 2 %% of the study setting's CD on "
-                             "validation frames, tab4_runtime) or study (the checkpoint's guidance and steps)")
+                             "validation frames, tab4_runtime) or study (the checkpoint's guidance and steps); a "
+                             "distilled checkpoint (`distill`) runs at its own one step whatever the setting")
         sp.add_argument("--steps", type=int, default=None, help="solver steps (overrides --setting)")
         sp.add_argument("--guidance", type=float, default=None, help="guidance weight (overrides --setting)")
         sp.add_argument("--seed", type=int, default=0)

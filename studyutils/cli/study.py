@@ -1,4 +1,4 @@
-"""The study's commands: notebooks, data, train, validate, claims, site (``python -m studyutils``).
+"""The study's commands: notebooks, data, train, distill, validate, claims, site (``python -m studyutils``).
 
 Heavy imports stay inside the commands, so that ``--help`` and a wrong option answer at once.
 """
@@ -101,6 +101,24 @@ def cmd_train(args) -> int:
         return 0
     train(cfg, args.dataset, out_dir=args.out, resume=not args.no_resume, export_dir=args.export_dir,
           tag=args.tag or "", init=args.init, name=args.name)
+    return 0
+
+
+def cmd_distill(args) -> int:
+    from studyutils.recon.checkpoint import shipped_checkpoint
+    from studyutils.recon.distill import distil
+    from studyutils.study.config import get_preset
+
+    get_preset(args.preset)  # an unknown preset: one line
+    if args.variant == "pudm":
+        raise UserError("pudm samples from pure noise: only the local diffusion's variants have a one-step sampler")
+    if args.draws < 1:
+        raise UserError("--draws must be >= 1")
+    teacher = shipped_checkpoint(args.dataset, args.variant, args.preset)
+    print(f"distilling {teacher.name} into a one-step sampler on {args.dataset} ({args.draws} teacher samples "
+          f"per training frame)")
+    distil(teacher, args.dataset, draws=args.draws, out_dir=args.out, export_dir=args.export_dir,
+           resume=not args.no_resume, max_minutes=args.minutes)
     return 0
 
 

@@ -25,14 +25,21 @@ def _at_least_one(args) -> None:
             raise UserError(f"{flag} must be at least 1, got {value}")
 
 
-def _sampler(args) -> tuple[int | None, float | None, str]:
-    """(steps, guidance, words) of ``--setting`` with ``--steps`` / ``--guidance`` on top."""
+def _sampler(args, payload: dict | None = None) -> tuple[int | None, float | None, str]:
+    """(steps, guidance, words) of ``--setting`` with ``--steps`` / ``--guidance`` on top; a
+    distilled checkpoint (its payload's ``sampler``) runs at the sampler it was trained for."""
     from studyutils.study.config import SAMPLER_SETTINGS
 
-    base = SAMPLER_SETTINGS[args.setting]
+    fixed = (payload or {}).get("sampler")
+    if fixed:
+        base, words = {"steps": fixed.get("sample_steps"), "guidance": fixed.get("guidance")}, "the distilled sampler"
+        if args.steps is not None or args.guidance is not None:
+            print("note: --steps / --guidance run the distilled checkpoint away from the sampler it was trained for")
+    else:
+        base, words = SAMPLER_SETTINGS[args.setting], f"sampler setting {args.setting}"
     steps = args.steps if args.steps is not None else base.get("steps")
     guidance = args.guidance if args.guidance is not None else base.get("guidance")
-    return steps, guidance, f"sampler setting {args.setting}"
+    return steps, guidance, words
 
 
 def _device(args) -> str:
@@ -66,6 +73,10 @@ def _trained(meta: dict, family: str) -> str:
     if not init:
         return f"trained {steps} steps on {family}"
     kept = " (validation kept the starting weights)" if steps == 0 else ""
+    if meta.get("distilled"):
+        t = meta["distilled"]["teacher_sampler"]
+        return (f"distilled in {steps} steps from {init.get('file')} at w = {t['guidance']:g}, "
+                f"{t['sample_steps']} solver steps{kept}")
     return (f"trained {init.get('steps')} steps on {init.get('family', family)}, then fine-tuned {steps} steps "
             f"on {family}{kept}")
 
@@ -89,7 +100,7 @@ def cmd_reconstruct(args) -> int:
     if dest.suffix.lower() in (".las", ".laz") and survey.crs is None:
         raise UserError(f"output {dest}: LAS/LAZ needs a CRS; frames in local metres have none (give --crs, or write "
                         f"npz / PLY)")
-    steps, guidance, words = _sampler(args)
+    steps, guidance, words = _sampler(args, payload)
     n_out = args.points or recon.m
     print(f"checkpoint {args.checkpoint}: variant {cfg.model.variant}, {cfg.preset} preset, "
           f"{_trained(payload['meta'], family)}; every gated input point conditions its frame; "
@@ -173,7 +184,7 @@ def cmd_map(args) -> int:
     grid = mapfile.plan_grid(survey, args.resolution, args.margin)
     print(f"grid: {grid.nx} x {grid.ny} cells of {grid.resolution_m:g} m"
           + (" (from the depth)" if args.resolution is None else ""))
-    steps, guidance, words = _sampler(args)
+    steps, guidance, words = _sampler(args, None if raw else payload)
     if not raw:
         print(f"checkpoint {args.checkpoint}: variant {cfg.model.variant}, {cfg.preset} preset, "
               f"{_trained(payload['meta'], family)}; {args.points or recon.m} points out per frame; "

@@ -87,7 +87,9 @@ def load_checkpoint(path, expect: StudyConfig | None = None, fields: tuple = ("m
     With ``expect``, the checkpoint's config must agree on ``fields`` (dotted names; a whole
     section or one field); a mismatch raises ValueError listing every differing value. The
     sampling settings (:data:`SAMPLING_FIELDS`) are taken from the current code's preset
-    of the checkpoint's name, since they need no retraining.
+    of the checkpoint's name, since they need no retraining, except the ones the checkpoint's
+    ``sampler`` fixes (a distilled sampler, :mod:`studyutils.recon.distill`: its weights are
+    trained for one step at w = 1).
     """
     path = Path(path)
     payload = read_payload(path, "`python -m studyutils train`")
@@ -100,9 +102,10 @@ def load_checkpoint(path, expect: StudyConfig | None = None, fields: tuple = ("m
         raise ValueError(f"{path} lacks its config or weights: not a diffusion model's checkpoint")
     cfg = from_dict(StudyConfig, payload["config"])
     if cfg.preset in ("quick", "full", "paper"):
-        # sampling settings need no retraining: they come from the code's preset, not the file
-        now = get_preset(cfg.preset).model
-        cfg = replace(cfg, model=replace(cfg.model, **{k: getattr(now, k) for k in SAMPLING_FIELDS}))
+        # sampling settings need no retraining: they come from the code's preset, not the file,
+        # except those the weights were trained for (a distilled sampler's ``sampler``)
+        now, fixed = get_preset(cfg.preset).model, payload.get("sampler", {})
+        cfg = replace(cfg, model=replace(cfg.model, **{k: getattr(now, k) for k in SAMPLING_FIELDS if k not in fixed}))
     if expect is not None:
         got, want = to_dict(cfg), to_dict(expect)
         diffs = []
@@ -152,6 +155,16 @@ def checkpoint_past_frames(path: Path) -> int:
     if side.is_file():
         return int(json.loads(side.read_text())["config"]["model"].get("past_frames", 0))
     return int(load_checkpoint(path)[1].model.past_frames)
+
+
+def checkpoint_sampler(path: Path) -> dict:
+    """The sampling settings a diffusion checkpoint fixes (``{"guidance": 1.0, "sample_steps": 1}``
+    for a distilled sampler; ``{}`` for every other), from its JSON sidecar or the checkpoint."""
+    path = Path(path)
+    side = path.with_suffix(".json")
+    if side.is_file():
+        return dict(json.loads(side.read_text()).get("sampler", {}))
+    return dict(read_payload(path, "`python -m studyutils train`").get("sampler", {}))
 
 
 @functools.lru_cache(maxsize=4)

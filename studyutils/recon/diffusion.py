@@ -94,7 +94,8 @@ def _alpha(sigma) -> float:
 
 
 def sample_local(eps_fn, x_init: torch.Tensor, schedule: Schedule, steps: int,
-                 generator: torch.Generator | None = None, callback=None) -> torch.Tensor:
+                 generator: torch.Generator | None = None, callback=None,
+                 noise: torch.Tensor | None = None) -> torch.Tensor:
     """Reverse the local process from ``x_init`` with DPM-Solver++(2M) on the VP twin.
 
     Parameters
@@ -104,6 +105,8 @@ def sample_local(eps_fn, x_init: torch.Tensor, schedule: Schedule, steps: int,
     steps : number of solver steps.
     callback : optional callable(k, t, x_t) called before every step and once at the end
         (k = steps, t = -1) with the current points, e.g. to record the denoising trajectory.
+    noise : optional (P, 3) unit normal draw of the start, ``u_T = sigma_T noise`` (default: drawn
+        from ``generator``).
 
     Returns
     -------
@@ -113,7 +116,9 @@ def sample_local(eps_fn, x_init: torch.Tensor, schedule: Schedule, steps: int,
         raise ValueError("steps must be at least 1")
     sched = _solver(vp_twin_betas(schedule.alphas_cumprod), steps)
     sigmas = sched.sigmas
-    u = float(sigmas[0]) * torch.randn(x_init.shape, generator=generator)   # u_T = sigma_T eps
+    if noise is None:
+        noise = torch.randn(x_init.shape, generator=generator)
+    u = float(sigmas[0]) * noise   # u_T = sigma_T eps
     for k, t in enumerate(sched.timesteps):
         a_t = _alpha(sigmas[k])
         if callback is not None:
@@ -124,6 +129,20 @@ def sample_local(eps_fn, x_init: torch.Tensor, schedule: Schedule, steps: int,
     if callback is not None:
         callback(len(sched.timesteps), -1, x_init + u)
     return x_init + u
+
+
+def one_step_local(eps_fn, x_init: torch.Tensor, schedule: Schedule, noise: torch.Tensor) -> torch.Tensor:
+    """:func:`sample_local` with one solver step, written out so that gradients flow through it.
+
+    One DPM-Solver++ step from t = T to 0 returns the solver's data prediction: ``x_init + u_T -
+    sigma_T eps_hat(x_init + u_T, t_1)`` with ``u_T = sigma_T noise`` and t_1 the solver's one
+    timestep (a test checks it equals ``sample_local(..., steps=1, noise=noise)``). The distilled
+    sampler (:mod:`studyutils.recon.distill`) is trained through it.
+    """
+    sched = _solver(vp_twin_betas(schedule.alphas_cumprod), 1)
+    sigma, t = float(sched.sigmas[0]), int(sched.timesteps[0])
+    u = sigma * noise
+    return x_init + u - sigma * eps_fn(x_init + u, t)
 
 
 def sample_global(eps_fn, shape, schedule: Schedule, steps: int, generator: torch.Generator | None = None):

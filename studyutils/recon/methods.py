@@ -44,7 +44,7 @@ import numpy as np
 
 from studyutils.io.clouds import load_clouds, save_clouds
 from studyutils.recon import baselines, context, gate, metrics, upsamplers
-from studyutils.recon.checkpoint import checkpoint_past_frames, code_version, load_checkpoint
+from studyutils.recon.checkpoint import checkpoint_past_frames, checkpoint_sampler, code_version, load_checkpoint
 from studyutils.sim.dataset import in_aperture, sonar_config
 from studyutils.sim.pings import survey_pings
 from studyutils.study import paths
@@ -177,7 +177,8 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
 
     ``tag`` picks a diffusion checkpoint trained with overridden settings (e.g. ``sweep_depth2``);
     ``steps``, ``guidance``, ``start`` and ``merge`` (default: the preset's sampling
-    settings, :class:`~studyutils.study.config.ModelConfig`) apply to the diffusion methods only
+    settings, :class:`~studyutils.study.config.ModelConfig`, or the steps and guidance a distilled
+    checkpoint fixes, e.g. ``tag="distilled"``) apply to the diffusion methods only
     (``start`` also to ``x_t``);
     ``density`` picks the input (module doc). The output has r x N points whatever the input
     size (``raw`` returns the input itself). ``ablate`` (diffusion methods): attention modules of
@@ -196,8 +197,10 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     indices = [int(i) for i in indices]
-    steps = cfg.model.sample_steps if steps is None else steps
-    guidance = cfg.model.guidance if guidance is None else guidance
+    ckpt = checkpoint_path(method, cfg, train_family, tag)
+    fixed = checkpoint_sampler(ckpt) if method in DIFFUSION and ckpt.is_file() else {}  # a distilled sampler's
+    steps = fixed.get("sample_steps", cfg.model.sample_steps) if steps is None else steps
+    guidance = fixed.get("guidance", cfg.model.guidance) if guidance is None else guidance
     start = cfg.model.start if start is None else start
     merge = cfg.model.merge if merge is None else merge
     if tag and method not in DIFFUSION:
@@ -207,7 +210,6 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
         raise ValueError(f"ablate applies to the diffusion methods only, not {method!r}")
     if set(ablate) - set(ATTENTIONS):
         raise ValueError(f"unknown attention(s) {sorted(set(ablate) - set(ATTENTIONS))}; choose from {ATTENTIONS}")
-    ckpt = checkpoint_path(method, cfg, train_family, tag)
     if method in LEARNED and not ckpt.is_file():
         (upsamplers.load if method in UPSAMPLERS else load_checkpoint)(ckpt)  # the clear "no checkpoint" error
     past = default_past(method, cfg, train_family, tag) if past is None else past

@@ -125,20 +125,48 @@ class Reconstructor:
     @torch.no_grad()
     def generate(self, cond: np.ndarray, prev: np.ndarray | None = None, steps: int | None = None,
                  guidance: float | None = None, generator: torch.Generator | None = None,
-                 callback=None, points: int | None = None) -> np.ndarray:
-        """The reverse process alone: (points, 3) generated points of one prepared frame ``cond``."""
+                 callback=None, points: int | None = None, noise: torch.Tensor | None = None) -> np.ndarray:
+        """The reverse process alone: (points, 3) generated points of one prepared frame ``cond``.
+
+        ``noise``: the unit normal draw (points, 3) the local process starts from (default: drawn
+        from ``generator``)."""
         steps = steps or self.cfg.sample_steps
         w = self.cfg.guidance if guidance is None else guidance
         m = int(points or self.m)
-        self.net.eval()
+        x_init, eps_fn, finish = self._reverse_process(cond, prev, w, m)
+        if self.is_global:
+            return finish(diffusion.sample_global(eps_fn, (m, 3), self.schedule, steps, generator))
+        return finish(diffusion.sample_local(eps_fn, x_init, self.schedule, steps, generator, callback, noise))
+
+    def one_step(self, cond: np.ndarray, prev: np.ndarray | None, noise: torch.Tensor) -> torch.Tensor:
+        """The one-evaluation sampler of a local variant, with gradients: (P, 3) points, P = len(noise).
+
+        Equal to ``generate(cond, prev, steps=1, guidance=1, noise=noise)`` (a test checks); the
+        distilled sampler (:mod:`studyutils.recon.distill`) is trained through it. The network's
+        mode is the caller's."""
+        if self.is_global:
+            raise ValueError("one_step is the local diffusion's sampler; PUDM samples from pure noise")
+        x_init, eps_fn, _ = self._reverse_process(cond, prev, 1.0, len(noise), set_eval=False)
+        return diffusion.one_step_local(eps_fn, x_init, self.schedule, noise)
+
+    def _reverse_process(self, cond, prev, w: float, m: int, set_eval: bool = True):
+        """What every pass of the reverse process shares: ``(x_init, eps_fn, finish)``.
+
+        ``x_init`` (m, 3) the replicas the local process starts from; ``eps_fn(x, t)`` the guided
+        noise prediction (the conditional and unconditional passes in one batch, the condition
+        branch computed once on one grid); ``finish(x)`` the sampler's output as float64 metres."""
+        if set_eval:
+            self.net.eval()
         cond = np.asarray(cond, dtype=np.float64)
         if cond.ndim != 2 or cond.shape[1] != 3 or len(cond) == 0:
             raise ValueError(f"the prepared frame must be (K, 3) with K >= 1, got {cond.shape}; call prepare() first")
         if self.is_global:
             centre, scale = diffusion.normalise(cond)
             cond_in, prev_in, voxel, fscale = (cond - centre) / scale, None, self._global_voxel(scale), 1.0
+            finish = lambda x: x.numpy().astype(np.float64) * scale + centre  # noqa: E731
         else:
             cond_in, prev_in, voxel, fscale = cond, prev, self.cfg.voxel_m, 50.0
+            finish = lambda x: x.numpy().astype(np.float64)  # noqa: E731
         items = [False] if w == 1.0 else [False, True]        # the cond and uncond passes in one batch
         c, cb, p, pb = self._inputs([cond_in] * len(items), None if prev_in is None else [prev_in] * len(items))
         drop = torch.tensor(items)
@@ -152,7 +180,7 @@ class Reconstructor:
 
         def eps_fn(x, t):
             if (x.min(0).values < grid["origin"]).any():  # a diverging sample left the grid: regrid
-                grid["origin"] = sparse.grid_origin([x, c] + ([p] if p is not None else []), voxel)
+                grid["origin"] = sparse.grid_origin([x.detach(), c] + ([p] if p is not None else []), voxel)
                 grid["state"] = self.net.condition(c, cb, p, pb, len(items), grid["origin"], voxel_m=voxel,
                                                    scale_m=fscale)
             xb = torch.repeat_interleave(torch.arange(len(items)), m)
@@ -163,11 +191,7 @@ class Reconstructor:
                 return eps
             return diffusion.guided(eps[:m], eps[m:], w)
 
-        if self.is_global:
-            x = diffusion.sample_global(eps_fn, (m, 3), self.schedule, steps, generator)
-            return x.numpy().astype(np.float64) * scale + centre
-        return diffusion.sample_local(eps_fn, x_init, self.schedule, steps, generator,
-                                      callback).numpy().astype(np.float64)
+        return x_init, eps_fn, finish
 
     # ------------------------------------------------------------------------------ teaching
     def noised(self, gt: np.ndarray, t: int, generator: torch.Generator | None = None) -> np.ndarray:

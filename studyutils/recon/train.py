@@ -54,7 +54,7 @@ def lr_at(epoch: int, cfg: StudyConfig) -> float:
 
 
 # -------------------------------------------------------------------------------- training
-def _frames(ds: dsm.MBESDataset, idx: np.ndarray, cfg: StudyConfig):
+def gated_frames(ds: dsm.MBESDataset, idx: np.ndarray, cfg: StudyConfig):
     """Gated input points of frames ``idx`` and of their predecessors (in each frame's coordinates)."""
     keep = {}
     for i in idx:
@@ -64,7 +64,7 @@ def _frames(ds: dsm.MBESDataset, idx: np.ndarray, cfg: StudyConfig):
     return keep
 
 
-def _context(ds: dsm.MBESDataset, idx: np.ndarray, cfg: StudyConfig) -> dict:
+def past_context(ds: dsm.MBESDataset, idx: np.ndarray, cfg: StudyConfig) -> dict:
     """Per training frame, its ``cfg.model.past_frames`` past frames in its coordinates, cropped
     to its footprint (:func:`studyutils.recon.methods.context_frames`), ungated."""
     if cfg.model.past_frames == 0:
@@ -133,8 +133,8 @@ def train(cfg: StudyConfig, family: str, out_dir: Path | None = None, resume: bo
                       if init else (None, None))
     ds = dsm.build_dataset(cfg, family, progress=progress and rank == 0)
     train_idx = ds.indices("train")[rank::world]
-    inputs = _frames(ds, train_idx, cfg)
-    pasts = _context(ds, train_idx, cfg)
+    inputs = gated_frames(ds, train_idx, cfg)
+    pasts = past_context(ds, train_idx, cfg)
     torch.manual_seed(int(stream(cfg.seed, f"train/{seeds}/init").integers(2**31)))  # the initial weights
     recon = pipeline.Reconstructor(cfg.model, cfg.data.points_per_frame, cfg.data.gt_ratio)
     recon.net.to(device)

@@ -107,6 +107,19 @@ def _two_runs(get) -> str:
     return ", ".join(parts)
 
 
+def _distilled(get, splits, returns: str) -> str:
+    """The distilled sampler's paired CD difference from the study sampler per set and split, and its time."""
+    d = get("distilled_sampler_claims")
+    parts = []
+    for fam in ("ur", "rm"):
+        for split in splits:
+            p = d["paired"][f"{fam}/{split}/{returns}: distilled - study"]
+            parts.append(f"{fam} {split} {100 * p['rel']:+.2f} % (CI {100 * p['rel_ci90'][0]:+.2f} .. "
+                         f"{100 * p['rel_ci90'][1]:+.2f})")
+    ms = d["ms_per_frame"]
+    return ", ".join(parts) + f"; {ms['distilled']:.0f} vs {ms['study']:.0f} ms per frame"
+
+
 def _context_claim(name: str, claim: str, part: str, verdicts: tuple) -> "Claim":
     """A claim of the temporal-context benchmark on survey ``name``: it holds when every one of
     ``verdicts`` (keys of ``temporal_context_claims`` after ``"<name>, "``) holds."""
@@ -376,6 +389,24 @@ CLAIMS = [
                                f"{g('closed_loop_missions')['table']['gp']['period_ms_median']:.0f} ms")(
               g("closed_loop_missions")["table"]["ours"]),
           _v("closed_loop_missions", "ours: the loop fits the 1 s sonar period (median and p95)"), "closed_loop_missions"),
+    Claim("(beyond the paper)", "the distilled sampler (1 network evaluation) scores within 1 % of the study "
+          "sampler's CD (w = 4, 10 steps: 20 evaluations) on validation and test frames of both sets (4,000 returns; "
+          "paired 90 % CI upper end)", "Sec. VIII names distillation; no number",
+          lambda g: _distilled(g, ("val", "test"), "frames"),
+          lambda g: _all(g, "distilled_sampler_claims", tuple(
+              f"{fam}/{split}/frames: distilled within 1 % of the study sampler's CD (90 % CI upper end)"
+              for fam in ("ur", "rm") for split in ("val", "test"))), "distilled_sampler"),
+    Claim("(beyond the paper)", "the distilled sampler scores within 1 % of the study sampler's CD on sparse "
+          "test frames of both sets (1,000 returns; paired 90 % CI upper end)", "-",
+          lambda g: _distilled(g, ("test",), "sparse"),
+          lambda g: _all(g, "distilled_sampler_claims", tuple(
+              f"{fam}/test/sparse: distilled within 1 % of the study sampler's CD (90 % CI upper end)"
+              for fam in ("ur", "rm"))), "distilled_sampler"),
+    Claim("(beyond the paper)", "the distilled sampler takes <= 250 ms a frame on one core, and the loop with it "
+          "(terrain update, MPPI at K = 2048) <= 400 ms", "sampler 847 ms (RTX 4090)",
+          lambda g: (lambda c: f"sampler {c['distilled_ms']:.0f} ms, loop {c['distilled_loop_ms']:.0f} ms")(
+              g("tab4_runtime_claims")),
+          lambda g: all(g("tab4_runtime_claims")["distilled_meets"].values()), "tab4_runtime"),
     Claim("Table IV", "the whole loop fits the 1 s sonar period", "encoder 5.3 + sampler 847 + map 34 + MPPI 42 ms",
           lambda g: f"{g('tab4_runtime_claims')['loop_ms']:.0f} ms per frame",
           lambda g: g("tab4_runtime_claims")["fits_1s"], "tab4_runtime"),

@@ -135,6 +135,10 @@ def runtime(folder: Path | None = None) -> str:
                  f"{1000 * study['s_per_frame']:,.0f} ms per frame")
         text += f"; with OctoMap (rays' last 5 m) the terrain update takes {ms('terrain (OctoMap)')} ms." \
             if "terrain (OctoMap)" in b else "."
+    if "sampler (distilled)" in b and "distilled_loop_ms" in t4:
+        text += (f" The distilled sampler (one network evaluation, `distilled_sampler`) takes {ms('sampler (distilled)')} ms "
+                 f"per frame; with it, the terrain update and MPPI at K = 2048 the loop takes "
+                 f"{t4['distilled_loop_ms']:,.0f} ms.")
     return text + "\n"
 
 

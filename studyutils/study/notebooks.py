@@ -99,10 +99,11 @@ AFTER = {
     "tab3_fig10_planning": ("fig07_fig08_global_ptm",),
     "closed_loop": ("tab4_runtime",),                      # reads tab4's fast sampler setting
     "closed_loop_missions": ("tab4_runtime",),
+    "distilled_sampler": ("tab1_reconstruction", "temporal_context"),  # their cached test frames of Ours
 }
 """Notebook -> the notebooks it waits for in a parallel run (when both are in the run)."""
 
-ALONE = ("tab4_runtime", "closed_loop", "closed_loop_missions")
+ALONE = ("tab4_runtime", "closed_loop", "closed_loop_missions", "distilled_sampler")
 """The notebooks whose numbers are timings: in a parallel run nothing runs beside them."""
 
 COST_HINT_S = {
@@ -110,7 +111,7 @@ COST_HINT_S = {
     "fig09_layer_errors": 406, "tab4_runtime": 362, "crossdataset": 349, "closed_loop": 326,
     "fig05_realworld": 281, "fig04_qualitative": 159, "tab3_fig10_planning": 113, "fig02_local_diffusion": 64,
     "fig00_dataset": 39, "fig00_seabed_sources": 18, "temporal_context": 2400,
-    "closed_loop_missions": 3423,
+    "closed_loop_missions": 3423, "distilled_sampler": 1200,
 }
 """Full-mode seconds of each notebook run alone (measured, README); only their order matters:
 a parallel run starts the longest ready notebook first."""
