@@ -4,6 +4,7 @@
     .venv/bin/python scripts/bench_sampler.py compare [--base REV] # old (git REV) vs new, interleaved
     .venv/bin/python scripts/bench_sampler.py bf16                 # autocast bf16 on the dense parts: time, CD
     .venv/bin/python scripts/bench_sampler.py onepass              # one pass alone vs the cond+uncond batch
+    .venv/bin/python scripts/bench_sampler.py merge [--base REV]   # the merge with the measurements: old vs new
 
 Shipped checkpoint ``data/checkpoints/ur_ours_full.pt``, validation frames of the full preset.
 Times are thread CPU time (``time.thread_time``) and wall, medians over interleaved repeats.
@@ -361,10 +362,38 @@ def onepass(recon, frames, reps):
           f"(x{mp / mo:.2f}), if the second core were free")
 
 
+def merge(recon, frames, rev, reps):
+    """``gate.keep_measured`` of git ``rev`` against today's on the sampler's own output (one step,
+    w = 1, every validation frame of :func:`setup`): equal outputs, and the time of each, interleaved."""
+    d = Path(tempfile.mkdtemp(prefix="oldgate_"))
+    (d / "old_gate.py").write_text(subprocess.run(["git", "show", f"{rev}:studyutils/recon/gate.py"], cwd=ROOT,
+                                                  capture_output=True, text=True, check=True).stdout)
+    spec = importlib.util.spec_from_file_location("old_gate", d / "old_gate.py")
+    old = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(old)
+    from studyutils.recon import gate
+
+    cfg, times = recon.cfg, {"old": [], "new": []}
+    for r in range(reps):
+        for _, c, p in frames:
+            out = gen(recon, c, p, steps=1, guidance=1.0)
+            args = (c, out, recon.m)
+            kw = dict(rule=cfg.merge, surface_k=cfg.surface_k, surface_weight=cfg.surface_weight)
+            res = {}
+            for name in (("old", "new") if r % 2 == 0 else ("new", "old")):
+                mod = old if name == "old" else gate
+                res[name], tc, _ = timed(lambda: mod.keep_measured(*args, **kw))
+                times[name].append(tc)
+            if r == 0:
+                print(f"{len(c)} measured, {len(out)} generated: equal output {np.array_equal(res['old'], res['new'])}")
+    o, n = 1e3 * np.median(times["old"]), 1e3 * np.median(times["new"])
+    print(f"keep_measured: cpu {o:.1f} -> {n:.1f} ms (x{o / n:.1f}); n = {len(times['old'])}")
+
+
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("what", choices=["profile", "compare", "bf16", "onepass"])
-    ap.add_argument("--base", default="HEAD", help="git revision of the old model.py/sparse.py (compare)")
+    ap.add_argument("what", choices=["profile", "compare", "bf16", "onepass", "merge"])
+    ap.add_argument("--base", default="HEAD", help="git revision of the old model.py/sparse.py (compare) or gate.py (merge)")
     ap.add_argument("--reps", type=int, default=4)
     a = ap.parse_args()
     torch.set_num_threads(1)
@@ -377,6 +406,8 @@ def main():
         compare(recon, frames, a.base, a.reps)
     elif a.what == "bf16":
         bf16(ds, recon, frames, a.reps)
+    elif a.what == "merge":
+        merge(recon, frames, a.base, a.reps)
     else:
         onepass(recon, frames, a.reps)
 

@@ -97,13 +97,23 @@ MERGE_RULES = ("none", "far", "hull")
 
 def _inside_hull(measured: np.ndarray, points: np.ndarray) -> np.ndarray:
     """(P,) whether each point lies in the convex hull of the measured (x, y); all True when the
-    measured points span no area (fewer than 3, or collinear)."""
-    from scipy.spatial import Delaunay, QhullError
+    measured points span no area (fewer than 3, or collinear).
+
+    The hull's facets (qhull, ``ConvexHull.equations``: ``a x + b y + c <= 0`` inside) tested one
+    at a time: a few milliseconds for 20,000 points, where locating them in a Delaunay
+    triangulation of the measurements took a network evaluation's time (the same answer:
+    ``scripts/bench_sampler.py merge``)."""
+    from scipy.spatial import ConvexHull, QhullError
 
     try:
-        return Delaunay(measured[:, :2]).find_simplex(points[:, :2]) >= 0
+        facets = ConvexHull(measured[:, :2]).equations
     except (QhullError, ValueError):
         return np.ones(len(points), bool)
+    x, y = points[:, 0], points[:, 1]
+    inside = np.ones(len(points), bool)
+    for a, b, c in facets:
+        inside &= a * x + b * y + c <= 1e-12
+    return inside
 
 
 def fill_indices(measured: np.ndarray, generated: np.ndarray, m: int, rule: str = "hull") -> np.ndarray:
