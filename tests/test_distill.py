@@ -3,6 +3,7 @@ checkpoint that loads and reconstructs at its own sampler."""
 
 import json
 import subprocess
+from dataclasses import replace
 import sys
 
 import numpy as np
@@ -57,8 +58,7 @@ def test_a_given_start_is_the_generators_draw():
 
 def test_pudm_has_no_one_step_sampler():
     cfg = get_preset("quick")
-    recon = pipeline.Reconstructor(cfg.model.__class__(**{**cfg.model.__dict__, "variant": "pudm"}),
-                                   cfg.data.points_per_frame, cfg.data.gt_ratio)
+    recon = pipeline.Reconstructor(replace(cfg.model, variant="pudm"), cfg.data.points_per_frame, cfg.data.gt_ratio)
     with pytest.raises(ValueError, match="PUDM"):
         recon.one_step(_frame(0), None, torch.zeros((10, 3)))
 

@@ -146,25 +146,27 @@ def shipped_checkpoint(family: str, variant: str, preset: str = "full", tag: str
     return paths.CHECKPOINTS_DIR / (f"{family}_{variant}_{preset}" + (f"_{tag}" if tag else "") + ".pt")
 
 
-def checkpoint_past_frames(path: Path) -> int:
-    """``model.past_frames`` of a diffusion checkpoint (0 for one trained before the field
-    existed), read from its JSON sidecar, or from the checkpoint itself where there is none;
-    a missing checkpoint raises :func:`load_checkpoint`'s error."""
+def _described(path: Path) -> dict:
+    """What a diffusion checkpoint says of itself (``config``, ``sampler``, ...): its JSON sidecar,
+    or the checkpoint's payload where there is none (checked by :func:`load_checkpoint`, whose
+    errors a missing or foreign file raises)."""
     path = Path(path)
     side = path.with_suffix(".json")
     if side.is_file():
-        return int(json.loads(side.read_text())["config"]["model"].get("past_frames", 0))
-    return int(load_checkpoint(path)[1].model.past_frames)
+        return json.loads(side.read_text())
+    return load_checkpoint(path)[2]
+
+
+def checkpoint_past_frames(path: Path) -> int:
+    """``model.past_frames`` of a diffusion checkpoint (0 for one trained before the field
+    existed), from :func:`_described`."""
+    return int(_described(path)["config"]["model"].get("past_frames", 0))
 
 
 def checkpoint_sampler(path: Path) -> dict:
     """The sampling settings a diffusion checkpoint fixes (``{"guidance": 1.0, "sample_steps": 1}``
-    for a distilled sampler; ``{}`` for every other), from its JSON sidecar or the checkpoint."""
-    path = Path(path)
-    side = path.with_suffix(".json")
-    if side.is_file():
-        return dict(json.loads(side.read_text()).get("sampler", {}))
-    return dict(read_payload(path, "`python -m studyutils train`").get("sampler", {}))
+    for a distilled sampler; ``{}`` for every other), from :func:`_described`."""
+    return dict(_described(path).get("sampler", {}))
 
 
 @functools.lru_cache(maxsize=4)

@@ -76,11 +76,12 @@ def pool_dir(teacher: Path, cfg: StudyConfig, family: str) -> Path:
 
 
 def teacher_pool(teacher: Path, cfg: StudyConfig, family: str, ds: dsm.MBESDataset, draws: int = 2,
-                 progress: bool = True) -> list[Path]:
+                 progress: bool = True, recon=None) -> list[Path]:
     """The teacher's input-output pairs (module doc), built where missing; returns the item files.
 
     ``cfg``: the teacher's study config (its ``model.guidance`` and ``model.sample_steps`` are the
-    teacher's sampler). Each item is an npz of ``cond`` (K, 3), ``prev`` (K', 3), ``noise`` and
+    teacher's sampler); ``recon``: the teacher already loaded (default: loaded here when an item
+    is missing). Each item is an npz of ``cond`` (K, 3), ``prev`` (K', 3), ``noise`` and
     ``target`` (r x N, 3), float32.
     """
     from tqdm.auto import tqdm
@@ -92,7 +93,7 @@ def teacher_pool(teacher: Path, cfg: StudyConfig, family: str, ds: dsm.MBESDatas
     todo = [(item, f) for item, f in zip(items, files) if not f.is_file()]
     if not todo:
         return files
-    recon, _, _ = load_checkpoint(teacher)
+    recon = recon if recon is not None else load_checkpoint(teacher)[0]
     inputs, pasts = gated_frames(ds, idx, cfg), past_context(ds, idx, cfg)
     m = cfg.data.points_out
     for (i, d), f in tqdm(todo, desc=f"teacher pool {Path(teacher).stem}", disable=not progress):
@@ -129,7 +130,7 @@ def distil(teacher: Path, family: str, draws: int = 2, out_dir: Path | None = No
     if recon.is_global:
         raise ValueError(f"{teacher.name} is a PUDM checkpoint: only the local diffusion has a one-step sampler")
     ds = dsm.build_dataset(tcfg, family, progress=progress)
-    files = teacher_pool(teacher, tcfg, family, ds, draws, progress)
+    files = teacher_pool(teacher, tcfg, family, ds, draws, progress, recon=recon)
     scfg = student_config(tcfg)
     if max_minutes is not None:
         scfg = replace(scfg, train=replace(scfg.train, max_minutes=float(max_minutes)))
@@ -155,7 +156,7 @@ def distil(teacher: Path, family: str, draws: int = 2, out_dir: Path | None = No
     started = init_meta(teacher)
     distilled = {"teacher": started, "teacher_sampler": {"guidance": tcfg.model.guidance,
                                                          "sample_steps": tcfg.model.sample_steps},
-                 "pool": {"draws": int(draws), "items": len(files), "folder": pool_dir(teacher, tcfg, family).name}}
+                 "pool": {"draws": int(draws), "items": len(files), "folder": files[0].parent.name}}
     meta = {"family": family, "dataset_key": ds.meta["key"], "train_frames": int(len(ds.indices("train"))),
             "world_size": 1, "threads": torch.get_num_threads(), "init": started, "distilled": distilled}
 
