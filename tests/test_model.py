@@ -63,6 +63,28 @@ def test_vp_twin_has_the_local_noise_scale():
     torch.testing.assert_close(torch.sqrt((1 - twin) / twin), torch.sqrt(1 - sch.alphas_cumprod))
 
 
+
+def test_the_local_and_the_global_process_share_one_interface_and_differ_in_their_units():
+    sch = diffusion.Schedule("cosine")
+    local, glob = diffusion.process_for("ours", sch, 0.2), diffusion.process_for("pudm", sch, 0.2)
+    assert isinstance(local, diffusion.LocalProcess) and isinstance(glob, diffusion.GlobalProcess)
+    public = lambda c: {n for n in dir(c) if not n.startswith("_")}  # noqa: E731
+    assert public(diffusion.LocalProcess) == public(diffusion.GlobalProcess)
+    rng = np.random.default_rng(0)
+    cond = rng.normal(0, 5, (200, 3)) + [0, 0, 50]
+    lf, gf = local.frame(cond, cond[:10]), glob.frame(cond, cond[:10])
+    assert lf.cond is cond and lf.voxel_m == 0.2 and lf.metres == 1.0
+    assert gf.prev is None and np.linalg.norm(gf.cond, axis=1).max() == pytest.approx(1.0)
+    assert gf.voxel_m == max(0.2 / gf.metres, diffusion.PUDM_MIN_VOXEL)
+    x = torch.as_tensor(gf.cond, dtype=torch.float32)
+    np.testing.assert_allclose(gf.finish(x), cond, atol=1e-4 * gf.metres)
+    np.testing.assert_allclose(gf.to_model(cond), gf.cond)
+    assert local.signal(999) == 1.0 and glob.signal(999) == pytest.approx(float(sch.alphas_cumprod[999]) ** 0.5)
+    with pytest.raises(ValueError, match="pure noise"):
+        glob.sample(lambda x, t: x, torch.zeros(5, 3), 2, noise=torch.zeros(5, 3))
+    with pytest.raises(ValueError, match="local diffusion's sampler"):
+        glob.one_step(None, None, torch.zeros(5, 3))
+
 def _tiny(variant, n=60, r=4):
     cfg = config.get_preset("quick")
     mc = dataclasses.replace(cfg.model, variant=variant)

@@ -27,27 +27,22 @@ def denoising_error(recon: Reconstructor, cond: np.ndarray, prev: np.ndarray | N
     of the noise at t in metres (for PUDM: sigma / sqrt(abar) times the frame's radius).
     """
     recon.net.eval()
-    s = recon.schedule
-    if recon.is_global:
-        centre, scale = diffusion.normalise(np.asarray(cond, np.float64))
-        c_in, p_in, voxel = (cond - centre) / scale, None, recon._global_voxel(scale)
-        g = torch.as_tensor((gt - centre) / scale, dtype=torch.float32)
-        fscale = 1.0
-    else:
-        scale, c_in, p_in, voxel, fscale = 1.0, cond, prev, recon.cfg.voxel_m, 50.0
-        g = torch.as_tensor(gt, dtype=torch.float32)
+    s, process = recon.schedule, recon.process
+    frame = process.frame(np.asarray(cond, np.float64), prev)
+    c_in, p_in, voxel, fscale, scale = frame.cond, frame.prev, frame.voxel_m, frame.scale_m, frame.metres
+    g = torch.as_tensor(frame.to_model(gt), dtype=torch.float32)
     c, cb, p, pb = recon._inputs([c_in], None if p_in is None else [p_in])
     gen = torch.Generator().manual_seed(int(seed))
     rows = []
     for t in ts:
         eps = torch.randn(g.shape, generator=gen)
         tt = torch.full((len(g),), int(t))
-        x_t = s.q_sample_global(g, tt, eps) if recon.is_global else s.q_sample_local(g, tt, eps)
+        x_t = process.noised(g, tt, eps)
         with sparse.single_thread():
             eps_hat = recon.net(x_t, torch.zeros(len(g), dtype=torch.long), c, cb, p, pb, torch.tensor([int(t)]),
                                 torch.tensor([False]), voxel_m=voxel, scale_m=fscale)
         sigma = float(s.sigma(torch.tensor([int(t)]))[0])
-        a = float(torch.sqrt(s.alphas_cumprod[int(t)])) if recon.is_global else 1.0
+        a = process.signal(t)
         x0 = (x_t - sigma * eps_hat) / a
         err = float((x0 - g).norm(dim=1).median()) * scale
         nothing = float((x_t / a - g).norm(dim=1).median()) * scale

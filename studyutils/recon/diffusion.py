@@ -21,11 +21,19 @@ one batch; at w = 1 only the conditional pass runs.
 
 PUDM (the normalising baseline) is a global DDPM on unit-sphere-normalised coordinates:
 ``x_t = sqrt(abar) x_0 + sqrt(1 - abar) eps``, sampled from pure noise with the training betas.
+
+The two processes are two objects with one interface, :class:`LocalProcess` and
+:class:`GlobalProcess` (as diffusers' schedulers are): the units the network sees
+(:meth:`~LocalProcess.frame`, :meth:`~LocalProcess.training_items`), the forward process
+(:meth:`~LocalProcess.noised`) and the reverse one (:meth:`~LocalProcess.sample`);
+:func:`process_for` picks one for a model variant.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import torch
@@ -171,3 +179,129 @@ def normalise(points: np.ndarray) -> tuple[np.ndarray, float]:
     centre = points.mean(0)
     scale = float(np.linalg.norm(points - centre, axis=1).max()) or 1.0
     return centre, scale
+
+
+# ------------------------------------------------------------------------------ the two processes
+PUDM_MIN_VOXEL = 0.02
+"""PUDM's finest voxel in normalised units (1/50 of the unit radius): at t = T the normalised
+cloud spans about +-4, and a finer grid overflows spconv's int32 sites."""
+
+
+@dataclass(frozen=True)
+class ModelFrame:
+    """A prepared frame in the units a process's network sees.
+
+    ``cond`` (K, 3) and ``prev`` (R, 3) or None: the condition and X_{i-1}; ``voxel_m`` and
+    ``scale_m``: the grid's voxel and the features' scale in those units; ``finish(x)``: the
+    network's points (P, 3) tensor back in metres, float64; ``to_model(points)``: points in
+    metres (e.g. the frame's ground truth) in the network's units; ``metres``: one unit in metres."""
+
+    cond: np.ndarray
+    prev: np.ndarray | None
+    voxel_m: float
+    scale_m: float
+    finish: Callable
+    to_model: Callable
+    metres: float = 1.0
+
+
+class LocalProcess:
+    """The local diffusion (eq. 2, 3): metres in the frame's coordinates, started from replicas of
+    the input (``x_init``) plus ``sigma_T`` unit noise, reversed by DPM-Solver++ on the VP twin."""
+
+    is_global = False
+    start_margin = 5.0
+    """Metres below the start the shared grid reaches (the noisy points stay within a few sigma)."""
+    feature_scale_m = 50.0
+    """What divides the mean position in the voxel features (metres)."""
+
+    def __init__(self, schedule: Schedule, voxel_m: float):
+        self.schedule, self.voxel_m = schedule, float(voxel_m)
+
+    def voxel(self, scale: float = 1.0) -> float:
+        """The voxel in the network's units: the metric one."""
+        return self.voxel_m
+
+    def frame(self, cond: np.ndarray, prev: np.ndarray | None) -> ModelFrame:
+        return ModelFrame(cond, prev, self.voxel_m, self.feature_scale_m,
+                          lambda x: x.numpy().astype(np.float64), lambda points: points)
+
+    def training_items(self, conds: list, gts: list) -> tuple[list, list, float, float]:
+        """A training batch in the network's units: ``(conds, gts, voxel, feature scale)``."""
+        return conds, gts, self.voxel_m, self.feature_scale_m
+
+    def noised(self, g: torch.Tensor, t: torch.Tensor, eps: torch.Tensor) -> torch.Tensor:
+        """The forward process, eq. 2."""
+        return self.schedule.q_sample_local(g, t, eps)
+
+    def signal(self, t: int) -> float:
+        """The factor on x_0 in x_t (1: the local process does not shrink the data)."""
+        return 1.0
+
+    def sample(self, eps_fn, x_init: torch.Tensor, steps: int, generator: torch.Generator | None = None,
+               callback=None, noise: torch.Tensor | None = None) -> torch.Tensor:
+        """:func:`sample_local` from ``x_init``."""
+        return sample_local(eps_fn, x_init, self.schedule, steps, generator, callback, noise)
+
+    def one_step(self, eps_fn, x_init: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        """:func:`one_step_local`: the one-evaluation sampler, with gradients."""
+        return one_step_local(eps_fn, x_init, self.schedule, noise)
+
+
+class GlobalProcess:
+    """PUDM's global DDPM: each frame normalised to the unit sphere (:func:`normalise`), sampled
+    from pure noise (:func:`sample_global`); the voxel is the metric one in normalised units, at
+    least :data:`PUDM_MIN_VOXEL`."""
+
+    is_global = True
+    start_margin = 6.0
+    """Normalised units below the start the shared grid reaches (pure noise spans about +-4)."""
+    feature_scale_m = 1.0
+    """What divides the mean position in the voxel features (normalised units: none)."""
+
+    def __init__(self, schedule: Schedule, voxel_m: float):
+        self.schedule, self.voxel_m = schedule, float(voxel_m)
+
+    def voxel(self, scale: float) -> float:
+        """The voxel in the units of a frame of radius ``scale``."""
+        return max(self.voxel_m / scale, PUDM_MIN_VOXEL)
+
+    def frame(self, cond: np.ndarray, prev: np.ndarray | None) -> ModelFrame:
+        centre, scale = normalise(cond)
+        return ModelFrame((cond - centre) / scale, None, self.voxel(scale), self.feature_scale_m,
+                          lambda x: x.numpy().astype(np.float64) * scale + centre,
+                          lambda points: (points - centre) / scale, scale)
+
+    def training_items(self, conds: list, gts: list) -> tuple[list, list, float, float]:
+        """Each item normalised by its condition's centre and radius; the voxel at their mean radius."""
+        out_c, out_g, scales = [], [], []
+        for c, g in zip(conds, gts):
+            centre, scale = normalise(np.asarray(c))
+            out_c.append((np.asarray(c) - centre) / scale)
+            out_g.append((np.asarray(g) - centre) / scale)
+            scales.append(scale)
+        return out_c, out_g, self.voxel(float(np.mean(scales))), self.feature_scale_m
+
+    def noised(self, g: torch.Tensor, t: torch.Tensor, eps: torch.Tensor) -> torch.Tensor:
+        return self.schedule.q_sample_global(g, t, eps)
+
+    def signal(self, t: int) -> float:
+        """sqrt(abar_t), the factor on x_0 in x_t."""
+        return float(torch.sqrt(self.schedule.alphas_cumprod[int(t)]))
+
+    def sample(self, eps_fn, x_init: torch.Tensor, steps: int, generator: torch.Generator | None = None,
+               callback=None, noise: torch.Tensor | None = None) -> torch.Tensor:
+        """:func:`sample_global` of ``x_init``'s shape; the start is pure noise, so ``x_init``
+        sets only the size, and a given ``noise`` or ``callback`` is refused."""
+        if noise is not None or callback is not None:
+            raise ValueError("PUDM samples from pure noise: a given start noise or a trajectory callback "
+                             "applies to the local diffusion only")
+        return sample_global(eps_fn, x_init.shape, self.schedule, steps, generator)
+
+    def one_step(self, eps_fn, x_init: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        raise ValueError("one_step is the local diffusion's sampler; PUDM samples from pure noise")
+
+
+def process_for(variant: str, schedule: Schedule, voxel_m: float) -> LocalProcess | GlobalProcess:
+    """The process of a model variant: PUDM's global DDPM, the local diffusion for every other."""
+    return (GlobalProcess if variant == "pudm" else LocalProcess)(schedule, voxel_m)

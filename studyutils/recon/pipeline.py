@@ -30,9 +30,6 @@ from studyutils.recon.model import DiffusionNet
 from studyutils.study.config import ModelConfig
 
 
-PUDM_MIN_VOXEL = 0.02
-
-
 def _tensor(a) -> torch.Tensor:
     return torch.as_tensor(np.asarray(a, dtype=np.float32))
 
@@ -44,7 +41,14 @@ class Reconstructor:
         self.cfg, self.n, self.r = cfg, int(points_per_frame), int(gt_ratio)
         self.net = net if net is not None else DiffusionNet(cfg)
         self.schedule = diffusion.Schedule(cfg.schedule, cfg.timesteps)
-        self.is_global = cfg.variant == "pudm"
+        self.process = diffusion.process_for(cfg.variant, self.schedule, cfg.voxel_m)
+        """The diffusion process (:class:`~studyutils.recon.diffusion.LocalProcess`, or PUDM's
+        :class:`~studyutils.recon.diffusion.GlobalProcess`): every difference between the two."""
+
+    @property
+    def is_global(self) -> bool:
+        """Whether the model is PUDM's global DDPM (for callers that need the local diffusion)."""
+        return self.process.is_global
 
     # ------------------------------------------------------------------------------ inputs
     @property
@@ -73,35 +77,15 @@ class Reconstructor:
         b = len(conds)
         t = torch.randint(0, self.schedule.T, (b,), generator=generator)
         drop = torch.rand(b, generator=generator) < self.cfg.cond_dropout   # also at batch size 1
-        if self.is_global:
-            conds, gts, voxel, scale = self._normalised(conds, gts)
-        else:
-            voxel, scale = self.cfg.voxel_m, 50.0
+        conds, gts, voxel, scale = self.process.training_items(conds, gts)
         g = torch.cat([_tensor(x) for x in gts])
         g_batch = torch.repeat_interleave(torch.arange(b), torch.tensor([len(x) for x in gts]))
         eps = torch.randn(g.shape, generator=generator)
         tt = t[g_batch]
-        x_t = self.schedule.q_sample_global(g, tt, eps) if self.is_global else self.schedule.q_sample_local(g, tt, eps)
+        x_t = self.process.noised(g, tt, eps)
         cond, cond_batch, prev, prev_batch = self._inputs(conds, prevs)
         eps_hat = self.net(x_t, g_batch, cond, cond_batch, prev, prev_batch, t, drop, voxel_m=voxel, scale_m=scale)
         return diffusion.diffusion_loss(eps_hat, eps, self.cfg.reg_weight)
-
-    def _normalised(self, conds, gts):
-        """PUDM: each item normalised by its condition's centre and radius; voxel in those units."""
-        out_c, out_g, scales = [], [], []
-        for c, g in zip(conds, gts):
-            centre, scale = diffusion.normalise(np.asarray(c))
-            out_c.append((np.asarray(c) - centre) / scale)
-            out_g.append((np.asarray(g) - centre) / scale)
-            scales.append(scale)
-        return out_c, out_g, self._global_voxel(float(np.mean(scales))), 1.0
-
-    def _global_voxel(self, scale: float) -> float:
-        """PUDM's voxel in normalised units: the metric voxel, but at least 1/50 of the unit radius.
-
-        At t = T the normalised cloud spans about +-4; a finer grid overflows spconv's int32 sites.
-        """
-        return max(self.cfg.voxel_m / scale, PUDM_MIN_VOXEL)
 
     # ------------------------------------------------------------------------------ sampling
     @torch.no_grad()
@@ -134,9 +118,7 @@ class Reconstructor:
         w = self.cfg.guidance if guidance is None else guidance
         m = int(points or self.m)
         x_init, eps_fn, finish = self._reverse_process(cond, prev, w, m)
-        if self.is_global:
-            return finish(diffusion.sample_global(eps_fn, (m, 3), self.schedule, steps, generator))
-        return finish(diffusion.sample_local(eps_fn, x_init, self.schedule, steps, generator, callback, noise))
+        return finish(self.process.sample(eps_fn, x_init, steps, generator, callback, noise))
 
     def one_step(self, cond: np.ndarray, prev: np.ndarray | None, noise: torch.Tensor) -> torch.Tensor:
         """The one-evaluation sampler of a local variant, with gradients: (P, 3) points, P = len(noise).
@@ -144,10 +126,10 @@ class Reconstructor:
         Equal to ``generate(cond, prev, steps=1, guidance=1, noise=noise)`` (a test checks); the
         distilled sampler (:mod:`studyutils.recon.distill`) is trained through it. The network's
         mode is the caller's."""
-        if self.is_global:
-            raise ValueError("one_step is the local diffusion's sampler; PUDM samples from pure noise")
+        if self.is_global:   # refused before the network runs
+            self.process.one_step(None, None, noise)
         x_init, eps_fn, _ = self._reverse_process(cond, prev, 1.0, len(noise), set_eval=False)
-        return diffusion.one_step_local(eps_fn, x_init, self.schedule, noise)
+        return self.process.one_step(eps_fn, x_init, noise)
 
     def _reverse_process(self, cond, prev, w: float, m: int, set_eval: bool = True):
         """What every pass of the reverse process shares: ``(x_init, eps_fn, finish)``.
@@ -160,13 +142,8 @@ class Reconstructor:
         cond = np.asarray(cond, dtype=np.float64)
         if cond.ndim != 2 or cond.shape[1] != 3 or len(cond) == 0:
             raise ValueError(f"the prepared frame must be (K, 3) with K >= 1, got {cond.shape}; call prepare() first")
-        if self.is_global:
-            centre, scale = diffusion.normalise(cond)
-            cond_in, prev_in, voxel, fscale = (cond - centre) / scale, None, self._global_voxel(scale), 1.0
-            finish = lambda x: x.numpy().astype(np.float64) * scale + centre  # noqa: E731
-        else:
-            cond_in, prev_in, voxel, fscale = cond, prev, self.cfg.voxel_m, 50.0
-            finish = lambda x: x.numpy().astype(np.float64)  # noqa: E731
+        frame = self.process.frame(cond, prev)
+        cond_in, prev_in, voxel, fscale, finish = frame.cond, frame.prev, frame.voxel_m, frame.scale_m, frame.finish
         items = [False] if w == 1.0 else [False, True]        # the cond and uncond passes in one batch
         c, cb, p, pb = self._inputs([cond_in] * len(items), None if prev_in is None else [prev_in] * len(items))
         drop = torch.tensor(items)
@@ -174,7 +151,7 @@ class Reconstructor:
         # one grid for the whole reverse process: the condition branch is computed once. The
         # origin lies two coarse voxels (16 voxels) below every input point; the noisy points
         # stay within a few sigma (<= 1 m local, ~4 normalised units for PUDM) of it.
-        span = [torch.cat([x_init, x_init - 5.0 if not self.is_global else x_init - 6.0]), c]
+        span = [torch.cat([x_init, x_init - self.process.start_margin]), c]
         grid = {"origin": sparse.grid_origin(span + ([p] if p is not None else []), voxel)}
         grid["state"] = self.net.condition(c, cb, p, pb, len(items), grid["origin"], voxel_m=voxel, scale_m=fscale)
 
@@ -199,8 +176,7 @@ class Reconstructor:
         g = _tensor(gt)
         tt = torch.full((len(g),), int(t))
         eps = torch.randn(g.shape, generator=generator)
-        q = self.schedule.q_sample_global if self.is_global else self.schedule.q_sample_local
-        return q(g, tt, eps).numpy().astype(np.float64)
+        return self.process.noised(g, tt, eps).numpy().astype(np.float64)
 
     @torch.no_grad()
     def attention_maps(self, cond: np.ndarray, prev: np.ndarray, x_t: np.ndarray, t: int) -> dict:
