@@ -172,7 +172,8 @@ attn_numbers
 # %%
 guid = {}
 for w in GUIDANCE_SWEEP:
-    o = recon.reconstruct(cond, prev, guidance=w, generator=seeding.torch_generator(SEED, "fig02/sample"))
+    o = recon.reconstruct(cond, prev, recon.sampling.updated(guidance=w),
+                          generator=seeding.torch_generator(SEED, "fig02/sample"))
     guid[w] = metrics.evaluate(o, g_i)
 fig, ax = plt.subplots(figsize=(6, 3.5), layout="constrained")
 ax.plot(GUIDANCE_SWEEP, [guid[w]["cd_m"] for w in GUIDANCE_SWEEP], "o-", label="CD (m)")

@@ -295,12 +295,12 @@ def run_method(key, i, c, rng):
         return baselines.gp_reconstruction(kept, M, rng) if i < GP_FRAMES else None
     if key == "ours_unscaled":  # the real frame at its own size (origin 50 m / s above it), for comparison
         cond, prev = recon.prepare(context.union(c["x"], c["x_past"]) / SCALE), recon.prepare(c["x_prev"] / SCALE)
-        return SCALE * recon.reconstruct(cond, prev, None, None, torch_generator(SEED, f"fig05/ours_unscaled/{i}"))
+        return SCALE * recon.reconstruct(cond, prev, generator=torch_generator(SEED, f"fig05/ours_unscaled/{i}"))
     if key == "ours_paper":  # the paper's model: X_i and X_{i-1}, no past frames in its condition
         cond, prev = recon_paper.prepare(c["x"]), recon_paper.prepare(c["x_prev"])
-        return recon_paper.reconstruct(cond, prev, None, None, torch_generator(SEED, f"fig05/ours_paper/{i}"))
+        return recon_paper.reconstruct(cond, prev, generator=torch_generator(SEED, f"fig05/ours_paper/{i}"))
     cond, prev = recon.prepare(context.union(c["x"], c["x_past"])), recon.prepare(c["x_prev"])
-    return recon.reconstruct(cond, prev, None, None, torch_generator(SEED, f"fig05/ours/{i}"))
+    return recon.reconstruct(cond, prev, generator=torch_generator(SEED, f"fig05/ours/{i}"))
 
 
 for i, c in enumerate(cases):

@@ -107,8 +107,8 @@ def rule_comparison(path: Path, checkpoint: str) -> dict:
     recon = load_checkpoint(checkpoint, device="cpu")[0]
     survey = mapfile.open_survey([path])
     grid = mapfile.plan_grid(survey)
-    fast = SAMPLER_SETTINGS["fast"]
-    smap = mapfile.survey_map(survey, recon, grid=grid, steps=fast["steps"], guidance=fast["guidance"])
+    fast = recon.sampling.updated(**SAMPLER_SETTINGS["fast"])
+    smap = mapfile.survey_map(survey, recon, grid=grid, sampling=fast)
     pts, var, meas = smap.cloud, smap.cloud_variance, smap.cloud_measured
     cells = grid.cell_of(pts[:, 0], pts[:, 1])
     raw = gridding.grid_cells(grid, cells[meas], pts[meas, 2], var[meas], meas[meas]).depth
@@ -142,7 +142,7 @@ def sparse_comparison(path: Path, checkpoint: str, keep: float = 0.02, seed: int
     from studyutils.study.seeding import stream
 
     recon = load_checkpoint(checkpoint, device="cpu")[0]
-    fast = SAMPLER_SETTINGS["fast"]
+    fast = recon.sampling.updated(**SAMPLER_SETTINGS["fast"])
     full = mapfile.open_survey([path])
     grid = mapfile.plan_grid(full)
     ref = mapfile.survey_map(full, None, grid=grid).layers.depth
@@ -163,7 +163,7 @@ def sparse_comparison(path: Path, checkpoint: str, keep: float = 0.02, seed: int
     out = {"keep": keep, "reference_cells": int(np.isfinite(ref).sum())}
     depth = {}
     for name, model in (("raw", None), ("ours", recon)):
-        smap = mapfile.survey_map(thinned(), model, grid=grid, steps=fast["steps"], guidance=fast["guidance"])
+        smap = mapfile.survey_map(thinned(), model, grid=grid, sampling=fast)
         depth[name] = smap.layers.depth
         both = np.isfinite(ref) & np.isfinite(depth[name])
         d = np.abs(ref - depth[name])[both]

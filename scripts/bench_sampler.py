@@ -48,7 +48,7 @@ def setup(n_frames=4):
 
 
 def gen(recon, c, p, seed=0, steps=None, guidance=None):
-    return recon.generate(c, p, steps, guidance, torch.Generator().manual_seed(seed))
+    return recon.generate(c, p, recon.sampling.updated(sample_steps=steps, guidance=guidance), torch.Generator().manual_seed(seed))
 
 
 # ------------------------------------------------------------------------------ the profiler

@@ -175,8 +175,9 @@ def bench_sampler(preset="full", seed=0, repeats=3, variant="ours", steps=None, 
         frame, prev = _condition(ds, i, cfg, recon)
     c = recon.prepare(frame)
     p = recon.prepare(prev)
+    sampling = recon.sampling.updated(sample_steps=steps, guidance=guidance)
     base = _rss_mb()
-    out = time_repeats(lambda: recon.reconstruct(c, p, steps, guidance, torch.Generator().manual_seed(0)),
+    out = time_repeats(lambda: recon.reconstruct(c, p, sampling, torch.Generator().manual_seed(0)),
                        repeats, warmup=1)
     out["peak_mb"] = max(0.0, _peak_mb() - base)
     out["points_in"] = int(len(c))
@@ -310,10 +311,11 @@ def profile_sampler(preset="full", seed=0, variant="ours", steps=None, guidance=
     recon, _, _ = load_checkpoint(shipped_checkpoint("ur", variant, preset))
     frame, prev = _condition(ds, i, cfg, recon)
     c, p = recon.prepare(frame), recon.prepare(prev)
-    recon.reconstruct(c, p, 2, guidance, torch.Generator().manual_seed(0))  # warm-up
+    sampling = recon.sampling.updated(sample_steps=steps, guidance=guidance)
+    recon.reconstruct(c, p, sampling.updated(sample_steps=2), torch.Generator().manual_seed(0))  # warm-up
     prof = cProfile.Profile()
     prof.enable()
-    recon.reconstruct(c, p, steps, guidance, torch.Generator().manual_seed(0))
+    recon.reconstruct(c, p, sampling, torch.Generator().manual_seed(0))
     prof.disable()
     stats = pstats.Stats(prof).stats  # {(file, line, name): (cc, nc, tottime, cumtime, callers)}
     total = sum(v[2] for v in stats.values())

@@ -118,7 +118,7 @@ def test_a_whole_ping_reconstructs_in_bounded_memory():
     c = recon.prepare(ping)
     assert len(c) >= 15000                                                  # the gate keeps the ping
     base = _rss_mb()
-    out = recon.reconstruct(c, c, steps=2, generator=torch.Generator().manual_seed(0), points=20000)
+    out = recon.reconstruct(c, c, recon.sampling.updated(sample_steps=2), generator=torch.Generator().manual_seed(0), points=20000)
     extra = _peak_mb() - base
     assert out.shape == (20000, 3) and np.isfinite(out).all()
     assert extra < 512, f"peak {extra:.0f} MiB above the resident set for a 16,000-point frame"

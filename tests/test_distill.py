@@ -30,11 +30,11 @@ def test_one_step_equals_the_solver_at_one_step():
     recon = _recon()
     cond, prev = recon.prepare(_frame(0)), recon.prepare(_frame(1))
     noise = torch.randn((900, 3), generator=torch.Generator().manual_seed(3))
-    solver = recon.generate(cond, prev, steps=1, guidance=1.0, points=900, noise=noise)
+    solver = recon.generate(cond, prev, recon.sampling.updated(sample_steps=1, guidance=1.0), points=900, noise=noise)
     with torch.no_grad():
         one = recon.one_step(cond, prev, noise).numpy()
     assert np.abs(solver - one).max() < 1e-4
-    assert np.abs(solver - recon.generate(cond, prev, steps=1, guidance=1.0, points=900, noise=-noise)).max() > 1e-2
+    assert np.abs(solver - recon.generate(cond, prev, recon.sampling.updated(sample_steps=1, guidance=1.0), points=900, noise=-noise)).max() > 1e-2
 
 
 def test_one_step_carries_gradients_to_the_network():
@@ -50,9 +50,9 @@ def test_one_step_carries_gradients_to_the_network():
 def test_a_given_start_is_the_generators_draw():
     recon = _recon()
     cond, prev = recon.prepare(_frame(0)), recon.prepare(_frame(1))
-    drawn = recon.generate(cond, prev, steps=2, guidance=2.0, points=500, generator=torch.Generator().manual_seed(9))
+    drawn = recon.generate(cond, prev, recon.sampling.updated(sample_steps=2, guidance=2.0), points=500, generator=torch.Generator().manual_seed(9))
     noise = torch.randn((500, 3), generator=torch.Generator().manual_seed(9))
-    given = recon.generate(cond, prev, steps=2, guidance=2.0, points=500, noise=noise)
+    given = recon.generate(cond, prev, recon.sampling.updated(sample_steps=2, guidance=2.0), points=500, noise=noise)
     assert np.array_equal(drawn, given)
 
 

@@ -104,7 +104,7 @@ def test_every_variant_gives_finite_noise_and_points_of_the_right_shape(variant)
     c, p = rec.prepare(_surface(rng, 200)), rec.prepare(_surface(rng, 200))
     loss = rec.loss([c, c], [p, p], [_surface(rng, 240), _surface(rng, 240)], torch.Generator().manual_seed(0))
     assert loss.ndim == 0 and torch.isfinite(loss)
-    out = rec.reconstruct(c, p, steps=2, generator=torch.Generator().manual_seed(0))
+    out = rec.reconstruct(c, p, rec.sampling.updated(sample_steps=2), generator=torch.Generator().manual_seed(0))
     assert out.shape == (rec.n * rec.r, 3) and out.dtype == np.float64 and np.isfinite(out).all()
     assert rec.net.cfg.spatial == (variant in ("ours", "ours_s"))
     assert (rec.net.temporal is not None) == (variant in ("ours", "ours_t"))
@@ -161,10 +161,10 @@ def test_checkpoint_round_trip_same_seed_same_reconstruction(tmp_path):
     path = tmp_path / "m.pt"
     save_checkpoint(path, rec, cfg, {"step": 0})
     again, cfg2, _ = load_checkpoint(path, expect=cfg)
-    a = rec.reconstruct(c, c, steps=2, generator=torch.Generator().manual_seed(5))
-    b = again.reconstruct(c, c, steps=2, generator=torch.Generator().manual_seed(5))
+    a = rec.reconstruct(c, c, rec.sampling.updated(sample_steps=2), generator=torch.Generator().manual_seed(5))
+    b = again.reconstruct(c, c, again.sampling.updated(sample_steps=2), generator=torch.Generator().manual_seed(5))
     np.testing.assert_array_equal(a, b)
-    other = rec.reconstruct(c, c, steps=2, generator=torch.Generator().manual_seed(6))
+    other = rec.reconstruct(c, c, rec.sampling.updated(sample_steps=2), generator=torch.Generator().manual_seed(6))
     assert not np.allclose(a, other)
     wrong = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, voxel_m=0.3))
     with pytest.raises(ValueError, match="model.voxel_m"):
@@ -191,6 +191,8 @@ def test_bad_frames_fail_clearly():
         rec.reconstruct(np.zeros((3, 2)))
     with pytest.raises(ValueError, match="unknown variant"):
         config.ModelConfig(variant="nope")
+    with pytest.raises(TypeError, match="SamplingConfig"):   # the setting is one object, not loose numbers
+        rec.reconstruct(rng.normal(size=(20, 3)), None, 2)
 
 
 def test_cached_condition_branch_gives_the_same_noise():
@@ -290,15 +292,15 @@ def test_any_density_in_the_requested_size_out_and_every_input_point_used():
     rng = np.random.default_rng(0)
     for n_in, n_out in ((30, 100), (200, 1000), (900, 700)):
         c = rec.prepare(_surface(rng, n_in))
-        out = rec.reconstruct(c, c, steps=2, generator=torch.Generator().manual_seed(0), points=n_out)
+        out = rec.reconstruct(c, c, rec.sampling.updated(sample_steps=2), generator=torch.Generator().manual_seed(0), points=n_out)
         assert out.shape == (n_out, 3) and np.isfinite(out).all()
     # moving one input point far from the others changes the output near it, and only there
     c = rec.prepare(_surface(np.random.default_rng(1), 200))
     moved = c.copy()
     far = np.argmax(c[:, 0])                     # the northernmost point: nothing else near it
     moved[far, 0] += 10.0                        # 10 m beyond the footprint
-    a = rec.reconstruct(c, c, steps=2, generator=torch.Generator().manual_seed(0), points=1000)
-    b = rec.reconstruct(moved, c, steps=2, generator=torch.Generator().manual_seed(0), points=1000)
+    a = rec.reconstruct(c, c, rec.sampling.updated(sample_steps=2), generator=torch.Generator().manual_seed(0), points=1000)
+    b = rec.reconstruct(moved, c, rec.sampling.updated(sample_steps=2), generator=torch.Generator().manual_seed(0), points=1000)
     near_new = np.linalg.norm(b[:, :2] - moved[far, :2], axis=1) < 1.5
     assert near_new.sum() >= 3 and np.linalg.norm(a[:, :2] - moved[far, :2], axis=1).min() > 1.5
 
@@ -449,9 +451,9 @@ def test_the_match_memo_and_level_cache_leave_the_samples_bit_for_bit(monkeypatc
             prm.copy_(0.3 * torch.randn(prm.shape, generator=gen))
     rng = np.random.default_rng(0)
     c, p = rec.prepare(_surface(rng, 200)), rec.prepare(_surface(rng, 200))
-    new = rec.generate(c, p, steps=4, guidance=3.0, generator=torch.Generator().manual_seed(0))
+    new = rec.generate(c, p, rec.sampling.updated(sample_steps=4, guidance=3.0), generator=torch.Generator().manual_seed(0))
     monkeypatch.setattr(DiffusionNet, "_cond_for", _reference_cond_for)
-    old = rec.generate(c, p, steps=4, guidance=3.0, generator=torch.Generator().manual_seed(0))
+    old = rec.generate(c, p, rec.sampling.updated(sample_steps=4, guidance=3.0), generator=torch.Generator().manual_seed(0))
     assert np.isfinite(new).all() and np.array_equal(new, old)
 
 
@@ -494,8 +496,8 @@ def test_switching_an_attention_off_is_checked_and_changes_the_output(quick_ur):
     on = methods.reconstruct_frames("ours", ds, i, cfg, cache=False)[0]
     off = methods.reconstruct_frames("ours", ds, i, cfg, ablate=("spatial",), cache=False)[0]
     assert on.shape == off.shape and not np.allclose(on, off)
-    assert methods.cache_key("ours", ds, i, cfg, "ur", 0, 4, 4.0, "", None, "area", "hull") != \
-        methods.cache_key("ours", ds, i, cfg, "ur", 0, 4, 4.0, "", None, "area", "hull", ablate=("spatial",))
+    assert methods.cache_key("ours", ds, i, cfg, "ur", 0, config.SamplingConfig(4.0, 4)) != \
+        methods.cache_key("ours", ds, i, cfg, "ur", 0, config.SamplingConfig(4.0, 4), ablate=("spatial",))
 
 
 @pytest.mark.slow

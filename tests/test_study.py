@@ -43,6 +43,32 @@ def test_config_round_trips_through_dict():
         config.from_dict(config.StudyConfig, {**config.to_dict(cfg), "bogus": 1})
 
 
+def test_a_sampling_setting_is_one_checked_object_resolved_in_one_order():
+    full = config.get_preset("full").model
+    base = config.SamplingConfig.of(full)
+    assert [getattr(base, f) for f in config.SAMPLING_FIELDS] == [getattr(full, f) for f in config.SAMPLING_FIELDS]
+    # the preset's, under what a checkpoint fixes, under what the caller asks (None: not asked)
+    fixed = {"guidance": 1.0, "sample_steps": 1}
+    got = config.SamplingConfig.resolve(full, fixed, sample_steps=None, merge="far")
+    assert (got.guidance, got.sample_steps, got.merge, got.start) == (1.0, 1, "far", full.start)
+    assert config.SamplingConfig.resolve(base, fixed, sample_steps=3).sample_steps == 3
+    assert config.SamplingConfig.resolve(full) == base
+    # the cache key holds what changes a reconstruction: the blend only with a merge
+    assert base.key()["surface"] == [full.surface_k, full.surface_weight]
+    assert "surface" not in base.updated(merge="none").key()
+    assert base.updated(surface_k=3).key() != base.key()
+    for bad in ({"sample_steps": 0}, {"sample_steps": 2.5}, {"guidance": -1.0}, {"start": "x"}, {"merge": "y"},
+                {"surface_k": -1}, {"surface_weight": 1.5}):
+        with pytest.raises(ValueError):
+            base.updated(**bad)
+        with pytest.raises(ValueError):   # a ModelConfig checks its sampling fields the same way
+            config.ModelConfig(**bad)
+    with pytest.raises(ValueError, match="unknown sampling setting"):
+        base.updated(steps=3)
+    # the paper's values are the one set of defaults
+    assert config.SamplingConfig.of(config.ModelConfig()) == config.SamplingConfig()
+
+
 def test_streams_are_reproducible_and_independent():
     a1 = seeding.stream(0, "terrain").normal(size=5)
     a2 = seeding.stream(0, "terrain").normal(size=5)

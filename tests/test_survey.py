@@ -38,7 +38,7 @@ def _former(recon, frames, poses, seed, steps, points):
         j = max(i - 1, 0)
         rel = np.linalg.inv(poses[i]) @ poses[j]
         prev = recon.prepare(np.asarray(frames[j], np.float64) @ rel[:3, :3].T + rel[:3, 3])
-        out.append(recon.reconstruct(cond, prev, steps, None, torch_generator(seed, f"reconstruct/{i}/noise"),
+        out.append(recon.reconstruct(cond, prev, recon.sampling.updated(sample_steps=steps), torch_generator(seed, f"reconstruct/{i}/noise"),
                                      points=points))
     return out
 
@@ -53,19 +53,19 @@ def test_iter_survey_equals_the_former_loop_bit_for_bit_and_reads_one_frame_per_
             pulled.append(k)
             yield f
 
-    it = iter_survey(recon, source(), iter(poses), seed=3, steps=2, points=200, past=0)
+    it = iter_survey(recon, source(), iter(poses), seed=3, sampling=recon.sampling.updated(sample_steps=2), points=200, past=0)
     got = []
     for k in range(len(frames)):
         got.append(next(it))
         assert pulled == list(range(k + 1))  # frame k+1 is not read before output k is out
     assert next(it, None) is None
-    listed = list(iter_survey(recon, frames, poses, seed=3, steps=2, points=200, past=0))
+    listed = list(iter_survey(recon, frames, poses, seed=3, sampling=recon.sampling.updated(sample_steps=2), points=200, past=0))
     for a, b, c in zip(want, got, listed):
         assert a.shape == (200, 3)
         np.testing.assert_array_equal(a, b)
         np.testing.assert_array_equal(a, c)
     # another seed gives other points: the seed reaches the sampler
-    assert not np.array_equal(want[1], list(iter_survey(recon, frames[:2], poses[:2], seed=4, steps=2,
+    assert not np.array_equal(want[1], list(iter_survey(recon, frames[:2], poses[:2], seed=4, sampling=recon.sampling.updated(sample_steps=2),
                                                         points=200, past=0))[1])
 
 
@@ -101,8 +101,8 @@ def test_survey_inputs_are_checked(recon):
     with pytest.raises(ValueError, match=r"poses must be \(2, 4, 4\)"):
         reconstruct_survey(recon, frames, poses[:1])
     with pytest.raises(ValueError, match=r"pose 0 must be \(4, 4\)"):
-        list(iter_survey(recon, frames, [np.eye(3), np.eye(3)], steps=2))
+        list(iter_survey(recon, frames, [np.eye(3), np.eye(3)], sampling=recon.sampling.updated(sample_steps=2)))
     with pytest.raises(ValueError, match="the poses end after 1"):
-        list(iter_survey(recon, frames, poses[:1], steps=2, points=50))
+        list(iter_survey(recon, frames, poses[:1], sampling=recon.sampling.updated(sample_steps=2), points=50))
     with pytest.raises(ValueError, match="the frames end after 1"):
-        list(iter_survey(recon, frames[:1], poses, steps=2, points=50))
+        list(iter_survey(recon, frames[:1], poses, sampling=recon.sampling.updated(sample_steps=2), points=50))

@@ -77,7 +77,7 @@ class _NoisyStart:
     def __init__(self, sigma):
         self.sigma = sigma
 
-    def reconstruct(self, cond, prev=None, steps=None, guidance=None, generator=None, points=None):
+    def reconstruct(self, cond, prev=None, sampling=None, generator=None, points=None):
         start = spread(cond, points)
         return start + self.sigma * torch.randn(start.shape, generator=generator, dtype=torch.float64).numpy()
 
@@ -103,11 +103,12 @@ def test_sample_runs_draw_one_stream_per_run_and_the_variance_follows_the_noise(
 @needs_ckpt
 def test_quick_model_same_seed_gives_zero_variance_and_run0_is_the_single_sample(recon):
     cond = recon.prepare(_frame())
-    same = sample_runs(recon, cond, cond, [torch_generator(5, "f/noise") for _ in range(3)], steps=2, points=400)
+    two = recon.sampling.updated(sample_steps=2)
+    same = sample_runs(recon, cond, cond, [torch_generator(5, "f/noise") for _ in range(3)], two, points=400)
     assert same.samples.shape == (3, 400, 3)
     assert np.all(same.covariance == 0.0)
-    runs = sample_runs(recon, cond, cond, run_generators(5, "f/noise", 3), steps=2, points=400)
-    single = recon.reconstruct(cond, cond, 2, None, torch_generator(5, "f/noise"), points=400)
+    runs = sample_runs(recon, cond, cond, run_generators(5, "f/noise", 3), two, points=400)
+    single = recon.reconstruct(cond, cond, two, torch_generator(5, "f/noise"), points=400)
     np.testing.assert_array_equal(runs.first, single)
     np.testing.assert_array_equal(runs.first, same.first)
     var, k = runs.variance, len(cond)
@@ -135,8 +136,8 @@ def _survey(n=3, m=200):
 @needs_ckpt
 def test_survey_samples_keep_the_points_and_add_the_world_depth_variance(recon):
     frames, poses = _survey()
-    one = list(iter_survey(recon, frames, poses, seed=2, steps=2, points=300, past=0))  # X_{i-1} only, as below
-    three = list(iter_survey(recon, frames, poses, seed=2, steps=2, points=300, samples=3, past=0))
+    one = list(iter_survey(recon, frames, poses, seed=2, sampling=recon.sampling.updated(sample_steps=2), points=300, past=0))  # X_{i-1} only, as below
+    three = list(iter_survey(recon, frames, poses, seed=2, sampling=recon.sampling.updated(sample_steps=2), points=300, samples=3, past=0))
     for i, (pts, (p3, var)) in enumerate(zip(one, three)):
         np.testing.assert_array_equal(pts, p3)  # run 0 is the samples = 1 output, bit for bit
         cond = recon.prepare(frames[i])
@@ -146,11 +147,11 @@ def test_survey_samples_keep_the_points_and_add_the_world_depth_variance(recon):
         j = max(i - 1, 0)
         rel = np.linalg.inv(poses[i]) @ poses[j]
         prev = recon.prepare(frames[j] @ rel[:3, :3].T + rel[:3, 3])
-        gen = [recon.generate(cond, prev, 2, None, g, points=300) for g in run_generators(2, f"reconstruct/{i}/noise", 3)]
+        gen = [recon.generate(cond, prev, recon.sampling.updated(sample_steps=2), g, points=300) for g in run_generators(2, f"reconstruct/{i}/noise", 3)]
         fill = fill_indices(cond, gen[0], 300, recon.cfg.merge)
         runs = [keep_measured(cond, g, 300, fill, surface_k=recon.cfg.surface_k, surface_weight=recon.cfg.surface_weight)
                 for g in gen]
         world_z = np.stack([r @ poses[i][2, :3] for r in runs])
         np.testing.assert_allclose(var, np.var(world_z, axis=0, ddof=1), rtol=1e-9, atol=1e-12)
     with pytest.raises(ValueError, match="samples"):
-        list(iter_survey(recon, frames, poses, steps=2, samples=0))
+        list(iter_survey(recon, frames, poses, sampling=recon.sampling.updated(sample_steps=2), samples=0))

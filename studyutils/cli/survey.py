@@ -25,21 +25,21 @@ def _at_least_one(args) -> None:
             raise UserError(f"{flag} must be at least 1, got {value}")
 
 
-def _sampler(args, payload: dict | None = None) -> tuple[int | None, float | None, str]:
-    """(steps, guidance, words) of ``--setting`` with ``--steps`` / ``--guidance`` on top; a
-    distilled checkpoint (its payload's ``sampler``) runs at the sampler it was trained for."""
+def _sampler(args, recon, payload: dict | None = None):
+    """(sampling, words): the checkpoint's setting (``recon.sampling``) with ``--setting``'s and
+    ``--steps`` / ``--guidance`` on top; a distilled checkpoint (its payload's ``sampler``) runs at
+    the sampler it was trained for. (None, "") for a raw map (no checkpoint)."""
     from studyutils.study.config import SAMPLER_SETTINGS
 
-    fixed = (payload or {}).get("sampler")
-    if fixed:
-        base, words = {"steps": fixed.get("sample_steps"), "guidance": fixed.get("guidance")}, "the distilled sampler"
+    if recon is None:
+        return None, ""
+    if (payload or {}).get("sampler"):
+        setting, words = {}, "the distilled sampler"
         if args.steps is not None or args.guidance is not None:
             print("note: --steps / --guidance run the distilled checkpoint away from the sampler it was trained for")
     else:
-        base, words = SAMPLER_SETTINGS[args.setting], f"sampler setting {args.setting}"
-    steps = args.steps if args.steps is not None else base.get("steps")
-    guidance = args.guidance if args.guidance is not None else base.get("guidance")
-    return steps, guidance, words
+        setting, words = SAMPLER_SETTINGS[args.setting], f"sampler setting {args.setting}"
+    return recon.sampling.updated(**setting).updated(sample_steps=args.steps, guidance=args.guidance), words
 
 
 def _device(args) -> str:
@@ -100,13 +100,13 @@ def cmd_reconstruct(args) -> int:
     if dest.suffix.lower() in (".las", ".laz") and survey.crs is None:
         raise UserError(f"output {dest}: LAS/LAZ needs a CRS; frames in local metres have none (give --crs, or write "
                         f"npz / PLY)")
-    steps, guidance, words = _sampler(args, payload)
+    sampling, words = _sampler(args, recon, payload)
     n_out = args.points or recon.m
     print(f"checkpoint {args.checkpoint}: variant {cfg.model.variant}, {cfg.preset} preset, "
           f"{_trained(payload['meta'], family)}; every gated input point conditions its frame; "
           f"{n_out} points out per frame")
-    print(f"reconstructing {survey.n_frames} frame(s) with {words}: {steps or cfg.model.sample_steps} solver steps, "
-          f"guidance {cfg.model.guidance if guidance is None else guidance}, seed {args.seed}"
+    print(f"reconstructing {survey.n_frames} frame(s) with {words}: {sampling.sample_steps} solver steps, "
+          f"guidance {sampling.guidance}, seed {args.seed}"
           + (f", {args.samples} runs per frame (variance)" if args.samples > 1 else "")
           + (f", {args.workers} worker processes" if args.workers > 1 else ""))
     start = time.perf_counter()
@@ -116,7 +116,7 @@ def cmd_reconstruct(args) -> int:
             yield from src.frames()
 
     res = reconstruct_stream(recon, items(), checkpoint=args.checkpoint, workers=args.workers,
-                             total=survey.n_frames, seed=args.seed, steps=steps, guidance=guidance,
+                             total=survey.n_frames, seed=args.seed, sampling=sampling,
                              points=n_out, samples=args.samples, progress=True)
     took = time.perf_counter() - start
     out, n_in = res.points, res.points_in
@@ -184,12 +184,11 @@ def cmd_map(args) -> int:
     grid = mapfile.plan_grid(survey, args.resolution, args.margin)
     print(f"grid: {grid.nx} x {grid.ny} cells of {grid.resolution_m:g} m"
           + (" (from the depth)" if args.resolution is None else ""))
-    steps, guidance, words = _sampler(args, None if raw else payload)
+    sampling, words = _sampler(args, None if raw else recon, None if raw else payload)
     if not raw:
         print(f"checkpoint {args.checkpoint}: variant {cfg.model.variant}, {cfg.preset} preset, "
               f"{_trained(payload['meta'], family)}; {args.points or recon.m} points out per frame; "
-              f"{words}: {steps or cfg.model.sample_steps} solver steps, guidance "
-              f"{cfg.model.guidance if guidance is None else guidance}"
+              f"{words}: {sampling.sample_steps} solver steps, guidance {sampling.guidance}"
               + (f", {args.samples} runs per frame (variance)" if args.samples > 1 else ""))
     parts = Path(str(dest) + ".parts")
     if parts.is_dir():
@@ -197,7 +196,7 @@ def cmd_map(args) -> int:
     start = time.perf_counter()
     try:
         smap = mapfile.survey_map(survey, recon, grid=grid, checkpoint=None if raw else args.checkpoint,
-                                  seed=args.seed, steps=steps, guidance=guidance, points=args.points,
+                                  seed=args.seed, sampling=sampling, points=args.points,
                                   samples=args.samples, occupancy=args.occupancy, parts=parts, workers=args.workers,
                                   scheduler=args.scheduler, keep_cloud=cloud is not None, progress=True)
     except KeyboardInterrupt:

@@ -34,6 +34,7 @@ down; these frames lie outside that distribution (say so in the results).
 
 from __future__ import annotations
 
+import functools
 import inspect
 import math
 import time
@@ -52,6 +53,7 @@ from studyutils.recon import baselines, context, gate, methods
 from studyutils.recon.checkpoint import load_checkpoint
 from studyutils.sim import sonar as sonar_mod
 from studyutils.sim.auv import RPM_TO_SPEED, INSNoise, TorpedoAUV, pose_matrix
+from studyutils.study.config import SamplingConfig
 from studyutils.study.seeding import stream, torch_generator
 
 STOP_REASONS = ("goal", "collision", "left_map", "unreachable", "time")
@@ -240,17 +242,25 @@ class _CrashCountingCost(TerrainCost):
         return sum(terms.values())
 
 
+@functools.lru_cache(maxsize=4)
+def _loaded(path: str, mtime_ns: int):
+    """A shipped checkpoint's Reconstructor, loaded once per process (and again if the file changes)."""
+    return load_checkpoint(path)[0]
+
+
 def frame_reconstructor(method: str, cfg, steps: int | None = None, guidance: float | None = None,
-                        seed: int = 0, train_family: str = "ur") -> Callable:
+                        seed: int = 0, train_family: str = "ur", sampling: SamplingConfig | None = None) -> Callable:
     """``f(frame (N, 3), prev (N', 3) or None, i, past=()) -> (M, 3)``, sensor frame, for one method.
 
     ``raw``: the frame itself; ``mid_i``: Mid-I on the outlier-gated frame (r x N points);
     a diffusion variant (``ours``, ``lidiff``, ...): its shipped checkpoint for ``cfg``'s preset,
     conditioned on the gated frame joined with the first ``past_frames`` of ``past`` (the earlier
     frames in frame i's coordinates, cropped to its footprint, nearest first: the checkpoint's
-    temporal context, none for a model trained without) and the gated X_{i-1}, ``steps`` solver steps at guidance
-    ``guidance`` (default the checkpoint's), the noise of frame i from stream
-    ``closed_loop/<method>/<seed>/<i>``. ``cfg`` is the preset's :class:`StudyConfig`.
+    temporal context, none for a model trained without) and the gated X_{i-1}, sampled with
+    :func:`~studyutils.recon.methods.sampling_for`'s setting (``sampling``, default the preset's,
+    with ``steps`` and ``guidance`` on top where given), the noise of frame i from stream
+    ``closed_loop/<method>/<seed>/<i>``. ``cfg`` is the preset's :class:`StudyConfig`. The
+    checkpoint is loaded once per process, however many runs ask for it.
     """
     if method not in ("raw", "mid_i", "gp", *methods.DIFFUSION):
         raise ValueError(f"unknown method {method!r}: choose raw, mid_i, gp or one of {', '.join(methods.DIFFUSION)}")
@@ -264,14 +274,17 @@ def frame_reconstructor(method: str, cfg, steps: int | None = None, guidance: fl
             kept = frame[gate.outlier_gate(frame, cfg.model.gate_m)]
             return fn(kept, m, stream(seed, f"closed_loop/{method}/{i}"))
         return interpolated
-    recon, _, _ = load_checkpoint(methods.checkpoint_path(method, cfg, train_family))
-
+    ckpt = methods.checkpoint_path(method, cfg, train_family)
+    if not ckpt.is_file():
+        load_checkpoint(ckpt)   # the clear "no checkpoint" error
+    recon = _loaded(str(ckpt), ckpt.stat().st_mtime_ns)
+    sampling = methods.sampling_for(method, cfg, train_family, sampling=sampling, sample_steps=steps, guidance=guidance)
     k = recon.cfg.past_frames
 
     def diffusion(frame, prev, i, past=()):
         cond = recon.prepare(context.union(frame, list(past)[:k]) if k else frame)
         p = recon.prepare(prev) if prev is not None and len(prev) > 2 else cond
-        return recon.reconstruct(cond, p, steps, guidance, torch_generator(seed, f"closed_loop/{method}/{i}"), points=m)
+        return recon.reconstruct(cond, p, sampling, torch_generator(seed, f"closed_loop/{method}/{i}"), points=m)
     return diffusion
 
 

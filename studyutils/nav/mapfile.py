@@ -48,6 +48,7 @@ import hashlib
 import json
 import shutil
 from collections import deque
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -65,6 +66,7 @@ from studyutils.recon.survey import iter_survey
 from studyutils.recon.uncertainty import check_samples
 from studyutils.sim.sonar import SonarConfig, range_sigma
 from studyutils.study import geometry
+from studyutils.study.config import SamplingConfig
 
 METHODS = ("diffusion", "raw")
 VARIANCE_FLOOR_M2 = 2.5e-3
@@ -230,7 +232,7 @@ def _run_jobs(jobs: list[dict], workers: int, scheduler: str | None, progress: b
 
 
 def survey_map(survey: Survey, recon=None, *, grid: gridding.Grid | None = None, seed: int = 0,
-               steps: int | None = None, guidance: float | None = None, points: int | None = None,
+               sampling: SamplingConfig | None = None, points: int | None = None,
                samples: int = 1, resolution_m: float | None = None, margin_m: float = 2.0,
                occupancy: str = "none", parts=None, keep_parts: bool = False, checkpoint=None,
                workers: int = 1, scheduler: str | None = None, keep_cloud: bool = True,
@@ -242,7 +244,8 @@ def survey_map(survey: Survey, recon=None, *, grid: gridding.Grid | None = None,
     survey : :func:`open_survey`'s :class:`Survey`.
     recon : a diffusion :class:`~studyutils.recon.pipeline.Reconstructor`, or None for the raw map.
     grid : the grid (default :func:`plan_grid` with ``resolution_m`` and ``margin_m``).
-    seed, steps, guidance, points, samples : the sampler's (as for ``reconstruct``); frame k of the
+    seed, sampling, points, samples : the sampler's (as for ``reconstruct``; ``sampling`` default
+        the checkpoint's, a :class:`~studyutils.study.config.SamplingConfig`); frame k of the
         survey draws its noise from ``reconstruct/<k>/noise`` whatever file it is in, and its
         X_{k-1} is the previous frame of the same file (none for a file's first), so the result
         does not depend on how the files are shared out.
@@ -272,8 +275,10 @@ def survey_map(survey: Survey, recon=None, *, grid: gridding.Grid | None = None,
     if parallel and recon is not None and checkpoint is None:
         raise ValueError("parallel workers need the checkpoint's path (each loads it)")
     grid = grid or plan_grid(survey, resolution_m, margin_m)
-    settings = {"parts_format": PARTS_FORMAT, "method": "raw" if recon is None else "diffusion", "seed": seed, "steps": steps, "guidance": guidance,
-                "points": points, "samples": samples, "grid": [grid.x0_m, grid.y0_m, grid.resolution_m, grid.nx, grid.ny],
+    if recon is not None:
+        sampling = recon.sampling if sampling is None else sampling
+    settings = {"parts_format": PARTS_FORMAT, "method": "raw" if recon is None else "diffusion", "seed": seed,
+                "sampling": None if recon is None else asdict(sampling), "points": points, "samples": samples, "grid": [grid.x0_m, grid.y0_m, grid.resolution_m, grid.nx, grid.ny],
                 "checkpoint": Path(checkpoint).name if checkpoint else None,
                 "frames": [[Path(s.path).name, s.n_frames, s.describe] for s in survey.sources]}
     scratch = None
@@ -286,7 +291,7 @@ def survey_map(survey: Survey, recon=None, *, grid: gridding.Grid | None = None,
     occ = None
     if occupancy == "octomap":
         occ = OctoMapOccupancy(PTMConfig(occupancy_backend="octomap"))
-    sampler = {"seed": seed, "steps": steps, "guidance": guidance, "points": points, "samples": samples}
+    sampler = {"seed": seed, "sampling": sampling, "points": points, "samples": samples}
     k = 0
     if parallel:
         jobs = []
@@ -344,8 +349,7 @@ def survey_map(survey: Survey, recon=None, *, grid: gridding.Grid | None = None,
                                     if survey.sonar else "z = 0 of the input's poses")}
     if recon is not None:
         attrs.update(checkpoint=Path(checkpoint).name if checkpoint else "", variant=recon.cfg.variant, seed=seed,
-                     steps=int(steps or recon.cfg.sample_steps),
-                     guidance=float(recon.cfg.guidance if guidance is None else guidance),
+                     steps=int(sampling.sample_steps), guidance=float(sampling.guidance),
                      points_per_frame=int(points or recon.m))
     smap = SurveyMap(grid, layers, slope, rough, occ_layer, cloud, cat["var"] if keep_cloud else None,
                      cat["measured"] if keep_cloud else None,
@@ -355,11 +359,11 @@ def survey_map(survey: Survey, recon=None, *, grid: gridding.Grid | None = None,
     return smap
 
 
-def _reconstruct_one(recon, frame, pose, previous, k, *, seed, steps, guidance, points, samples):
+def _reconstruct_one(recon, frame, pose, previous, k, *, seed, sampling, points, samples):
     """Frame ``k`` of the survey through :func:`~studyutils.recon.survey.iter_survey` (X_{k-1} the
     previous frame of the same file, none for a file's first; a context model's past frames the
     file's earlier frames), as a whole-survey run gives it."""
-    return next(iter_survey(recon, [frame], [pose], seed=seed, steps=steps, guidance=guidance, points=points,
+    return next(iter_survey(recon, [frame], [pose], seed=seed, sampling=sampling, points=points,
                             first=k, previous=previous, samples=samples))
 
 

@@ -349,7 +349,7 @@ def fusion_comparison(frames_points, poses, variances, config: PTMConfig, truth_
 
 def spread_frames(method: str, ds, indices, cfg, samples: int, train_family: str = "ur", seed: int = 0,
                   steps: int | None = None, guidance: float | None = None, cache: bool = True,
-                  progress: bool = False) -> tuple[list[np.ndarray], list[np.ndarray]]:
+                  progress: bool = False, sampling=None) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """S reverse runs per frame of a diffusion method: run 0's points and their world-depth variance.
 
     For each frame index i of ``ds`` (an :class:`~studyutils.sim.dataset.MBESDataset`):
@@ -357,7 +357,8 @@ def spread_frames(method: str, ds, indices, cfg, samples: int, train_family: str
     ``f"mapstats/spread/{method}/{i}"``, then ``points`` = run 0 (sensor frame, (M, 3)) and
     ``variance`` = the spread of each point's world depth over the runs,
     :meth:`~studyutils.recon.uncertainty.PointUncertainty.vertical_variance` with the frame's
-    odometry rotation (m^2, ddof = 1; without any floor). Cached on disk beside the
+    odometry rotation (m^2, ddof = 1; without any floor). The sampling setting is
+    :func:`~studyutils.recon.methods.sampling_for`'s (``sampling``, ``steps``, ``guidance``). Cached on disk beside the
     reconstructions of :func:`studyutils.recon.methods.reconstruct_frames`, under their key
     (:func:`~studyutils.recon.methods.cache_key`: method, dataset, frames, seed, sizes, every
     sampling setting, checkpoint sha256, model code) plus the sample count.
@@ -374,14 +375,14 @@ def spread_frames(method: str, ds, indices, cfg, samples: int, train_family: str
     if method not in methods.DIFFUSION:
         raise ValueError(f"spread_frames needs a diffusion method ({', '.join(methods.DIFFUSION)}), got {method!r}")
     indices = [int(i) for i in indices]
-    steps = cfg.model.sample_steps if steps is None else steps
-    guidance = cfg.model.guidance if guidance is None else guidance
+    sampling = methods.sampling_for(method, cfg, train_family, sampling=sampling, sample_steps=steps,
+                                    guidance=guidance)
     ckpt = methods.checkpoint_path(method, cfg, train_family)
     if not ckpt.is_file():
         load_checkpoint(ckpt)  # the clear "no checkpoint" error
     past = methods.default_past(method, cfg, train_family)
-    key = methods.cache_key(method, ds, indices, cfg, train_family, seed, steps, guidance, "", None, cfg.model.start,
-                            cfg.model.merge, extra={"samples": samples}, past=past)
+    key = methods.cache_key(method, ds, indices, cfg, train_family, seed, sampling, extra={"samples": samples},
+                            past=past)
     path = paths.cache_dir() / "recon" / f"{method}_spread{samples}_{key}.npz"
     if cache and path.is_file():
         return load_clouds(path, "points", "variance")
@@ -391,7 +392,7 @@ def spread_frames(method: str, ds, indices, cfg, samples: int, train_family: str
     for i in tqdm(indices, desc=f"{methods.LABELS[method]} x {samples} runs", disable=not progress):
         frame, prev = methods.model_inputs(ds, i, cfg, past=past)  # with the checkpoint's past frames
         unc = sample_runs(recon, recon.prepare(frame), recon.prepare(prev),
-                          run_generators(seed, f"mapstats/spread/{method}/{i}", samples), steps, guidance, points=m)
+                          run_generators(seed, f"mapstats/spread/{method}/{i}", samples), sampling, points=m)
         pts.append(unc.first)
         var.append(unc.vertical_variance(ds.poses[i][:3, :3]))
     if cache:

@@ -21,7 +21,7 @@ import functools
 import hashlib
 import json
 import os
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 from types import ModuleType
 
@@ -30,7 +30,7 @@ import torch
 from studyutils.recon import pipeline
 from studyutils.recon.loop import config_diff, write_checkpoint
 from studyutils.study import paths, sources
-from studyutils.study.config import SAMPLING_FIELDS, StudyConfig, from_dict, get_preset, to_dict
+from studyutils.study.config import SamplingConfig, StudyConfig, from_dict, get_preset, to_dict
 
 CHECKPOINT_FORMAT = 1
 PACKAGE = "studyutils.recon"
@@ -86,10 +86,11 @@ def load_checkpoint(path, expect: StudyConfig | None = None, fields: tuple = ("m
 
     With ``expect``, the checkpoint's config must agree on ``fields`` (dotted names; a whole
     section or one field); a mismatch raises ValueError listing every differing value. The
-    sampling settings (:data:`SAMPLING_FIELDS`) are taken from the current code's preset
-    of the checkpoint's name, since they need no retraining, except the ones the checkpoint's
-    ``sampler`` fixes (a distilled sampler, :mod:`studyutils.recon.distill`: its weights are
-    trained for one step at w = 1).
+    sampling setting (``recon.sampling``, a :class:`~studyutils.study.config.SamplingConfig`) is
+    :meth:`SamplingConfig.resolve` of the current code's preset of the checkpoint's name (its
+    values were chosen on validation frames after training, and need no retraining) under what
+    the checkpoint's ``sampler`` fixes (a distilled sampler, :mod:`studyutils.recon.distill`: its
+    weights are trained for one step at w = 1, and no preset overrides that).
     """
     path = Path(path)
     payload = read_payload(path, "`python -m studyutils train`")
@@ -104,8 +105,8 @@ def load_checkpoint(path, expect: StudyConfig | None = None, fields: tuple = ("m
     if cfg.preset in ("quick", "full", "paper"):
         # sampling settings need no retraining: they come from the code's preset, not the file,
         # except those the weights were trained for (a distilled sampler's ``sampler``)
-        now, fixed = get_preset(cfg.preset).model, payload.get("sampler", {})
-        cfg = replace(cfg, model=replace(cfg.model, **{k: getattr(now, k) for k in SAMPLING_FIELDS if k not in fixed}))
+        sampling = SamplingConfig.resolve(get_preset(cfg.preset).model, payload.get("sampler", {}))
+        cfg = replace(cfg, model=replace(cfg.model, **asdict(sampling)))
     if expect is not None:
         got, want = to_dict(cfg), to_dict(expect)
         diffs = []

@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -48,7 +47,7 @@ from studyutils.recon.checkpoint import checkpoint_past_frames, checkpoint_sampl
 from studyutils.sim.dataset import in_aperture, sonar_config
 from studyutils.sim.pings import survey_pings
 from studyutils.study import paths
-from studyutils.study.config import UPSAMPLERS, VARIANTS, StudyConfig
+from studyutils.study.config import UPSAMPLERS, VARIANTS, SamplingConfig, StudyConfig
 from studyutils.study.seeding import stream
 
 BASELINES = ("raw", "gated", "mid_i_raw", "mid_i", "gp", "x_t", "gt_clean")
@@ -81,16 +80,26 @@ def default_past(method: str, cfg: StudyConfig, train_family: str = "ur", tag: s
     return checkpoint_past_frames(checkpoint_path(method, cfg, train_family, tag))
 
 
+def sampling_for(method: str, cfg: StudyConfig, train_family: str = "ur", tag: str = "",
+                 sampling: SamplingConfig | None = None, **asked) -> SamplingConfig:
+    """The sampling setting a run of ``method`` uses (:meth:`SamplingConfig.resolve`): ``sampling``
+    if given, else ``cfg``'s (the preset's) under what the method's checkpoint fixes (a distilled
+    sampler's steps and guidance); ``asked`` (SamplingConfig field names; None: not asked) on top."""
+    ckpt = checkpoint_path(method, cfg, train_family, tag)
+    fixed = checkpoint_sampler(ckpt) if method in DIFFUSION and ckpt.is_file() and sampling is None else {}
+    return SamplingConfig.resolve(sampling or cfg.model, fixed, **asked)
+
+
 ATTENTIONS = ("spatial", "temporal")
 """The attention modules :func:`reconstruct_frames` can switch off in a trained model (``ablate``)."""
 
 
-def cache_key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag, density, start, merge,
+def cache_key(method, ds, indices, cfg, train_family, seed, sampling: SamplingConfig, tag="", density=None,
               extra: dict | None = None, ablate: tuple = (), past: int = 0, control: str = "past",
               holes: str | None = None) -> str:
-    """The cache key of ``method``'s reconstructions of frames ``indices`` (settings resolved, as
-    :func:`reconstruct_frames` passes them); ``extra``: further parts for a derived cache (e.g.
-    the S-run spread of :func:`studyutils.nav.mapstats.spread_frames`)."""
+    """The cache key of ``method``'s reconstructions of frames ``indices`` (``sampling`` resolved,
+    :func:`sampling_for`); ``extra``: further parts for a derived cache (e.g. the S-run spread of
+    :func:`studyutils.nav.mapstats.spread_frames`)."""
     parts = {"method": method, "dataset": ds.meta["key"], "indices": [int(i) for i in indices], "seed": seed,
              "n": cfg.data.points_per_frame, "r": cfg.data.gt_ratio, "gate": cfg.model.gate_m}
     if density is not None:
@@ -102,10 +111,8 @@ def cache_key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag
     if past or holes:
         parts["context_code"] = _file_sha(Path(context.__file__))
     if method in DIFFUSION:
-        parts.update(ckpt=_file_sha(checkpoint_path(method, cfg, train_family, tag)), steps=steps, guidance=guidance,
-                     start=start, keep=merge, code=code_version())
-        if merge != "none":
-            parts["surface"] = [cfg.model.surface_k, cfg.model.surface_weight]
+        parts.update(ckpt=_file_sha(checkpoint_path(method, cfg, train_family, tag)), **sampling.key(),
+                     code=code_version())
         if ablate:
             parts["ablate"] = sorted(ablate)
     elif method in UPSAMPLERS:
@@ -113,7 +120,7 @@ def cache_key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag
     else:
         parts.update(code=_file_sha(Path(baselines.__file__)) + _file_sha(Path(gate.__file__)))
         if method == "x_t":
-            parts["start"] = start
+            parts["start"] = sampling.start
     if extra:
         parts.update(extra)
     return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:16]
@@ -172,14 +179,15 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
                        steps: int | None = None, guidance: float | None = None, progress: bool = False,
                        cache: bool = True, tag: str = "", density=None, start: str | None = None,
                        merge: str | None = None, ablate: tuple = (), past: int | None = None,
-                       control: str = "past", holes: str | None = None) -> list[np.ndarray]:
+                       control: str = "past", holes: str | None = None,
+                       sampling: SamplingConfig | None = None) -> list[np.ndarray]:
     """Reconstructions of frames ``indices`` of dataset ``ds`` by ``method``: list of (rN, 3).
 
     ``tag`` picks a diffusion checkpoint trained with overridden settings (e.g. ``sweep_depth2``);
-    ``steps``, ``guidance``, ``start`` and ``merge`` (default: the preset's sampling
-    settings, :class:`~studyutils.study.config.ModelConfig`, or the steps and guidance a distilled
-    checkpoint fixes, e.g. ``tag="distilled"``) apply to the diffusion methods only
-    (``start`` also to ``x_t``);
+    the sampling setting is :func:`sampling_for`'s: ``sampling`` (default the preset's, or the
+    steps and guidance a distilled checkpoint fixes, e.g. ``tag="distilled"``) with ``steps``,
+    ``guidance``, ``start`` and ``merge`` on top where given; it applies to the diffusion methods
+    only (``start`` also to ``x_t``);
     ``density`` picks the input (module doc). The output has r x N points whatever the input
     size (``raw`` returns the input itself). ``ablate`` (diffusion methods): attention modules of
     :data:`ATTENTIONS` switched off in the trained model at test time (the module skipped: its
@@ -198,11 +206,8 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     indices = [int(i) for i in indices]
     ckpt = checkpoint_path(method, cfg, train_family, tag)
-    fixed = checkpoint_sampler(ckpt) if method in DIFFUSION and ckpt.is_file() else {}  # a distilled sampler's
-    steps = fixed.get("sample_steps", cfg.model.sample_steps) if steps is None else steps
-    guidance = fixed.get("guidance", cfg.model.guidance) if guidance is None else guidance
-    start = cfg.model.start if start is None else start
-    merge = cfg.model.merge if merge is None else merge
+    sampling = sampling_for(method, cfg, train_family, tag, sampling, sample_steps=steps, guidance=guidance,
+                            start=start, merge=merge)
     if tag and method not in DIFFUSION:
         raise ValueError(f"tag {tag!r} applies to the diffusion methods only, not {method!r}")
     ablate = tuple(sorted(set(ablate)))
@@ -215,7 +220,7 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
     past = default_past(method, cfg, train_family, tag) if past is None else past
     if method == "gt_clean":
         return [ds.gt_clean[i].astype(np.float64) for i in indices]
-    key = cache_key(method, ds, indices, cfg, train_family, seed, steps, guidance, tag, density, start, merge,
+    key = cache_key(method, ds, indices, cfg, train_family, seed, sampling, tag, density,
                     ablate=ablate, past=past, control=control, holes=holes)
     path = paths.cache_dir() / "recon" / f"{method}{'_' + tag if tag else ''}{'_no_' + '_'.join(ablate) if ablate else ''}_{key}.npz"
     if cache and path.is_file():
@@ -223,15 +228,13 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
     recon = net = None
     if method in DIFFUSION:  # loaded only when something has to be reconstructed
         recon, _, _ = load_checkpoint(ckpt)  # any density in: the output size is this preset's m
-        recon.cfg = replace(recon.cfg, start=start, merge=merge, surface_k=cfg.model.surface_k,
-                            surface_weight=cfg.model.surface_weight)  # ModelConfig checks the values
         for name in ablate:
             if getattr(recon.net, name) is None:
                 raise ValueError(f"{method} has no {name} attention to switch off")
             setattr(recon.net, name, None)
     elif method in UPSAMPLERS:
         net, _, _ = upsamplers.load(ckpt, expect=cfg)
-    out = [_reconstruct_one(method, ds, i, cfg, recon, net, density, seed, steps, guidance, start, past, control, holes)
+    out = [_reconstruct_one(method, ds, i, cfg, recon, net, density, seed, sampling, past, control, holes)
            for i in tqdm(indices, desc=f"{LABELS[method]}", disable=not progress)]
     if cache:
         save_clouds(path, points=[o.astype(np.float32) for o in out])
@@ -257,8 +260,8 @@ def model_inputs(ds, i: int, cfg: StudyConfig, density=None, seed: int = 0, past
     return context.union(frame, ctx), prev_frame
 
 
-def _reconstruct_one(method: str, ds, i: int, cfg: StudyConfig, recon, net, density, seed: int, steps: int,
-                     guidance: float, start: str, past: int = 0, control: str = "past",
+def _reconstruct_one(method: str, ds, i: int, cfg: StudyConfig, recon, net, density, seed: int,
+                     sampling: SamplingConfig, past: int = 0, control: str = "past",
                      holes: str | None = None) -> np.ndarray:
     """Frame ``i`` by ``method``: ``recon`` a diffusion model's Reconstructor, ``net`` an upsampler
     (both None for the other methods); the one per-frame path of :func:`reconstruct_frames` and
@@ -277,14 +280,14 @@ def _reconstruct_one(method: str, ds, i: int, cfg: StudyConfig, recon, net, dens
         if method == "gated":
             return kept
         fn = {"mid_i": baselines.mid_interpolation, "gp": baselines.gp_reconstruction,
-              "x_t": lambda k, n_out, g: baselines.diffusion_start(k, n_out, g, weighting=start)}[method]
+              "x_t": lambda k, n_out, g: baselines.diffusion_start(k, n_out, g, weighting=sampling.start)}[method]
         return fn(kept, m, rng)
     import torch
 
     cond = recon.prepare(frame)
     prev = recon.prepare(prev_frame)
     gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
-    return recon.reconstruct(cond, prev, steps, guidance, gen, points=m)
+    return recon.reconstruct(cond, prev, sampling, gen, points=m)
 
 
 def validation_frames(ds, count: int) -> np.ndarray:
@@ -310,7 +313,7 @@ def validation_score(method: str, model, ds, indices, cfg: StudyConfig, seed: in
     density = cfg.train.validate_density or None
     try:
         cds = [metrics.evaluate(_reconstruct_one(method, ds, int(i), cfg, recon, net, density, seed,
-                                                 cfg.model.sample_steps, cfg.model.guidance, cfg.model.start, past),
+                                                 SamplingConfig.of(cfg.model), past),
                                 ds.gt[int(i)])["cd_m"]
                for i in indices]
     finally:

@@ -9,14 +9,15 @@
   frame's size (1,000 points or a whole 16,000-return ping: any density in, docs/model.md, "Any density in").
 * training loss (:meth:`Reconstructor.loss`): eq. 2 on the ground truth, condition dropped with
   probability ``cond_dropout`` for every item, whatever the batch size.
-* reconstruction (:meth:`Reconstructor.reconstruct`): ``points`` output points (default r x N),
+* reconstruction (:meth:`Reconstructor.reconstruct`, its setting one
+  :class:`~studyutils.study.config.SamplingConfig`): ``points`` output points (default r x N),
   started from replicas spread evenly over the gated X_i's footprint
-  (:func:`studyutils.recon.gate.spread`, ``cfg.start``) plus unit noise, reversed by DPM-Solver
-  with guidance. With ``cfg.merge`` (the presets: ``"hull"``) the output is every gated input point plus the
+  (:func:`studyutils.recon.gate.spread`, ``start``) plus unit noise, reversed by DPM-Solver
+  with guidance. With ``merge`` (the presets: ``"hull"``) the output is every gated input point plus the
   generated points that fill its gaps (:func:`studyutils.recon.gate.keep_measured`): on a frame
   that is already dense (a whole ping) the model adds what is missing instead of replacing
   measurements with its estimates of them. The added points' depth is blended with the plane
-  through their ``cfg.surface_k`` nearest gated points (weight ``cfg.surface_weight``).
+  through their ``surface_k`` nearest gated points (weight ``surface_weight``).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ import torch
 from studyutils.recon import diffusion, sparse
 from studyutils.recon.gate import gated, keep_measured, spread
 from studyutils.recon.model import DiffusionNet
-from studyutils.study.config import ModelConfig
+from studyutils.study.config import ModelConfig, SamplingConfig
 
 
 def _tensor(a) -> torch.Tensor:
@@ -88,50 +89,65 @@ class Reconstructor:
         return diffusion.diffusion_loss(eps_hat, eps, self.cfg.reg_weight)
 
     # ------------------------------------------------------------------------------ sampling
+    @property
+    def sampling(self) -> SamplingConfig:
+        """The model's sampling setting (its config's; a loaded checkpoint's as
+        :func:`~studyutils.recon.checkpoint.load_checkpoint` resolved it)."""
+        return SamplingConfig.of(self.cfg)
+
+    def _sampling(self, sampling) -> SamplingConfig:
+        if sampling is None:
+            return self.sampling
+        if not isinstance(sampling, SamplingConfig):
+            raise TypeError(f"sampling must be a SamplingConfig (e.g. recon.sampling.updated(guidance=1)), "
+                            f"got {type(sampling).__name__}")
+        return sampling
+
     @torch.no_grad()
-    def reconstruct(self, cond: np.ndarray, prev: np.ndarray | None = None, steps: int | None = None,
-                    guidance: float | None = None, generator: torch.Generator | None = None,
-                    callback=None, points: int | None = None) -> np.ndarray:
+    def reconstruct(self, cond: np.ndarray, prev: np.ndarray | None = None, sampling: SamplingConfig | None = None,
+                    generator: torch.Generator | None = None, callback=None, points: int | None = None) -> np.ndarray:
         """Dense reconstruction (points, 3) of one prepared frame ``cond`` (K, 3) (and ``prev``).
 
-        ``points``: the output size (default :attr:`m`, r x N of the training preset), whatever K.
-        ``callback(k, t, x_t)`` sees the denoising trajectory (local variants only). The output is
-        :meth:`generate`'s points, merged with the measured ones by ``cfg.merge`` (unless "none").
+        ``sampling``: the setting (default :attr:`sampling`, the model's). ``points``: the output
+        size (default :attr:`m`, r x N of the training preset), whatever K. ``callback(k, t, x_t)``
+        sees the denoising trajectory (local variants only). The output is :meth:`generate`'s
+        points, merged with the measured ones by ``sampling.merge`` (unless "none").
         """
+        s = self._sampling(sampling)
         m = int(points or self.m)
-        merge = self.cfg.merge != "none"
+        merge = s.merge != "none"
         if merge and np.ndim(cond) == 2 and len(cond) >= m:
             return keep_measured(cond, cond[:0], m)   # denser than asked: an even subset of the measurements
-        out = self.generate(cond, prev, steps, guidance, generator, callback, m)
-        return keep_measured(cond, out, m, rule=self.cfg.merge, surface_k=self.cfg.surface_k,
-                             surface_weight=self.cfg.surface_weight) if merge else out
+        out = self.generate(cond, prev, s, generator, callback, m)
+        return keep_measured(cond, out, m, rule=s.merge, surface_k=s.surface_k,
+                             surface_weight=s.surface_weight) if merge else out
 
     @torch.no_grad()
-    def generate(self, cond: np.ndarray, prev: np.ndarray | None = None, steps: int | None = None,
-                 guidance: float | None = None, generator: torch.Generator | None = None,
-                 callback=None, points: int | None = None, noise: torch.Tensor | None = None) -> np.ndarray:
-        """The reverse process alone: (points, 3) generated points of one prepared frame ``cond``.
+    def generate(self, cond: np.ndarray, prev: np.ndarray | None = None, sampling: SamplingConfig | None = None,
+                 generator: torch.Generator | None = None, callback=None, points: int | None = None,
+                 noise: torch.Tensor | None = None) -> np.ndarray:
+        """The reverse process alone: (points, 3) generated points of one prepared frame ``cond``
+        (``sampling``'s guidance, steps and start; its merge is :meth:`reconstruct`'s).
 
         ``noise``: the unit normal draw (points, 3) the local process starts from (default: drawn
         from ``generator``)."""
-        steps = steps or self.cfg.sample_steps
-        w = self.cfg.guidance if guidance is None else guidance
+        s = self._sampling(sampling)
         m = int(points or self.m)
-        x_init, eps_fn, finish = self._reverse_process(cond, prev, w, m)
-        return finish(self.process.sample(eps_fn, x_init, steps, generator, callback, noise))
+        x_init, eps_fn, finish = self._reverse_process(cond, prev, s.guidance, m, s.start)
+        return finish(self.process.sample(eps_fn, x_init, s.sample_steps, generator, callback, noise))
 
     def one_step(self, cond: np.ndarray, prev: np.ndarray | None, noise: torch.Tensor) -> torch.Tensor:
         """The one-evaluation sampler of a local variant, with gradients: (P, 3) points, P = len(noise).
 
-        Equal to ``generate(cond, prev, steps=1, guidance=1, noise=noise)`` (a test checks); the
-        distilled sampler (:mod:`studyutils.recon.distill`) is trained through it. The network's
-        mode is the caller's."""
+        Equal to ``generate(cond, prev, sampling.updated(sample_steps=1, guidance=1), noise=noise)``
+        (a test checks); the distilled sampler (:mod:`studyutils.recon.distill`) is trained through
+        it. The network's mode is the caller's."""
         if self.is_global:   # refused before the network runs
             self.process.one_step(None, None, noise)
-        x_init, eps_fn, _ = self._reverse_process(cond, prev, 1.0, len(noise), set_eval=False)
+        x_init, eps_fn, _ = self._reverse_process(cond, prev, 1.0, len(noise), self.sampling.start, set_eval=False)
         return self.process.one_step(eps_fn, x_init, noise)
 
-    def _reverse_process(self, cond, prev, w: float, m: int, set_eval: bool = True):
+    def _reverse_process(self, cond, prev, w: float, m: int, start: str, set_eval: bool = True):
         """What every pass of the reverse process shares: ``(x_init, eps_fn, finish)``.
 
         ``x_init`` (m, 3) the replicas the local process starts from; ``eps_fn(x, t)`` the guided
@@ -147,7 +163,7 @@ class Reconstructor:
         items = [False] if w == 1.0 else [False, True]        # the cond and uncond passes in one batch
         c, cb, p, pb = self._inputs([cond_in] * len(items), None if prev_in is None else [prev_in] * len(items))
         drop = torch.tensor(items)
-        x_init = _tensor(spread(cond_in, m, self.cfg.start))
+        x_init = _tensor(spread(cond_in, m, start))
         # one grid for the whole reverse process: the condition branch is computed once. The
         # origin lies two coarse voxels (16 voxels) below every input point; the noisy points
         # stay within a few sigma (<= 1 m local, ~4 normalised units for PUDM) of it.

@@ -34,11 +34,12 @@ from studyutils.recon import context, pipeline
 from studyutils.recon.checkpoint import load_checkpoint
 from studyutils.recon.uncertainty import check_samples, run_generators, sample_runs
 from studyutils.study import geometry
+from studyutils.study.config import SamplingConfig
 from studyutils.study.seeding import torch_generator
 
 
 def iter_survey(recon: pipeline.Reconstructor, frames: Iterable[np.ndarray], poses: Iterable[np.ndarray],
-                seed: int = 0, steps: int | None = None, guidance: float | None = None,
+                seed: int = 0, sampling: SamplingConfig | None = None,
                 points: int | None = None, *, progress: bool = False, total: int | None = None,
                 first: int = 0, previous=None, samples: int = 1,
                 past: int | None = None) -> Iterator[np.ndarray | tuple[np.ndarray, np.ndarray]]:
@@ -52,7 +53,7 @@ def iter_survey(recon: pipeline.Reconstructor, frames: Iterable[np.ndarray], pos
         point of a frame conditions it. Consumed one at a time, in step with ``poses``.
     poses : iterable of (4, 4) sensor-to-world transforms, one per frame.
     seed : frame i draws its noise from ``torch_generator(seed, f"reconstruct/{i}/noise")``.
-    steps, guidance : solver steps and guidance weight (default: the checkpoint's).
+    sampling : the sampling setting (default ``recon.sampling``, the checkpoint's).
     points : output points per frame (default r x N of the checkpoint's preset).
     progress, total : a progress bar, of ``total`` frames when known.
     first, previous : the index in the survey of the first frame given, and the frames before
@@ -104,9 +105,9 @@ def iter_survey(recon: pipeline.Reconstructor, frames: Iterable[np.ndarray], pos
             prev = recon.prepare(geometry.to_world(prev_frame, geometry.relative(pose, prev_pose)))
             name = f"reconstruct/{i}/noise"
             if samples == 1:
-                out = recon.reconstruct(cond, prev, steps, guidance, torch_generator(seed, name), points=points)
+                out = recon.reconstruct(cond, prev, sampling, torch_generator(seed, name), points=points)
             else:
-                unc = sample_runs(recon, cond, prev, run_generators(seed, name, samples), steps, guidance, points)
+                unc = sample_runs(recon, cond, prev, run_generators(seed, name, samples), sampling, points)
                 out = (unc.first, unc.vertical_variance(pose[:3, :3]))
             history.append((frame, pose))
             bar.update(1)
@@ -117,7 +118,7 @@ def iter_survey(recon: pipeline.Reconstructor, frames: Iterable[np.ndarray], pos
 
 
 def reconstruct_survey(recon: pipeline.Reconstructor, frames: list[np.ndarray], poses: np.ndarray,
-                       seed: int = 0, steps: int | None = None, guidance: float | None = None,
+                       seed: int = 0, sampling: SamplingConfig | None = None,
                        progress: bool = False, points: int | None = None) -> list[np.ndarray]:
     """Reconstruct every frame of a sequence, each with its predecessor as X_{i-1}.
 
@@ -129,7 +130,7 @@ def reconstruct_survey(recon: pipeline.Reconstructor, frames: list[np.ndarray], 
     poses = np.asarray(poses, dtype=np.float64)
     if poses.shape != (len(frames), 4, 4):
         raise ValueError(f"poses must be ({len(frames)}, 4, 4), got {poses.shape}")
-    return list(iter_survey(recon, frames, poses, seed, steps, guidance, points, progress=progress,
+    return list(iter_survey(recon, frames, poses, seed, sampling, points, progress=progress,
                             total=len(frames)))
 
 
@@ -139,12 +140,11 @@ def _worker(job: dict) -> list[np.ndarray]:
 
     torch.set_num_threads(1)
     recon, _, _ = load_checkpoint(job["checkpoint"], device="cpu")
-    return list(iter_survey(recon, job["frames"], job["poses"], job["seed"], job["steps"], job["guidance"],
-                            job["points"], first=job["first"], previous=job["previous"], samples=job["samples"]))
+    return list(iter_survey(recon, job["frames"], job["poses"], job["seed"], job["sampling"], job["points"], first=job["first"], previous=job["previous"], samples=job["samples"]))
 
 
 def reconstruct_parallel(checkpoint, frames: list[np.ndarray], poses: np.ndarray, workers: int = 2,
-                         seed: int = 0, steps: int | None = None, guidance: float | None = None,
+                         seed: int = 0, sampling: SamplingConfig | None = None,
                          points: int | None = None, progress: bool = False, samples: int = 1) -> list:
     """:func:`reconstruct_survey` in ``workers`` processes (one torch thread each).
 
@@ -166,7 +166,7 @@ def reconstruct_parallel(checkpoint, frames: list[np.ndarray], poses: np.ndarray
     samples = check_samples(samples)
     cuts = np.linspace(0, len(frames), min(workers, len(frames)) + 1).round().astype(int)
     jobs = [{"checkpoint": str(checkpoint), "frames": frames[a:b], "poses": poses[a:b], "seed": seed,
-             "steps": steps, "guidance": guidance, "points": points, "first": int(a), "samples": samples,
+             "sampling": sampling, "points": points, "first": int(a), "samples": samples,
              "previous": [(frames[j], poses[j]) for j in range(max(a - 16, 0), a)] or None}
             for a, b in zip(cuts[:-1], cuts[1:])]
     out: list[np.ndarray] = []
@@ -194,7 +194,7 @@ class SurveyOutput:
 
 def reconstruct_stream(recon: pipeline.Reconstructor, items: Iterable[tuple[np.ndarray, np.ndarray, float]],
                        *, checkpoint=None, workers: int = 1, total: int | None = None, seed: int = 0,
-                       steps: int | None = None, guidance: float | None = None, points: int | None = None,
+                       sampling: SamplingConfig | None = None, points: int | None = None,
                        samples: int = 1, progress: bool = False) -> SurveyOutput:
     """Reconstruct the ``(points, pose, time_s)`` frames of a source (e.g.
     :meth:`studyutils.io.frames.FrameSource.frames`) in one process, streamed through
@@ -216,12 +216,12 @@ def reconstruct_stream(recon: pipeline.Reconstructor, items: Iterable[tuple[np.n
             raise ValueError("workers > 1 needs the checkpoint's path (each process loads it)")
         listed = list(frames())
         out = reconstruct_parallel(checkpoint, [f for f, _ in listed], np.stack([p for _, p in listed]),
-                                   workers=workers, seed=seed, steps=steps, guidance=guidance, points=points,
+                                   workers=workers, seed=seed, sampling=sampling, points=points,
                                    progress=progress, samples=samples)
     else:
         a, b = itertools.tee(frames())  # iter_survey takes a frame, then its pose: tee holds at most one
-        out = list(iter_survey(recon, (f for f, _ in a), (p for _, p in b), seed=seed, steps=steps,
-                               guidance=guidance, points=points, progress=progress, total=total, samples=samples))
+        out = list(iter_survey(recon, (f for f, _ in a), (p for _, p in b), seed=seed, sampling=sampling,
+                               points=points, progress=progress, total=total, samples=samples))
     variances = None
     if samples > 1:
         out, variances = [o for o, _ in out], [v for _, v in out]

@@ -124,8 +124,7 @@ class PointUncertainty:
 
 
 def sample_runs(recon, cond: np.ndarray, prev: np.ndarray | None, generators: list,
-                steps: int | None = None, guidance: float | None = None,
-                points: int | None = None) -> PointUncertainty:
+                sampling=None, points: int | None = None) -> PointUncertainty:
     """S reverse runs of one prepared frame, one per generator, and their per-point spread.
 
     Parameters
@@ -137,7 +136,7 @@ def sample_runs(recon, cond: np.ndarray, prev: np.ndarray | None, generators: li
         ``reconstruct``.
     generators : S torch generators (:func:`run_generators`); the same generator state twice
         gives the same run, so S copies of one seed give zero variance.
-    steps, guidance, points : as for ``reconstruct`` (default: the checkpoint's).
+    sampling, points : as for ``reconstruct`` (default: the checkpoint's setting, r x N points).
 
     Returns
     -------
@@ -148,14 +147,14 @@ def sample_runs(recon, cond: np.ndarray, prev: np.ndarray | None, generators: li
                          "so its points do not correspond across runs)")
     if len(generators) < 1:
         raise ValueError("need at least one generator (one run)")
-    rule = getattr(getattr(recon, "cfg", None), "merge", "none")
-    if rule == "none":
-        return PointUncertainty(np.stack([recon.reconstruct(cond, prev, steps, guidance, g, points=points)
+    s = sampling if sampling is not None else getattr(recon, "sampling", None)
+    if s is None or s.merge == "none":
+        return PointUncertainty(np.stack([recon.reconstruct(cond, prev, sampling, g, points=points)
                                           for g in generators]))
     m = int(points or recon.m)
     if len(cond) >= m:   # denser than asked: the measurements themselves, no spread
-        return PointUncertainty(np.stack([recon.reconstruct(cond, prev, points=m)] * len(generators)))
-    runs = [recon.generate(cond, prev, steps, guidance, g, points=m) for g in generators]
-    fill = fill_indices(cond, runs[0], m, rule)   # run 0's gap fillers, the same replicas in every run
-    surface = {"surface_k": recon.cfg.surface_k, "surface_weight": recon.cfg.surface_weight}
+        return PointUncertainty(np.stack([recon.reconstruct(cond, prev, s, points=m)] * len(generators)))
+    runs = [recon.generate(cond, prev, s, g, points=m) for g in generators]
+    fill = fill_indices(cond, runs[0], m, s.merge)   # run 0's gap fillers, the same replicas in every run
+    surface = {"surface_k": s.surface_k, "surface_weight": s.surface_weight}
     return PointUncertainty(np.stack([keep_measured(cond, r, m, fill, **surface) for r in runs]))

@@ -55,14 +55,97 @@ class DataConfig:
 
 VARIANTS = ("lidiff", "ours_s", "ours_t", "ours", "pudm")
 UPSAMPLERS = ("gradpu", "pointr")
-SAMPLING_FIELDS = ("guidance", "sample_steps", "start", "merge", "surface_k", "surface_weight")
-"""ModelConfig settings that need no retraining: a checkpoint takes them from the code's preset,
-and a run may resume with other values."""
-SAMPLER_SETTINGS = {"fast": {"guidance": 1.0, "steps": 3}, "study": {}}
-"""The command line's sampler settings: ``fast`` (guidance 1, so one network pass per step, and 3
-DPM-Solver steps: ``tab4_runtime`` measures it within 2 % of the study setting's CD on validation
-frames at about a fifth of its time) and ``study`` (the checkpoint's own guidance and steps)."""
 """The point-upsampling baselines (Grad-PU, PoinTr) trained by :mod:`studyutils.recon.upsamplers`."""
+START_RULES = ("area", "count")
+MERGE_RULES = ("none", "far", "hull")
+
+
+def _check_count(name: str, value, low: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class SamplingConfig:
+    """How a trained diffusion model is sampled: the settings that need no retraining, passed as
+    one object (``Reconstructor.reconstruct(..., sampling=...)``) and hashed into the
+    reconstruction caches' keys (:meth:`key`).
+
+    Where a run's values come from, in one place (:meth:`resolve`): the preset's (the
+    ``ModelConfig`` fields of the same names, chosen on validation frames), under what a
+    checkpoint fixes (a distilled sampler's steps and guidance, its ``sampler``), under what the
+    caller asks. The defaults here are the paper's."""
+
+    guidance: float = 6.0
+    """Classifier-free guidance weight w (eq. 6; paper: 6); at w = 1 one network pass per step."""
+    sample_steps: int = 10
+    """DPM-Solver++ steps (paper: 50)."""
+    start: str = "area"
+    """How the replicas the local process starts from are spread over the gated frame
+    (:func:`studyutils.recon.gate.spread`): ``area`` or ``count``."""
+    merge: str = "hull"
+    """What a reconstruction returns: ``none``, the generated points alone; ``far`` or ``hull``,
+    every gated input point plus the generated points that fill its gaps
+    (:func:`studyutils.recon.gate.keep_measured`)."""
+    surface_k: int = 6
+    """With a merge: the added points' depth blended with the plane through their ``surface_k``
+    nearest gated points; 0 = the generated depth as it is."""
+    surface_weight: float = 0.75
+    """The plane's weight in that blend, in [0, 1]."""
+
+    def __post_init__(self):
+        if not self.guidance >= 0:
+            raise ValueError(f"guidance must be >= 0, got {self.guidance!r}")
+        _check_count("sample_steps", self.sample_steps, 1)
+        if self.start not in START_RULES:
+            raise ValueError(f"start must be 'area' or 'count', got {self.start!r}")
+        if self.merge not in MERGE_RULES:
+            raise ValueError(f"merge must be 'none', 'far' or 'hull', got {self.merge!r}")
+        _check_count("surface_k", self.surface_k, 0)
+        if not 0.0 <= self.surface_weight <= 1.0:
+            raise ValueError(f"surface_weight must lie in [0, 1], got {self.surface_weight!r}")
+
+    @classmethod
+    def of(cls, model) -> "SamplingConfig":
+        """The sampling fields of a ``ModelConfig`` (a preset's or a checkpoint's)."""
+        return cls(**{f: getattr(model, f) for f in SAMPLING_FIELDS})
+
+    @classmethod
+    def resolve(cls, base, fixed: dict | None = None, **asked) -> "SamplingConfig":
+        """The setting a run uses: ``base`` (a ``ModelConfig`` or a SamplingConfig: the preset's),
+        with what a checkpoint ``fixed`` on top, with what the caller ``asked`` (a None value: not
+        asked) on top of both."""
+        out = base if isinstance(base, SamplingConfig) else cls.of(base)
+        return out.updated(**(fixed or {})).updated(**asked)
+
+    def updated(self, **changes) -> "SamplingConfig":
+        """A copy with ``changes`` (field names of this class; None values are left out)."""
+        unknown = set(changes) - set(SAMPLING_FIELDS)
+        if unknown:
+            raise ValueError(f"unknown sampling setting(s) {sorted(unknown)}; choose from {', '.join(SAMPLING_FIELDS)}")
+        return replace(self, **{k: v for k, v in changes.items() if v is not None})
+
+    def key(self) -> dict:
+        """What of the setting changes a reconstruction (the blend only applies with a merge)."""
+        out = {"steps": int(self.sample_steps), "guidance": float(self.guidance), "start": self.start,
+               "keep": self.merge}
+        if self.merge != "none":
+            out["surface"] = [int(self.surface_k), float(self.surface_weight)]
+        return out
+
+    def words(self) -> str:
+        """The setting in words, e.g. ``guidance 4, 10 solver steps``."""
+        return f"guidance {self.guidance:g}, {self.sample_steps} solver step{'s' if self.sample_steps != 1 else ''}"
+
+
+SAMPLING_FIELDS = tuple(f.name for f in fields(SamplingConfig))
+"""The :class:`SamplingConfig` fields, also ``ModelConfig`` fields: settings that need no
+retraining, so a run may resume with other values."""
+SAMPLER_SETTINGS = {"fast": {"guidance": 1.0, "sample_steps": 3}, "study": {}}
+"""The command line's sampler settings (:meth:`SamplingConfig.updated` arguments): ``fast``
+(guidance 1, so one network pass per step, and 3 DPM-Solver steps: ``tab4_runtime`` measures it
+within 2 % of the study setting's CD on validation frames at about a fifth of its time) and
+``study`` (the checkpoint's own guidance and steps)."""
 
 
 @dataclass(frozen=True)
@@ -97,29 +180,15 @@ class ModelConfig:
     SPVConv-style, fused with the voxel features before the head); 0 = LiDiff's head only."""
     cond_dropout: float = 0.2
     """Probability of dropping the condition in training (also at batch size 1)."""
-    guidance: float = 6.0
-    """Classifier-free guidance weight w (paper: 6). The full preset's value is chosen on the
-    validation split (:mod:`studyutils.recon.validation`)."""
-    sample_steps: int = 10
-    """DPM-Solver++ steps at sampling (paper: 50)."""
-    start: str = "area"
-    """How the replicas the reverse process starts from are spread over the gated frame
-    (:func:`studyutils.recon.gate.spread`): ``area`` (each input point's share of the footprint)
-    or ``count`` (equal replicas, the first release). A sampling setting, chosen on validation
-    frames in ``tab1_reconstruction``."""
-    merge: str = "hull"
-    """What the reconstruction returns: ``"none"``, the generated points alone (the first
-    release); ``"far"`` or ``"hull"``, every gated input point plus the generated points that fill
-    its gaps (:func:`studyutils.recon.gate.keep_measured`, the rule of
-    :func:`~studyutils.recon.gate.fill_indices`). A sampling setting, chosen on validation frames
-    in ``tab1_reconstruction``."""
-    surface_k: int = 6
-    """With a merge: the added points' depth is blended with the least-squares plane through
-    their ``surface_k`` nearest gated points (:func:`studyutils.recon.gate.keep_measured`);
-    0 = the generated depth as it is. A sampling setting, chosen on validation frames in
-    ``tab1_reconstruction``."""
-    surface_weight: float = 0.75
-    """The plane's weight in that blend, in [0, 1] (1: the plane's depth, 0: the generated)."""
+    # the sampling settings (SamplingConfig's fields and defaults; a preset's are chosen on
+    # validation frames: guidance and steps by studyutils.recon.validation, the start, merge and
+    # blend in tab1_reconstruction)
+    guidance: float = SamplingConfig.guidance
+    sample_steps: int = SamplingConfig.sample_steps
+    start: str = SamplingConfig.start
+    merge: str = SamplingConfig.merge
+    surface_k: int = SamplingConfig.surface_k
+    surface_weight: float = SamplingConfig.surface_weight
     gate_m: float = 1.0
     """Input outlier gate: drop points whose depth is farther than this from the median of their
     16 horizontal neighbours (docs/model.md, "Outlier gate")."""
@@ -141,16 +210,8 @@ class ModelConfig:
             raise ValueError(f"schedule must be 'cosine' or 'linear', got {self.schedule!r}")
         if not 0 <= self.cond_dropout < 1:
             raise ValueError("cond_dropout must lie in [0, 1)")
-        if self.start not in ("area", "count"):
-            raise ValueError(f"start must be 'area' or 'count', got {self.start!r}")
-        if self.merge not in ("none", "far", "hull"):
-            raise ValueError(f"merge must be 'none', 'far' or 'hull', got {self.merge!r}")
-        if isinstance(self.surface_k, bool) or not isinstance(self.surface_k, int) or self.surface_k < 0:
-            raise ValueError(f"surface_k must be an integer >= 0, got {self.surface_k!r}")
-        if isinstance(self.past_frames, bool) or not isinstance(self.past_frames, int) or self.past_frames < 0:
-            raise ValueError(f"past_frames must be an integer >= 0, got {self.past_frames!r}")
-        if not 0.0 <= self.surface_weight <= 1.0:
-            raise ValueError(f"surface_weight must lie in [0, 1], got {self.surface_weight!r}")
+        SamplingConfig.of(self)   # the sampling fields' checks
+        _check_count("past_frames", self.past_frames, 0)
 
     @property
     def spatial(self) -> bool:
