@@ -63,7 +63,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from studyutils import bench
-from studyutils.io import framing, readers, realworld, registry
+from studyutils.io import framing, readers, realworld, registry, stitching
 from studyutils.recon import baselines, checkpoint, context, gate, metrics
 from studyutils.sim import dataset as dsm
 from studyutils.sim import dataset_stats
@@ -149,8 +149,9 @@ for k, v in geometry.items():
 
 # %% [markdown]
 # ## Protocol: input from the odd pings, ground truth held out (even pings only)
-# Ground truth as the paper builds it (all soundings stitched into one map, voxel-averaged at
-# the preset's map voxel divided by `s`, with the simulated datasets' per-column depth gate),
+# Ground truth as the paper builds it (all soundings stitched into one map by the simulated
+# datasets' own stitcher, `io.stitching.stitch_map`: their per-column depth gate, then open3d's
+# voxel averaging at the preset's map voxel divided by `s`),
 # but from the **even pings only**; the inputs come from the odd pings. A frame's ground truth is
 # the map inside the footprint swept by its window (map points within two voxels of a sounding
 # of the window), r x N of them drawn at random. The paper-style ground truth (map of all pings,
@@ -161,8 +162,8 @@ for k, v in geometry.items():
 rows = np.arange(n_pings)
 odd = rows % 2 == 1
 VOXEL_M = CFG.data.map_voxel_m / SCALE
-gt_map = realworld.stitch_map(ned[valid & ~odd[:, None]], VOXEL_M, cell_m=1.0 / SCALE, gate_m=1.0 / SCALE)
-paper_map = realworld.stitch_map(ned[valid], VOXEL_M, cell_m=1.0 / SCALE, gate_m=1.0 / SCALE)
+gt_map = stitching.stitch_map(ned[valid & ~odd[:, None]], VOXEL_M, cell_m=1.0 / SCALE, gate_m=1.0 / SCALE)
+paper_map = stitching.stitch_map(ned[valid], VOXEL_M, cell_m=1.0 / SCALE, gate_m=1.0 / SCALE)
 groups = realworld.ping_groups(n_pings, PINGS_PER_FRAME, N_FRAMES, first=SHIFT)
 frames = realworld.swath_frames(ned, valid, swath.attitude[:, 2], groups, odd, SHIFT, SCALE, ALTITUDE_M)
 N, M = CFG.data.points_per_frame, CFG.data.points_out

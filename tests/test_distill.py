@@ -96,9 +96,9 @@ def test_a_quick_distillation_exports_a_student_that_runs_at_its_own_sampler(qui
 
     seen, generate = [], pipeline.Reconstructor.generate
 
-    def spy(self, cond, prev=None, steps=None, guidance=None, *args, **kwargs):
-        seen.append((steps, guidance))
-        return generate(self, cond, prev, steps, guidance, *args, **kwargs)
+    def spy(self, cond, prev=None, sampling=None, *args, **kwargs):
+        seen.append((sampling.sample_steps, sampling.guidance))
+        return generate(self, cond, prev, sampling, *args, **kwargs)
 
     monkeypatch.setattr(paths, "CHECKPOINTS_DIR", tmp_path / "export")
     monkeypatch.setattr(pipeline.Reconstructor, "generate", spy)

@@ -4,12 +4,14 @@ import numpy as np
 import pytest
 
 from studyutils.io import realworld as rw
+from studyutils.io.stitching import stitch_map
+from studyutils.sim import dataset as dsm
 
 
 # ------------------------------------------------------------------------------------ stitching
 def test_stitch_map_averages_per_voxel():
     pts = np.array([[0.1, 0.1, 10.0], [0.3, 0.2, 10.2], [1.6, 0.1, 10.0], [1.8, 0.3, 10.4]])
-    out = rw.stitch_map(pts, voxel_m=1.0, cell_m=5.0, gate_m=1.0)
+    out = stitch_map(pts, voxel_m=1.0, cell_m=5.0, gate_m=1.0)
     np.testing.assert_allclose(sorted(map(tuple, out)), [(0.2, 0.15, 10.1), (1.7, 0.2, 10.2)])
 
 
@@ -18,9 +20,27 @@ def test_stitch_map_gates_a_spike_but_keeps_a_step():
     xy = rng.uniform(0, 4, (400, 2))
     z = np.where(xy[:, 0] < 2.0, 10.0, 12.0) + 0.01 * rng.standard_normal(400)  # a 2 m step
     spike = np.array([[1.0, 1.0, 4.0]])  # a return 6 m above the seabed
-    out = rw.stitch_map(np.vstack([np.column_stack([xy, z]), spike]), voxel_m=0.5, cell_m=4.0, gate_m=0.5)
+    out = stitch_map(np.vstack([np.column_stack([xy, z]), spike]), voxel_m=0.5, cell_m=4.0, gate_m=0.5)
     assert out[:, 2].min() > 9.9  # the spike is gone
     assert np.isclose(out[:, 2], 12.0, atol=0.1).sum() > 10 and np.isclose(out[:, 2], 10.0, atol=0.1).sum() > 10
+
+
+def test_one_stitcher_for_the_simulated_and_the_real_ground_truth():
+    rng = np.random.default_rng(1)
+    frames = [np.column_stack([rng.uniform(0, 10, (500, 2)), 40 + 0.05 * rng.standard_normal(500)]) for _ in range(3)]
+    frames[1][:5, 2] -= 15.0   # range outliers in the water column
+    ours = stitch_map(np.concatenate(frames), 0.25, dsm.MAP_CELL_M, dsm.MAP_GATE_M)
+    np.testing.assert_array_equal(dsm._global_map(frames, 0.25), ours)
+    assert ours[:, 2].min() > 39.0
+    far = np.concatenate(frames) + [5.0e6, 3.0e5, 0.0]   # projected coordinates: columns keyed without overflow
+    moved = stitch_map(far, 0.25, dsm.MAP_CELL_M, dsm.MAP_GATE_M)
+    assert len(moved) == len(ours) or abs(len(moved) - len(ours)) < 0.02 * len(ours)
+    assert moved[:, 2].min() > 39.0
+    for bad in (np.zeros((0, 3)), np.full((4, 3), np.nan)):
+        with pytest.raises(ValueError):
+            stitch_map(bad, 0.25, 1.0, 1.0)
+    with pytest.raises(ValueError, match="voxel_m"):
+        stitch_map(np.zeros((4, 3)), 0.0, 1.0, 1.0)
 
 
 # ------------------------------------------------------------------------------------ frames

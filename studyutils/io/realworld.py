@@ -5,11 +5,9 @@ reports CD 0.8094 m against a ground truth stitched from the same survey. That d
 reachable offline; the package substitutes the R2Sonic XTF file (923 pings x 256 beams,
 about 10 m depth; docs/data.md, "Real multibeam files") and takes real noise and outlier
 statistics from the NOAA EM302 GSF file. This module holds the geometry and statistics that
-the real-data notebook needs:
+the real-data notebook needs (its ground truth is stitched by
+:func:`studyutils.io.stitching.stitch_map`, the stitcher of the simulated datasets too):
 
-* :func:`stitch_map`        all (georeferenced) soundings of a survey -> one map: a robust
-  per-column depth gate, then voxel averaging (the rule the simulated datasets use, written
-  again in numpy here so that ``io`` does not depend on ``sim``).
 * :func:`ping_groups`       consecutive ping windows [start, stop) spread over a survey.
 * :class:`FramePlacement` / :func:`place_frame`  a sensor-like frame for one ping window
   (x forward along the mean heading, y starboard, z down, origin above the input's centroid),
@@ -39,46 +37,6 @@ ANGLE_BINS_DEG = (0.0, 30.0, 40.0, 50.0, 60.0)
 
 
 # ------------------------------------------------------------------------------------ stitching
-def stitch_map(points, voxel_m: float, cell_m: float, gate_m: float, spread_factor: float = 4.0) -> np.ndarray:
-    """Stitch soundings into one map: per-column robust gate, then voxel averaging.
-
-    In every ``cell_m`` x ``cell_m`` column the depths give a median and a robust spread
-    (IQR / 1.349); a sounding farther from the median than ``max(gate_m, spread_factor x spread)``
-    is dropped. The kept soundings are averaged per ``voxel_m`` cube (one point per occupied voxel,
-    the mean of its soundings, as open3d's ``voxel_down_sample``).
-
-    Parameters
-    ----------
-    points : (M, 3) float, NED metres (already georeferenced, finite).
-    voxel_m, cell_m, gate_m : float, metres, positive.
-
-    Returns
-    -------
-    (K, 3) float64, K <= M, sorted by voxel key.
-    """
-    p = as_cloud(points)
-    for name, v in (("voxel_m", voxel_m), ("cell_m", cell_m), ("gate_m", gate_m)):
-        if not v > 0:
-            raise ValueError(f"{name} must be positive, got {v}")
-    col = np.floor(p[:, :2] / cell_m).astype(np.int64)
-    _, key = np.unique(col, axis=0, return_inverse=True)
-    key = key.ravel()
-    order = np.lexsort((p[:, 2], key))  # by column, then by depth
-    ks, zs = key[order], p[order, 2]
-    _, start, count = np.unique(ks, return_index=True, return_counts=True)
-    med = zs[start + count // 2]
-    spread = (zs[start + (3 * count) // 4] - zs[start + count // 4]) / 1.349
-    gate = np.maximum(gate_m, spread_factor * spread)
-    keep = np.empty(len(p), dtype=bool)
-    keep[order] = np.abs(zs - np.repeat(med, count)) <= np.repeat(gate, count)
-    kept = p[keep]
-    vox = np.floor(kept / voxel_m).astype(np.int64)
-    _, inv, n = np.unique(vox, axis=0, return_inverse=True, return_counts=True)
-    inv = inv.ravel()
-    out = np.stack([np.bincount(inv, weights=kept[:, k]) for k in range(3)], axis=1)
-    return out / n[:, None]
-
-
 # ------------------------------------------------------------------------------------ frames
 def ping_groups(n_pings: int, pings_per_frame: int, n_frames: int, first: int = 0) -> np.ndarray:
     """``n_frames`` windows of ``pings_per_frame`` consecutive pings, evenly spread.

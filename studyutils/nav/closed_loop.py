@@ -34,7 +34,6 @@ down; these frames lie outside that distribution (say so in the results).
 
 from __future__ import annotations
 
-import functools
 import inspect
 import math
 import time
@@ -50,7 +49,6 @@ from studyutils.nav.mppi import MPPI, MPPIConfig
 from studyutils.nav.planner import fly
 from studyutils.nav.ptm import PTMConfig, TerrainMap
 from studyutils.recon import baselines, context, gate, methods
-from studyutils.recon.checkpoint import load_checkpoint
 from studyutils.sim import sonar as sonar_mod
 from studyutils.sim.auv import RPM_TO_SPEED, INSNoise, TorpedoAUV, pose_matrix
 from studyutils.study.config import SamplingConfig
@@ -242,12 +240,6 @@ class _CrashCountingCost(TerrainCost):
         return sum(terms.values())
 
 
-@functools.lru_cache(maxsize=4)
-def _loaded(path: str, mtime_ns: int):
-    """A shipped checkpoint's Reconstructor, loaded once per process (and again if the file changes)."""
-    return load_checkpoint(path)[0]
-
-
 def frame_reconstructor(method: str, cfg, steps: int | None = None, guidance: float | None = None,
                         seed: int = 0, train_family: str = "ur", sampling: SamplingConfig | None = None) -> Callable:
     """``f(frame (N, 3), prev (N', 3) or None, i, past=()) -> (M, 3)``, sensor frame, for one method.
@@ -274,10 +266,7 @@ def frame_reconstructor(method: str, cfg, steps: int | None = None, guidance: fl
             kept = frame[gate.outlier_gate(frame, cfg.model.gate_m)]
             return fn(kept, m, stream(seed, f"closed_loop/{method}/{i}"))
         return interpolated
-    ckpt = methods.checkpoint_path(method, cfg, train_family)
-    if not ckpt.is_file():
-        load_checkpoint(ckpt)   # the clear "no checkpoint" error
-    recon = _loaded(str(ckpt), ckpt.stat().st_mtime_ns)
+    recon = methods.diffusion_model(method, cfg, train_family)
     sampling = methods.sampling_for(method, cfg, train_family, sampling=sampling, sample_steps=steps, guidance=guidance)
     k = recon.cfg.past_frames
 

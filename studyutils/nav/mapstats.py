@@ -386,7 +386,7 @@ def spread_frames(method: str, ds, indices, cfg, samples: int, train_family: str
     path = paths.cache_dir() / "recon" / f"{method}_spread{samples}_{key}.npz"
     if cache and path.is_file():
         return load_clouds(path, "points", "variance")
-    recon, _, _ = load_checkpoint(ckpt)
+    recon = methods.diffusion_model(method, cfg, train_family)
     m = cfg.data.points_out
     pts, var = [], []
     for i in tqdm(indices, desc=f"{methods.LABELS[method]} x {samples} runs", disable=not progress):

@@ -35,6 +35,7 @@ any code change recomputes them.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 from pathlib import Path
@@ -78,6 +79,22 @@ def default_past(method: str, cfg: StudyConfig, train_family: str = "ur", tag: s
     if method not in DIFFUSION:
         return 0
     return checkpoint_past_frames(checkpoint_path(method, cfg, train_family, tag))
+
+
+@functools.lru_cache(maxsize=4)
+def _loaded(path: str, mtime_ns: int):
+    return load_checkpoint(path)[0]
+
+
+def diffusion_model(method: str, cfg: StudyConfig, train_family: str = "ur", tag: str = "", fresh: bool = False):
+    """The Reconstructor of a diffusion ``method``'s shipped checkpoint: loaded once per process
+    and shared (again if the file changes), or a private copy with ``fresh`` (for a caller that
+    changes it, e.g. switching an attention off); the clear error of
+    :func:`~studyutils.recon.checkpoint.load_checkpoint` when there is no such file."""
+    ckpt = checkpoint_path(method, cfg, train_family, tag)
+    if fresh or not ckpt.is_file():
+        return load_checkpoint(ckpt)[0]
+    return _loaded(str(ckpt), ckpt.stat().st_mtime_ns)
 
 
 def sampling_for(method: str, cfg: StudyConfig, train_family: str = "ur", tag: str = "",
@@ -227,7 +244,8 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
         return load_clouds(path, "points")[0]
     recon = net = None
     if method in DIFFUSION:  # loaded only when something has to be reconstructed
-        recon, _, _ = load_checkpoint(ckpt)  # any density in: the output size is this preset's m
+        # any density in: the output size is this preset's m; a private copy to switch attention off
+        recon = diffusion_model(method, cfg, train_family, tag, fresh=bool(ablate))
         for name in ablate:
             if getattr(recon.net, name) is None:
                 raise ValueError(f"{method} has no {name} attention to switch off")

@@ -39,6 +39,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from studyutils.io.framing import TrainingFrame
+from studyutils.io.stitching import stitch_map
 from studyutils.sim import auv, sonar
 from studyutils.sim.terrain import Surface, Terrain, terrain_config
 from studyutils.study import geometry, paths, sources
@@ -207,29 +208,9 @@ MAP_GATE_M = 1.0
 
 
 def _global_map(world_points: list[np.ndarray], voxel_m: float) -> np.ndarray:
-    """Stitch frames into one map: robust per-cell outlier gate, then voxel averaging (open3d).
-
-    Gate: in every ``MAP_CELL_M`` column the depths of all stitched returns give a median and a
-    robust spread (IQR / 1.349); a return farther from the median than
-    ``max(MAP_GATE_M, 4 x spread)`` is dropped. Dozens of overlapping pings fall in each column,
-    so the sonar's range outliers (a few per cent, scattered through the water column) go while
-    true steps keep their points (a step widens the column's spread). Without the gate the
-    outliers survive voxel averaging (each in its own voxel) and swamp the map.
-    """
-    import open3d as o3d
-
-    p = np.concatenate(world_points)
-    ij = np.floor(p[:, :2] / MAP_CELL_M).astype(np.int64) + (1 << 20)
-    key = ij[:, 0] << 21 | ij[:, 1]
-    order = np.lexsort((p[:, 2], key))  # by column, then by depth within the column
-    p, key = p[order], key[order]
-    _, start, count = np.unique(key, return_index=True, return_counts=True)
-    med = p[start + count // 2, 2]
-    spread = (p[start + (3 * count) // 4, 2] - p[start + count // 4, 2]) / 1.349
-    gate = np.maximum(MAP_GATE_M, 4.0 * spread)
-    keep = np.abs(p[:, 2] - np.repeat(med, count)) <= np.repeat(gate, count)
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p[keep]))
-    return np.asarray(pcd.voxel_down_sample(voxel_m).points)
+    """Stitch frames into one map: :func:`studyutils.io.stitching.stitch_map` (a robust per-column
+    gate of ``MAP_CELL_M`` columns and ``MAP_GATE_M``, then voxel averaging)."""
+    return stitch_map(np.concatenate(world_points), voxel_m, MAP_CELL_M, MAP_GATE_M)
 
 
 def footprint_cells(xy: np.ndarray) -> np.ndarray:
