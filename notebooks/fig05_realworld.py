@@ -64,7 +64,7 @@ import numpy as np
 
 from studyutils import bench
 from studyutils.io import framing, readers, realworld, registry, stitching
-from studyutils.recon import baselines, checkpoint, context, gate, metrics
+from studyutils.recon import checkpoint, context, gate, methods, metrics
 from studyutils.sim import dataset as dsm
 from studyutils.sim import dataset_stats
 from studyutils.sim import sonar
@@ -284,24 +284,21 @@ print(f"past frames joined to Ours' condition: {K_PAST}; returns they add inside
 
 
 def run_method(key, i, c, rng):
-    """Method ``key`` on frame ``i``: (rN, 3) in the scaled frame (X_i itself for the raw input)."""
-    kept = c["x"][gate.outlier_gate(c["x"], recon.cfg.gate_m)]
-    if key == "raw":
-        return c["x"]
+    """Method ``key`` on frame ``i``: (rN, 3) in the scaled frame (X_i itself for the raw input),
+    through the per-frame path every study frame takes (`methods.reconstruct_inputs`)."""
     if key == "dense_input":
         return c["dense_input"]
-    if key == "mid_i":
-        return baselines.mid_interpolation(kept, M, rng)
-    if key == "gp":
-        return baselines.gp_reconstruction(kept, M, rng) if i < GP_FRAMES else None
-    if key == "ours_unscaled":  # the real frame at its own size (origin 50 m / s above it), for comparison
-        cond, prev = recon.prepare(context.union(c["x"], c["x_past"]) / SCALE), recon.prepare(c["x_prev"] / SCALE)
-        return SCALE * recon.reconstruct(cond, prev, generator=torch_generator(SEED, f"fig05/ours_unscaled/{i}"))
+    if key == "gp" and i >= GP_FRAMES:
+        return None
+    if key in ("raw", "mid_i", "gp"):
+        return methods.reconstruct_inputs(key, c["x"], None, CFG, rng=rng, points=M)
     if key == "ours_paper":  # the paper's model: X_i and X_{i-1}, no past frames in its condition
-        cond, prev = recon_paper.prepare(c["x"]), recon_paper.prepare(c["x_prev"])
-        return recon_paper.reconstruct(cond, prev, generator=torch_generator(SEED, f"fig05/ours_paper/{i}"))
-    cond, prev = recon.prepare(context.union(c["x"], c["x_past"])), recon.prepare(c["x_prev"])
-    return recon.reconstruct(cond, prev, generator=torch_generator(SEED, f"fig05/ours/{i}"))
+        return methods.reconstruct_inputs("ours_paper", c["x"], c["x_prev"], CFG, model=recon_paper, points=M,
+                                          generator=torch_generator(SEED, f"fig05/ours_paper/{i}"))
+    scale = SCALE if key == "ours_unscaled" else 1.0  # unscaled: the real frame at its own size (origin 50 m / s above it)
+    out = methods.reconstruct_inputs("ours", context.union(c["x"], c["x_past"]) / scale, c["x_prev"] / scale, CFG,
+                                     model=recon, points=M, generator=torch_generator(SEED, f"fig05/{key}/{i}"))
+    return scale * out
 
 
 for i, c in enumerate(cases):

@@ -48,7 +48,7 @@ from studyutils.nav.cost import CostWeights, TerrainCost
 from studyutils.nav.mppi import MPPI, MPPIConfig
 from studyutils.nav.planner import fly
 from studyutils.nav.ptm import PTMConfig, TerrainMap
-from studyutils.recon import baselines, context, gate, methods
+from studyutils.recon import context, methods
 from studyutils.sim import sonar as sonar_mod
 from studyutils.sim.auv import RPM_TO_SPEED, INSNoise, TorpedoAUV, pose_matrix
 from studyutils.study.config import SamplingConfig
@@ -256,24 +256,18 @@ def frame_reconstructor(method: str, cfg, steps: int | None = None, guidance: fl
     """
     if method not in ("raw", "mid_i", "gp", *methods.DIFFUSION):
         raise ValueError(f"unknown method {method!r}: choose raw, mid_i, gp or one of {', '.join(methods.DIFFUSION)}")
-    m = cfg.data.points_out
-    if method == "raw":
-        return lambda frame, prev, i, past=(): frame
-    if method in ("mid_i", "gp"):
-        fn = {"mid_i": baselines.mid_interpolation, "gp": baselines.gp_reconstruction}[method]
-
-        def interpolated(frame, prev, i, past=()):
-            kept = frame[gate.outlier_gate(frame, cfg.model.gate_m)]
-            return fn(kept, m, stream(seed, f"closed_loop/{method}/{i}"))
-        return interpolated
+    if method not in methods.DIFFUSION:
+        def baseline(frame, prev, i, past=()):
+            return methods.reconstruct_inputs(method, frame, prev, cfg, rng=stream(seed, f"closed_loop/{method}/{i}"))
+        return baseline
     recon = methods.diffusion_model(method, cfg, train_family)
     sampling = methods.sampling_for(method, cfg, train_family, sampling=sampling, sample_steps=steps, guidance=guidance)
     k = recon.cfg.past_frames
 
     def diffusion(frame, prev, i, past=()):
-        cond = recon.prepare(context.union(frame, list(past)[:k]) if k else frame)
-        p = recon.prepare(prev) if prev is not None and len(prev) > 2 else cond
-        return recon.reconstruct(cond, p, sampling, torch_generator(seed, f"closed_loop/{method}/{i}"), points=m)
+        return methods.reconstruct_inputs(method, context.union(frame, list(past)[:k]) if k else frame, prev, cfg,
+                                          model=recon, sampling=sampling,
+                                          generator=torch_generator(seed, f"closed_loop/{method}/{i}"))
     return diffusion
 
 

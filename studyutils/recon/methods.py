@@ -278,34 +278,60 @@ def model_inputs(ds, i: int, cfg: StudyConfig, density=None, seed: int = 0, past
     return context.union(frame, ctx), prev_frame
 
 
-def _reconstruct_one(method: str, ds, i: int, cfg: StudyConfig, recon, net, density, seed: int,
-                     sampling: SamplingConfig, past: int = 0, control: str = "past",
-                     holes: str | None = None) -> np.ndarray:
-    """Frame ``i`` by ``method``: ``recon`` a diffusion model's Reconstructor, ``net`` an upsampler
-    (both None for the other methods); the one per-frame path of :func:`reconstruct_frames` and
-    :func:`validation_score`."""
-    m = cfg.data.points_out
-    rng = stream(seed, f"methods/{method}/{i}")
-    frame, prev_frame = model_inputs(ds, i, cfg, density, seed, past, control, holes)
+def reconstruct_inputs(method: str, frame: np.ndarray, prev_frame: np.ndarray | None, cfg: StudyConfig, *,
+                       model=None, sampling: SamplingConfig | None = None, rng=None, generator=None,
+                       points: int | None = None) -> np.ndarray:
+    """One frame by ``method`` from its arrays: the one per-frame path of every harness (a
+    dataset's frames, :func:`reconstruct_frames` and :func:`validation_score`; the closed loop,
+    :func:`studyutils.nav.closed_loop.frame_reconstructor`; a real survey's frames in the
+    notebooks).
+
+    ``frame`` (M, 3): X_i as the method starts from it, ungated, its context frames already joined
+    (:func:`model_inputs`); ``prev_frame``: X_{i-1} in frame i's coordinates (ungated; None or
+    fewer than 3 points: the frame stands in). ``model``: the Reconstructor of a diffusion method
+    (sampled with ``sampling``, default its own, and ``generator``) or the network of an upsampler;
+    ``rng`` (numpy) draws the baselines' randomness. Returns (points, 3), default r x N (``raw``
+    and ``gated`` return their input).
+    """
+    m = int(points or cfg.data.points_out)
     if method == "raw":
         return frame
     if method == "mid_i_raw":
         return baselines.mid_interpolation(frame, m, rng)
-    if recon is None:
-        kept = frame[gate.outlier_gate(frame, cfg.model.gate_m)]
-        if net is not None:
-            return upsamplers.reconstruct(net, kept, m)
-        if method == "gated":
-            return kept
-        fn = {"mid_i": baselines.mid_interpolation, "gp": baselines.gp_reconstruction,
-              "x_t": lambda k, n_out, g: baselines.diffusion_start(k, n_out, g, weighting=sampling.start)}[method]
-        return fn(kept, m, rng)
+    if method in DIFFUSION:
+        if model is None:
+            raise ValueError(f"{method} needs its model (diffusion_model(...))")
+        cond = model.prepare(frame)
+        prev = model.prepare(prev_frame) if prev_frame is not None and len(prev_frame) > 2 else cond
+        return model.reconstruct(cond, prev, sampling, generator, points=m)
+    kept = frame[gate.outlier_gate(frame, cfg.model.gate_m)]
+    if method in UPSAMPLERS:
+        if model is None:
+            raise ValueError(f"{method} needs its network (upsamplers.load(...))")
+        return upsamplers.reconstruct(model, kept, m)
+    if method == "gated":
+        return kept
+    start = (sampling or SamplingConfig.of(cfg.model)).start
+    fn = {"mid_i": baselines.mid_interpolation, "gp": baselines.gp_reconstruction,
+          "x_t": lambda k, n_out, g: baselines.diffusion_start(k, n_out, g, weighting=start)}.get(method)
+    if fn is None:
+        raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    return fn(kept, m, rng)
+
+
+def _reconstruct_one(method: str, ds, i: int, cfg: StudyConfig, recon, net, density, seed: int,
+                     sampling: SamplingConfig, past: int = 0, control: str = "past",
+                     holes: str | None = None) -> np.ndarray:
+    """Frame ``i`` of ``ds`` by ``method`` (:func:`reconstruct_inputs` on :func:`model_inputs`),
+    its randomness from the stream ``methods/<method>/<i>`` of ``seed``: ``recon`` a diffusion
+    model's Reconstructor, ``net`` an upsampler (both None for the other methods)."""
     import torch
 
-    cond = recon.prepare(frame)
-    prev = recon.prepare(prev_frame)
-    gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
-    return recon.reconstruct(cond, prev, sampling, gen, points=m)
+    rng = stream(seed, f"methods/{method}/{i}")
+    frame, prev_frame = model_inputs(ds, i, cfg, density, seed, past, control, holes)
+    gen = torch.Generator().manual_seed(int(rng.integers(2**62))) if recon is not None else None
+    return reconstruct_inputs(method, frame, prev_frame, cfg, model=recon if recon is not None else net,
+                              sampling=sampling, rng=rng, generator=gen)
 
 
 def validation_frames(ds, count: int) -> np.ndarray:
