@@ -144,14 +144,14 @@ figures.save_numbers("tab1_diagnostics_gradpu_step", {"eta_cd_m": eta_sweep, "fr
 # past the swath's edges). Every fourth validation frame of each dataset, ours, at the dataset's
 # 4,000 returns and (URTerrain-like) the whole ping. The reverse process runs once per start
 # (merge "none", cached); every merge is then applied to those generated points with
-# `gate.keep_measured`, the function `reconstruct` calls (the cache holds float32, so the scores
-# equal the pipeline's to about 1e-6 m).
+# `gate.keep_measured`, the function `reconstruct` calls, on the measured points `reconstruct`
+# keeps: the gated frame with the model's past frames joined (`recon.validation`; the cache
+# holds float32, so the scores equal the pipeline's to about 1e-6 m).
 
 # %%
-from studyutils.recon import gate
+from studyutils.recon import validation
 
 START_SETTINGS = [("count", "none"), ("count", "hull"), ("area", "none"), ("area", "far"), ("area", "hull")]
-M_OUT = CFG.data.points_out
 VAL_CASES = [(fam, d) for fam in FAMILIES if methods.available("ours", CFG, fam)
              for d in ([None, "ping"] if fam == "ur" else [None])]
 val_sets = {fam: (ds_v := dsm.build_dataset(CFG, fam, progress=False), [int(i) for i in ds_v.indices("val")[::4]])
@@ -159,24 +159,14 @@ val_sets = {fam: (ds_v := dsm.build_dataset(CFG, fam, progress=False), [int(i) f
 
 
 def merged(fam, d, start, merge, surface=(0, 0.0), method="ours"):
-    """Validation reconstructions of one setting: the generated points of ``start`` merged by hand."""
+    """Validation reconstructions of one setting (`recon.validation.setting_reconstructions`)."""
     ds_v, v_idx = val_sets[fam]
-    gen = methods.reconstruct_frames(method, ds_v, v_idx, CFG, train_family=fam, seed=SEED, density=d, start=start,
-                                     merge="none")
-    if merge == "none":
-        return gen
-    conds = [gate.gated(methods.input_frames(ds_v, i, CFG, d, SEED)[0], CFG.model.gate_m) for i in v_idx]
-    return [gate.keep_measured(c, g.astype(np.float64), M_OUT, rule=merge, surface_k=surface[0], surface_weight=surface[1])
-            for c, g in zip(conds, gen)]
+    return validation.setting_reconstructions(method, ds_v, v_idx, CFG, fam, start, merge, surface, SEED, d)
 
 
 def scored(fam, clouds):
     ds_v, v_idx = val_sets[fam]
-    rows = [metrics.evaluate(c, ds_v.gt[i]) for c, i in zip(clouds, v_idx)]
-    return {"cd_mean": float(np.mean([r["cd_m"] for r in rows])), "fscore_mean": float(np.mean([r["fscore"] for r in rows])),
-            "accuracy_mean": float(np.mean([r["accuracy_m"] for r in rows])),
-            "completeness_mean": float(np.mean([r["completeness_m"] for r in rows])),
-            "precision_mean": float(np.mean([r["precision"] for r in rows])), "frames": v_idx}
+    return validation.setting_scores(clouds, ds_v, v_idx)
 
 
 start_val = {}

@@ -519,3 +519,27 @@ def test_the_validation_score_script_scores_a_shipped_checkpoint_as_training_doe
     assert got["frames"] == [int(i) for i in frames]
     recon, _, _ = checkpoint.load_checkpoint(methods.checkpoint_path("ours", cfg, "ur"))
     assert got["validation_cd_m"] == pytest.approx(methods.validation_score("ours", recon, ds, frames, cfg), abs=1e-5)
+
+
+def test_the_validation_of_start_merge_and_blend_scores_what_the_pipeline_outputs(quick_ur):
+    """recon.validation.setting_reconstructions merges by hand what one reverse run generated; at
+    the preset's setting it equals reconstruct_frames' own output (the measured points with the
+    checkpoint's past frames kept), for a context model; the x_T start scores too."""
+    from studyutils.recon import methods, validation
+
+    cfg, ds = quick_ur
+    if not methods.available("ours", cfg, "ur"):
+        pytest.skip("no quick Ours checkpoint")
+    assert methods.default_past("ours", cfg, "ur") > 0   # the case where the measured points include past frames
+    idx = [int(i) for i in ds.indices("val")[:2]]
+    s = cfg.model
+    for method in ("ours", "x_t"):
+        by_hand = validation.setting_reconstructions(method, ds, idx, cfg, "ur", s.start, s.merge,
+                                                     (s.surface_k, s.surface_weight))
+        pipeline_out = methods.reconstruct_frames(method, ds, idx, cfg, cache=False) if method == "ours" else None
+        if pipeline_out is not None:
+            for a, b in zip(by_hand, pipeline_out):
+                assert a.shape == b.shape
+                np.testing.assert_allclose(a, b, atol=1e-4)
+        scores = validation.setting_scores(by_hand, ds, idx)
+        assert scores["frames"] == idx and 0 < scores["cd_mean"] < 5

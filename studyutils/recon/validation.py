@@ -9,6 +9,13 @@ within 0.5 %, so that twice the sampler time never buys less than that; ``tab4_r
 its own runtime choice within 2 %). ``python -m
 studyutils validate`` runs both for a shipped checkpoint and writes ``<checkpoint>.sampling.json`` beside it; the preset's ``guidance`` and ``sample_steps``
 (:mod:`studyutils.study.config`) are set from that file, and a test checks they agree.
+
+The other sampling settings (the start spread, the merge with the measurements and the blend of
+the added depths) are chosen on validation frames in ``tab1_diagnostics`` with
+:func:`setting_reconstructions` and :func:`setting_scores`: the reverse process runs once per
+start, and every merge and blend is applied to its points afterwards, on the measured points the
+pipeline itself keeps (the gated frame with the method's past frames joined), so each score is
+that of the output ``reconstruct`` would give.
 """
 
 from __future__ import annotations
@@ -16,7 +23,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from studyutils.recon import methods
+import numpy as np
+
+from studyutils.recon import gate, methods, metrics
 from studyutils.sim import dataset as dsm
 from studyutils.study import paths
 from studyutils.study.config import StudyConfig
@@ -98,3 +107,35 @@ def validator(method: str, model, ds: dsm.MBESDataset, cfg: StudyConfig):
         return None
     frames = methods.validation_frames(ds, cfg.train.validate_frames)
     return lambda: methods.validation_score(method, model, ds, frames, cfg)
+
+
+def setting_reconstructions(method: str, ds, indices, cfg: StudyConfig, family: str, start: str, merge: str,
+                            surface: tuple = (0, 0.0), seed: int = 0, density=None) -> list[np.ndarray]:
+    """Reconstructions of frames ``indices`` at one setting of the start, merge and added-depth
+    blend (``surface`` = (k, w)): the generated points of ``start`` (merge ``"none"``, cached by
+    :func:`~studyutils.recon.methods.reconstruct_frames`), merged by
+    :func:`~studyutils.recon.gate.keep_measured` with the measured points the pipeline keeps (the
+    gated input with the method's default past frames). Equal to the pipeline's output at that
+    setting, to the float32 rounding of the cache."""
+    gen = methods.reconstruct_frames(method, ds, indices, cfg, train_family=family, seed=seed, density=density,
+                                     start=start, merge="none")
+    if merge == "none":
+        return gen
+    past = methods.default_past(method, cfg, family)
+    m = cfg.data.points_out
+    out = []
+    for i, g in zip(indices, gen):
+        measured = gate.gated(methods.model_inputs(ds, int(i), cfg, density, seed, past)[0], cfg.model.gate_m)
+        out.append(gate.keep_measured(measured, g.astype(np.float64), m, rule=merge, surface_k=surface[0],
+                                      surface_weight=surface[1]))
+    return out
+
+
+def setting_scores(clouds, ds, indices) -> dict:
+    """Mean CD, accuracy, completeness, F-score and precision (paper eq. 11, against the stitched
+    ground truth) of reconstructions ``clouds`` of frames ``indices``."""
+    rows = [metrics.evaluate(c, ds.gt[int(i)]) for c, i in zip(clouds, indices)]
+    mean = lambda k: float(np.mean([r[k] for r in rows]))  # noqa: E731
+    return {"cd_mean": mean("cd_m"), "fscore_mean": mean("fscore"), "accuracy_mean": mean("accuracy_m"),
+            "completeness_mean": mean("completeness_m"), "precision_mean": mean("precision"),
+            "frames": [int(i) for i in indices]}
