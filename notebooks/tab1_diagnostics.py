@@ -146,7 +146,9 @@ figures.save_numbers("tab1_diagnostics_gradpu_step", {"eta_cd_m": eta_sweep, "fr
 # (merge "none", cached); every merge is then applied to those generated points with
 # `gate.keep_measured`, the function `reconstruct` calls, on the measured points `reconstruct`
 # keeps: the gated frame with the model's past frames joined (`recon.validation`; the cache
-# holds float32, so the scores equal the pipeline's to about 1e-6 m).
+# holds float32, so the scores equal the pipeline's to about 1e-6 m). Where that condition holds
+# more returns than the output size (the whole ping with its past frames), a merge returns an
+# even subset of the measurements whatever the start, so those settings tie.
 
 # %%
 from studyutils.recon import validation
@@ -180,10 +182,12 @@ preset_key = f"{CFG.model.start}/{CFG.model.merge}"
 best_per_case = {}
 for case in {k.rsplit("/", 2)[0] for k in start_val}:
     cands = {k.split("/", 2)[2]: v["cd_mean"] for k, v in start_val.items() if k.startswith(case + "/")}
-    best_per_case[case] = {"best": min(cands, key=cands.get), "preset": preset_key,
+    tied = sorted(k for k, v in cands.items() if v <= min(cands.values()) + 1e-9)  # equal outputs score equal
+    best_per_case[case] = {"best": preset_key if preset_key in tied else tied[0], "tied": tied, "preset": preset_key,
                            "preset_cd_m": cands[preset_key], "best_cd_m": min(cands.values())}
-    print(f"{case:10s} lowest validation CD: {best_per_case[case]['best']:16s} ({best_per_case[case]['best_cd_m']:.4f} m); "
-          f"the preset's {preset_key}: {cands[preset_key]:.4f} m")
+    print(f"{case:10s} lowest validation CD: {best_per_case[case]['best']:16s} ({best_per_case[case]['best_cd_m']:.4f} m"
+          + (f", tied with {', '.join(t for t in tied if t != best_per_case[case]['best'])}" if len(tied) > 1 else "")
+          + f"); the preset's {preset_key}: {cands[preset_key]:.4f} m")
 if rows_v:
     fig = plots.table_figure(rows_v, ["dataset / input / start / merge", "CD (m)", "acc / comp", "FS-0.5"],
                              title="ours on validation frames: start spread and merge (the preset: "
