@@ -358,8 +358,9 @@ def spread_frames(method: str, ds, indices, cfg, samples: int, train_family: str
     ``variance`` = the spread of each point's world depth over the runs,
     :meth:`~studyutils.recon.uncertainty.PointUncertainty.vertical_variance` with the frame's
     odometry rotation (m^2, ddof = 1; without any floor). The sampling setting is
-    :func:`~studyutils.recon.methods.sampling_for`'s (``sampling``, ``steps``, ``guidance``). Cached on disk beside the
-    reconstructions of :func:`studyutils.recon.methods.reconstruct_frames`, under their key
+    :func:`~studyutils.recon.methods.sampling_for`'s (``sampling``, ``steps``, ``guidance``).
+    Cached on disk beside the reconstructions of
+    :func:`studyutils.recon.methods.reconstruct_frames`, under their key
     (:func:`~studyutils.recon.methods.cache_key`: method, dataset, frames, seed, sizes, every
     sampling setting, checkpoint sha256, model code) plus the sample count.
 
