@@ -164,7 +164,8 @@ for name, (kwargs, evals) in SAMPLERS.items():
     for i in timed_idx:
         frame, prev = methods.model_inputs(ds, int(i), CFG, past=recon.cfg.past_frames)
         c, p = recon.prepare(frame), recon.prepare(prev)
-        _, sec = bench.timed(recon.reconstruct, c, p, steps, w, seeding.torch_generator(SEED, f"distilled/{i}"),
+        setting = recon.sampling.updated(sample_steps=steps, guidance=w)
+        _, sec = bench.timed(recon.reconstruct, c, p, setting, seeding.torch_generator(SEED, f"distilled/{i}"),
                              points=CFG.data.points_out)
         secs.append(sec)
     timing[name] = {"ms_median": 1e3 * float(np.median(secs)), "ms_all": [1e3 * s for s in secs],

@@ -103,7 +103,8 @@ for w in (recon.cfg.guidance, 1.0):
         for i in frames:
             frame, prev = methods.model_inputs(ds, int(i), CFG, past=recon.cfg.past_frames)  # with its past frames
             c, p = recon.prepare(frame), recon.prepare(prev)
-            out, sec = bench.timed(recon.reconstruct, c, p, steps, w, seeding.torch_generator(SEED, f"tab4/{i}/noise"))
+            setting = recon.sampling.updated(sample_steps=steps, guidance=w)
+            out, sec = bench.timed(recon.reconstruct, c, p, setting, seeding.torch_generator(SEED, f"tab4/{i}/noise"))
             secs.append(sec)
             cds.append(metrics.chamfer_distance(out, ds.gt[i]))
         sweep[(w, steps)] = {"cd_m": float(np.mean(cds)), "s_per_frame": float(np.median(secs))}

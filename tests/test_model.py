@@ -543,3 +543,24 @@ def test_the_validation_of_start_merge_and_blend_scores_what_the_pipeline_output
                 np.testing.assert_allclose(a, b, atol=1e-4)
         scores = validation.setting_scores(by_hand, ds, idx)
         assert scores["frames"] == idx and 0 < scores["cd_mean"] < 5
+
+
+def test_a_reconstruction_is_the_same_points_computed_or_read_from_the_cache(quick_ur, tmp_path, monkeypatch):
+    """reconstruct_frames returns the cache's float32 values either way, so a notebook's scores do
+    not depend on whether it or another notebook computed the reconstructions first."""
+    from studyutils.recon import methods
+    from studyutils.study import paths
+
+    cfg, ds = quick_ur
+    monkeypatch.setattr(paths, "cache_dir", lambda: tmp_path)
+    idx = [int(i) for i in ds.indices("test")[:2]]
+    for method in ("mid_i", "ours"):
+        if not methods.available(method, cfg, "ur"):
+            continue
+        computed = methods.reconstruct_frames(method, ds, idx, cfg)
+        read = methods.reconstruct_frames(method, ds, idx, cfg)
+        uncached = methods.reconstruct_frames(method, ds, idx, cfg, cache=False)
+        for a, b, c in zip(computed, read, uncached):
+            assert np.array_equal(a, a.astype(np.float32))   # float32 values
+            np.testing.assert_array_equal(a, b)
+            np.testing.assert_array_equal(a, c)

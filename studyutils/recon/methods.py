@@ -30,7 +30,8 @@ whole ping (:mod:`studyutils.sim.pings`). X_{i-1} gets the same treatment.
 Results are cached in ``<cache>/recon/`` under a key of the method, the dataset key, the frame
 indices, the seed, the sampling settings, the checkpoint file's sha256 and the model code's
 version (or the baselines' code), so notebooks that need the same reconstructions share them and
-any code change recomputes them.
+any code change recomputes them. The points are rounded to float32 (what the cache holds) whether
+they were computed or read, so a score does not depend on which notebook computed them first.
 """
 
 from __future__ import annotations
@@ -252,11 +253,13 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
             setattr(recon.net, name, None)
     elif method in UPSAMPLERS:
         net, _, _ = upsamplers.load(ckpt, expect=cfg)
+    # rounded to float32, as the cache holds them (and read back as float64): a notebook scores the
+    # same points whether it computed them or another notebook did
     out = [_reconstruct_one(method, ds, i, cfg, recon, net, density, seed, sampling, past, control, holes)
-           for i in tqdm(indices, desc=f"{LABELS[method]}", disable=not progress)]
+           .astype(np.float32) for i in tqdm(indices, desc=f"{LABELS[method]}", disable=not progress)]
     if cache:
-        save_clouds(path, points=[o.astype(np.float32) for o in out])
-    return out
+        save_clouds(path, points=out)
+    return [o.astype(np.float64) for o in out]
 
 
 def model_inputs(ds, i: int, cfg: StudyConfig, density=None, seed: int = 0, past: int = 0, control: str = "past",
