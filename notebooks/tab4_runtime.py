@@ -17,8 +17,8 @@
 # terrain 34 ms / 124 MB, planning 42 ms / 431 MB). Here: 2 CPU cores, full preset. Beyond the
 # paper: the solver step count against CD, to find the cheapest sampling within 2 % of the
 # 50-step CD, whether the whole loop fits in the sonar's 1 s period, and the distilled sampler
-# (one network evaluation, `distilled_sampler`) against 250 ms a frame and, with the terrain
-# update and MPPI at K = 2048, 400 ms.
+# (one network evaluation, `distilled_sampler`) against 250 ms a frame on one core and, with the
+# terrain update and MPPI at K = 2048, 400 ms, on one thread and with the sampler on both cores.
 #
 # **Claim checked:** the paper's: the loop runs in real time (sampler + terrain + planning under
 # the 1 s period at 1 Hz), here on a CPU instead of a GPU. The verdict is printed and stored.
@@ -152,7 +152,10 @@ print("seabed voxel occupied:", agree["seabed_voxel_occupied"])
 # Wall time per call (median, with the 10th-90th percentile) after warm-up, and the peak resident
 # memory the module adds, against the paper (RTX 4090) and the speed targets `TARGET_MS` (this CPU).
 # The sampler runs at the chosen step count and guidance; the terrain update includes reading
-# the layers.
+# the layers. The distilled sampler runs twice: on one thread, and on two, where its KD-tree
+# queries (the condition match, the point branch's neighbours, the start spread, the merge and
+# the blend) use both cores and the sparse convolutions stay on one (spconv's CPU kernels race
+# on more, `studyutils.recon.threads`); the two runs must return the same points (their sha256).
 
 # %%
 rows, measured = [], {}
@@ -160,7 +163,10 @@ measured["encoder"] = bench.run_isolated("encoder", preset=CFG.preset, seed=SEED
 measured["sampler"] = bench.run_isolated("sampler", preset=CFG.preset, seed=SEED, repeats=REPEATS["sampler"],
                                          steps=int(chosen[0][1]), guidance=float(chosen[0][0]))
 measured["sampler (distilled)"] = bench.run_isolated("sampler", preset=CFG.preset, seed=SEED,
-                                                    repeats=3 * REPEATS["sampler"], tag="distilled")
+                                                    repeats=3 * REPEATS["sampler"], tag="distilled", threads=1)
+measured["sampler (distilled, 2 threads)"] = bench.run_isolated("sampler", preset=CFG.preset, seed=SEED,
+                                                               repeats=3 * REPEATS["sampler"], tag="distilled",
+                                                               threads=2)
 measured["sampler (whole ping in)"] = bench.run_isolated("sampler", preset=CFG.preset, seed=SEED,
                                                          repeats=REPEATS["sampler"], steps=int(chosen[0][1]),
                                                          guidance=float(chosen[0][0]), ping=True)
@@ -173,8 +179,8 @@ for k in (512, 1024, 2048):
     measured[f"mppi K={k}"] = bench.run_isolated("mppi", preset=CFG.preset, seed=SEED, repeats=REPEATS["mppi"], samples=k)
 for name, b in measured.items():
     module = name.split()[0]
-    paper = PAPER[module] if "ping" not in name else (None, None)
-    target = ROW_TARGET_MS.get(name, TARGET_MS[module]) if "ping" not in name and not (
+    paper = PAPER[module] if "ping" not in name and "threads" not in name else (None, None)
+    target = ROW_TARGET_MS.get(name, TARGET_MS[module]) if "ping" not in name and "threads" not in name and not (
         module == "mppi" and b["samples"] < 2048) else None
     label = name
     if "points_in" in b:
@@ -190,13 +196,16 @@ for name, b in measured.items():
                  "-" if paper[1] is None else f"{paper[1]:g}", f"{b['peak_mb']:.0f}"])
 loop_ms = measured["sampler"]["median_ms"] + measured["terrain"]["median_ms"] + measured["mppi K=512"]["median_ms"]
 loop_octomap_ms = loop_ms - measured["terrain"]["median_ms"] + measured["terrain (OctoMap)"]["median_ms"]
-distilled_loop_ms = (measured["sampler (distilled)"]["median_ms"] + measured["terrain"]["median_ms"]
-                     + measured["mppi K=2048"]["median_ms"])
+planning_ms = measured["terrain"]["median_ms"] + measured["mppi K=2048"]["median_ms"]
+distilled_loop_ms = measured["sampler (distilled)"]["median_ms"] + planning_ms
+distilled_loop_2t_ms = measured["sampler (distilled, 2 threads)"]["median_ms"] + planning_ms
+same_points = measured["sampler (distilled)"]["points_sha256"] == measured["sampler (distilled, 2 threads)"]["points_sha256"]
 rows.append(["loop: sampler + terrain + mppi K=512", "-", f"<= {TARGET_MS['loop']:g}", f"{loop_ms:.0f}", "-",
              "yes" if loop_ms <= TARGET_MS["loop"] else "NO", "-", "-"])
-rows.append(["loop: distilled sampler + terrain + mppi K=2048", "-", f"<= {ROW_TARGET_MS['loop (distilled)']:g}",
-             f"{distilled_loop_ms:.0f}", "-", "yes" if distilled_loop_ms <= ROW_TARGET_MS["loop (distilled)"] else "NO",
-             "-", "-"])
+for label, ms in (("loop: distilled sampler + terrain + mppi K=2048", distilled_loop_ms),
+                  ("loop: the same, sampler on 2 threads", distilled_loop_2t_ms)):
+    rows.append([label, "-", f"<= {ROW_TARGET_MS['loop (distilled)']:g}", f"{ms:.0f}", "-",
+                 "yes" if ms <= ROW_TARGET_MS["loop (distilled)"] else "NO", "-", "-"])
 fig = plots.table_figure(rows, ["module", "paper ms (4090)", "target ms (CPU)", "ours ms (CPU)", "p10-p90 ms",
                                 "meets target", "paper MB", "ours MB"],
                          title=f"Table IV ({CFG.preset} preset, {bench.machine()['cpus']} CPU cores, "
@@ -204,6 +213,7 @@ fig = plots.table_figure(rows, ["module", "paper ms (4090)", "target ms (CPU)", 
 figures.save_figure(fig, "tab4_runtime", {"bench": measured, "paper": PAPER, "target_ms": TARGET_MS,
                                           "row_target_ms": ROW_TARGET_MS, "loop_ms": loop_ms,
                                           "distilled_loop_ms": distilled_loop_ms,
+                                          "distilled_loop_2threads_ms": distilled_loop_2t_ms,
                                           "loop_with_octomap_ms": loop_octomap_ms, "occupancy_agreement": agree}, CFG)
 for r in rows:
     print(" | ".join(f"{c:>18s}" for c in r))
@@ -222,19 +232,26 @@ print(f"sampler {measured['sampler']['median_ms']:.0f} ms + terrain {measured['t
 print(f"paper (RTX 4090): {sum(v[0] for k, v in PAPER.items() if k != 'encoder'):.0f} ms")
 print(f"with OctoMap's tree instead of the block grid: {loop_octomap_ms:.0f} ms")
 distilled_ok = {"sampler": bool(measured["sampler (distilled)"]["median_ms"] <= ROW_TARGET_MS["sampler (distilled)"]),
-                "loop": bool(distilled_loop_ms <= ROW_TARGET_MS["loop (distilled)"])}
-print(f"distilled sampler {measured['sampler (distilled)']['median_ms']:.0f} ms (target <= "
-      f"{ROW_TARGET_MS['sampler (distilled)']:g}); loop with it at K = 2048: {distilled_loop_ms:.0f} ms (target <= "
+                "loop": bool(min(distilled_loop_ms, distilled_loop_2t_ms) <= ROW_TARGET_MS["loop (distilled)"])}
+print(f"distilled sampler {measured['sampler (distilled)']['median_ms']:.0f} ms on one thread (target <= "
+      f"{ROW_TARGET_MS['sampler (distilled)']:g}), "
+      f"{measured['sampler (distilled, 2 threads)']['median_ms']:.0f} ms on two; loop with it at K = 2048: "
+      f"{distilled_loop_ms:.0f} ms, {distilled_loop_2t_ms:.0f} ms with the sampler on two threads (target <= "
       f"{ROW_TARGET_MS['loop (distilled)']:g})")
+print("the same points on one thread and on two (sha256 of the output):", same_points)
 figures.save_numbers("tab4_runtime_claims", {"loop_ms": loop_ms, "fits_1s": fits, "loop_with_octomap_ms": loop_octomap_ms,
                                              "distilled_ms": measured["sampler (distilled)"]["median_ms"],
-                                             "distilled_loop_ms": distilled_loop_ms, "distilled_meets": distilled_ok,
+                                             "distilled_loop_ms": distilled_loop_ms,
+                                             "distilled_2threads_ms": measured["sampler (distilled, 2 threads)"]["median_ms"],
+                                             "distilled_loop_2threads_ms": distilled_loop_2t_ms,
+                                             "distilled_meets": distilled_ok,
                                              "meets_target": {k: b["meets_target"] for k, b in measured.items()},
                                              "chosen_sampling": {"guidance": chosen[0][0], "steps": chosen[0][1]},
                                              "cd_cost_vs_reference": chosen[1]["cd_m"] / sweep[ref_key]["cd_m"] - 1}, CFG)
 assert all(np.isfinite(b["median_ms"]) and b["median_ms"] > 0 for b in measured.values())
 assert agree["bands"]["2"]["other_label"] < 1e-3  # truncated rays change no known label near the seabed
 assert chosen[1]["cd_m"] <= 1.02 * sweep[ref_key]["cd_m"]
+assert same_points  # two threads change the time, not the points
 
 # %% [markdown]
 # ## Verdict

@@ -30,7 +30,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from studyutils.recon import checkpoint, diffusion, metrics, model, pipeline, sparse  # noqa: E402
+from studyutils.recon import checkpoint, diffusion, metrics, model, pipeline, sparse, threads  # noqa: E402
 from studyutils.sim import dataset as dsm  # noqa: E402
 from studyutils.study import config  # noqa: E402
 
@@ -179,7 +179,7 @@ def encoder_call(recon, c, p):
     """What bench.bench_encoder times: voxelise X_i + X_{i-1}, the encoder, the temporal attention."""
     net, vox = recon.net, recon.cfg.voxel_m
     c, p = pipeline._tensor(c), pipeline._tensor(p)
-    with torch.no_grad(), sparse.single_thread():
+    with torch.no_grad(), threads.single_thread():
         origin = sparse.grid_origin([c, p], vox)
         pts, bat = torch.cat([c, p]), torch.cat([torch.zeros(len(c)), torch.ones(len(p))]).long()
         levels = net.encoder(sparse.voxelize(pts, bat, 2, vox, origin).tensor())
@@ -300,7 +300,7 @@ def spconv_bf16_check():
     idx = torch.tensor([[0, 1, 1, 1], [0, 1, 2, 1]], dtype=torch.int32)
     x = spc.SparseConvTensor(torch.randn(2, 4, dtype=torch.bfloat16), idx, [4, 4, 4], 1)
     try:
-        with torch.no_grad(), sparse.single_thread():
+        with torch.no_grad(), threads.single_thread():
             conv(x)
         return "runs"
     except Exception as e:  # noqa: BLE001

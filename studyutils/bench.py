@@ -14,7 +14,8 @@ Benchmarks:
 
 * ``encoder``  the condition encoder (eps_c) on one frame and its predecessor (and the temporal
   attention, for the temporal variants);
-* ``sampler``  one frame's reverse diffusion (``steps`` solver steps, guidance ``w``);
+* ``sampler``  one frame's reverse diffusion (``steps`` solver steps, guidance ``w``), on ``threads``
+  torch threads (the sha256 of its points, so runs on other thread counts can be compared);
 * ``terrain``  one terrain-map update with a reconstructed frame (r x N points), with any
   occupancy backend (or none) and ray truncation;
 * ``occupancy`` not a timing: the labels of truncated rays against OctoMap's full rays;
@@ -26,6 +27,7 @@ notebooks that time a step as they compute it (Figs. 7-8: the terrain modelling 
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import platform
@@ -129,7 +131,7 @@ def _condition(ds, i: int, cfg, recon) -> tuple[np.ndarray, np.ndarray]:
 def bench_encoder(preset="full", seed=0, repeats=20, variant="ours"):
     import torch
 
-    from studyutils.recon import sparse
+    from studyutils.recon import sparse, threads
     from studyutils.recon.checkpoint import load_checkpoint, shipped_checkpoint
 
     cfg, ds, i = _setup_frame(preset, seed)
@@ -141,7 +143,7 @@ def bench_encoder(preset="full", seed=0, repeats=20, variant="ours"):
     base = _rss_mb()
 
     def run():
-        with torch.no_grad(), sparse.single_thread():
+        with torch.no_grad(), threads.single_thread():
             origin = sparse.grid_origin([c, p], mcfg.model.voxel_m)
             pts, bat = torch.cat([c, p]), torch.cat([torch.zeros(len(c)), torch.ones(len(p))]).long()
             levels = net.encoder(sparse.voxelize(pts, bat, 2, mcfg.model.voxel_m, origin).tensor())
@@ -157,11 +159,17 @@ def bench_encoder(preset="full", seed=0, repeats=20, variant="ours"):
     return out
 
 
-def bench_sampler(preset="full", seed=0, repeats=3, variant="ours", steps=None, guidance=None, tag="", ping=False):
+def bench_sampler(preset="full", seed=0, repeats=3, variant="ours", steps=None, guidance=None, tag="", ping=False,
+                  threads=None):
     """One frame's reconstruction, conditioned as the study feeds the model (the dataset's N returns
     joined with the checkpoint's past frames); ``ping``: on the whole ping (~16,000 returns)
-    instead, with the same output size."""
+    instead, with the same output size. ``threads``: torch's thread count for the run (default:
+    the process's); the sparse convolutions stay on one, the KD-tree queries use them all
+    (:mod:`studyutils.recon.threads`: the same points)."""
     import torch
+
+    if threads is not None:
+        torch.set_num_threads(int(threads))
 
     from studyutils.recon.checkpoint import load_checkpoint, shipped_checkpoint
 
@@ -177,10 +185,16 @@ def bench_sampler(preset="full", seed=0, repeats=3, variant="ours", steps=None, 
     p = recon.prepare(prev)
     sampling = recon.sampling.updated(sample_steps=steps, guidance=guidance)
     base = _rss_mb()
-    out = time_repeats(lambda: recon.reconstruct(c, p, sampling, torch.Generator().manual_seed(0)),
-                       repeats, warmup=1)
+    last = {}
+
+    def run():
+        last["points"] = recon.reconstruct(c, p, sampling, torch.Generator().manual_seed(0))
+
+    out = time_repeats(run, repeats, warmup=1)
     out["peak_mb"] = max(0.0, _peak_mb() - base)
     out["points_in"] = int(len(c))
+    out["threads"] = torch.get_num_threads()
+    out["points_sha256"] = hashlib.sha256(np.ascontiguousarray(last["points"]).tobytes()).hexdigest()
     return out
 
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from studyutils.recon import diffusion, sparse
+from studyutils.recon import diffusion, sparse, threads
 from studyutils.recon.pipeline import Reconstructor
 from studyutils.recon.checkpoint import load_checkpoint, save_checkpoint
 from studyutils.study import config
@@ -121,7 +121,7 @@ def test_loss_falls_when_overfitting_one_tiny_frame():
     for _ in range(60):
         loss = rec.loss([c], [p], [gt], gen)
         opt.zero_grad()
-        with sparse.single_thread():
+        with threads.single_thread():
             loss.backward()
         opt.step()
         losses.append(loss.item())

@@ -6,7 +6,7 @@ import torch
 import torch.nn.functional as F
 
 import spconv.pytorch as spconv
-from studyutils.recon import sparse
+from studyutils.recon import sparse, threads
 
 
 def _random_sites(rng, shape=(8, 8, 8), n=60):
@@ -35,7 +35,7 @@ def test_sparse_conv_matches_dense_conv3d(kind):
         conv = spconv.SparseConv3d(cin, cout, 2, stride=2, bias=False, indice_key="t").double()
     # spconv stores weights as (cout, k, k, k, cin); dense conv3d wants (cout, cin, k, k, k)
     w_dense = conv.weight.detach().permute(0, 4, 1, 2, 3).clone().requires_grad_(True)
-    with sparse.single_thread():
+    with threads.single_thread():
         out_s = conv(spconv.SparseConvTensor(feats_s, idx, list(shape), 1))
     dense_in = _dense(feats_d, sites, shape, cin)
     if kind == "subm":
@@ -50,7 +50,7 @@ def test_sparse_conv_matches_dense_conv3d(kind):
         np.testing.assert_array_equal(np.unique(sites // 2, axis=0), np.unique(sel, axis=0))
     torch.testing.assert_close(got, ref, rtol=1e-10, atol=1e-10)
     g = torch.from_numpy(rng.normal(size=got.shape))
-    with sparse.single_thread():  # the backward races too
+    with threads.single_thread():  # the backward races too
         (got * g).sum().backward()
     (ref * g).sum().backward()
     torch.testing.assert_close(feats_s.grad, feats_d.grad, rtol=1e-10, atol=1e-10)
@@ -95,10 +95,67 @@ def test_single_thread_guard_makes_multithreaded_subm_exact():
             idx = torch.from_numpy(np.column_stack([np.zeros(len(sites)), sites])).int()
             f = torch.from_numpy(rng.normal(size=(len(sites), 3)))
             conv = spconv.SubMConv3d(3, 4, 3, bias=False, indice_key="g").double()
-            with sparse.single_thread():
+            with threads.single_thread():
                 got = conv(spconv.SparseConvTensor(f, idx, [8, 8, 8], 1)).features
             dense = F.conv3d(_dense(f, sites, (8, 8, 8), 3), conv.weight.detach().permute(0, 4, 1, 2, 3), padding=1)
             torch.testing.assert_close(got, dense[0, :, sites[:, 0], sites[:, 1], sites[:, 2]].T)
         assert torch.get_num_threads() == 2  # restored
     finally:
         torch.set_num_threads(n)
+
+
+def test_query_workers_is_torchs_thread_count_outside_single_thread():
+    n = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        assert threads.query_workers() == 2
+        with threads.single_thread():
+            assert torch.get_num_threads() == 1 and threads.query_workers() == 2
+            with threads.single_thread():
+                assert threads.query_workers() == 2
+        assert torch.get_num_threads() == 2
+        torch.set_num_threads(1)
+        assert threads.query_workers() == 1
+    finally:
+        torch.set_num_threads(n)
+
+
+def test_the_sampler_gives_the_same_points_on_one_thread_or_two(monkeypatch):
+    """The KD-tree queries of the sampler (the condition match, the point branch, the start
+    spread, the merge and the blend) take the process's threads; the points are the same bit for
+    bit, with every weight random."""
+    import dataclasses
+
+    from studyutils.recon import gate, model
+    from studyutils.recon.pipeline import Reconstructor
+    from studyutils.study import config
+
+    asked = []
+
+    def recorded():
+        asked.append(threads.query_workers())
+        return asked[-1]
+
+    monkeypatch.setattr(model, "query_workers", recorded)
+    monkeypatch.setattr(gate, "query_workers", recorded)
+    torch.manual_seed(0)
+    rec = Reconstructor(dataclasses.replace(config.get_preset("quick").model, variant="ours"), 800, 3)
+    gen = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        for prm in rec.net.parameters():
+            prm.copy_(0.3 * torch.randn(prm.shape, generator=gen))
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-25, 25, (1600, 2))
+    cloud = np.column_stack([xy, 50 + 2 * np.sin(xy[:, 0] / 4)])
+    c, p = rec.prepare(cloud[:800]), rec.prepare(cloud[800:])
+    setting = rec.sampling.updated(sample_steps=2)
+    n = torch.get_num_threads()
+    out = {}
+    try:
+        for k in (1, 2):
+            torch.set_num_threads(k)
+            out[k] = rec.reconstruct(c, p, setting, torch.Generator().manual_seed(0))
+    finally:
+        torch.set_num_threads(n)
+    assert 2 in asked and 1 in asked
+    assert np.isfinite(out[1]).all() and np.array_equal(out[1], out[2])

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from studyutils.recon import diffusion, sparse
+from studyutils.recon import diffusion, threads
 from studyutils.recon.pipeline import Reconstructor
 
 
@@ -38,7 +38,7 @@ def denoising_error(recon: Reconstructor, cond: np.ndarray, prev: np.ndarray | N
         eps = torch.randn(g.shape, generator=gen)
         tt = torch.full((len(g),), int(t))
         x_t = process.noised(g, tt, eps)
-        with sparse.single_thread():
+        with threads.single_thread():
             eps_hat = recon.net(x_t, torch.zeros(len(g), dtype=torch.long), c, cb, p, pb, torch.tensor([int(t)]),
                                 torch.tensor([False]), voxel_m=voxel, scale_m=fscale)
         sigma = float(s.sigma(torch.tensor([int(t)]))[0])

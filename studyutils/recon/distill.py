@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from studyutils.recon import loop, model, sparse
+from studyutils.recon import loop, model, threads
 from studyutils.recon.checkpoint import code_version, init_meta, load_checkpoint, payload
 from studyutils.recon.train import context_input, gated_frames, input_density, past_context
 from studyutils.recon.validation import validator
@@ -168,7 +168,7 @@ def distil(teacher: Path, family: str, draws: int = 2, out_dir: Path | None = No
         meta=meta, payload=student_payload,
         sidecar=lambda meta: {"config": to_dict(scfg), "meta": meta, "code_version": code_version(),
                               "sampler": dict(STUDENT_SAMPLER), "parameters": model.count_parameters(net)},
-        backward=sparse.single_thread, validate=validator(scfg.model.variant, student, ds, scfg), initialised=True,
+        backward=threads.single_thread, validate=validator(scfg.model.variant, student, ds, scfg), initialised=True,
         postfix=lambda loss, lr: {"loss": f"{loss:.5f}"})
     return loop.run(recipe, Path(out_dir or paths.BUILD_DIR / "train" / name),
                     Path(export_dir or paths.CHECKPOINTS_DIR), resume=resume, progress=progress)

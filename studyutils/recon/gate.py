@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from studyutils.recon.threads import query_workers
 from studyutils.study.checks import as_cloud
 
 
@@ -21,7 +22,7 @@ def outlier_gate(points: np.ndarray, gate_m: float = 1.0, k: int = 16) -> np.nda
     if len(p) <= 2:
         return np.ones(len(p), bool)
     kk = min(k + 1, len(p))
-    _, idx = cKDTree(p[:, :2]).query(p[:, :2], k=kk)
+    _, idx = cKDTree(p[:, :2]).query(p[:, :2], k=kk, workers=query_workers())
     med = np.median(p[idx[:, 1:], 2], axis=1)
     return np.abs(p[:, 2] - med) <= gate_m
 
@@ -41,7 +42,7 @@ def footprint_weights(points: np.ndarray, k: int = 8) -> np.ndarray:
     p = np.asarray(points, dtype=np.float64)
     if len(p) <= 1:
         return np.ones(len(p))
-    d, _ = cKDTree(p[:, :2]).query(p[:, :2], k=min(k + 1, len(p)))
+    d, _ = cKDTree(p[:, :2]).query(p[:, :2], k=min(k + 1, len(p)), workers=query_workers())
     a = d[:, -1] ** 2
     total = a.sum()
     return a / total if total > 0 else np.full(len(p), 1.0 / len(p))
@@ -135,7 +136,7 @@ def fill_indices(measured: np.ndarray, generated: np.ndarray, m: int, rule: str 
         return np.zeros(0, np.int64)
     if extra > len(generated):
         raise ValueError(f"need {extra} generated points to reach {m}, got {len(generated)}")
-    d, _ = cKDTree(measured).query(generated)
+    d, _ = cKDTree(measured).query(generated, workers=query_workers())
     score = d if rule == "far" else np.where(_inside_hull(measured, generated), d, -1.0 / (1.0 + d))
     return np.sort(np.argsort(-score, kind="stable")[:extra])
 
@@ -151,7 +152,7 @@ def surface_depth(measured: np.ndarray, points: np.ndarray, k: int = 6) -> np.nd
     k = int(min(k, len(measured)))
     if k < 1:
         raise ValueError("surface_depth needs at least one measured point")
-    _, nb = cKDTree(measured[:, :2]).query(points[:, :2], k=k)
+    _, nb = cKDTree(measured[:, :2]).query(points[:, :2], k=k, workers=query_workers())
     nb = nb.reshape(len(points), k)
     near = measured[nb]                                                   # (P, k, 3)
     a = np.concatenate([near[..., :2] - points[:, None, :2], np.ones((len(points), k, 1))], axis=-1)

@@ -53,6 +53,7 @@ from scipy.spatial import cKDTree
 from torch import nn
 
 from studyutils.recon import sparse
+from studyutils.recon.threads import query_workers, single_thread
 from studyutils.study.config import ModelConfig
 
 OFFSET_CLAMP = 8.0
@@ -77,7 +78,7 @@ def _memo_query(memo: dict, keys: np.ndarray | None, pos: np.ndarray, tree) -> n
     """Nearest-neighbour indices of ``pos`` in ``tree``, from ``memo`` (sorted keys -> answers)
     where a query's key was seen before, from the tree for the others (then added to memo)."""
     if keys is None:
-        return tree.query(pos)[1]
+        return tree.query(pos, workers=query_workers())[1]
     known, answers = memo.get("keys"), memo.get("answers")
     out = np.empty(len(keys), dtype=np.int64)
     if known is None or len(known) == 0:
@@ -88,7 +89,7 @@ def _memo_query(memo: dict, keys: np.ndarray | None, pos: np.ndarray, tree) -> n
         hit = ~miss
         out[hit] = answers[at[hit]]
     if miss.any():
-        new = tree.query(pos[miss])[1].astype(np.int64)
+        new = tree.query(pos[miss], workers=query_workers())[1].astype(np.int64)
         out[miss] = new
         k_all = np.concatenate([known, keys[miss]]) if known is not None else keys[miss]
         a_all = np.concatenate([answers, new]) if answers is not None else new
@@ -258,7 +259,7 @@ class DiffusionNet(nn.Module):
             if len(qi) == 0:
                 continue
             if keys is None:
-                _, nn_idx = tree[1].query(qp[qi])
+                _, nn_idx = tree[1].query(qp[qi], workers=query_workers())
             else:
                 nn_idx = _memo_query(memo.setdefault(b, {}), keys[qi], qp[qi], tree[1])
             out[torch.from_numpy(qi)] = torch.from_numpy(tree[0][nn_idx])
@@ -315,7 +316,7 @@ class DiffusionNet(nn.Module):
         if origin is None:
             sets = [x_t, cond] + ([prev] if prev is not None and self.temporal is not None else [])
             origin = sparse.grid_origin(sets, voxel_m)
-        with sparse.single_thread():
+        with single_thread():
             if cond_state is None:
                 cond_state = self._condition(to(cond), to(cond_batch), to(prev), to(prev_batch), len(t),
                                              voxel_m, to(origin), scale_m)
@@ -328,7 +329,7 @@ class DiffusionNet(nn.Module):
         """The condition branch alone (encoder and temporal attention), to reuse across solver steps."""
         dev = next(self.parameters()).device
         to = lambda a: None if a is None else a.to(dev)  # noqa: E731
-        with sparse.single_thread():
+        with single_thread():
             return self._condition(to(cond), to(cond_batch), to(prev), to(prev_batch), batch_size,
                                    voxel_m or self.cfg.voxel_m, to(origin), scale_m)
 
@@ -367,7 +368,7 @@ class DiffusionNet(nn.Module):
             if len(qi) == 0 or tree is None or not keep[b]:
                 continue
             kk = min(k, tree.n)
-            _, idx = tree.query(xp[qi], k=kk)
+            _, idx = tree.query(xp[qi], k=kk, workers=query_workers())
             idx = idx.reshape(len(qi), kk)
             knn[qi, :kk] = cond_state["points"][b][idx] - xp[qi, None, :]
         knn = torch.from_numpy(knn).to(x_t.device) / voxel_m

@@ -15,15 +15,12 @@ spconv 2.3.8's CPU backward calls ``torch.cuda.current_stream()`` unconditionall
 :func:`_patch_spconv_cpu_backward` is the one place that patches it, applied on import when CUDA
 is absent.
 
-Measured here: with more than one torch thread, spconv's CPU ``SubMConv3d`` returns wrong values
-for a few output sites in about one call in six (a race; 5 of 30 random 8^3 grids at 2 threads,
-0 of 30 at 1 thread), and the backward of the strided conv likewise. Every sparse forward and
-backward therefore runs inside :func:`single_thread`.
+Every sparse forward and backward runs on one torch thread: spconv's CPU convolutions race with
+more (measured, :mod:`studyutils.recon.threads`).
 """
 
 from __future__ import annotations
 
-import contextlib
 from dataclasses import dataclass
 
 import torch
@@ -40,18 +37,6 @@ def _patch_spconv_cpu_backward() -> None:
 
 
 _patch_spconv_cpu_backward()
-
-@contextlib.contextmanager
-def single_thread():
-    """Run the enclosed torch ops on one thread (spconv's CPU convolutions race otherwise)."""
-    n = torch.get_num_threads()
-    if n > 1:
-        torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        if n > 1:
-            torch.set_num_threads(n)
 
 
 N_LEVELS = 5

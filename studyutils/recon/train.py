@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from studyutils.recon import context, gate, loop, model, pipeline, sparse, upsamplers
+from studyutils.recon import context, gate, loop, model, pipeline, threads, upsamplers
 from studyutils.recon.checkpoint import (checkpoint_past_frames, code_version, default_device, init_meta,
                                          load_checkpoint, payload)
 from studyutils.recon.methods import context_frames
@@ -163,7 +163,7 @@ def train(cfg: StudyConfig, family: str, out_dir: Path | None = None, resume: bo
         payload=lambda meta: payload(cfg, meta),
         sidecar=lambda meta: {"config": to_dict(cfg), "meta": meta, "code_version": code_version(),
                               "parameters": model.count_parameters(net)},
-        gen=gen, backward=sparse.single_thread, device=device, rank=rank, world=world,
+        gen=gen, backward=threads.single_thread, device=device, rank=rank, world=world,
         validate=validator(cfg.model.variant, recon, ds, cfg), initialised=started is not None,
         resume_diff=lambda payload: ([] if payload["meta"].get("init") == started else
                                      [f"init: {payload['meta'].get('init')} -> {started}"]))

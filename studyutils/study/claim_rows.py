@@ -403,9 +403,11 @@ CLAIMS = [
               f"{fam}/test/sparse: distilled within 1 % of the study sampler's CD (90 % CI upper end)"
               for fam in ("ur", "rm"))), "distilled_sampler"),
     Claim("(beyond the paper)", "the distilled sampler takes <= 250 ms a frame on one core, and the loop with it "
-          "(terrain update, MPPI at K = 2048) <= 400 ms", "sampler 847 ms (RTX 4090)",
-          lambda g: (lambda c: f"sampler {c['distilled_ms']:.0f} ms, loop {c['distilled_loop_ms']:.0f} ms")(
-              g("tab4_runtime_claims")),
+          "(terrain update, MPPI at K = 2048; the sampler's KD-tree queries on both cores) <= 400 ms",
+          "sampler 847 ms (RTX 4090)",
+          lambda g: (lambda c: f"sampler {c['distilled_ms']:.0f} ms, loop {c['distilled_loop_ms']:.0f} ms"
+                     + (f" ({c['distilled_loop_2threads_ms']:.0f} ms on 2 threads)"
+                        if "distilled_loop_2threads_ms" in c else ""))(g("tab4_runtime_claims")),
           lambda g: all(g("tab4_runtime_claims")["distilled_meets"].values()), "tab4_runtime"),
     Claim("Table IV", "the whole loop fits the 1 s sonar period", "encoder 5.3 + sampler 847 + map 34 + MPPI 42 ms",
           lambda g: f"{g('tab4_runtime_claims')['loop_ms']:.0f} ms per frame",

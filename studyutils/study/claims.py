@@ -138,7 +138,11 @@ def runtime(folder: Path | None = None) -> str:
     if "sampler (distilled)" in b and "distilled_loop_ms" in t4:
         text += (f" The distilled sampler (one network evaluation, `distilled_sampler`) takes {ms('sampler (distilled)')} ms "
                  f"per frame; with it, the terrain update and MPPI at K = 2048 the loop takes "
-                 f"{t4['distilled_loop_ms']:,.0f} ms.")
+                 f"{t4['distilled_loop_ms']:,.0f} ms")
+        if "sampler (distilled, 2 threads)" in b and "distilled_loop_2threads_ms" in t4:
+            text += (f", or {t4['distilled_loop_2threads_ms']:,.0f} ms with the sampler's KD-tree queries on both "
+                     f"cores ({ms('sampler (distilled, 2 threads)')} ms; the same points)")
+        text += "."
     return text + "\n"
 
 
