@@ -119,3 +119,30 @@ def test_an_interrupted_run_leaves_no_notebook_process_behind(monkeypatch, tmp_p
         real_sleep(0.1)
     else:
         pytest.fail("the notebook's child process outlived the interrupted run")
+
+
+def test_a_full_run_of_every_notebook_writes_its_record_and_a_partial_run_does_not(monkeypatch, tmp_path):
+    import json
+
+    from studyutils import cli
+
+    # a stand-in for the run (the real one takes an hour or more); the record is the CLI's
+    calls = []
+    monkeypatch.setattr(notebooks, "run_all", lambda **kw: calls.append(kw) or [("fig00_dataset", 3.0),
+                                                                               ("tab4_runtime", 5.0)])
+    monkeypatch.setenv("STUDYUTILS_FIGURES_DIR", str(tmp_path / "figures"))
+    monkeypatch.setenv("STUDYUTILS_CACHE_DIR", str(tmp_path / "cache"))
+    record = tmp_path / "figures" / f"{notebooks.RUN_RECORD}.json"
+    assert cli.main(["notebooks", "fig00_dataset"]) == 0 and cli.main(["notebooks", "--quick"]) == 0
+    assert not record.exists()  # one notebook, or quick mode, is not the study's run
+    (tmp_path / "cache" / "datasets").mkdir(parents=True)
+    (tmp_path / "cache" / "datasets" / "ur.npz").write_bytes(b"x")
+    assert cli.main(["notebooks", "--jobs", "2"]) == 0
+    assert calls[-1]["jobs"] == 2 and calls[-1]["names"] in (None, [])
+    rec = json.loads(record.read_text())
+    n = rec["numbers"]
+    assert n["notebooks_s"] == {"fig00_dataset": 3.0, "tab4_runtime": 5.0} and n["notebook_sum_s"] == 8.0
+    assert n["jobs"] == 2 and n["cache_files_at_start"] == 1 and n["nothing_cached"] is False
+    assert n["meets_target"] is False  # a run that found a cache does not count, however fast
+    assert n["wall_s"] >= 0 and n["target_s"] == notebooks.RUN_TARGET_S
+    assert rec["provenance"]["machine"] and "git_commit" in rec["provenance"]

@@ -30,17 +30,26 @@ def _shared_datasets(quick: bool) -> None:
 
 
 def cmd_notebooks(args) -> int:
-    from studyutils.study.notebooks import NotebooksFailed, run_all
+    """Run notebooks; a full run of every notebook (``make figures``) also writes its record,
+    ``figures/make_figures.json`` (wall time, each notebook's time, commit, machine)."""
+    import time
+
+    from studyutils.study.notebooks import NotebooksFailed, cached_files, run_all, write_run_record
 
     params = {"SEED": args.seed} if args.seed is not None else None
+    whole = not args.quick and not args.names and params is None
+    cached, start = (cached_files() if whole else 0), time.perf_counter()
     try:
         timings = run_all(quick=args.quick, names=args.names, parameters=params, jobs=args.jobs,
                           prepare=lambda: _shared_datasets(args.quick))
     except NotebooksFailed as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
+    wall = time.perf_counter() - start
     total = sum(t for _, t in timings)
-    print(f"all {len(timings)} notebook(s) ran; their times add up to {total:.1f} s")
+    print(f"all {len(timings)} notebook(s) ran in {wall:.1f} s; their times add up to {total:.1f} s")
+    if whole:
+        print(f"run record: {write_run_record(timings, wall, args.jobs, cached)}")
     return 0
 
 

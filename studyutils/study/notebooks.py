@@ -25,7 +25,13 @@ import sys
 import time
 from pathlib import Path
 
-from studyutils.study import paths
+from studyutils.study import figures, paths
+
+RUN_RECORD = "make_figures"
+"""The figures folder's record of the last full run of every notebook (``make figures``)."""
+
+RUN_TARGET_S = 1800.0
+"""Wall time the whole study aims at on 2 cores with nothing cached (30 min)."""
 
 HEADLESS_ENV = {
     "PYVISTA_OFF_SCREEN": "true",
@@ -255,3 +261,22 @@ def _run_lanes(stems: list[str], quick: bool, parameters: dict | None, jobs: int
                            f"not started: {', '.join(pending) or 'none'}")
     print(f"wall time {time.perf_counter() - start:.1f} s in {jobs} lanes", flush=True)
     return timings
+
+
+def cached_files() -> int:
+    """Files in the cache folder now (datasets, baselines' and models' reconstructions, downloads):
+    0 on a fresh clone, so a run record can say whether it started from nothing."""
+    return sum(1 for p in paths.cache_dir().rglob("*") if p.is_file())
+
+
+def write_run_record(timings: list[tuple[str, float]], wall_s: float, jobs: int, cached_at_start: int) -> Path:
+    """``figures/make_figures.json``: the wall time of a full run of every notebook, each
+    notebook's time (in the order they finished), the lanes, how many cache files the run found,
+    and (in the provenance) the commit and the machine. It meets :data:`RUN_TARGET_S` only when
+    the run started with nothing cached."""
+    return figures.save_numbers(RUN_RECORD, {
+        "wall_s": wall_s, "jobs": jobs, "notebooks_s": dict(timings),
+        "notebook_sum_s": sum(t for _, t in timings), "cache_files_at_start": cached_at_start,
+        "nothing_cached": cached_at_start == 0, "target_s": RUN_TARGET_S,
+        "meets_target": bool(cached_at_start == 0 and wall_s <= RUN_TARGET_S),
+    })
