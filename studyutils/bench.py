@@ -104,9 +104,12 @@ def build_map_timed(frames_points, poses, config):
 
 
 def machine() -> dict:
-    """The machine a timing ran on: architecture, CPU count, Python, ``OMP_NUM_THREADS``, processor."""
+    """The machine a timing ran on: architecture, CPU count, Python, ``OMP_NUM_THREADS``, processor
+    (its model name where the system gives one)."""
+    from studyutils.study.figures import cpu_model
+
     return {"machine": platform.machine(), "cpus": os.cpu_count(), "python": platform.python_version(),
-            "omp_threads": os.environ.get("OMP_NUM_THREADS"), "processor": platform.processor() or None}
+            "omp_threads": os.environ.get("OMP_NUM_THREADS"), "processor": cpu_model()}
 
 
 # ------------------------------------------------------------------------------ the benchmarks

@@ -83,3 +83,24 @@ def test_claims_summary_writes_its_table_and_refreshes_the_readme(tmp_path):
     assert "\nmiddle\n" in text and text.count("* **") == len(claims.HEADLINES)  # every headline, unchecked
     assert f"0 of {len(rows)} claims hold" in text
     assert (tmp_path / "claims_summary.md").is_file() and (tmp_path / "claims_summary.png").is_file()
+
+
+def test_the_runtime_paragraph_names_the_processor_and_the_last_full_run(tmp_path, monkeypatch):
+    import json
+    import shutil
+
+    from studyutils.study import claims, notebooks
+
+    for name in ("tab4_runtime.json", "tab4_runtime_steps.json"):
+        shutil.copy(paths.ROOT / "figures" / name, tmp_path / name)
+    t4 = json.loads((tmp_path / "tab4_runtime.json").read_text())
+    t4["numbers"]["bench"]["encoder"]["processor"] = "Test CPU 9000"
+    (tmp_path / "tab4_runtime.json").write_text(json.dumps(t4))
+    cpus = t4["numbers"]["bench"]["encoder"]["cpus"]
+    text = claims.runtime(tmp_path)
+    assert f"{cpus}-core CPU (Test CPU 9000)" in text
+    assert "make_figures.json" not in text  # no full run recorded yet
+    monkeypatch.setenv("STUDYUTILS_FIGURES_DIR", str(tmp_path))
+    notebooks.write_run_record([("fig00_dataset", 60.0)], 2700.0, 2, 0)
+    text = claims.runtime(tmp_path)
+    assert "took 45 min of wall time in 2 lanes, with nothing cached (target: 30 min from nothing cached)" in text

@@ -5,8 +5,8 @@ for a few output sites in about one call in six (a race; 5 of 30 random 8^3 grid
 0 of 30 at 1 thread), and the backward of the strided conv likewise. Every sparse forward and
 backward therefore runs inside :func:`single_thread`. scipy's KD-tree queries have no such race
 (each query point is answered on its own), so the sampler's queries use :func:`query_workers`
-threads: the same neighbours with any count, and a second core's worth of speed where the
-process has one (``bench_sampler(threads=2)``, ``tab4_runtime``).
+threads: the same neighbours with any count. What a second thread buys is measured, not
+assumed: ``bench_sampler(threads=2)`` against ``threads=1`` in ``tab4_runtime``.
 """
 
 from __future__ import annotations

@@ -403,7 +403,7 @@ CLAIMS = [
               f"{fam}/test/sparse: distilled within 1 % of the study sampler's CD (90 % CI upper end)"
               for fam in ("ur", "rm"))), "distilled_sampler"),
     Claim("(beyond the paper)", "the distilled sampler takes <= 250 ms a frame on one core, and the loop with it "
-          "(terrain update, MPPI at K = 2048; the sampler's KD-tree queries on both cores) <= 400 ms",
+          "(terrain update, MPPI at K = 2048) <= 400 ms",
           "sampler 847 ms (RTX 4090)",
           lambda g: (lambda c: f"sampler {c['distilled_ms']:.0f} ms, loop {c['distilled_loop_ms']:.0f} ms"
                      + (f" ({c['distilled_loop_2threads_ms']:.0f} ms on 2 threads)"

@@ -123,7 +123,8 @@ def runtime(folder: Path | None = None) -> str:
     model = get_preset(json.loads((folder / "tab4_runtime.json").read_text())["provenance"]["preset"]).model
     study = steps["sweep"].get(f"w={model.guidance:g},steps={model.sample_steps}")
     mppi = " / ".join(ms(f"mppi K={k}") for k in (512, 1024, 2048) if f"mppi K={k}" in b)
-    text = (f"On one thread of a {b['encoder']['cpus']}-core CPU (`figures/tab4_runtime.json`; the paper's numbers on "
+    cpu = f" ({b['encoder']['processor']})" if b["encoder"].get("processor") else ""
+    text = (f"On one thread of a {b['encoder']['cpus']}-core CPU{cpu} (`figures/tab4_runtime.json`; the paper's numbers on "
             f"an RTX 4090 in brackets): encoder {ms('encoder')} ms ({paper['encoder'][0]}), sampler {ms('sampler')} ms "
             f"at the fast setting, w = {w:g} and {n} steps ({paper['sampler'][0]}), terrain update with occupancy "
             f"{ms('terrain')} ms ({paper['terrain'][0]}), MPPI cycle {mppi} ms at K = 512 / 1024 / 2048 "
@@ -143,7 +144,19 @@ def runtime(folder: Path | None = None) -> str:
             text += (f", or {t4['distilled_loop_2threads_ms']:,.0f} ms with the sampler's KD-tree queries on both "
                      f"cores ({ms('sampler (distilled, 2 threads)')} ms; the same points)")
         text += "."
-    return text + "\n"
+    return text + _run_record(folder) + "\n"
+
+
+def _run_record(folder: Path) -> str:
+    """A sentence on the last full run of every notebook (``figures/make_figures.json``), or none."""
+    try:
+        n = json.loads((folder / "make_figures.json").read_text())["numbers"]
+    except FileNotFoundError:
+        return ""
+    start = "with nothing cached" if n["nothing_cached"] else f"with {n['cache_files_at_start']:,} cache files present"
+    return (f" The last full run of every notebook (`make figures`, `figures/make_figures.json`) took "
+            f"{n['wall_s'] / 60:,.0f} min of wall time in {n['jobs']} lanes, {start} (target: "
+            f"{n['target_s'] / 60:,.0f} min from nothing cached).")
 
 
 def verdict(notebook: str, folder: Path | None = None) -> str:

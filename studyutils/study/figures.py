@@ -56,6 +56,18 @@ def package_versions(names=PACKAGES) -> dict[str, str | None]:
     return out
 
 
+def cpu_model() -> str | None:
+    """The CPU's model name (``/proc/cpuinfo`` on Linux, else the platform's processor string), so
+    that a timing says which processor gave it; None when neither says."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip() or None
+    except OSError:
+        pass
+    return platform.processor() or None
+
+
 def provenance(cfg: StudyConfig | None = None) -> dict:
     """Where a result came from: code, environment, machine, preset and seed.
 

@@ -279,4 +279,5 @@ def write_run_record(timings: list[tuple[str, float]], wall_s: float, jobs: int,
         "notebook_sum_s": sum(t for _, t in timings), "cache_files_at_start": cached_at_start,
         "nothing_cached": cached_at_start == 0, "target_s": RUN_TARGET_S,
         "meets_target": bool(cached_at_start == 0 and wall_s <= RUN_TARGET_S),
+        "processor": figures.cpu_model(),
     })
