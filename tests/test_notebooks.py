@@ -98,7 +98,7 @@ def test_the_runtime_paragraph_names_the_processor_and_the_last_full_run(tmp_pat
     (tmp_path / "tab4_runtime.json").write_text(json.dumps(t4))
     cpus = t4["numbers"]["bench"]["encoder"]["cpus"]
     text = claims.runtime(tmp_path)
-    assert f"{cpus}-core CPU (Test CPU 9000)" in text
+    assert f"{cpus}-core CPU (Test CPU 9000; `figures/tab4_runtime.json`" in text
     assert "make_figures.json" not in text  # no full run recorded yet
     monkeypatch.setenv("STUDYUTILS_FIGURES_DIR", str(tmp_path))
     notebooks.write_run_record([("fig00_dataset", 60.0)], 2700.0, 2, 0)

@@ -123,8 +123,8 @@ def runtime(folder: Path | None = None) -> str:
     model = get_preset(json.loads((folder / "tab4_runtime.json").read_text())["provenance"]["preset"]).model
     study = steps["sweep"].get(f"w={model.guidance:g},steps={model.sample_steps}")
     mppi = " / ".join(ms(f"mppi K={k}") for k in (512, 1024, 2048) if f"mppi K={k}" in b)
-    cpu = f" ({b['encoder']['processor']})" if b["encoder"].get("processor") else ""
-    text = (f"On one thread of a {b['encoder']['cpus']}-core CPU{cpu} (`figures/tab4_runtime.json`; the paper's numbers on "
+    cpu = f"{b['encoder']['processor']}; " if b["encoder"].get("processor") else ""
+    text = (f"On one thread of a {b['encoder']['cpus']}-core CPU ({cpu}`figures/tab4_runtime.json`; the paper's numbers on "
             f"an RTX 4090 in brackets): encoder {ms('encoder')} ms ({paper['encoder'][0]}), sampler {ms('sampler')} ms "
             f"at the fast setting, w = {w:g} and {n} steps ({paper['sampler'][0]}), terrain update with occupancy "
             f"{ms('terrain')} ms ({paper['terrain'][0]}), MPPI cycle {mppi} ms at K = 512 / 1024 / 2048 "
