@@ -179,8 +179,9 @@ for k in (512, 1024, 2048):
     measured[f"mppi K={k}"] = bench.run_isolated("mppi", preset=CFG.preset, seed=SEED, repeats=REPEATS["mppi"], samples=k)
 for name, b in measured.items():
     module = name.split()[0]
-    paper = PAPER[module] if "ping" not in name and "threads" not in name else (None, None)
-    target = ROW_TARGET_MS.get(name, TARGET_MS[module]) if "ping" not in name and "threads" not in name and not (
+    beyond = "ping" in name or "threads" in name  # rows with no paper number and no target of their own
+    paper = PAPER[module] if not beyond else (None, None)
+    target = ROW_TARGET_MS.get(name, TARGET_MS[module]) if not beyond and not (
         module == "mppi" and b["samples"] < 2048) else None
     label = name
     if "points_in" in b:
