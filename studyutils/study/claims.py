@@ -113,14 +113,15 @@ def runtime(folder: Path | None = None) -> str:
     """The README's runtime paragraph (Table IV), from ``tab4_runtime.json`` and ``tab4_runtime_steps.json``."""
     folder = Path(folder or paths.figures_dir())
     try:
-        t4 = json.loads((folder / "tab4_runtime.json").read_text())["numbers"]
+        t4_doc = json.loads((folder / "tab4_runtime.json").read_text())
+        t4 = t4_doc["numbers"]
         steps = json.loads((folder / "tab4_runtime_steps.json").read_text())["numbers"]
     except FileNotFoundError:
         return "*`tab4_runtime` has not been run: no runtime numbers yet.*\n"
     b, paper = t4["bench"], t4["paper"]
     ms = lambda k: f"{b[k]['median_ms']:,.1f}"  # noqa: E731
     w, n = steps["chosen"]
-    model = get_preset(json.loads((folder / "tab4_runtime.json").read_text())["provenance"]["preset"]).model
+    model = get_preset(t4_doc["provenance"]["preset"]).model
     study = steps["sweep"].get(f"w={model.guidance:g},steps={model.sample_steps}")
     mppi = " / ".join(ms(f"mppi K={k}") for k in (512, 1024, 2048) if f"mppi K={k}" in b)
     cpu = f"{b['encoder']['processor']}; " if b["encoder"].get("processor") else ""
