@@ -18,14 +18,19 @@
 # step at w = 1: one evaluation (`studyutils.recon.distill`, docs/model.md, "The distilled
 # sampler"). The student is the same network, started from the study's Ours and trained on
 # about 270 of the teacher's own input-output pairs per set to land, point for point, where the
-# teacher takes each start; its training length was chosen on validation frames.
+# teacher takes each start; its training length was chosen on validation frames. It also runs
+# fewer starts: with its past frames a frame's input holds about 17,000 of the 20,000 output
+# points, and the merge adds only the rest, so the student runs 3 starts per point to add (the
+# replicas in the frame's gaps; `SamplingConfig.candidates`, chosen on validation frames by
+# `scripts/bench_sampler.py candidates`) instead of all 20,000.
 #
 # **Rows** (the study's Ours, 4 past frames in its condition, on each set's test frames, at the
 # dataset's 4,000 returns and thinned to 1,000; and, as a diagnostic, the generated points
 # alone, before the merge with the measurements that the study's output applies): the **study** sampler (the teacher); **fast**
 # (w = 1, 3 steps: the command line's default, 3 evaluations); **one step** (the teacher's
 # weights at one step, w = 1: what one evaluation gives without distillation, the yardstick);
-# **distilled** (the student, one evaluation). The validation frames are scored too: they chose
+# **distilled** (the student, one evaluation, its pruned starts); **distilled, every start** (the
+# same student from all 20,000 starts: what the pruning costs). The validation frames are scored too: they chose
 # the student's training length and the fast setting.
 #
 # **Claim checked:** the distilled sampler's CD lies within 1 % of the study sampler's, on
@@ -81,6 +86,7 @@ SAMPLERS = {  # name -> reconstruct_frames' arguments, and the network evaluatio
     "fast": ({"steps": 3, "guidance": 1.0}, 3),
     "one step": ({"steps": 1, "guidance": 1.0}, 1),
     "distilled": ({"tag": TAG}, 1),
+    "distilled, every start": ({"tag": TAG, "candidates": 0.0}, 1),
 }
 print(f"study sampler: w = {study.guidance:g}, {study.sample_steps} steps; {bench.machine()}")
 
@@ -164,7 +170,7 @@ for name, (kwargs, evals) in SAMPLERS.items():
     for i in timed_idx:
         frame, prev = methods.model_inputs(ds, int(i), CFG, past=recon.cfg.past_frames)
         c, p = recon.prepare(frame), recon.prepare(prev)
-        setting = recon.sampling.updated(sample_steps=steps, guidance=w)
+        setting = recon.sampling.updated(sample_steps=steps, guidance=w, candidates=kwargs.get("candidates"))
         _, sec = bench.timed(recon.reconstruct, c, p, setting, seeding.torch_generator(SEED, f"distilled/{i}"),
                              points=CFG.data.points_out)
         secs.append(sec)
@@ -174,7 +180,8 @@ for name, (kwargs, evals) in SAMPLERS.items():
 
 # %%
 fig, axes = plt.subplots(1, 3, figsize=(15, 4), layout="constrained")
-colours = {"study": "k", "fast": "tab:blue", "one step": "tab:grey", "distilled": "tab:red"}
+colours = {"study": "k", "fast": "tab:blue", "one step": "tab:grey", "distilled": "tab:red",
+           "distilled, every start": "tab:orange"}
 for ax, fam in zip(axes[:2], FAMILIES):
     for name in SAMPLERS:
         for kind, marker in (("frames", "o"), ("sparse", "s")):

@@ -170,6 +170,7 @@ measured["sampler (distilled, 2 threads)"] = bench.run_isolated("sampler", prese
 measured["sampler (whole ping in)"] = bench.run_isolated("sampler", preset=CFG.preset, seed=SEED,
                                                          repeats=REPEATS["sampler"], steps=int(chosen[0][1]),
                                                          guidance=float(chosen[0][0]), ping=True)
+NO_TARGET = {"sampler (distilled, 2 threads)", "sampler (whole ping in)"}  # no paper number, no target of their own
 terrain_runs = {"terrain": ("blocks", FREE_DEPTH_M), "terrain (OctoMap)": ("octomap", FREE_DEPTH_M),
                 "terrain (OctoMap, full rays)": ("octomap", None), "terrain (no occupancy)": ("none", None)}
 for name, (backend, free_depth) in terrain_runs.items():
@@ -179,7 +180,7 @@ for k in (512, 1024, 2048):
     measured[f"mppi K={k}"] = bench.run_isolated("mppi", preset=CFG.preset, seed=SEED, repeats=REPEATS["mppi"], samples=k)
 for name, b in measured.items():
     module = name.split()[0]
-    beyond = "ping" in name or "threads" in name  # rows with no paper number and no target of their own
+    beyond = name in NO_TARGET
     paper = PAPER[module] if not beyond else (None, None)
     target = ROW_TARGET_MS.get(name, TARGET_MS[module]) if not beyond and not (
         module == "mppi" and b["samples"] < 2048) else None

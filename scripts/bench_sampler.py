@@ -5,6 +5,8 @@
     .venv/bin/python scripts/bench_sampler.py bf16                 # autocast bf16 on the dense parts: time, CD
     .venv/bin/python scripts/bench_sampler.py onepass              # one pass alone vs the cond+uncond batch
     .venv/bin/python scripts/bench_sampler.py merge [--base REV]   # the merge with the measurements: old vs new
+    .venv/bin/python scripts/bench_sampler.py candidates [--tag distilled] [--values 0,2,3,5]
+                                                   # starts per added point: CD and ms on validation frames
 
 Shipped checkpoint ``data/checkpoints/ur_ours_full.pt``, validation frames of the full preset.
 Times are thread CPU time (``time.thread_time``) and wall, medians over interleaved repeats.
@@ -390,13 +392,54 @@ def merge(recon, frames, rev, reps):
     print(f"keep_measured: cpu {o:.1f} -> {n:.1f} ms (x{o / n:.1f}); n = {len(times['old'])}")
 
 
+def candidates(tag: str, values: list[float], reps: int):
+    """The starts the sampler runs (``SamplingConfig.candidates``: that many times the points the
+    merge adds), on every validation frame of both sets, at the checkpoint ``tag``'s own sampler
+    otherwise: mean CD, its paired difference from every start (c = 0) with a 90 % bootstrap
+    interval, relative to c = 0's mean, and the median time of a frame (one thread; ``reps``
+    timed passes of the first 4 frames)."""
+    from studyutils.recon import methods
+    from studyutils.study import seeding, stats
+
+    cfg = config.preset_for(False, 0)
+    for fam in ("ur", "rm"):
+        ds = dsm.build_dataset(cfg, fam, progress=False)
+        recon, _, _ = checkpoint.load_checkpoint(checkpoint.shipped_checkpoint(fam, "ours", cfg.preset, tag))
+        frames = []
+        for i in ds.indices("val"):
+            f, p = methods.model_inputs(ds, int(i), cfg, past=recon.cfg.past_frames)
+            frames.append((int(i), recon.prepare(f), recon.prepare(p)))
+        base = recon.sampling
+        cds, ms, starts = {}, {}, {}
+        for c in values:
+            s = base.updated(candidates=float(c))
+            run = lambda c_, p_, i: recon.reconstruct(c_, p_, s, torch.Generator().manual_seed(i))  # noqa: E731
+            cds[c] = [metrics.chamfer_distance(run(cc, pp, i), ds.gt[i]) for i, cc, pp in frames]
+            starts[c] = float(np.mean([s.starts(len(cc), recon.m) for _, cc, _ in frames]))
+            ms[c] = 1e3 * float(np.median([timed(lambda: run(cc, pp, i))[1] for _ in range(reps)
+                                           for i, cc, pp in frames[:4]]))
+        ref = np.asarray(cds[values[0]])
+        rng = seeding.stream(0, "bench_sampler/candidates")
+        print(f"{fam}: {len(frames)} validation frames, {recon.m} points out, {base.words()} (candidates "
+              f"{values[0]:g} = the reference)")
+        for c in values:
+            diff, lo, hi = stats.paired_bootstrap(cds[c], ref, rng, 2000)
+            mean = float(ref.mean())
+            print(f"  candidates {c:>4g}: {starts[c]:8.0f} starts, CD {np.mean(cds[c]):.4f} m, "
+                  f"{100 * diff / mean:+.2f} % [{100 * lo / mean:+.2f}, {100 * hi / mean:+.2f}], {ms[c]:.0f} ms thread CPU")
+
+
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("what", choices=["profile", "compare", "bf16", "onepass", "merge"])
+    ap.add_argument("what", choices=["profile", "compare", "bf16", "onepass", "merge", "candidates"])
     ap.add_argument("--base", default="HEAD", help="git revision of the old model.py/sparse.py (compare) or gate.py (merge)")
     ap.add_argument("--reps", type=int, default=4)
+    ap.add_argument("--tag", default="distilled", help="candidates: the checkpoint tag")
+    ap.add_argument("--values", default="0,1.5,2,3,5", help="candidates: the values, the reference first")
     a = ap.parse_args()
     torch.set_num_threads(1)
+    if a.what == "candidates":
+        return candidates(a.tag, [float(v) for v in a.values.split(",")], max(1, a.reps // 2))
     ds, recon, frames = setup(4)
     recon.net.eval()
     if a.what == "profile":

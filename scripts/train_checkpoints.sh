@@ -110,7 +110,8 @@ lane_context() {  # the study's Ours (docs/temporal_context.md): Ours (paper) fi
 }
 
 lane_distilled() {  # the distilled samplers (docs/model.md, "The distilled sampler"): the study's Ours at its
-    # study sampler (w = 4, 10 steps) distilled into one step at w = 1; teacher pools of about 270
+    # study sampler (w = 4, 10 steps) distilled into one step at w = 1 from 3 starts per point the merge
+    # adds (distill.STUDENT_SAMPLER); teacher pools of about 270
     # samples per set (UR: one per training frame, RM: two), 25 min of distillation, validated every 250 steps
     for preset in full quick; do
         for fam in ur rm; do

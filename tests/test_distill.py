@@ -32,8 +32,9 @@ def test_one_step_equals_the_solver_at_one_step():
     noise = torch.randn((900, 3), generator=torch.Generator().manual_seed(3))
     solver = recon.generate(cond, prev, recon.sampling.updated(sample_steps=1, guidance=1.0), points=900, noise=noise)
     with torch.no_grad():
-        one = recon.one_step(cond, prev, noise).numpy()
-    assert np.abs(solver - one).max() < 1e-4
+        one, rows = recon.one_step(cond, prev, noise)
+    assert rows is None
+    assert np.abs(solver - one.numpy()).max() < 1e-4
     assert np.abs(solver - recon.generate(cond, prev, recon.sampling.updated(sample_steps=1, guidance=1.0), points=900, noise=-noise)).max() > 1e-2
 
 
@@ -41,10 +42,25 @@ def test_one_step_carries_gradients_to_the_network():
     recon = _recon()
     recon.net.eval()
     cond, prev = recon.prepare(_frame(0)), recon.prepare(_frame(1))
-    out = recon.one_step(cond, prev, torch.randn((600, 3), generator=torch.Generator().manual_seed(1)))
+    out, _ = recon.one_step(cond, prev, torch.randn((600, 3), generator=torch.Generator().manual_seed(1)))
     out.pow(2).sum().backward()
     grads = [p.grad for p in recon.net.parameters() if p.grad is not None]
     assert grads and any(float(g.abs().sum()) > 0 for g in grads)
+
+
+def test_one_step_with_candidates_runs_the_kept_starts_as_the_solver_does():
+    recon = _recon()
+    recon.cfg = replace(recon.cfg, guidance=1.0, sample_steps=1, candidates=2.0)
+    recon.net.eval()   # as at sampling (one_step leaves the mode to its caller)
+    cond, prev = recon.prepare(_frame(0)), recon.prepare(_frame(1))
+    m = 400   # 300 input points: the merge adds 100, so 2 x 100 starts run
+    noise = torch.randn((m, 3), generator=torch.Generator().manual_seed(3))
+    with torch.no_grad():
+        one, rows = recon.one_step(cond, prev, noise)
+    assert recon.sampling.starts(len(cond), m) == 2 * (m - len(cond)) == len(rows) == len(one)
+    solver = recon.generate(cond, prev, recon.sampling, points=m, noise=noise[torch.from_numpy(rows)])
+    assert np.abs(solver - one.numpy()).max() < 1e-4
+    assert recon.reconstruct(cond, prev, recon.sampling, torch.Generator().manual_seed(0), points=m).shape == (m, 3)
 
 
 def test_a_given_start_is_the_generators_draw():
@@ -84,7 +100,8 @@ def test_a_quick_distillation_exports_a_student_that_runs_at_its_own_sampler(qui
     assert out.name == "ur_ours_quick_distilled.pt"
     recon, scfg, payload = load_checkpoint(out)
     assert (scfg.model.sample_steps, scfg.model.guidance) == (1, 1.0)   # the preset's 4 steps, w = 4 do not replace them
-    assert checkpoint_sampler(out) == {"guidance": 1.0, "sample_steps": 1}
+    assert checkpoint_sampler(out) == {"guidance": 1.0, "sample_steps": 1, "candidates": 3.0}
+    assert scfg.model.candidates == 3.0
     side = json.loads(out.with_suffix(".json").read_text())
     teacher_cfg = load_checkpoint(teacher)[1]
     assert side["meta"]["distilled"]["teacher_sampler"] == {"guidance": teacher_cfg.model.guidance,
@@ -97,11 +114,11 @@ def test_a_quick_distillation_exports_a_student_that_runs_at_its_own_sampler(qui
     seen, generate = [], pipeline.Reconstructor.generate
 
     def spy(self, cond, prev=None, sampling=None, *args, **kwargs):
-        seen.append((sampling.sample_steps, sampling.guidance))
+        seen.append((sampling.sample_steps, sampling.guidance, sampling.candidates))
         return generate(self, cond, prev, sampling, *args, **kwargs)
 
     monkeypatch.setattr(paths, "CHECKPOINTS_DIR", tmp_path / "export")
     monkeypatch.setattr(pipeline.Reconstructor, "generate", spy)
     i = int(ds.indices("val")[0])
     (points,) = methods.reconstruct_frames("ours", ds, [i], cfg, tag="distilled", cache=False)
-    assert seen == [(1, 1.0)] and points.shape == (cfg.data.points_out, 3)
+    assert seen == [(1, 1.0, 3.0)] and points.shape == (cfg.data.points_out, 3)

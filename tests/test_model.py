@@ -342,6 +342,41 @@ def test_area_spread_gives_an_isolated_point_more_replicas_and_the_requested_siz
     assert n_sparse > 8 * n_dense                # in proportion to the footprint each stands for
 
 
+def test_pruned_starts_are_the_gap_replicas_of_the_full_spread():
+    from studyutils.recon.gate import spread
+
+    rng = np.random.default_rng(1)
+    dense = np.column_stack([rng.uniform(0, 10, (400, 2)), np.zeros(400)])
+    sparse = np.column_stack([rng.uniform(30, 50, (25, 2)), np.zeros(25)])
+    p = np.concatenate([dense, sparse])
+    full = spread(p, 2000)
+    in_gap = lambda q: q[:, 0] >= 30            # noqa: E731  the sparse block's replicas
+    gap = int(in_gap(full).sum())
+    assert 1000 < gap < 1900                     # most of the 2,000 replicas stand in the gap
+    kept, rows = spread(p, 2000, keep=1900, rows=True)
+    assert kept.shape == (1900, 3) and np.array_equal(kept, full[rows]) and np.all(np.diff(rows) > 0)
+    assert in_gap(kept).sum() == gap             # the dropped 100 are replicas of densely measured points
+    few = spread(p, 2000, keep=500)
+    assert in_gap(few).all()                     # fewer than the gap holds: only gap replicas
+    same, none = spread(p, 2000, keep=2000, rows=True)
+    assert none is None and np.array_equal(same, full)
+    with pytest.raises(ValueError, match="area"):
+        spread(p, 2000, "count", keep=100)
+
+
+def test_candidates_set_the_starts_from_the_points_the_merge_adds():
+    s = config.SamplingConfig(candidates=3.0)
+    assert s.starts(17000, 20000) == 9000 and s.starts(1000, 20000) == 20000 and s.starts(19999, 20000) == 3
+    assert config.SamplingConfig().starts(17000, 20000) == 20000           # 0: every start
+    assert s.updated(merge="none").starts(17000, 20000) == 20000          # no merge: the m points themselves
+    assert "candidates" in s.key() and "candidates" not in config.SamplingConfig().key()
+    for bad in (0.5, -1.0):
+        with pytest.raises(ValueError, match="candidates"):
+            config.SamplingConfig(candidates=bad)
+    with pytest.raises(ValueError, match="area"):
+        config.SamplingConfig(candidates=2.0, start="count")
+
+
 def test_keep_measured_keeps_every_input_point_and_fills_the_largest_gaps():
     from studyutils.recon.gate import fill_indices, keep_measured
 

@@ -58,7 +58,7 @@ def test_a_sampling_setting_is_one_checked_object_resolved_in_one_order():
     assert "surface" not in base.updated(merge="none").key()
     assert base.updated(surface_k=3).key() != base.key()
     for bad in ({"sample_steps": 0}, {"sample_steps": 2.5}, {"guidance": -1.0}, {"start": "x"}, {"merge": "y"},
-                {"surface_k": -1}, {"surface_weight": 1.5}):
+                {"surface_k": -1}, {"surface_weight": 1.5}, {"candidates": 0.5}):
         with pytest.raises(ValueError):
             base.updated(**bad)
         with pytest.raises(ValueError):   # a ModelConfig checks its sampling fields the same way

@@ -16,7 +16,9 @@ teacher takes each start (docs/model.md, "The distilled sampler").
   under ``<cache>/distill/`` per item, so a stopped run resumes.
 * **Loss**: the mean squared distance between the student's one-step points
   (:meth:`~studyutils.recon.pipeline.Reconstructor.one_step`, gradients through it) and the
-  teacher's, point for point. BatchNorm stays in eval mode (the teacher's statistics), as at
+  teacher's, point for point, over the starts the student's sampler runs (its candidates: where
+  the input is dense, only the replicas in the frame's gaps, so the student learns to place
+  them without the others around). BatchNorm stays in eval mode (the teacher's statistics), as at
   sampling.
 * **Loop**: the training loop of :mod:`studyutils.recon.loop` (resumable ``last.pt``, budget,
   validation CD at the student's sampler on validation frames, best weights exported). A
@@ -52,8 +54,11 @@ from studyutils.study.seeding import stream, torch_generator
 
 TAG = "distilled"
 """The checkpoint tag of a distilled student: ``<family>_<variant>_<preset>_distilled.pt``."""
-STUDENT_SAMPLER = {"guidance": 1.0, "sample_steps": 1}
-"""The student's sampler: one DPM-Solver step, the conditional pass alone."""
+STUDENT_SAMPLER = {"guidance": 1.0, "sample_steps": 1, "candidates": 3.0}
+"""The student's sampler: one DPM-Solver step, the conditional pass alone, from three starts per
+point the merge adds (:attr:`~studyutils.study.config.SamplingConfig.candidates`; chosen on
+validation frames of both sets, ``scripts/bench_sampler.py candidates``: docs/model.md, "The
+distilled sampler")."""
 STUDENT_TRAIN = {"lr": 1e-4, "lr_floor": 1e-5, "max_minutes": 30.0, "validate_every_steps": 250,
                  "checkpoint_every_steps": 50, "patience": 3}
 """The distillation's optimisation (the rest of ``cfg.train`` is the teacher's): a tenth of the
@@ -149,9 +154,10 @@ def distil(teacher: Path, family: str, draws: int = 2, out_dir: Path | None = No
                 cache[k] = {key: z[key] for key in z.files}
         item = cache[k]
         net.eval()   # the teacher's BatchNorm statistics, as at sampling
-        x0 = student.one_step(item["cond"].astype(np.float64), item["prev"].astype(np.float64),
-                              torch.as_tensor(item["noise"]))
-        return torch.mean(torch.sum((x0 - torch.as_tensor(item["target"])) ** 2, dim=1))
+        x0, rows = student.one_step(item["cond"].astype(np.float64), item["prev"].astype(np.float64),
+                                    torch.as_tensor(item["noise"]))
+        target = item["target"] if rows is None else item["target"][rows]
+        return torch.mean(torch.sum((x0 - torch.as_tensor(target)) ** 2, dim=1))
 
     started = init_meta(teacher)
     distilled = {"teacher": started, "teacher_sampler": {"guidance": tcfg.model.guidance,

@@ -48,7 +48,8 @@ def footprint_weights(points: np.ndarray, k: int = 8) -> np.ndarray:
     return a / total if total > 0 else np.full(len(p), 1.0 / len(p))
 
 
-def spread(points: np.ndarray, m: int, weighting: str = "area", k: int = 8) -> np.ndarray:
+def spread(points: np.ndarray, m: int, weighting: str = "area", k: int = 8, keep: int | None = None,
+           rows: bool = False):
     """``m`` starting points spread evenly over a frame's points (K, 3) -> (m, 3).
 
     The local diffusion starts from replicas of the input (eq. 3). Deterministic: the same frame
@@ -63,21 +64,36 @@ def spread(points: np.ndarray, m: int, weighting: str = "area", k: int = 8) -> n
     * ``"count"`` (the first release): each of the K points is replicated ``m // K`` times and
       the remaining ``m % K`` replicas go to a farthest-point sample (open3d); for ``m < K`` the
       farthest-point sample of ``m`` points.
+
+    ``keep`` (area only; :attr:`~studyutils.study.config.SamplingConfig.candidates`): of the m
+    replicas, the ``keep`` whose points have the largest footprint shares (ties by row), in row
+    order: the starts in the frame's gaps, where the merge takes its generated points; the
+    replicas of densely measured points, which it rarely takes, are not run. ``rows``: return
+    ``(starts, kept rows)`` (rows into the m replicas; None for all of them).
     """
     p = np.asarray(points, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3 or len(p) == 0:
         raise ValueError(f"spread needs a non-empty (K, 3) cloud, got shape {p.shape}")
     if m < 1:
         raise ValueError(f"the output size must be at least 1, got {m}")
+    if weighting not in ("area", "count"):
+        raise ValueError(f"unknown start weighting {weighting!r}; choose 'area' or 'count'")
+    kept = None
     if weighting == "area":
         w = footprint_weights(p, k) * m
         n = np.floor(w).astype(np.int64)
         n[np.argsort(-(w - n), kind="stable")[: m - int(n.sum())]] += 1
-        return np.repeat(p, n, axis=0)
-    if weighting != "count":
-        raise ValueError(f"unknown start weighting {weighting!r}; choose 'area' or 'count'")
-    return np.concatenate([np.repeat(p, m // len(p), axis=0), farthest_points(p, m % len(p))]) \
-        if m >= len(p) else farthest_points(p, m)
+        src = np.repeat(np.arange(len(p)), n)
+        if keep is not None and keep < m:
+            kept = np.sort(np.argsort(-w[src], kind="stable")[:max(int(keep), 1)])
+            src = src[kept]
+        out = p[src]
+    elif keep is not None and keep < m:
+        raise ValueError("pruned starts (keep < m) need the 'area' weighting")
+    else:
+        out = np.concatenate([np.repeat(p, m // len(p), axis=0), farthest_points(p, m % len(p))]) \
+            if m >= len(p) else farthest_points(p, m)
+    return (out, kept) if rows else out
 
 
 def farthest_points(points: np.ndarray, n: int) -> np.ndarray:

@@ -198,14 +198,14 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
                        cache: bool = True, tag: str = "", density=None, start: str | None = None,
                        merge: str | None = None, ablate: tuple = (), past: int | None = None,
                        control: str = "past", holes: str | None = None,
-                       sampling: SamplingConfig | None = None) -> list[np.ndarray]:
+                       sampling: SamplingConfig | None = None, candidates: float | None = None) -> list[np.ndarray]:
     """Reconstructions of frames ``indices`` of dataset ``ds`` by ``method``: list of (rN, 3).
 
     ``tag`` picks a diffusion checkpoint trained with overridden settings (e.g. ``sweep_depth2``);
     the sampling setting is :func:`sampling_for`'s: ``sampling`` (default the preset's, or the
-    steps and guidance a distilled checkpoint fixes, e.g. ``tag="distilled"``) with ``steps``,
-    ``guidance``, ``start`` and ``merge`` on top where given; it applies to the diffusion methods
-    only (``start`` also to ``x_t``);
+    steps, guidance and candidates a distilled checkpoint fixes, e.g. ``tag="distilled"``) with
+    ``steps``, ``guidance``, ``start``, ``merge`` and ``candidates`` on top where given; it applies
+    to the diffusion methods only (``start`` also to ``x_t``);
     ``density`` picks the input (module doc). The output has r x N points whatever the input
     size (``raw`` returns the input itself). ``ablate`` (diffusion methods): attention modules of
     :data:`ATTENTIONS` switched off in the trained model at test time (the module skipped: its
@@ -225,7 +225,7 @@ def reconstruct_frames(method: str, ds, indices, cfg: StudyConfig, train_family:
     indices = [int(i) for i in indices]
     ckpt = checkpoint_path(method, cfg, train_family, tag)
     sampling = sampling_for(method, cfg, train_family, tag, sampling, sample_steps=steps, guidance=guidance,
-                            start=start, merge=merge)
+                            start=start, merge=merge, candidates=candidates)
     if tag and method not in DIFFUSION:
         raise ValueError(f"tag {tag!r} applies to the diffusion methods only, not {method!r}")
     ablate = tuple(sorted(set(ablate)))

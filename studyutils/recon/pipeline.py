@@ -127,30 +127,40 @@ class Reconstructor:
                  generator: torch.Generator | None = None, callback=None, points: int | None = None,
                  noise: torch.Tensor | None = None) -> np.ndarray:
         """The reverse process alone: (points, 3) generated points of one prepared frame ``cond``
-        (``sampling``'s guidance, steps and start; its merge is :meth:`reconstruct`'s).
+        (``sampling``'s guidance, steps and start; its merge is :meth:`reconstruct`'s). With
+        ``sampling.candidates`` (and a merge) only :meth:`SamplingConfig.starts` of the ``points``
+        replicas are run, and that many points come back: the merge's candidates.
 
-        ``noise``: the unit normal draw (points, 3) the local process starts from (default: drawn
-        from ``generator``)."""
+        ``noise``: the unit normal draw (one row per start) the local process starts from
+        (default: drawn from ``generator``)."""
         s = self._sampling(sampling)
         m = int(points or self.m)
-        x_init, eps_fn, finish = self._reverse_process(cond, prev, s.guidance, m, s.start)
+        x_init, eps_fn, finish, _ = self._reverse_process(cond, prev, s.guidance, m, s.start,
+                                                          keep=s.starts(len(cond), m))
         return finish(self.process.sample(eps_fn, x_init, s.sample_steps, generator, callback, noise))
 
-    def one_step(self, cond: np.ndarray, prev: np.ndarray | None, noise: torch.Tensor) -> torch.Tensor:
-        """The one-evaluation sampler of a local variant, with gradients: (P, 3) points, P = len(noise).
+    def one_step(self, cond: np.ndarray, prev: np.ndarray | None,
+                 noise: torch.Tensor) -> tuple[torch.Tensor, np.ndarray | None]:
+        """The one-evaluation sampler of a local variant, with gradients: ``(points, rows)``, the
+        points (P', 3) of the starts that :attr:`sampling`'s candidates keep of P = len(noise)
+        replicas, and their rows (None: all P).
 
-        Equal to ``generate(cond, prev, sampling.updated(sample_steps=1, guidance=1), noise=noise)``
-        (a test checks); the distilled sampler (:mod:`studyutils.recon.distill`) is trained through
-        it. The network's mode is the caller's."""
+        ``points`` equals ``generate(cond, prev, sampling.updated(sample_steps=1, guidance=1),
+        noise=noise[rows], points=P)`` (a test checks); the distilled sampler
+        (:mod:`studyutils.recon.distill`) is trained through it. The network's mode is the caller's."""
         if self.is_global:   # refused before the network runs
             self.process.one_step(None, None, noise)
-        x_init, eps_fn, _ = self._reverse_process(cond, prev, 1.0, len(noise), self.sampling.start, set_eval=False)
-        return self.process.one_step(eps_fn, x_init, noise)
+        s = self.sampling
+        x_init, eps_fn, _, rows = self._reverse_process(cond, prev, 1.0, len(noise), s.start, set_eval=False,
+                                                        keep=s.starts(len(cond), len(noise)))
+        return self.process.one_step(eps_fn, x_init, noise if rows is None else noise[torch.from_numpy(rows)]), rows
 
-    def _reverse_process(self, cond, prev, w: float, m: int, start: str, set_eval: bool = True):
-        """What every pass of the reverse process shares: ``(x_init, eps_fn, finish)``.
+    def _reverse_process(self, cond, prev, w: float, m: int, start: str, set_eval: bool = True,
+                         keep: int | None = None):
+        """What every pass of the reverse process shares: ``(x_init, eps_fn, finish, rows)``.
 
-        ``x_init`` (m, 3) the replicas the local process starts from; ``eps_fn(x, t)`` the guided
+        ``x_init`` (m', 3) the replicas the local process starts from (``keep`` of the m, rows
+        ``rows`` of them: :func:`~studyutils.recon.gate.spread`); ``eps_fn(x, t)`` the guided
         noise prediction (the conditional and unconditional passes in one batch, the condition
         branch computed once on one grid); ``finish(x)`` the sampler's output as float64 metres."""
         if set_eval:
@@ -163,7 +173,9 @@ class Reconstructor:
         items = [False] if w == 1.0 else [False, True]        # the cond and uncond passes in one batch
         c, cb, p, pb = self._inputs([cond_in] * len(items), None if prev_in is None else [prev_in] * len(items))
         drop = torch.tensor(items)
-        x_init = _tensor(spread(cond_in, m, start))
+        x_init, rows = spread(cond_in, m, start, keep=keep, rows=True)
+        x_init = _tensor(x_init)
+        m = len(x_init)
         # one grid for the whole reverse process: the condition branch is computed once. The
         # origin lies two coarse voxels (16 voxels) below every input point; the noisy points
         # stay within a few sigma (<= 1 m local, ~4 normalised units for PUDM) of it.
@@ -184,7 +196,7 @@ class Reconstructor:
                 return eps
             return diffusion.guided(eps[:m], eps[m:], w)
 
-        return x_init, eps_fn, finish
+        return x_init, eps_fn, finish, rows
 
     # ------------------------------------------------------------------------------ teaching
     def noised(self, gt: np.ndarray, t: int, generator: torch.Generator | None = None) -> np.ndarray:

@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 from dataclasses import dataclass, field, fields, is_dataclass, replace
 from typing import Any
 
@@ -92,6 +93,12 @@ class SamplingConfig:
     nearest gated points; 0 = the generated depth as it is."""
     surface_weight: float = 0.75
     """The plane's weight in that blend, in [0, 1]."""
+    candidates: float = 0.0
+    """With a merge, how many starts the reverse process runs: ``candidates`` times the points the
+    merge adds (m - K for K gated input points), at most m; the replicas of the input points with
+    the largest footprint shares (:func:`studyutils.recon.gate.spread`, ``keep``), those in the
+    frame's gaps. 0 (the presets) = all m replicas. The distilled sampler's (3) was chosen on
+    validation frames (docs/model.md, "The distilled sampler")."""
 
     def __post_init__(self):
         if not self.guidance >= 0:
@@ -104,6 +111,18 @@ class SamplingConfig:
         _check_count("surface_k", self.surface_k, 0)
         if not 0.0 <= self.surface_weight <= 1.0:
             raise ValueError(f"surface_weight must lie in [0, 1], got {self.surface_weight!r}")
+        if not (self.candidates == 0 or self.candidates >= 1):
+            raise ValueError(f"candidates must be 0 (every start) or at least 1, got {self.candidates!r}")
+        if self.candidates and self.start != "area":
+            raise ValueError("candidates (pruned starts) need the 'area' start")
+
+    def starts(self, measured: int, m: int) -> int:
+        """How many of the m replicas the reverse process starts from, for ``measured`` gated input
+        points: m, or with ``candidates`` and a merge ``ceil(candidates * (m - measured))``, at most
+        m and at least 1 (the merge never needs more generated points than that)."""
+        if not self.candidates or self.merge == "none":
+            return int(m)
+        return int(min(m, max(1, math.ceil(self.candidates * (m - measured)))))
 
     @classmethod
     def of(cls, model) -> "SamplingConfig":
@@ -131,11 +150,14 @@ class SamplingConfig:
                "keep": self.merge}
         if self.merge != "none":
             out["surface"] = [int(self.surface_k), float(self.surface_weight)]
+            if self.candidates:
+                out["candidates"] = float(self.candidates)
         return out
 
     def words(self) -> str:
         """The setting in words, e.g. ``guidance 4, 10 solver steps``."""
-        return f"guidance {self.guidance:g}, {self.sample_steps} solver step{'s' if self.sample_steps != 1 else ''}"
+        out = f"guidance {self.guidance:g}, {self.sample_steps} solver step{'s' if self.sample_steps != 1 else ''}"
+        return out + (f", {self.candidates:g}x the added points as starts" if self.candidates else "")
 
 
 SAMPLING_FIELDS = tuple(f.name for f in fields(SamplingConfig))
@@ -189,6 +211,7 @@ class ModelConfig:
     merge: str = SamplingConfig.merge
     surface_k: int = SamplingConfig.surface_k
     surface_weight: float = SamplingConfig.surface_weight
+    candidates: float = SamplingConfig.candidates
     gate_m: float = 1.0
     """Input outlier gate: drop points whose depth is farther than this from the median of their
     16 horizontal neighbours (docs/model.md, "Outlier gate")."""
