@@ -26,7 +26,8 @@
 #
 # **Rows** (the study's Ours, 4 past frames in its condition, on each set's test frames, at the
 # dataset's 4,000 returns and thinned to 1,000; and, as a diagnostic, the generated points
-# alone, before the merge with the measurements that the study's output applies): the **study** sampler (the teacher); **fast**
+# alone, before the merge with the measurements that the study's output applies, from every
+# start, as there is no merge to choose among them): the **study** sampler (the teacher); **fast**
 # (w = 1, 3 steps: the command line's default, 3 evaluations); **one step** (the teacher's
 # weights at one step, w = 1: what one evaluation gives without distillation, the yardstick);
 # **distilled** (the student, one evaluation, its pruned starts); **distilled, every start** (the

@@ -204,7 +204,7 @@ distilled_loop_2t_ms = measured["sampler (distilled, 2 threads)"]["median_ms"] +
 same_points = measured["sampler (distilled)"]["points_sha256"] == measured["sampler (distilled, 2 threads)"]["points_sha256"]
 rows.append(["loop: sampler + terrain + mppi K=512", "-", f"<= {TARGET_MS['loop']:g}", f"{loop_ms:.0f}", "-",
              "yes" if loop_ms <= TARGET_MS["loop"] else "NO", "-", "-"])
-for label, ms in (("loop: distilled sampler + terrain + mppi K=2048", distilled_loop_ms),
+for label, ms in (("loop: distilled + terrain + mppi K=2048", distilled_loop_ms),
                   ("loop: the same, sampler on 2 threads", distilled_loop_2t_ms)):
     rows.append([label, "-", f"<= {ROW_TARGET_MS['loop (distilled)']:g}", f"{ms:.0f}", "-",
                  "yes" if ms <= ROW_TARGET_MS["loop (distilled)"] else "NO", "-", "-"])
