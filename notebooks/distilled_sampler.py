@@ -37,8 +37,8 @@
 # **Claim checked:** the distilled sampler's CD lies within 1 % of the study sampler's, on
 # validation and on test frames, on both sets: the upper end of the paired 90 % interval of
 # (CD distilled - CD study) / mean CD study is at most +1 % (a non-inferiority margin fixed
-# before the run). Its time per frame is measured here on one core and, in its own process,
-# in `tab4_runtime`.
+# before the run). Its time per frame is measured in `tab4_runtime` (each setting in its own
+# process, on an idle machine); the times here place the samplers on the plot's time axis.
 #
 # **Deviations:** not in the paper. One-step distillation on a fixed pool of teacher pairs
 # (Luhman & Luhman 2021), not progressive or consistency distillation: the pool is computed
@@ -157,21 +157,27 @@ for k, v in paired.items():
 # Each sampler on `TIMED_FRAMES` URTerrain-like validation frames (4,000 returns and their past
 # frames), uncached, in this process (one thread, as every notebook run): median wall time of one
 # reconstruction (condition encoder, the network evaluations, the merge with the measurements).
-# `tab4_runtime` measures the distilled sampler again in its own process, beside the paper's
-# RTX 4090 numbers.
+# These times place the samplers on the plot's time axis; no claim rests on them. In `make
+# figures` another notebook may run on the second core beside this one, so they can read up to a
+# few tens of percent slower than on an idle machine. The time claim is `tab4_runtime`'s, which
+# measures the distilled sampler on an idle machine, each setting in its own process, beside the
+# paper's RTX 4090 numbers.
 
 # %%
 ds = dsm.build_dataset(CFG, "ur", progress=False)
 timed_idx = methods.validation_frames(ds, TIMED_FRAMES)
 timing = {}
 for name, (kwargs, evals) in SAMPLERS.items():
-    recon, _, _ = checkpoint.load_checkpoint(methods.checkpoint_path("ours", CFG, "ur", kwargs.get("tag", "")))
-    steps, w = kwargs.get("steps", recon.cfg.sample_steps), kwargs.get("guidance", recon.cfg.guidance)
+    tag = kwargs.get("tag", "")
+    recon, _, _ = checkpoint.load_checkpoint(methods.checkpoint_path("ours", CFG, "ur", tag))
+    # the setting the scoring cells above ran (reconstruct_frames resolves it the same way)
+    setting = methods.sampling_for("ours", CFG, "ur", tag, sample_steps=kwargs.get("steps"),
+                                   guidance=kwargs.get("guidance"), candidates=kwargs.get("candidates"))
+    steps, w = setting.sample_steps, setting.guidance
     secs = []
     for i in timed_idx:
         frame, prev = methods.model_inputs(ds, int(i), CFG, past=recon.cfg.past_frames)
         c, p = recon.prepare(frame), recon.prepare(prev)
-        setting = recon.sampling.updated(sample_steps=steps, guidance=w, candidates=kwargs.get("candidates"))
         _, sec = bench.timed(recon.reconstruct, c, p, setting, seeding.torch_generator(SEED, f"distilled/{i}"),
                              points=CFG.data.points_out)
         secs.append(sec)

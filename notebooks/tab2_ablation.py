@@ -23,7 +23,9 @@
 # **Deviations from the paper:** CPU sizes (N = 4,000 in, 20,000 out; widths 16-128). Ours and
 # LiDiff are trained for the same wall time on one core each; Ours-S and Ours-T for the same
 # number of steps as Ours (every model's steps are listed below; `scripts/train_checkpoints.sh`
-# holds the runs). A model without a checkpoint at this preset reads "not run" and the claims that
+# holds the runs). The study's Ours is fine-tuned from Ours (paper) with its past frames in the
+# condition; its steps read "start + own", and its own run keeps the step that scored best on
+# validation, which may be step 0: the paper model's weights, used with 4 past frames. A model without a checkpoint at this preset reads "not run" and the claims that
 # need it "not checked". Spatial attention is added to LiDiff's fusion rather than replacing it
 # (`studyutils/recon/model.py`). A paired comparison per frame is shown because the models see the
 # same test frames.
@@ -87,7 +89,14 @@ for m in ORDER + STUDY:
         continue
     info = checkpoint.checkpoint_meta(checkpoint.shipped_checkpoint("ur", m, CFG.preset))
     ckpts[m] = {k: info[k] for k in ("file", "steps", "train_min")}
-    print(f"{methods.LABELS[m]:8s} {info['file']:22s} {info['steps']:5d} steps  {info['train_min']:5.1f} min")
+    init = info.get("init") or {}
+    # a fine-tuned model counts its start's steps too: the exported step of its own run can be 0
+    # (its run never beat its starting weights on validation), which is not an untrained model
+    ckpts[m]["steps_text"] = (f"{init['steps']} + {info['steps']}" if init.get("steps") is not None
+                              else str(info["steps"]))
+    print(f"{methods.LABELS[m]:8s} {info['file']:22s} {info['steps']:5d} steps  {info['train_min']:5.1f} min"
+          + (f"  (fine-tuned from {init['file']}, {init['steps']} steps; exported step {info['steps']} "
+             f"of its {info.get('run_steps', '?')}-step run)" if init.get("steps") is not None else ""))
 
 # %% [markdown]
 # ## Evaluate on every URTerrain-like test frame
@@ -102,7 +111,7 @@ for m in ORDER + STUDY:
         continue
     r = results[m]
     rows.append([methods.LABELS[m] + (" + 4 past" if m in STUDY else ""), f"{p[0]}", f"{r['cd_mean']:.4f}", f"{p[1]}",
-                 f"{r['cd_std']:.4f}", f"{p[2]}", f"{r['fscore_mean']:.4f}", str(ckpts[m]["steps"])])
+                 f"{r['cd_std']:.4f}", f"{p[2]}", f"{r['fscore_mean']:.4f}", ckpts[m]["steps_text"]])
 header = ["method", "CD mean paper", "CD mean ours", "CD std paper", "CD std ours", "FS paper", "FS ours", "train steps"]
 fig = plots.table_figure(rows, header, title=f"Table II, URTerrain-like ({CFG.preset} preset; CD = eq. 11, m)\n"
                          "orderings, not absolute values, compare with the paper (own simulation)", col_width=1.35)

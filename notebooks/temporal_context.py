@@ -28,7 +28,8 @@
 # **Rows.** GP and single-frame LiDiff; the **oracle**: the same trained LiDiff, and GP, fed the
 # union of the current frame and its k past frames (moved into the current frame's coordinates
 # by the odometry, cropped to its footprint; k = 1, 2, 4), which says how much the past frames
-# can give; **Ours (paper)**: the paper's model, temporal attention on X_{i-1} at the bottleneck
+# can give (GP fits its hyper-parameters on 4,000 of a larger union's returns and conditions on
+# all of them: `docs/decisions.md`); **Ours (paper)**: the paper's model, temporal attention on X_{i-1} at the bottleneck
 # (`ours_paper`); **Ours**, the study's model: the same network trained with k ~ U{0..4} past
 # frames in its condition (`model.past_frames = 4`, `data/checkpoints/<set>_ours_<preset>.pt`,
 # fine-tuned from Ours (paper)), so that past

@@ -41,6 +41,29 @@ def test_gp_recovers_a_smooth_surface():
     assert np.sqrt(np.mean((out[:, 2] - truth) ** 2)) < 0.1
 
 
+def _rmse(out):
+    truth = 50 + 0.05 * out[:, 0] + np.sin(out[:, 1] / 6)
+    return float(np.sqrt(np.mean((out[:, 2] - truth) ** 2)))
+
+
+def test_gp_fit_subset_leaves_small_frames_alone_and_conditions_on_every_return():
+    rng = np.random.default_rng(2)
+    f = _frame(rng, 400)
+    kw = {"n_inducing": 60, "iterations": 60}
+    full = baselines.gp_reconstruction(f, 500, np.random.default_rng(3), fit_points=0, **kw)
+    # a frame no larger than fit_points takes the very same path (no extra draw)
+    assert np.array_equal(full, baselines.gp_reconstruction(f, 500, np.random.default_rng(3), fit_points=400, **kw))
+    # noisy returns: the hyper-parameters from 100 of them, the posterior on all 400, is about as
+    # good as the full fit and clearly better than a GP that sees only 100 returns
+    f[:, 2] += np.random.default_rng(5).normal(0, 0.2, len(f))
+    full = _rmse(baselines.gp_reconstruction(f, 500, np.random.default_rng(3), fit_points=0, **kw))
+    subset_fit = _rmse(baselines.gp_reconstruction(f, 500, np.random.default_rng(3), fit_points=100, **kw))
+    only_100 = min(_rmse(baselines.gp_reconstruction(f[np.random.default_rng(9 + s).choice(len(f), 100, replace=False)],
+                                                     500, np.random.default_rng(3), fit_points=0, **kw))
+                   for s in range(3))
+    assert subset_fit < 1.2 * full and subset_fit < 0.8 * only_100, (full, subset_fit, only_100)
+
+
 def test_gate_removes_range_outliers_and_keeps_the_seabed():
     rng = np.random.default_rng(4)
     f = _frame(rng, 400)

@@ -12,7 +12,12 @@ every method) and returns ``n_out`` = r x N points in the same coordinates.
 * **GP**: a sparse GP regression of depth z over (x, y) (gpytorch SGPR: an RBF kernel with
   ``InducingPointKernel``, M inducing points initialised on a random subset), hyper-parameters fit
   by Adam on the exact marginal likelihood of the SGPR model, predicted at ``n_out`` positions
-  drawn uniformly over the frame's footprint (its convex hull in x, y).
+  drawn uniformly over the frame's footprint (its convex hull in x, y). A frame of more than
+  ``fit_points`` returns (the union of a frame and its past frames, up to 17,000) fits the
+  hyper-parameters on ``fit_points`` of them drawn at random; the posterior conditions on every
+  return. The fit's cost grows with the returns, and at these sizes a random 4,000 of one patch
+  of seabed fix its length scale and noise as well as all of them (``scripts/bench_gp.py``,
+  docs/decisions.md).
 """
 
 from __future__ import annotations
@@ -61,9 +66,15 @@ def footprint_samples(points, n: int, rng: np.random.Generator) -> np.ndarray:
     return np.concatenate(out)[:n]
 
 
+GP_FIT_POINTS = 4000
+"""The most returns the GP's hyper-parameter fit uses (a random subset of larger frames; 0: all)."""
+
+
 def gp_reconstruction(points, n_out: int, rng: np.random.Generator, n_inducing: int = 200,
-                      iterations: int = 60, lr: float = 0.1) -> np.ndarray:
-    """GP baseline: sparse GP of z over (x, y), predicted over the footprint; (n_out, 3)."""
+                      iterations: int = 60, lr: float = 0.1, fit_points: int = GP_FIT_POINTS) -> np.ndarray:
+    """GP baseline: sparse GP of z over (x, y), predicted over the footprint; (n_out, 3).
+    ``fit_points``: the hyper-parameters are fit on at most that many of the returns (drawn
+    from ``rng`` only when the frame has more; 0 = all); the prediction uses them all."""
     import gpytorch
     import torch
 
@@ -75,6 +86,9 @@ def gp_reconstruction(points, n_out: int, rng: np.random.Generator, n_inducing: 
     train_y = torch.as_tensor((p[:, 2] - mz) / sz, dtype=torch.float64)
     inducing = train_x[torch.as_tensor(rng.choice(len(p), min(n_inducing, len(p)), replace=False))].clone()
     torch.manual_seed(int(rng.integers(2**31)))
+    fit = slice(None)
+    if fit_points and len(p) > fit_points:
+        fit = torch.as_tensor(np.sort(rng.choice(len(p), fit_points, replace=False)))
 
     class SGPR(gpytorch.models.ExactGP):
         def __init__(self, x, y, likelihood):
@@ -87,16 +101,18 @@ def gp_reconstruction(points, n_out: int, rng: np.random.Generator, n_inducing: 
             return gpytorch.distributions.MultivariateNormal(self.mean(x), self.covar(x))
 
     likelihood = gpytorch.likelihoods.GaussianLikelihood().double()
-    model = SGPR(train_x, train_y, likelihood).double()
+    model = SGPR(train_x[fit], train_y[fit], likelihood).double()
     model.train()
     likelihood.train()
     opt = torch.optim.Adam(model.parameters(), lr=lr)
     mll = gpytorch.mlls.ExactMarginalLogLikelihood(likelihood, model)
     for _ in range(iterations):
         opt.zero_grad()
-        loss = -mll(model(train_x), train_y)
+        loss = -mll(model(train_x[fit]), train_y[fit])
         loss.backward()
         opt.step()
+    if isinstance(fit, torch.Tensor):  # the posterior conditions on every return
+        model.set_train_data(train_x, train_y, strict=False)
     model.eval()
     likelihood.eval()
     with torch.no_grad(), gpytorch.settings.fast_pred_var(), gpytorch.settings.skip_posterior_variances():

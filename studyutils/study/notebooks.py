@@ -109,7 +109,7 @@ AFTER = {
 }
 """Notebook -> the notebooks it waits for in a parallel run (when both are in the run)."""
 
-ALONE = ("tab4_runtime", "closed_loop", "closed_loop_missions", "distilled_sampler")
+ALONE = ("tab4_runtime", "closed_loop", "closed_loop_missions")
 """The notebooks whose numbers are timings: in a parallel run nothing runs beside them."""
 
 COST_HINT_S = {

@@ -36,19 +36,27 @@ def hillshade(ax, heights: np.ndarray, resolution_m: tuple[float, float], cmap: 
     return ax
 
 
+CHAR_IN = 0.075
+"""Inches a character of a table cell takes at the tables' 9 pt (a generous mean, so text fits)."""
+
+
 def table_figure(rows: list[list], header: list[str], title: str | None = None, col_width: float = 1.6):
     """A matplotlib figure holding a table (for tables saved as PNG beside their JSON).
 
-    The first column (the row labels) gets twice the width of the others.
+    Each column is ``col_width`` inches wide (the first, the row labels, twice that), or wider
+    where its longest cell or header needs it, so that no text is cut.
     """
     import matplotlib.pyplot as plt
 
     n = len(header)
-    fig, ax = plt.subplots(figsize=(max(6.0, col_width * (n + 1)), 0.3 * (len(rows) + 1) + 0.4))
-    ax.axis("off")
     cells = [[f"{v:.4g}" if isinstance(v, float) else str(v) for v in row] for row in rows]
-    widths = [2.0 / (n + 1)] + [1.0 / (n + 1)] * (n - 1)
-    table = ax.table(cellText=cells, colLabels=header, loc="center", cellLoc="center", colWidths=widths)
+    longest = [max(len(str(h)), *(len(r[j]) for r in cells)) if cells else len(str(h)) for j, h in enumerate(header)]
+    inches = [max((2.0 if j == 0 else 1.0) * col_width, CHAR_IN * c + 0.25) for j, c in enumerate(longest)]
+    total = sum(inches)
+    fig, ax = plt.subplots(figsize=(max(6.0, total + 0.4), 0.3 * (len(rows) + 1) + 0.4))
+    ax.axis("off")
+    table = ax.table(cellText=cells, colLabels=header, loc="center", cellLoc="center",
+                     colWidths=[w / total for w in inches])
     table.auto_set_font_size(False)
     table.set_fontsize(9)
     table.scale(1.0, 1.25)
