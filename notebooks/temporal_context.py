@@ -150,7 +150,7 @@ for r, f in enumerate(FAMILIES):
             ax.plot(DENSITIES, [mean(results[f][f"density_{d}"][key]["cd_m"]) for d in DENSITIES], style,
                     label=Row(method, k, tag=tag).label(LABELS))
     ax.set(xscale="log", xticks=DENSITIES, xticklabels=[str(d) for d in DENSITIES], xlabel="returns per frame",
-           ylabel="test CD (m)", title=f"{FAMILIES[f]}: CD against density (dashed: no past frames)")
+           ylabel="test CD (m)", title=f"{FAMILIES[f]}: CD against density\n(dashed: no past frames)")
     ax.minorticks_off()
     ax.legend(fontsize=7)
     ax = axes[r, 2]
@@ -160,7 +160,7 @@ for r, f in enumerate(FAMILIES):
         ax.barh(np.arange(len(hrows)) + 0.4 * j, [mean(res[row.name]["hole_cd_m"]) for row in hrows], 0.4,
                 label=f"{h} {context.HOLES[h]} deg")
     ax.set(yticks=np.arange(len(hrows)) + 0.2, yticklabels=[row.label(LABELS) for row in hrows],
-           xlabel="hole-region CD (m)", title=f"{FAMILIES[f]}: beam sectors missing from the current frame")
+           xlabel="hole-region CD (m)", title=f"{FAMILIES[f]}: beam sectors missing\nfrom the current frame")
     ax.invert_yaxis()
     ax.legend(fontsize=7)
 figures.save_figure(fig, "temporal_context", {"frames": {f: [int(i) for i in test[f]] for f in FAMILIES},
