@@ -53,10 +53,12 @@
 # **Outputs:** `temporal_context.png` (CD and hole-region CD against k and against density),
 # `temporal_context_table.png`, `temporal_context.json`, `temporal_context_claims.json`.
 #
-# **Runtime:** quick about 1 min (2 test frames per set); full about an hour on one core the
-# first time (90 rows of 14 + 11 test frames; GP on 4 past frames at 4,000 returns is the
-# slowest, about 20 s a frame; `scripts/warm_context.py` fills one survey's cache per core), about
-# 3 min afterwards (cached reconstructions).
+# **Runtime:** quick about 1 min (2 test frames per set); full about 75 min on one core the
+# first time (90 rows of 14 + 11 test frames; the diffusion models on the 17,000-point conditions
+# of 4 past frames at 4,000 returns are the slowest rows, about 6 s a frame;
+# `scripts/warm_context.py` fills one survey's cache per core: 42 min for URTerrain-like and
+# 29 min for RMTerrain-like, side by side on 2 cores), about 3 min afterwards (cached
+# reconstructions).
 
 # %% tags=["parameters"]
 QUICK: bool = False
