@@ -25,8 +25,8 @@
 # number of steps as Ours (every model's steps are listed below; `scripts/train_checkpoints.sh`
 # holds the runs). The study's Ours is fine-tuned from Ours (paper) with its past frames in the
 # condition; its steps read "start + own", and its own run keeps the step that scored best on
-# validation, which may be step 0: the paper model's weights, used with 4 past frames. A model without a checkpoint at this preset reads "not run" and the claims that
-# need it "not checked". Spatial attention is added to LiDiff's fusion rather than replacing it
+# validation, which may be step 0: the paper model's weights, used with 4 past frames. A model
+# without a checkpoint at this preset reads "not run" and the claims that need it "not checked". Spatial attention is added to LiDiff's fusion rather than replacing it
 # (`studyutils/recon/model.py`). A paired comparison per frame is shown because the models see the
 # same test frames.
 #
@@ -92,11 +92,11 @@ for m in ORDER + STUDY:
     init = info.get("init") or {}
     # a fine-tuned model counts its start's steps too: the exported step of its own run can be 0
     # (its run never beat its starting weights on validation), which is not an untrained model
-    ckpts[m]["steps_text"] = (f"{init['steps']} + {info['steps']}" if init.get("steps") is not None
-                              else str(info["steps"]))
+    fine_tuned = init.get("steps") is not None
+    ckpts[m]["steps_text"] = f"{init['steps']} + {info['steps']}" if fine_tuned else str(info["steps"])
     print(f"{methods.LABELS[m]:8s} {info['file']:22s} {info['steps']:5d} steps  {info['train_min']:5.1f} min"
           + (f"  (fine-tuned from {init['file']}, {init['steps']} steps; exported step {info['steps']} "
-             f"of its {info.get('run_steps', '?')}-step run)" if init.get("steps") is not None else ""))
+             f"of its {info.get('run_steps', '?')}-step run)" if fine_tuned else ""))
 
 # %% [markdown]
 # ## Evaluate on every URTerrain-like test frame

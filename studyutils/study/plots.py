@@ -48,9 +48,8 @@ def table_figure(rows: list[list], header: list[str], title: str | None = None, 
     """
     import matplotlib.pyplot as plt
 
-    n = len(header)
     cells = [[f"{v:.4g}" if isinstance(v, float) else str(v) for v in row] for row in rows]
-    longest = [max(len(str(h)), *(len(r[j]) for r in cells)) if cells else len(str(h)) for j, h in enumerate(header)]
+    longest = [max([len(str(h))] + [len(r[j]) for r in cells]) for j, h in enumerate(header)]
     inches = [max((2.0 if j == 0 else 1.0) * col_width, CHAR_IN * c + 0.25) for j, c in enumerate(longest)]
     total = sum(inches)
     fig, ax = plt.subplots(figsize=(max(6.0, total + 0.4), 0.3 * (len(rows) + 1) + 0.4))
