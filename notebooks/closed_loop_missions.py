@@ -88,10 +88,7 @@ try:
 except FileNotFoundError:
     SAMPLING = {"guidance": 1.0, "steps": 3}
     print("no tab4_runtime_steps.json in this mode's figures folder: w = 1, 3 steps")
-MS = mi.MissionSetConfig(sampling=SAMPLING, n_validation=2 if QUICK else 6, n_test=N_TEST or (2 if QUICK else 20),
-                         seeds=SEEDS or (1 if QUICK else 3), k_grid=(0.0, 2.0) if QUICK else (0.0, 1.0, 2.0, 3.0),
-                         returns_per_frame=300 if QUICK else 1000, num_samples=128 if QUICK else 512,
-                         duration_s=40.0 if QUICK else 60.0, length_m=25.0 if QUICK else 40.0)
+MS = mi.study_set(QUICK, SAMPLING, n_test=N_TEST, seeds=SEEDS)
 MAPS = mi.MAPS
 COLOURS = {"oracle": "k", "raw": "0.55", "mid_i": "tab:orange", "gp": "tab:green", "lidiff": "tab:blue", "ours": "tab:red"}
 surface, tile = mi.nav_tile(MS.family, CFG.seed, CFG.data.nav_tile_m)
@@ -111,13 +108,7 @@ print(CFG.preset, MS)
 # route against the target altitude.
 
 # %%
-def oracle_flies(m):
-    """The route can be flown: planning on the true seabed, seed 0 reaches the goal without a violation."""
-    r = mi.fly_mission("oracle", m, 0, 0.0, MS, CFG)
-    return r["reached"] and not r["violation"]
-
-
-missions, search = mi.draw_missions(surface, tile, MS, seed=SEED, feasible=oracle_flies)
+missions, search = mi.draw_missions(surface, tile, MS, seed=SEED, feasible=lambda m: mi.oracle_flies(m, MS, CFG))
 val = [m for m in missions if m.split == "validation"]
 test = [m for m in missions if m.split == "test"]
 ix = (surface.x >= tile[0]) & (surface.x <= tile[1])

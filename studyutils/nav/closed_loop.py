@@ -48,7 +48,7 @@ from studyutils.nav.cost import CostWeights, TerrainCost
 from studyutils.nav.mppi import MPPI, MPPIConfig
 from studyutils.nav.planner import fly
 from studyutils.nav.ptm import PTMConfig, TerrainMap
-from studyutils.recon import context, methods
+from studyutils.recon import baselines, context, methods
 from studyutils.sim import sonar as sonar_mod
 from studyutils.sim.auv import RPM_TO_SPEED, INSNoise, TorpedoAUV, pose_matrix
 from studyutils.study.config import SamplingConfig
@@ -241,11 +241,14 @@ class _CrashCountingCost(TerrainCost):
 
 
 def frame_reconstructor(method: str, cfg, steps: int | None = None, guidance: float | None = None,
-                        seed: int = 0, train_family: str = "ur", sampling: SamplingConfig | None = None) -> Callable:
+                        seed: int = 0, train_family: str = "ur", sampling: SamplingConfig | None = None,
+                        gp_warm_iterations: int = baselines.GP_WARM_ITERATIONS) -> Callable:
     """``f(frame (N, 3), prev (N', 3) or None, i, past=()) -> (M, 3)``, sensor frame, for one method.
 
     ``raw``: the frame itself; ``mid_i``: Mid-I on the outlier-gated frame (r x N points);
-    a diffusion variant (``ours``, ``lidiff``, ...): its shipped checkpoint for ``cfg``'s preset,
+    ``gp``: the GP on the gated frame, its hyper-parameters carried from ping to ping
+    (:class:`~studyutils.recon.baselines.OnlineGP` with ``gp_warm_iterations`` steps after the
+    first ping; 0: every ping fit afresh; one reconstructor is one run); a diffusion variant (``ours``, ``lidiff``, ...): its shipped checkpoint for ``cfg``'s preset,
     conditioned on the gated frame joined with the first ``past_frames`` of ``past`` (the earlier
     frames in frame i's coordinates, cropped to its footprint, nearest first: the checkpoint's
     temporal context, none for a model trained without) and the gated X_{i-1}, sampled with
@@ -257,8 +260,11 @@ def frame_reconstructor(method: str, cfg, steps: int | None = None, guidance: fl
     if method not in ("raw", "mid_i", "gp", *methods.DIFFUSION):
         raise ValueError(f"unknown method {method!r}: choose raw, mid_i, gp or one of {', '.join(methods.DIFFUSION)}")
     if method not in methods.DIFFUSION:
+        online = baselines.OnlineGP(gp_warm_iterations) if method == "gp" and gp_warm_iterations else None
+
         def baseline(frame, prev, i, past=()):
-            return methods.reconstruct_inputs(method, frame, prev, cfg, rng=stream(seed, f"closed_loop/{method}/{i}"))
+            return methods.reconstruct_inputs(method, frame, prev, cfg, model=online,
+                                              rng=stream(seed, f"closed_loop/{method}/{i}"))
         return baseline
     recon = methods.diffusion_model(method, cfg, train_family)
     sampling = methods.sampling_for(method, cfg, train_family, sampling=sampling, sample_steps=steps, guidance=guidance)

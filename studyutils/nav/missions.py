@@ -39,6 +39,7 @@ import numpy as np
 from studyutils.nav import closed_loop as cl
 from studyutils.nav.cost import CostWeights
 from studyutils.nav.ptm import PTMConfig, TerrainMap
+from studyutils.recon import baselines
 from studyutils.recon.checkpoint import source_version
 from studyutils.sim import dataset as dsm
 from studyutils.study import config as config_mod
@@ -77,12 +78,17 @@ class MissionSetConfig:
     duration_s: float = 60.0
     sampling: dict = field(default_factory=lambda: {"guidance": 1.0, "steps": 3})
     """Sampler of the diffusion maps (guidance, steps)."""
+    gp_warm_iterations: int = baselines.GP_WARM_ITERATIONS
+    """The GP map's fit on every ping after a mission's first: Adam steps from the last ping's
+    hyper-parameters (:class:`~studyutils.recon.baselines.OnlineGP`); 0: every ping fit afresh."""
 
     def __post_init__(self):
         if self.family not in dsm.LAYOUTS:
             raise ValueError(f"unknown family {self.family!r}: choose one of {', '.join(dsm.LAYOUTS)}")
         if not (0.0 < self.validation_share < 1.0):
             raise ValueError(f"validation_share must lie in (0, 1), got {self.validation_share!r}")
+        if int(self.gp_warm_iterations) < 0:
+            raise ValueError(f"gp_warm_iterations must be >= 0, got {self.gp_warm_iterations!r}")
         for name in ("n_validation", "n_test", "seeds", "returns_per_frame", "num_samples"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"MissionSetConfig.{name} must be >= 1")
@@ -95,6 +101,16 @@ class MissionSetConfig:
                                    range_min_m=self.range_min_m, beam_resolution_deg=cfg.data.beam_resolution_deg,
                                    points_per_frame=self.returns_per_frame, num_samples=self.num_samples,
                                    map_resolution_m=self.map_resolution_m, duration_s=self.duration_s)
+
+
+def study_set(quick: bool, sampling: dict, n_test: int = 0, seeds: int = 0, **overrides) -> MissionSetConfig:
+    """The mission set of the ``closed_loop_missions`` notebook in quick or full mode (``n_test``,
+    ``seeds``: 0 for the mode's own; ``overrides``: any other field)."""
+    base = dict(sampling=dict(sampling), n_validation=2 if quick else 6, n_test=n_test or (2 if quick else 20),
+                seeds=seeds or (1 if quick else 3), k_grid=(0.0, 2.0) if quick else (0.0, 1.0, 2.0, 3.0),
+                returns_per_frame=300 if quick else 1000, num_samples=128 if quick else 512,
+                duration_s=40.0 if quick else 60.0, length_m=25.0 if quick else 40.0)
+    return MissionSetConfig(**{**base, **overrides})
 
 
 @dataclass(frozen=True)
@@ -123,6 +139,13 @@ def route_rise(surface, start_xy, goal_xy, n: int = 161) -> float:
     line = s + tt[:, None] * (g - s)
     h = -surface.depth_at(line[:, 0], line[:, 1])
     return float(np.max(h - (h[0] * (1 - tt) + h[-1] * tt)))
+
+
+def oracle_flies(mission: Mission, ms: MissionSetConfig, cfg) -> bool:
+    """The route can be flown: planning on the true seabed, seed 0 reaches the goal without a
+    violation (the notebook's ``feasible`` test of :func:`draw_missions`)."""
+    r = fly_mission("oracle", mission, 0, 0.0, ms, cfg)
+    return bool(r["reached"] and not r["violation"])
 
 
 def draw_missions(surface, tile, ms: MissionSetConfig, seed: int = 0, margin_m: float = 15.0,
@@ -184,9 +207,11 @@ def _oracle(family: str, seed: int, tile_m: float, resolution_m: float) -> Terra
                                                                 resolution_m=resolution_m))
 
 
-def _reconstructor(method: str, cfg, seed: int, family: str, sampling: dict):
-    kw = dict(sampling) if method in ("ours", "lidiff") else {}
-    return cl.frame_reconstructor(method, cfg, seed=seed, train_family=family, **kw)
+def _reconstructor(method: str, cfg, seed: int, ms: MissionSetConfig):
+    kw = dict(ms.sampling) if method in ("ours", "lidiff") else {}
+    if method == "gp":
+        kw["gp_warm_iterations"] = ms.gp_warm_iterations
+    return cl.frame_reconstructor(method, cfg, seed=seed, train_family=ms.family, **kw)
 
 
 def _code_key() -> str:
@@ -220,7 +245,7 @@ def fly_mission(method: str, mission: Mission, seed: int, margin_m: float, ms: M
                    known_map=_oracle(ms.family, cfg.seed, cfg.data.nav_tile_m, ms.map_resolution_m))
         errors = np.zeros(0)
     else:
-        rec = _reconstructor(method, cfg, run_seed, ms.family, ms.sampling)
+        rec = _reconstructor(method, cfg, run_seed, ms)
         r = cl.run(rec, surface, tile, mission.start_xy, mission.goal_xy, loop, seed=run_seed,
                    mbes=_sonar(ms.family, cfg.seed, cfg.data.nav_tile_m, loop))
         gx, gy = np.meshgrid(r.tmap.x, r.tmap.y, indexing="ij")
@@ -336,4 +361,5 @@ def paired_difference(a: list[dict], b: list[dict], name: str, n_boot: int = 400
 
 
 __all__ = ["LABELS", "MAPS", "Mission", "MissionSetConfig", "choose_k", "common_sigma", "draw_missions", "fly_all",
-           "fly_mission", "mission_key", "nav_tile", "paired_difference", "route_rise", "summarise"]
+           "fly_mission", "mission_key", "nav_tile", "oracle_flies", "paired_difference", "route_rise", "study_set",
+           "summarise"]

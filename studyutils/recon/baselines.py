@@ -22,6 +22,8 @@ every method) and returns ``n_out`` = r x N points in the same coordinates.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from scipy.spatial import Delaunay, cKDTree
 
@@ -70,11 +72,26 @@ GP_FIT_POINTS = 4000
 """The most returns the GP's hyper-parameter fit uses (a random subset of larger frames; 0: all)."""
 
 
+@dataclass(frozen=True)
+class GPHyper:
+    """The GP's fitted hyper-parameters in metres, so that they carry from one frame to the next
+    (each frame is fit in its own normalised units): the constant mean (m, depth), the kernel's
+    output scale (m^2), its length scale (m, in x, y) and the noise variance (m^2)."""
+
+    mean_m: float
+    outputscale_m2: float
+    lengthscale_m: float
+    noise_m2: float
+
+
 def gp_reconstruction(points, n_out: int, rng: np.random.Generator, n_inducing: int = 200,
-                      iterations: int = 60, lr: float = 0.1, fit_points: int = GP_FIT_POINTS) -> np.ndarray:
+                      iterations: int = 60, lr: float = 0.1, fit_points: int = GP_FIT_POINTS,
+                      start: GPHyper | None = None, with_hyper: bool = False):
     """GP baseline: sparse GP of z over (x, y), predicted over the footprint; (n_out, 3).
     ``fit_points``: the hyper-parameters are fit on at most that many of the returns (drawn
-    from ``rng`` only when the frame has more; 0 = all); the prediction uses them all."""
+    from ``rng`` only when the frame has more; 0 = all); the prediction uses them all.
+    ``start``: hyper-parameters the fit starts from (default gpytorch's initial values);
+    ``with_hyper``: return ``(points, GPHyper)``, the fitted hyper-parameters with the points."""
     import gpytorch
     import torch
 
@@ -102,6 +119,13 @@ def gp_reconstruction(points, n_out: int, rng: np.random.Generator, n_inducing: 
 
     likelihood = gpytorch.likelihoods.GaussianLikelihood().double()
     model = SGPR(train_x[fit], train_y[fit], likelihood).double()
+    scale = model.covar.base_kernel
+    if start is not None:  # the frame's normalised units: x / sx, z / sz
+        model.mean.constant = (start.mean_m - mz) / sz
+        scale.outputscale = start.outputscale_m2 / sz**2
+        scale.base_kernel.lengthscale = start.lengthscale_m / sx
+        floor = float(likelihood.noise_covar.raw_noise_constraint.lower_bound)
+        likelihood.noise = max(start.noise_m2 / sz**2, 1.01 * floor)
     model.train()
     likelihood.train()
     opt = torch.optim.Adam(model.parameters(), lr=lr)
@@ -117,4 +141,33 @@ def gp_reconstruction(points, n_out: int, rng: np.random.Generator, n_inducing: 
     likelihood.eval()
     with torch.no_grad(), gpytorch.settings.fast_pred_var(), gpytorch.settings.skip_posterior_variances():
         z = model(torch.as_tensor((xy - mx) / sx, dtype=torch.float64)).mean.numpy()
-    return np.column_stack([xy, z * sz + mz])
+    out = np.column_stack([xy, z * sz + mz])
+    if not with_hyper:
+        return out
+    with torch.no_grad():
+        hyper = GPHyper(mean_m=float(model.mean.constant * sz + mz), outputscale_m2=float(scale.outputscale * sz**2),
+                        lengthscale_m=float(scale.base_kernel.lengthscale * sx),
+                        noise_m2=float(likelihood.noise * sz**2))
+    return out, hyper
+
+
+GP_WARM_ITERATIONS = 15
+"""Adam steps of :class:`OnlineGP`'s fit on every frame after its first (docs/decisions.md)."""
+
+
+class OnlineGP:
+    """The GP baseline on a stream of frames (the closed loop's pings, one after the other): the
+    first frame is fit as :func:`gp_reconstruction` fits any frame (``iterations`` steps from
+    gpytorch's initial values); every later one starts from the hyper-parameters of the frame
+    before and runs ``warm_iterations`` steps. Consecutive pings see the same seabed a few metres
+    apart, so the fit starts near its optimum; ``scripts/bench_online_gp.py`` measures what the
+    shorter fit costs on the validation missions. Call it as ``gp_reconstruction(points, n_out, rng)``."""
+
+    def __init__(self, warm_iterations: int = GP_WARM_ITERATIONS, iterations: int = 60):
+        self.warm_iterations, self.iterations = int(warm_iterations), int(iterations)
+        self.hyper: GPHyper | None = None
+
+    def __call__(self, points, n_out: int, rng: np.random.Generator) -> np.ndarray:
+        it = self.iterations if self.hyper is None else self.warm_iterations
+        out, self.hyper = gp_reconstruction(points, n_out, rng, iterations=it, start=self.hyper, with_hyper=True)
+        return out

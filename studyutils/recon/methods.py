@@ -292,7 +292,9 @@ def reconstruct_inputs(method: str, frame: np.ndarray, prev_frame: np.ndarray | 
     ``frame`` (M, 3): X_i as the method starts from it, ungated, its context frames already joined
     (:func:`model_inputs`); ``prev_frame``: X_{i-1} in frame i's coordinates (ungated; None or
     fewer than 3 points: the frame stands in). ``model``: the Reconstructor of a diffusion method
-    (sampled with ``sampling``, default its own, and ``generator``) or the network of an upsampler;
+    (sampled with ``sampling``, default its own, and ``generator``), the network of an upsampler
+    or, for ``gp``, a :class:`~studyutils.recon.baselines.OnlineGP` (a stream of frames; default:
+    every frame fit afresh);
     ``rng`` (numpy) draws the baselines' randomness. Returns (points, 3), default r x N (``raw``
     and ``gated`` return their input).
     """
@@ -315,7 +317,7 @@ def reconstruct_inputs(method: str, frame: np.ndarray, prev_frame: np.ndarray | 
     if method == "gated":
         return kept
     start = (sampling or SamplingConfig.of(cfg.model)).start
-    fn = {"mid_i": baselines.mid_interpolation, "gp": baselines.gp_reconstruction,
+    fn = {"mid_i": baselines.mid_interpolation, "gp": model or baselines.gp_reconstruction,
           "x_t": lambda k, n_out, g: baselines.diffusion_start(k, n_out, g, weighting=start)}.get(method)
     if fn is None:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
