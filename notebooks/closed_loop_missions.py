@@ -48,9 +48,11 @@
 # `closed_loop_missions.gif` (one mission, every map side by side: the vehicle, the map growing,
 # its std and the sampled MPPI rollouts), with their `.json`, and `closed_loop_missions.json`.
 #
-# **Runtime:** quick about 2 min; full about 50 min with 2 worker processes (384 missions: 6
-# validation routes x 4 k x 6 maps, 20 test routes x 3 seeds x 6 maps; GP's 2.4 s per frame is
-# most of it). Each mission is cached (`data/cache/missions`), so a stopped run resumes.
+# **Runtime:** quick about 2 min; full about 57 min with 2 worker processes (486 missions: 6
+# validation routes at k = 0 for the 6 maps and at 3 more k for the 5 maps with a std, 20 test
+# routes x 3 seeds x 6 maps). GP's fit of every ping, about 2.2 s, is most of it; none of the
+# cheaper fits measured keeps its maps (docs/decisions.md, "The missions' GP fits every ping
+# afresh"). Each mission is cached (`data/cache/missions`), so a stopped run resumes.
 
 # %% tags=["parameters"]
 QUICK: bool = False

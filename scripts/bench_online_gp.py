@@ -7,12 +7,13 @@ outcomes and time on the validation missions (CPU, one thread per process).
 about 2 s a ping at 1,000 returns: most of the notebook's time). Consecutive pings see the same
 seabed a few metres apart, so :class:`studyutils.recon.baselines.OnlineGP` starts each ping's
 fit from the last ping's hyper-parameters and runs fewer steps. For each ``--values`` W
-(``gp_warm_iterations``; 0 = every ping fit afresh, the reference), the notebook's validation
-routes are flown by the GP map at k = 0 exactly as the notebook flies them (the same mission
-set, seeds and cache, so the notebook reuses the flights of the chosen W): per W the mean over
-the routes of the map's mean and 68.3 % quantile depth error with the paired difference from the
-reference (90 % bootstrap interval over the routes), goals reached, violations and collisions,
-and the median compute of one sonar period.
+(``gp_warm_iterations``; 0 = every ping fit afresh, the reference and the study's setting), the
+notebook's validation routes are flown by the GP map at k = 0 exactly as the notebook flies them
+(the same mission set, seeds and cache, so the notebook reuses the reference's flights): per W
+the mean over the routes of the map's mean and 68.3 % quantile depth error with the paired
+difference from the reference (90 % bootstrap interval over the routes), goals reached,
+violations and collisions, and the median compute of one sonar period. Its answer (every W
+tried makes the maps clearly worse) is why the study keeps W = 0 (docs/decisions.md).
 """
 
 from __future__ import annotations

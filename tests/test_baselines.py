@@ -86,3 +86,40 @@ def test_diffusion_start_is_the_spread_input_plus_unit_noise():
     out = baselines.diffusion_start(f, 1050, np.random.default_rng(6))
     d = out - spread(f, 1050)                   # 10 replicas of each point + 50 farthest-point picks
     assert out.shape == (1050, 3) and abs(d.std() - 1.0) < 0.05 and abs(d.mean()) < 0.05
+
+
+def test_gp_hyper_parameters_carry_in_metres_between_frames():
+    rng = np.random.default_rng(2)
+    f = _frame(rng, 300)
+    _, h = baselines.gp_reconstruction(f, 200, np.random.default_rng(3), n_inducing=40, with_hyper=True)
+    assert 1.0 < h.lengthscale_m < 40.0 and h.noise_m2 > 0 and 48.0 < h.mean_m < 52.0
+    # another frame (another normalisation: 10 m deeper, twice the extent): no step taken, the
+    # same hyper-parameters come back in metres
+    g = _frame(np.random.default_rng(4), 200) * np.array([2.0, 2.0, 1.0]) + np.array([0.0, 0.0, 10.0])
+    _, h2 = baselines.gp_reconstruction(g, 200, np.random.default_rng(3), n_inducing=40, iterations=0,
+                                        start=h, with_hyper=True)
+    for name in ("mean_m", "outputscale_m2", "lengthscale_m", "noise_m2"):
+        assert getattr(h2, name) == pytest.approx(getattr(h, name), rel=1e-6), name
+
+
+def test_online_gp_fits_the_first_frame_afresh_and_starts_the_next_from_it():
+    rng = np.random.default_rng(2)
+    frames = []
+    for k in range(3):  # overlapping frames along x, as consecutive pings
+        xy = rng.uniform(-20, 20, (300, 2)) + np.array([4.0 * k, 0.0])
+        frames.append(np.column_stack([xy, 50 + 0.05 * xy[:, 0] + np.sin(xy[:, 1] / 6) + rng.normal(0, 0.05, 300)]))
+    online = baselines.OnlineGP(warm_iterations=15)
+    first = online(frames[0], 500, np.random.default_rng(3))
+    np.testing.assert_array_equal(first, baselines.gp_reconstruction(frames[0], 500, np.random.default_rng(3)))
+    assert online.hyper is not None
+    for f in frames[1:]:
+        warm = _rmse(online(f, 500, np.random.default_rng(3)))
+        cold = _rmse(baselines.gp_reconstruction(f, 500, np.random.default_rng(3)))
+        # 15 steps from the last frame's fit are about as good as 60 from gpytorch's start
+        assert warm < 1.25 * cold + 0.005, (warm, cold)
+    # 15 steps from gpytorch's start are not (the carried start is what makes them enough here;
+    # on the missions' small pings it is not near enough: docs/decisions.md)
+    short = _rmse(baselines.gp_reconstruction(frames[2], 500, np.random.default_rng(3), iterations=15))
+    assert short > 1.5 * _rmse(baselines.gp_reconstruction(frames[2], 500, np.random.default_rng(3))), short
+    with pytest.raises(ValueError, match="warm_iterations"):
+        baselines.OnlineGP(0)

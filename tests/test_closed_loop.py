@@ -94,3 +94,33 @@ def test_bad_input_raises(flat):
         cl.ClosedLoopConfig(num_samples=0)
     with pytest.raises(ValueError, match="unknown method"):
         cl.frame_reconstructor("nope", None)
+
+
+def test_the_gp_map_fits_every_ping_afresh_or_starts_it_from_the_last_pings_fit():
+    from studyutils.recon import baselines, methods
+    from studyutils.study import config
+    from studyutils.study.seeding import stream
+
+    cfg = config.preset_for(True, 0)
+    rng = np.random.default_rng(0)
+
+    def ping():
+        xy = rng.uniform(-10, 10, (300, 2))
+        return np.column_stack([xy, 40.0 + 0.1 * xy[:, 0] + rng.normal(0, 0.05, 300)])
+
+    a, b = ping(), ping()
+    online, afresh = cl.frame_reconstructor("gp", cfg, seed=3, gp_warm_iterations=15), cl.frame_reconstructor("gp", cfg, seed=3)
+
+    def cold(frame, i):
+        return methods.reconstruct_inputs("gp", frame, None, cfg, rng=stream(3, f"closed_loop/gp/{i}"))
+    # the first ping is fit afresh either way; the second starts from the first's hyper-parameters
+    np.testing.assert_array_equal(online(a, None, 0), cold(a, 0))
+    np.testing.assert_array_equal(afresh(a, None, 0), cold(a, 0))
+    np.testing.assert_array_equal(afresh(b, a, 1), cold(b, 1))
+    warm = online(b, a, 1)
+    assert warm.shape == cold(b, 1).shape and not np.array_equal(warm, cold(b, 1))
+    hyper = baselines.gp_reconstruction(a[outlier_gate(a, cfg.model.gate_m)], len(warm), stream(3, "closed_loop/gp/0"),
+                                        with_hyper=True)[1]
+    again = baselines.OnlineGP(15)
+    again.hyper = hyper
+    np.testing.assert_array_equal(warm, again(b[outlier_gate(b, cfg.model.gate_m)], len(warm), stream(3, "closed_loop/gp/1")))

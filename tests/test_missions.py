@@ -19,9 +19,19 @@ def _ridges():
 
 
 def test_the_config_refuses_what_cannot_be_flown():
-    for bad in ({"family": "moon"}, {"validation_share": 1.0}, {"k_grid": ()}, {"k_grid": (-1.0,)}, {"n_test": 0}):
+    for bad in ({"family": "moon"}, {"validation_share": 1.0}, {"k_grid": ()}, {"k_grid": (-1.0,)}, {"n_test": 0},
+                {"gp_warm_iterations": -1}):
         with pytest.raises(ValueError):
             mi.MissionSetConfig(**bad)
+
+
+def test_the_study_set_in_each_mode():
+    full, quick = mi.study_set(False, {"guidance": 1.0, "steps": 3}), mi.study_set(True, {"guidance": 1.0, "steps": 3})
+    assert (full.n_validation, full.n_test, full.seeds, full.returns_per_frame) == (6, 20, 3, 1000)
+    assert (quick.n_validation, quick.n_test, quick.seeds, quick.returns_per_frame) == (2, 2, 1, 300)
+    assert full.gp_warm_iterations == 0  # the study's GP fits every ping afresh
+    some = mi.study_set(False, {"guidance": 2.0, "steps": 5}, n_test=4, gp_warm_iterations=15)
+    assert (some.n_test, some.seeds, some.sampling["steps"], some.gp_warm_iterations) == (4, 3, 5, 15)
 
 
 def test_route_rise_measures_relief_above_the_straight_line():

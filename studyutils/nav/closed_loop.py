@@ -242,13 +242,13 @@ class _CrashCountingCost(TerrainCost):
 
 def frame_reconstructor(method: str, cfg, steps: int | None = None, guidance: float | None = None,
                         seed: int = 0, train_family: str = "ur", sampling: SamplingConfig | None = None,
-                        gp_warm_iterations: int = baselines.GP_WARM_ITERATIONS) -> Callable:
+                        gp_warm_iterations: int = 0) -> Callable:
     """``f(frame (N, 3), prev (N', 3) or None, i, past=()) -> (M, 3)``, sensor frame, for one method.
 
     ``raw``: the frame itself; ``mid_i``: Mid-I on the outlier-gated frame (r x N points);
-    ``gp``: the GP on the gated frame, its hyper-parameters carried from ping to ping
-    (:class:`~studyutils.recon.baselines.OnlineGP` with ``gp_warm_iterations`` steps after the
-    first ping; 0: every ping fit afresh; one reconstructor is one run); a diffusion variant (``ours``, ``lidiff``, ...): its shipped checkpoint for ``cfg``'s preset,
+    ``gp``: the GP on the gated frame, every ping fit afresh (``gp_warm_iterations`` > 0: each
+    ping after the first starts from the last one's hyper-parameters and runs that many steps,
+    :class:`~studyutils.recon.baselines.OnlineGP`; one reconstructor is one run); a diffusion variant (``ours``, ``lidiff``, ...): its shipped checkpoint for ``cfg``'s preset,
     conditioned on the gated frame joined with the first ``past_frames`` of ``past`` (the earlier
     frames in frame i's coordinates, cropped to its footprint, nearest first: the checkpoint's
     temporal context, none for a model trained without) and the gated X_{i-1}, sampled with

@@ -39,7 +39,6 @@ import numpy as np
 from studyutils.nav import closed_loop as cl
 from studyutils.nav.cost import CostWeights
 from studyutils.nav.ptm import PTMConfig, TerrainMap
-from studyutils.recon import baselines
 from studyutils.recon.checkpoint import source_version
 from studyutils.sim import dataset as dsm
 from studyutils.study import config as config_mod
@@ -78,9 +77,10 @@ class MissionSetConfig:
     duration_s: float = 60.0
     sampling: dict = field(default_factory=lambda: {"guidance": 1.0, "steps": 3})
     """Sampler of the diffusion maps (guidance, steps)."""
-    gp_warm_iterations: int = baselines.GP_WARM_ITERATIONS
-    """The GP map's fit on every ping after a mission's first: Adam steps from the last ping's
-    hyper-parameters (:class:`~studyutils.recon.baselines.OnlineGP`); 0: every ping fit afresh."""
+    gp_warm_iterations: int = 0
+    """0 (the study's): the GP map fits every ping afresh; W > 0: every ping after a mission's
+    first runs W Adam steps from the last ping's hyper-parameters
+    (:class:`~studyutils.recon.baselines.OnlineGP`; measured worse, docs/decisions.md)."""
 
     def __post_init__(self):
         if self.family not in dsm.LAYOUTS:

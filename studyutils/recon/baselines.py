@@ -151,19 +151,20 @@ def gp_reconstruction(points, n_out: int, rng: np.random.Generator, n_inducing: 
     return out, hyper
 
 
-GP_WARM_ITERATIONS = 15
-"""Adam steps of :class:`OnlineGP`'s fit on every frame after its first (docs/decisions.md)."""
-
-
 class OnlineGP:
     """The GP baseline on a stream of frames (the closed loop's pings, one after the other): the
     first frame is fit as :func:`gp_reconstruction` fits any frame (``iterations`` steps from
     gpytorch's initial values); every later one starts from the hyper-parameters of the frame
-    before and runs ``warm_iterations`` steps. Consecutive pings see the same seabed a few metres
-    apart, so the fit starts near its optimum; ``scripts/bench_online_gp.py`` measures what the
-    shorter fit costs on the validation missions. Call it as ``gp_reconstruction(points, n_out, rng)``."""
+    before and runs ``warm_iterations`` steps. Call it as ``gp_reconstruction(points, n_out, rng)``.
 
-    def __init__(self, warm_iterations: int = GP_WARM_ITERATIONS, iterations: int = 60):
+    Not the study's GP: on the validation missions it made the GP's maps clearly worse at every
+    warm length tried, because the fit on a single small ping is not near the last ping's
+    (``scripts/bench_online_gp.py``, docs/decisions.md, "The missions' GP fits every ping
+    afresh"). It is kept as the option that measurement answers."""
+
+    def __init__(self, warm_iterations: int, iterations: int = 60):
+        if int(warm_iterations) < 1:
+            raise ValueError(f"warm_iterations must be >= 1, got {warm_iterations!r}")
         self.warm_iterations, self.iterations = int(warm_iterations), int(iterations)
         self.hyper: GPHyper | None = None
 
