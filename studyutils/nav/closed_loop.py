@@ -248,10 +248,11 @@ def frame_reconstructor(method: str, cfg, steps: int | None = None, guidance: fl
     ``raw``: the frame itself; ``mid_i``: Mid-I on the outlier-gated frame (r x N points);
     ``gp``: the GP on the gated frame, every ping fit afresh (``gp_warm_iterations`` > 0: each
     ping after the first starts from the last one's hyper-parameters and runs that many steps,
-    :class:`~studyutils.recon.baselines.OnlineGP`; one reconstructor is one run); a diffusion variant (``ours``, ``lidiff``, ...): its shipped checkpoint for ``cfg``'s preset,
-    conditioned on the gated frame joined with the first ``past_frames`` of ``past`` (the earlier
-    frames in frame i's coordinates, cropped to its footprint, nearest first: the checkpoint's
-    temporal context, none for a model trained without) and the gated X_{i-1}, sampled with
+    :class:`~studyutils.recon.baselines.OnlineGP`; one reconstructor is one run); a diffusion
+    variant (``ours``, ``lidiff``, ...): its shipped checkpoint for ``cfg``'s preset, conditioned
+    on the gated frame joined with the first ``past_frames`` of ``past`` (the earlier frames in
+    frame i's coordinates, cropped to its footprint, nearest first: the checkpoint's temporal
+    context, none for a model trained without) and the gated X_{i-1}, sampled with
     :func:`~studyutils.recon.methods.sampling_for`'s setting (``sampling``, default the preset's,
     with ``steps`` and ``guidance`` on top where given), the noise of frame i from stream
     ``closed_loop/<method>/<seed>/<i>``. ``cfg`` is the preset's :class:`StudyConfig`. The

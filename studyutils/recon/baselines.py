@@ -158,9 +158,8 @@ class OnlineGP:
     before and runs ``warm_iterations`` steps. Call it as ``gp_reconstruction(points, n_out, rng)``.
 
     Not the study's GP: on the validation missions it made the GP's maps clearly worse at every
-    warm length tried, because the fit on a single small ping is not near the last ping's
-    (``scripts/bench_online_gp.py``, docs/decisions.md, "The missions' GP fits every ping
-    afresh"). It is kept as the option that measurement answers."""
+    warm length tried (``scripts/bench_online_gp.py``, docs/decisions.md, "The missions' GP fits
+    every ping afresh"). It stays an option so that the measurement can be rerun."""
 
     def __init__(self, warm_iterations: int, iterations: int = 60):
         if int(warm_iterations) < 1:
