@@ -48,7 +48,7 @@
 # `closed_loop_missions.gif` (one mission, every map side by side: the vehicle, the map growing,
 # its std and the sampled MPPI rollouts), with their `.json`, and `closed_loop_missions.json`.
 #
-# **Runtime:** quick about 2 min; full about 57 min with 2 worker processes (486 missions: 6
+# **Runtime:** quick about 2 min; full about 45 min with 2 worker processes (486 missions: 6
 # validation routes at k = 0 for the 6 maps and at 3 more k for the 5 maps with a std, 20 test
 # routes x 3 seeds x 6 maps). GP's fit of every ping, about 2.2 s, is most of it; none of the
 # cheaper fits measured keeps its maps (docs/decisions.md, "The missions' GP fits every ping
@@ -224,6 +224,24 @@ figures.save_figure(fig, "closed_loop_missions_table", {"rows": rows, "header": 
                                                         "paired": diffs}, CFG)
 
 # %% [markdown]
+# ## Where the compute goes
+# Per map, the compute of every sonar period summed over every mission it flew here (validation
+# at every k, and test): the reconstruction, the map update and the period's MPPI cycles, as
+# timed in the loop (the route search's oracle flights and the simulation itself aside). The
+# GP's fit of each ping is most of it; docs/decisions.md ("The missions' GP fits every ping
+# afresh") says which cheaper fits were measured, and why none is taken.
+
+# %%
+flown = {m: [x for x in [*base, *more, *res] if x["method"] == m] for m in MAPS}
+compute = {m: {"missions": len(flown[m]), "pings": int(sum(x["pings"] for x in flown[m])),
+               "loop_s": float(sum(sum(x["period_ms"]) for x in flown[m]) / 1e3)} for m in MAPS}
+total_s = sum(c["loop_s"] for c in compute.values())
+for m, c in compute.items():
+    print(f"{mi.LABELS[m]:22s} {c['missions']:3d} missions, {c['pings']:5d} pings, loop compute {c['loop_s']:7.0f} s "
+          f"({100 * c['loop_s'] / total_s:4.1f} %)")
+print(f"all maps: {total_s:.0f} s of loop compute")
+
+# %% [markdown]
 # ## Minimum true clearance of every test mission
 # One dot per mission (route x seed), per map; the red line is the planner's hard clearance,
 # the dashed one its target altitude.
@@ -331,7 +349,7 @@ for k, v in verdicts.items():
 figures.save_numbers("closed_loop_missions", {
     "claim_holds": claim_holds, "verdicts": verdicts, "table": table, "paired": diffs, "sigma_m": sigma,
     "chosen_k": chosen, "validation_scores": {m: {str(k): v for k, v in s.items()} for m, s in scores.items()},
-    "mission_set": config.to_dict(MS), "loop": config.to_dict(LOOP),
+    "mission_set": config.to_dict(MS), "loop": config.to_dict(LOOP), "compute": compute,
     "runs": {m: [{k: v for k, v in x.items() if k not in ("map_errors_sample", "period_ms")} for x in runs[m]]
              for m in MAPS}}, CFG)
 meaningful = {"known_stop_reasons": all(x["stop_reason"] in cl.STOP_REASONS for x in res),

@@ -117,7 +117,7 @@ COST_HINT_S = {
     "fig09_layer_errors": 406, "tab4_runtime": 362, "crossdataset": 349, "closed_loop": 326,
     "fig05_realworld": 281, "fig04_qualitative": 159, "tab3_fig10_planning": 113, "fig02_local_diffusion": 64,
     "fig00_dataset": 39, "fig00_seabed_sources": 18, "temporal_context": 4440,
-    "closed_loop_missions": 3423, "distilled_sampler": 1499,
+    "closed_loop_missions": 2710, "distilled_sampler": 1499,
 }
 """Full-mode seconds of each notebook run alone (measured, README); only their order matters:
 a parallel run starts the longest ready notebook first."""
