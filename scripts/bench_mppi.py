@@ -200,7 +200,7 @@ def main(argv=None):
         for name, mod in (("old", old), ("new", planner)):
             runs = [profile(mod, tmap, state, goal, 2048) for _ in range(3)]
             res["profile"][name] = {k: float(np.median([r[k] for r in runs])) for k in runs[0]}
-        print(f"\none command at K = 2048, thread-CPU ms (median of 3 x 10 calls)")
+        print("\none command at K = 2048, thread-CPU ms (median of 3 x 10 calls)")
         print(f"{'part':40s} {'old':>8s} {'new':>8s}")
         for k in res["profile"]["old"]:
             print(f"{k:40s} {res['profile']['old'][k]:8.2f} {res['profile']['new'][k]:8.2f}")

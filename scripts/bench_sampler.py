@@ -19,7 +19,6 @@ import contextlib
 import functools
 import importlib.util
 import inspect
-import os
 import subprocess
 import sys
 import tempfile

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from studyutils.sim import dataset as dsm
-from studyutils.sim import sonar
 from studyutils.sim.terrain import Surface, Terrain
 from studyutils.study import config, paths
 
