@@ -80,16 +80,10 @@ from studyutils.nav import missions as mi
 from studyutils.study import config, figures, plots
 
 CFG = config.preset_for(QUICK, SEED)
-# the fast sampler: tab4_runtime's choice (the cheapest guidance and steps within 2 % of 50 steps'
-# CD on validation frames), as in `closed_loop`; where tab4_runtime has not run in this mode:
-# w = 1 and 3 steps, the full preset's choice.
-try:
-    _chosen = figures.load_numbers("tab4_runtime_steps")["chosen"]
-    SAMPLING = {"guidance": float(_chosen[0]), "steps": int(_chosen[1])}
-    print(f"fast sampler from tab4_runtime_steps.json: w = {SAMPLING['guidance']:g}, {SAMPLING['steps']} steps")
-except FileNotFoundError:
-    SAMPLING = {"guidance": 1.0, "steps": 3}
-    print("no tab4_runtime_steps.json in this mode's figures folder: w = 1, 3 steps")
+# the fast sampler: tab4_runtime's choice, as in `closed_loop` (w = 1 and 3 steps where that
+# notebook has not run in this mode)
+SAMPLING, source = mi.fast_sampling()
+print(source)
 MS = mi.study_set(QUICK, SAMPLING, n_test=N_TEST, seeds=SEEDS)
 MAPS = mi.MAPS
 COLOURS = {"oracle": "k", "raw": "0.55", "mid_i": "tab:orange", "gp": "tab:green", "lidiff": "tab:blue", "ours": "tab:red"}

@@ -29,7 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from studyutils.nav import missions as mi  # noqa: E402
-from studyutils.study import config, figures, seeding, stats  # noqa: E402
+from studyutils.study import config, seeding, stats  # noqa: E402
 
 
 def main():
@@ -40,12 +40,7 @@ def main():
     a = ap.parse_args()
     values = [int(v) for v in a.values.split(",")]
     cfg = config.preset_for(a.quick, 0)
-    try:
-        chosen = figures.load_numbers("tab4_runtime_steps")["chosen"]
-        sampling = {"guidance": float(chosen[0]), "steps": int(chosen[1])}
-    except FileNotFoundError:
-        sampling = {"guidance": 1.0, "steps": 3}
-    ms = mi.study_set(a.quick, sampling)
+    ms = mi.study_set(a.quick, mi.fast_sampling()[0])
     surface, tile = mi.nav_tile(ms.family, cfg.seed, cfg.data.nav_tile_m)
     missions, _ = mi.draw_missions(surface, tile, ms, seed=0, feasible=lambda m: mi.oracle_flies(m, ms, cfg))
     val = [m for m in missions if m.split == "validation"]

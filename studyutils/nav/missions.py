@@ -103,6 +103,20 @@ class MissionSetConfig:
                                    map_resolution_m=self.map_resolution_m, duration_s=self.duration_s)
 
 
+def fast_sampling() -> tuple[dict, str]:
+    """The diffusion maps' sampler: tab4_runtime's fast setting (the cheapest guidance and steps
+    within 2 % of 50 steps' CD on validation frames, ``tab4_runtime_steps.json`` of this mode's
+    figures folder), else w = 1 and 3 steps, the full preset's choice; with where it came from."""
+    from studyutils.study import figures
+
+    try:
+        chosen = figures.load_numbers("tab4_runtime_steps")["chosen"]
+    except FileNotFoundError:
+        return {"guidance": 1.0, "steps": 3}, "no tab4_runtime_steps.json in this mode's figures folder: w = 1, 3 steps"
+    sampling = {"guidance": float(chosen[0]), "steps": int(chosen[1])}
+    return sampling, f"fast sampler from tab4_runtime_steps.json: w = {sampling['guidance']:g}, {sampling['steps']} steps"
+
+
 def study_set(quick: bool, sampling: dict, n_test: int = 0, seeds: int = 0, **overrides) -> MissionSetConfig:
     """The mission set of the ``closed_loop_missions`` notebook in quick or full mode (``n_test``,
     ``seeds``: 0 for the mode's own; ``overrides``: any other field)."""
@@ -360,6 +374,6 @@ def paired_difference(a: list[dict], b: list[dict], name: str, n_boot: int = 400
             "separated": bool(lo > 0 or hi < 0)}
 
 
-__all__ = ["LABELS", "MAPS", "Mission", "MissionSetConfig", "choose_k", "common_sigma", "draw_missions", "fly_all",
+__all__ = ["LABELS", "MAPS", "Mission", "MissionSetConfig", "choose_k", "common_sigma", "draw_missions", "fast_sampling", "fly_all",
            "fly_mission", "mission_key", "nav_tile", "oracle_flies", "paired_difference", "route_rise", "study_set",
            "summarise"]
