@@ -42,6 +42,7 @@ from studyutils.nav.ptm import PTMConfig, TerrainMap
 from studyutils.recon.checkpoint import source_version
 from studyutils.sim import dataset as dsm
 from studyutils.study import config as config_mod
+from studyutils.study import figures
 from studyutils.study.paths import atomic_path, cache_dir
 from studyutils.study.seeding import stream
 
@@ -107,8 +108,6 @@ def fast_sampling() -> tuple[dict, str]:
     """The diffusion maps' sampler: tab4_runtime's fast setting (the cheapest guidance and steps
     within 2 % of 50 steps' CD on validation frames, ``tab4_runtime_steps.json`` of this mode's
     figures folder), else w = 1 and 3 steps, the full preset's choice; with where it came from."""
-    from studyutils.study import figures
-
     try:
         chosen = figures.load_numbers("tab4_runtime_steps")["chosen"]
     except FileNotFoundError:
